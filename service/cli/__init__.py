@@ -1,0 +1,28 @@
+"""The ``ssg`` command line. Each sub-command lives in its own module and imports heavy libraries lazily."""
+
+from __future__ import annotations
+
+import typer
+
+from service.cli import neo4j as neo4j_cli
+
+app = typer.Typer(
+    name="ssg",
+    help="Scene-graph-backed open-set semantic mapping: map RGB-D sequences into Neo4j and query them.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
+app.add_typer(neo4j_cli.app, name="neo4j")
+bench_app = typer.Typer(help="Benchmarks: each prints a table and, with --json PATH, writes its figures.", no_args_is_help=True)
+app.add_typer(bench_app, name="bench")
+
+
+def main() -> None:
+    """Entry point of the ``ssg`` console script; domain errors end with their message, not a traceback."""
+    from service.errors import SSGError
+
+    try:
+        app()
+    except SSGError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise SystemExit(2) from exc

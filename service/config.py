@@ -1,0 +1,98 @@
+"""One settings object for the whole service, read from the environment through a cached function.
+
+Neo4j connection settings honour the variable names that Neo4j's own tools use (``NEO4J_URI``,
+``NEO4J_USER``, ``NEO4J_PASSWORD``, ``NEO4J_DATABASE``); everything else uses the ``SSG_`` prefix with
+``__`` for nesting (``SSG_API__PORT=9000``). Nothing happens at import time.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import AliasChoices, BaseModel, Field, SecretStr
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+
+
+def default_state_dir() -> Path:
+    """Where the embedded default keeps its Neo4j data, spool and runs: ``./var`` of the checkout."""
+    return PROJECT_ROOT / "var"
+
+
+class Neo4jSettings(BaseSettings):
+    """How to reach the graph store."""
+
+    model_config = SettingsConfigDict(extra="ignore")
+
+    uri: str | None = Field(default=None, validation_alias=AliasChoices("NEO4J_URI", "SSG_NEO4J__URI"))
+    """Bolt URI of an existing Neo4j. Unset: the project's local Neo4j, started on demand (embedded default)."""
+    user: str = Field(default="neo4j", validation_alias=AliasChoices("NEO4J_USER", "NEO4J_USERNAME", "SSG_NEO4J__USER"))
+    """User name; ignored by the local instance unless a password is configured."""
+    password: SecretStr | None = Field(
+        default=None, validation_alias=AliasChoices("NEO4J_PASSWORD", "SSG_NEO4J__PASSWORD")
+    )
+    """Password. Unset: no authentication (only acceptable on the loopback development instance)."""
+    database: str = Field(default="neo4j", validation_alias=AliasChoices("NEO4J_DATABASE", "SSG_NEO4J__DATABASE"))
+    """Database name inside the DBMS."""
+
+
+class LocalNeo4jSettings(BaseModel):
+    """The project-owned Neo4j launched from Maven Central jars (``ssg neo4j start``)."""
+
+    data_dir: Path = Field(default_factory=lambda: default_state_dir() / "neo4j")
+    """Directory holding the database files, the pid file and the log."""
+    bolt_port: int = 7687
+    """Bolt port on 127.0.0.1."""
+    heap: str = "2g"
+    """JVM heap (-Xmx); 2 GiB suits a 24 GiB machine that also runs the models."""
+    pagecache: str = "2g"
+    """Neo4j page cache size."""
+    start_timeout_s: float = 120.0
+    """How long ``start`` waits for Bolt to answer."""
+
+
+class ApiSettings(BaseModel):
+    """The FastAPI query service."""
+
+    host: str = "127.0.0.1"
+    """Bind address. Anything but loopback makes every endpoint require a key unless ``open_reads``."""
+    port: int = 8000
+    """TCP port."""
+    open_reads: bool | None = None
+    """Reads without a key. Default: true on loopback, false elsewhere."""
+    api_keys_file: Path | None = None
+    """JSON file of hashed API keys with roles (written by ``ssg keys add``)."""
+    cors_origins: list[str] = Field(default_factory=list)
+    """Origins allowed by CORS; empty: CORS off."""
+    cypher_timeout_s: float = 5.0
+    """Time limit of one read-only Cypher query."""
+    cypher_row_limit: int = 1000
+    """Rows returned at most by one Cypher query."""
+    spool_dir: Path = Field(default_factory=lambda: default_state_dir() / "spool")
+    """Durable ingest spool drained by the worker."""
+    spool_max_frames: int = 256
+    """Frames waiting in the spool at most before ingest answers 429."""
+    max_upload_mb: float = 64.0
+    """Largest accepted ingest request."""
+
+
+class Settings(BaseSettings):
+    """All settings of the service."""
+
+    model_config = SettingsConfigDict(env_prefix="SSG_", env_nested_delimiter="__", extra="ignore")
+
+    env: str = "development"
+    """``development`` or ``production``; production refuses default or missing secrets."""
+    neo4j: Neo4jSettings = Field(default_factory=Neo4jSettings)
+    local_neo4j: LocalNeo4jSettings = Field(default_factory=LocalNeo4jSettings)
+    api: ApiSettings = Field(default_factory=ApiSettings)
+    state_dir: Path = Field(default_factory=default_state_dir)
+    """Working directory of the embedded default (Neo4j data, spool, generated sequences)."""
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """The process-wide settings; tests call ``get_settings.cache_clear()`` after changing the environment."""
+    return Settings()

@@ -1,0 +1,52 @@
+#!/usr/bin/env bash
+# The two commands of the README. Both do all the set-up a fresh machine needs, then:
+#   ./ssg.sh demo   the main job on the embedded default: local Neo4j, offline models, a generated sequence
+#   ./ssg.sh test   the test suite (fails when a test fails)
+#   ./ssg.sh setup  only the set-up
+set -euo pipefail
+cd "$(dirname "$0")"
+ROOT=$(pwd)
+VENV="$ROOT/.venv"
+PY="$VENV/bin/python"
+
+need_apt() {
+  # Installs Debian packages when a tool is missing (the machines run as root; elsewhere ask for sudo).
+  local sudo=""
+  [ "$(id -u)" -eq 0 ] || sudo="sudo"
+  $sudo apt-get update -qq && $sudo apt-get install -y -qq "$@"
+}
+
+setup() {
+  command -v java >/dev/null 2>&1 || need_apt openjdk-17-jre-headless
+  command -v mvn  >/dev/null 2>&1 || need_apt maven
+  if [ ! -x "$PY" ]; then
+    python3 -m venv "$VENV"
+    "$PY" -m pip install -q --upgrade pip setuptools wheel
+  fi
+  # Re-install only when the dependency list changed (torch is several GB: installed once, then reused).
+  local stamp="$VENV/.ssg-installed"
+  if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+    "$PY" -m pip install -q -e '.[dev]'
+    touch "$stamp"
+  fi
+  "$PY" -c "from service.store.local_neo4j import build_launcher; build_launcher()"
+}
+
+cmd=${1:-}
+shift || true
+case "$cmd" in
+  setup) setup ;;
+  demo)
+    setup
+    exec "$VENV/bin/ssg" demo "$@"
+    ;;
+  test)
+    setup
+    # Default suite: everything but the slow and GPU checks (see README for those).
+    exec "$PY" -m pytest -m "not slow and not gpu" "$@"
+    ;;
+  *)
+    echo "usage: ./ssg.sh demo|test|setup [args]" >&2
+    exit 2
+    ;;
+esac
