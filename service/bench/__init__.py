@@ -1,0 +1,1 @@
+"""Benchmarks: programs that print a table and write JSON (``ssg bench X --json PATH``), never timed tests."""
