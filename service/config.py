@@ -92,6 +92,27 @@ class Settings(BaseSettings):
     """Working directory of the embedded default (Neo4j data, spool, generated sequences)."""
 
 
+WEAK_PASSWORDS = frozenset({"neo4j", "password", "changeme", "secret", "admin", "test"})
+
+
+def check_production(settings: Settings) -> None:
+    """Refuse to run in production with a missing or well-known Neo4j password.
+
+    Raises:
+        InvalidInput: ``SSG_ENV=production`` and ``NEO4J_PASSWORD`` is unset, shorter than 8 characters or a
+            well-known default.
+    """
+    from service.errors import InvalidInput
+
+    if settings.env != "production":
+        return
+    pw = settings.neo4j.password.get_secret_value() if settings.neo4j.password else ""
+    if len(pw) < 8 or pw.lower() in WEAK_PASSWORDS:
+        raise InvalidInput(
+            "SSG_ENV=production needs NEO4J_PASSWORD set to a non-default password of at least 8 characters"
+        )
+
+
 @lru_cache(maxsize=1)
 def get_settings() -> Settings:
     """The process-wide settings; tests call ``get_settings.cache_clear()`` after changing the environment."""

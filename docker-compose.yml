@@ -1,0 +1,64 @@
+# Production-style deployment for machines with a container engine:
+#   NEO4J_PASSWORD=... SSG_API_KEY_FILE=... docker compose up -d
+# Neo4j is the official 5.26 Community image; the API and the worker are built from the Dockerfile.
+# No default password is accepted: compose refuses to start without NEO4J_PASSWORD, and the service refuses
+# well-known passwords when SSG_ENV=production.
+name: ssg
+
+services:
+  neo4j:
+    image: neo4j:5.26-community
+    environment:
+      NEO4J_AUTH: "neo4j/${NEO4J_PASSWORD:?set NEO4J_PASSWORD}"
+      NEO4J_server_memory_heap_max__size: "${NEO4J_HEAP:-2g}"
+      NEO4J_server_memory_pagecache_size: "${NEO4J_PAGECACHE:-2g}"
+      NEO4J_db_transaction_timeout: "60s"
+    ports:
+      - "127.0.0.1:7687:7687"
+    volumes:
+      - neo4j-data:/data
+    healthcheck:
+      test: ["CMD-SHELL", "cypher-shell -u neo4j -p \"$${NEO4J_AUTH#neo4j/}\" 'RETURN 1' || exit 1"]
+      interval: 5s
+      timeout: 5s
+      retries: 30
+      start_period: 20s
+
+  api:
+    build: .
+    command: ["ssg", "api", "--host", "0.0.0.0", "--port", "8000"]
+    environment: &ssg-env
+      SSG_ENV: production
+      NEO4J_URI: bolt://neo4j:7687
+      NEO4J_USER: neo4j
+      NEO4J_PASSWORD: "${NEO4J_PASSWORD:?set NEO4J_PASSWORD}"
+      SSG_API__API_KEYS_FILE: /run/ssg/keys.json
+      SSG_API__SPOOL_DIR: /spool
+    ports:
+      - "127.0.0.1:8000:8000"
+    volumes:
+      - spool:/spool
+      - ${SSG_API_KEY_FILE:-./var/keys.json}:/run/ssg/keys.json:ro
+    depends_on:
+      neo4j:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/health')"]
+      interval: 10s
+      timeout: 5s
+      retries: 10
+
+  worker:
+    build: .
+    # Drains the API's ingest spool into the map named by SSG_MAP_ID.
+    command: ["ssg", "map", "--source", "spool:${SSG_MAP_ID:-default}", "--map-id", "${SSG_MAP_ID:-default}", "--follow"]
+    environment: *ssg-env
+    volumes:
+      - spool:/spool
+    depends_on:
+      neo4j:
+        condition: service_healthy
+
+volumes:
+  neo4j-data:
+  spool:

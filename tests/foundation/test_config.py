@@ -1,0 +1,56 @@
+"""Settings: Neo4j's own variable names, nesting, production refusal of default secrets."""
+
+from __future__ import annotations
+
+import pytest
+
+from service.config import Settings, check_production, get_settings
+from service.errors import InvalidInput
+
+
+def test_neo4j_variables_are_honoured(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("NEO4J_URI", "bolt://db.example:7687")
+    monkeypatch.setenv("NEO4J_USER", "mapper")
+    monkeypatch.setenv("NEO4J_PASSWORD", "s3cret-pass")
+    s = Settings()
+    assert s.neo4j.uri == "bolt://db.example:7687"
+    assert s.neo4j.user == "mapper"
+    assert s.neo4j.password is not None and s.neo4j.password.get_secret_value() == "s3cret-pass"
+    assert "s3cret-pass" not in repr(s)
+
+
+def test_nested_settings_use_prefix_and_double_underscore(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("SSG_API__PORT", "9123")
+    monkeypatch.setenv("SSG_LOCAL_NEO4J__BOLT_PORT", "7999")
+    s = Settings()
+    assert s.api.port == 9123
+    assert s.local_neo4j.bolt_port == 7999
+
+
+def test_get_settings_is_cached_until_cleared(monkeypatch: pytest.MonkeyPatch) -> None:
+    get_settings.cache_clear()
+    first = get_settings()
+    assert get_settings() is first
+    monkeypatch.setenv("SSG_API__PORT", "8111")
+    get_settings.cache_clear()
+    assert get_settings().api.port == 8111
+    get_settings.cache_clear()
+
+
+@pytest.mark.parametrize("password", [None, "neo4j", "password", "short"])
+def test_production_refuses_default_or_missing_password(monkeypatch: pytest.MonkeyPatch, password: str | None) -> None:
+    monkeypatch.setenv("SSG_ENV", "production")
+    monkeypatch.delenv("NEO4J_PASSWORD", raising=False)
+    if password is not None:
+        monkeypatch.setenv("NEO4J_PASSWORD", password)
+    with pytest.raises(InvalidInput, match="NEO4J_PASSWORD"):
+        check_production(Settings())
+
+
+def test_production_accepts_a_real_password_and_development_needs_none(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("SSG_ENV", "production")
+    monkeypatch.setenv("NEO4J_PASSWORD", "a-long-unique-password")
+    check_production(Settings())
+    monkeypatch.setenv("SSG_ENV", "development")
+    monkeypatch.delenv("NEO4J_PASSWORD")
+    check_production(Settings())
