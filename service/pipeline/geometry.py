@@ -1,0 +1,133 @@
+"""3D geometry of segments: back-projection, voxelization, the oriented-box descriptor, touching pairs.
+
+The oriented box is computed by PCA (numpy), not with open3d's ``get_oriented_bounding_box``: open3d
+builds it from a convex hull (qhull), which fails or is unstable on the flat and nearly collinear point
+sets that table tops, walls and thin objects produce, and it costs a hull per segment. PCA is deterministic
+(axes sorted by variance, signs fixed), works for any number of points >= 1 and needs no extra dependency.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from jaxtyping import Float, Int
+from torch import Tensor
+
+from service.records import DESCRIPTOR_DIM
+
+
+def backproject(
+    depth: Float[np.ndarray, "H W"],
+    K: Float[np.ndarray, "3 3"],
+    T_world_cam: Float[np.ndarray, "4 4"],
+    vs: Int[np.ndarray, " N"],
+    us: Int[np.ndarray, " N"],
+) -> Float[np.ndarray, "N 3"]:
+    """World coordinates of pixels ``(v, u)`` from metric depth, camera frame OpenCV's.
+
+    Shapes:
+        depth: (H, W); vs, us: (N,) pixel rows and columns; returns (N, 3) float32.
+    """
+    z = depth[vs, us].astype(np.float64)
+    x = (us.astype(np.float64) - K[0, 2]) * z / K[0, 0]
+    y = (vs.astype(np.float64) - K[1, 2]) * z / K[1, 1]
+    pc = np.stack([x, y, z], axis=1)
+    pw = pc @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+    return pw.astype(np.float32)
+
+
+def voxel_downsample(
+    points: Float[Tensor, "N 3"],
+    segment_ids: Int[Tensor, " N"],
+    voxel_size: float,
+) -> tuple[Float[Tensor, "M 3"], Int[Tensor, "M 3"], Int[Tensor, " M"]]:
+    """Mean point per occupied (segment, voxel) cell, with the cell and its segment.
+
+    Returns:
+        (points, cells, segment ids) of the occupied cells, sorted by segment then cell; cells are
+        ``floor(p / voxel_size)`` (int32).
+
+    Shapes:
+        points: (N, 3); segment_ids: (N,); returns (M, 3) float32, (M, 3) int32, (M,) int64.
+    """
+    device = points.device
+    if points.shape[0] == 0:
+        return (
+            torch.empty((0, 3), dtype=torch.float32, device=device),
+            torch.empty((0, 3), dtype=torch.int32, device=device),
+            torch.empty(0, dtype=torch.long, device=device),
+        )
+    cells = torch.floor(points / voxel_size).to(torch.long)
+    key = torch.cat([segment_ids.to(torch.long)[:, None], cells], dim=1)
+    uniq, inverse = torch.unique(key, dim=0, return_inverse=True)
+    m = uniq.shape[0]
+    sums = torch.zeros((m, 3), dtype=points.dtype, device=device).index_add_(0, inverse, points)
+    counts = torch.zeros(m, dtype=points.dtype, device=device).index_add_(
+        0, inverse, torch.ones_like(points[:, 0])
+    )
+    means = (sums / counts[:, None]).to(torch.float32)
+    return means, uniq[:, 1:].to(torch.int32), uniq[:, 0]
+
+
+def oriented_box(
+    points: Float[np.ndarray, "N 3"],
+) -> tuple[Float[np.ndarray, 3], Float[np.ndarray, "3 3"], Float[np.ndarray, 3]]:
+    """PCA oriented bounding box: (centre, axes as columns sorted by decreasing variance, extents along them).
+
+    Shapes:
+        points: (N, 3), N >= 1; returns (3,), (3, 3), (3,).
+    """
+    p = points.astype(np.float64)
+    mean = p.mean(axis=0)
+    q = p - mean
+    if p.shape[0] < 3:
+        axes = np.eye(3)
+    else:
+        cov = q.T @ q / p.shape[0]
+        _w, v = np.linalg.eigh(cov)
+        axes = v[:, ::-1]
+        # Deterministic signs: the largest component of each axis positive; right-handed.
+        signs = np.sign(axes[np.argmax(np.abs(axes), axis=0), np.arange(3)])
+        signs[signs == 0] = 1.0
+        axes = axes * signs
+        if np.linalg.det(axes) < 0:
+            axes[:, 2] = -axes[:, 2]
+    local = q @ axes
+    lo, hi = local.min(axis=0), local.max(axis=0)
+    centre = mean + axes @ ((lo + hi) / 2.0)
+    return centre, axes, hi - lo
+
+
+def descriptor(points: Float[np.ndarray, "N 3"]) -> Float[np.ndarray, 11]:
+    """The paper's segment descriptor ``[c(3), std(3), l, w, h, L, V]`` (Section 4.1).
+
+    ``c`` is the oriented box centre (world frame), ``std`` the per-axis (world x, y, z) standard deviation
+    of the points about ``c``, ``l >= w >= h`` the box extents, ``L = l`` the largest side and ``V = l*w*h``.
+
+    Shapes:
+        points: (N, 3), N >= 1; returns (11,) float32.
+    """
+    c, _, ext = oriented_box(points)
+    dims = np.sort(ext)[::-1]
+    std = np.sqrt(((points.astype(np.float64) - c) ** 2).mean(axis=0))
+    out = np.concatenate([c, std, dims, [dims[0], float(np.prod(dims))]])
+    assert out.shape == (DESCRIPTOR_DIM,)
+    return out.astype(np.float32)
+
+
+def touching_pairs(
+    bbox_min: Float[np.ndarray, "S 3"], bbox_max: Float[np.ndarray, "S 3"], padding: float = 0.05
+) -> Int[np.ndarray, "P 2"]:
+    """Pairs ``(i, j)``, ``i < j``, whose axis-aligned boxes padded by ``padding`` on every side intersect.
+
+    Shapes:
+        bbox_min, bbox_max: (S, 3); returns (P, 2) int64, sorted lexicographically.
+    """
+    s = bbox_min.shape[0]
+    if s < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    lo = bbox_min - padding
+    hi = bbox_max + padding
+    overlap = np.all((lo[:, None, :] <= hi[None, :, :]) & (lo[None, :, :] <= hi[:, None, :]), axis=2)
+    i, j = np.nonzero(np.triu(overlap, k=1))
+    return np.stack([i, j], axis=1).astype(np.int64)

@@ -1,0 +1,142 @@
+"""DBSCAN in torch against scikit-learn's, on random and adversarial point sets, single and batched."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from sklearn.cluster import DBSCAN
+
+from service.errors import InvalidInput
+from service.pipeline.dbscan import dbscan, keep_largest_clusters, radius_pairs
+
+DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+
+
+def _sk(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.int64)
+    return DBSCAN(eps=eps, min_samples=min_points).fit(points).labels_
+
+
+def _ours(points: np.ndarray, eps: float, min_points: int, device: str = "cpu", **kw) -> np.ndarray:
+    return dbscan(torch.from_numpy(points).to(device), eps, min_points, **kw).cpu().numpy()
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("seed", range(12))
+def test_random_sets_equal_sklearn_labels_exactly(seed: int, device: str) -> None:
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 600))
+    # Blobs plus uniform noise, so that core, border and noise points all occur.
+    centres = rng.uniform(0, 2, (int(rng.integers(1, 5)), 3))
+    blob = centres[rng.integers(0, len(centres), n)] + rng.normal(0, 0.08, (n, 3))
+    noise = rng.uniform(-0.5, 2.5, (n // 4, 3))
+    points = np.concatenate([blob, noise])
+    eps = float(rng.uniform(0.04, 0.25))
+    min_points = int(rng.integers(1, 10))
+    np.testing.assert_array_equal(_ours(points, eps, min_points, device), _sk(points, eps, min_points))
+
+
+def test_float32_large_set_and_small_chunks_agree() -> None:
+    rng = np.random.default_rng(7)
+    points = (rng.normal(size=(20000, 3)) * 0.3).astype(np.float32)
+    ref = _sk(points.astype(np.float64), 0.05, 10)
+    got = _ours(points, 0.05, 10)
+    assert (got == ref).mean() > 0.999  # float32 vs float64 distances may flip pairs right at eps
+    np.testing.assert_array_equal(_ours(points, 0.05, 10, chunk_pairs=1000), got)
+
+
+def test_empty_and_single_point() -> None:
+    assert _ours(np.zeros((0, 3)), 0.1, 3).shape == (0,)
+    np.testing.assert_array_equal(_ours(np.zeros((1, 3)), 0.1, 1), [0])
+    np.testing.assert_array_equal(_ours(np.zeros((1, 3)), 0.1, 2), [-1])
+
+
+def test_all_identical_points() -> None:
+    points = np.full((50, 3), 1.25)
+    np.testing.assert_array_equal(_ours(points, 0.01, 5), np.zeros(50))
+    np.testing.assert_array_equal(_ours(points, 0.01, 51), np.full(50, -1))
+
+
+def test_two_clusters_exactly_eps_apart_join_as_sklearn() -> None:
+    # Points on a line with spacing 0.25 and a gap of exactly eps=0.5: distance <= eps joins them.
+    a = np.array([[0.0, 0, 0], [0.25, 0, 0], [0.5, 0, 0]])
+    b = a + np.array([1.0, 0, 0])
+    points = np.concatenate([a, b])
+    for eps, mp in ((0.5, 2), (0.5, 3), (0.25, 2), (0.25, 3), (0.4999, 2)):
+        np.testing.assert_array_equal(_ours(points, eps, mp), _sk(points, eps, mp))
+    assert len(set(_ours(points, 0.5, 2))) == 1
+    assert len(set(_ours(points, 0.4999, 2))) == 2
+
+
+def test_noise_only() -> None:
+    points = np.arange(30, dtype=np.float64)[:, None] * np.array([[1.0, 0.0, 0.0]])
+    np.testing.assert_array_equal(_ours(points, 0.5, 2), np.full(30, -1))
+
+
+def test_border_point_goes_to_cluster_with_smallest_first_core_point() -> None:
+    # Dyadic coordinates so that distances are exact; the last point is a border point of both clusters.
+    a = np.array([0.0, 0.0625, 0.125, 0.1875, 0.25])
+    b = a + 1.0
+    for first, second in ((a, b), (b, a)):
+        x = np.concatenate([first, second, [0.625]])
+        points = np.stack([x, np.zeros_like(x), np.zeros_like(x)], axis=1)
+        got = _ours(points, 0.375, 4)
+        np.testing.assert_array_equal(got, _sk(points, 0.375, 4))
+        assert got[-1] == 0  # the cluster whose first core point comes first
+
+
+def test_batch_equals_per_segment_runs_and_never_crosses_segments() -> None:
+    rng = np.random.default_rng(3)
+    parts, seg = [], []
+    for s in range(5):
+        n = int(rng.integers(0, 300))
+        parts.append(rng.normal(0, 0.1, (n, 3)))  # all segments overlap in space on purpose
+        seg.append(np.full(n, s))
+    points = np.concatenate(parts)
+    seg_ids = np.concatenate(seg)
+    got = _ours(points, 0.05, 4, segment_ids=torch.from_numpy(seg_ids))
+    for s, part in enumerate(parts):
+        ref = _sk(part, 0.05, 4)
+        mine = got[seg_ids == s]
+        assert (mine >= 0).sum() == (ref >= 0).sum()
+        # Same partition: relabel by first appearance.
+        assert _canon(mine) == _canon(ref)
+    clusters = {int(lbl): set(seg_ids[got == lbl]) for lbl in set(got.tolist()) if lbl >= 0}
+    assert all(len(v) == 1 for v in clusters.values())
+
+
+def _canon(labels: np.ndarray) -> list[int]:
+    mapping: dict[int, int] = {}
+    return [-1 if lbl < 0 else mapping.setdefault(int(lbl), len(mapping)) for lbl in labels]
+
+
+def test_radius_pairs_exact_against_brute_force() -> None:
+    rng = np.random.default_rng(1)
+    p = rng.uniform(0, 1, (300, 3))
+    s, d = radius_pairs(torch.from_numpy(p), 0.15, torch.zeros(300, dtype=torch.long))
+    got = {(min(a, b), max(a, b)) for a, b in zip(s.tolist(), d.tolist(), strict=True)}
+    dist = np.linalg.norm(p[:, None] - p[None], axis=2)
+    i, j = np.nonzero(np.triu(dist <= 0.15, k=1))
+    assert got == set(zip(i.tolist(), j.tolist(), strict=True))
+    assert len(s) == len(got)  # each pair once
+
+
+def test_keep_largest_clusters() -> None:
+    labels = torch.tensor([0, 0, 0, 0, 1, -1, 2, 2, 3])
+    seg = torch.tensor([0, 0, 0, 0, 0, 0, 1, 1, 1])
+    keep = keep_largest_clusters(labels, seg, min_ratio=0.6)
+    assert keep.tolist() == [True, True, True, True, False, False, True, True, False]
+    assert (
+        keep_largest_clusters(torch.full((3,), -1), torch.zeros(3, dtype=torch.long)).tolist() == [False] * 3
+    )
+
+
+def test_bad_input_raises_invalid_input() -> None:
+    with pytest.raises(InvalidInput, match="shape"):
+        dbscan(torch.zeros(4, 2), 0.1, 2)
+    with pytest.raises(InvalidInput, match="eps"):
+        dbscan(torch.zeros(4, 3), 0.0, 2)
+    with pytest.raises(InvalidInput, match="finite"):
+        dbscan(torch.tensor([[float("nan"), 0.0, 0.0]]), 0.1, 1)
