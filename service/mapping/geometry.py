@@ -1,0 +1,161 @@
+"""Geometry of object state: packed voxel keys, consistent down-sampling, boxes and the OBB descriptor.
+
+Voxels are kept as sorted ``int64`` keys (21 bits per axis), so that set operations are ``np.union1d`` and
+``np.intersect1d`` on flat arrays. A voxel set over its cap is thinned by *consistent hashing*: a cell survives
+level ``l`` when the low ``l`` bits of its hash are zero. Every object thins with the same hash, so two capped
+objects compared at the higher of their two levels keep exactly the same cells of their common part, and their
+overlap is estimated without bias.
+"""
+
+# ruff: noqa: F821, UP037  (jaxtyping shape strings are not forward references)
+from __future__ import annotations
+
+import numpy as np
+from jaxtyping import Float, Int
+
+_BITS = 21
+_OFFSET = 1 << (_BITS - 1)
+_MASK = (1 << _BITS) - 1
+MAX_LEVEL = 20
+
+
+def pack(voxels: Int[np.ndarray, "M 3"]) -> Int[np.ndarray, "M"]:
+    """Sorted unique int64 keys of voxel cells (coordinates within +-2^20 cells).
+
+    Shapes:
+        voxels: (M, 3) integer cells -> (K,) int64 keys, K <= M.
+    """
+    v = np.asarray(voxels, dtype=np.int64).reshape(-1, 3) + _OFFSET
+    keys = (v[:, 0] << (2 * _BITS)) | (v[:, 1] << _BITS) | v[:, 2]
+    return np.unique(keys)
+
+
+def unpack(keys: Int[np.ndarray, "M"]) -> Int[np.ndarray, "M 3"]:
+    """Voxel cells (int32) of packed keys, in key order.
+
+    Shapes:
+        keys: (M,) int64 -> (M, 3) int32.
+    """
+    k = np.asarray(keys, dtype=np.int64)
+    out = np.stack([(k >> (2 * _BITS)) & _MASK, (k >> _BITS) & _MASK, k & _MASK], axis=1) - _OFFSET
+    return out.astype(np.int32)
+
+
+def _mix(keys: np.ndarray) -> np.ndarray:
+    # splitmix64 finaliser: a fixed, platform-independent hash, so thinning is the same in every process.
+    z = keys.astype(np.uint64)
+    with np.errstate(over="ignore"):
+        z = (z + np.uint64(0x9E3779B97F4A7C15)) & np.uint64(0xFFFFFFFFFFFFFFFF)
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        z = z ^ (z >> np.uint64(31))
+    return z
+
+
+def thin(keys: np.ndarray, level: int) -> np.ndarray:
+    """The cells that survive thinning at ``level`` (level 0 keeps everything)."""
+    if level <= 0 or keys.size == 0:
+        return keys
+    mask = np.uint64((1 << level) - 1)
+    return keys[(_mix(keys) & mask) == 0]
+
+
+def level_of(keys: np.ndarray, cap: int) -> int:
+    """The thinning level of a stored voxel set, derived from the set alone (so a resumed map agrees).
+
+    A set smaller than a quarter of the cap was never thinned; otherwise its level is the number of low hash
+    bits that all its cells share (a set of several hundred cells shares extra bits only with probability
+    2^-size).
+    """
+    if keys.size < max(cap // 4, 1):
+        return 0
+    acc = np.bitwise_or.reduce(_mix(keys))
+    level = 0
+    while level < MAX_LEVEL and not (int(acc) >> level) & 1:
+        level += 1
+    return level
+
+
+def cap_keys(keys: np.ndarray, level: int, cap: int) -> tuple[np.ndarray, int]:
+    """Thin ``keys`` (already at ``level``) further until at most ``cap`` remain; returns (keys, level)."""
+    while keys.size > cap and level < MAX_LEVEL:
+        level += 1
+        keys = thin(keys, level)
+    return keys, level
+
+
+def overlap(a: np.ndarray, level_a: int, b: np.ndarray, level_b: int) -> float:
+    """|A ∩ B| / min(|A|, |B|) of two voxel sets, compared at their common thinning level."""
+    lv = max(level_a, level_b)
+    if level_a < lv:
+        a = thin(a, lv)
+    if level_b < lv:
+        b = thin(b, lv)
+    if a.size == 0 or b.size == 0:
+        return 0.0
+    inter = np.intersect1d(a, b, assume_unique=True).size
+    return inter / min(a.size, b.size)
+
+
+def box_iou(
+    bmin: Float[np.ndarray, "3"],
+    bmax: Float[np.ndarray, "3"],
+    omin: Float[np.ndarray, "K 3"],
+    omax: Float[np.ndarray, "K 3"],
+) -> Float[np.ndarray, "K"]:
+    """3D IoU of one axis-aligned box against K boxes.
+
+    Shapes:
+        bmin, bmax: (3,); omin, omax: (K, 3) -> (K,).
+    """
+    lo = np.maximum(bmin[None, :], omin)
+    hi = np.minimum(bmax[None, :], omax)
+    inter = np.prod(np.clip(hi - lo, 0.0, None), axis=1)
+    va = float(np.prod(np.clip(bmax - bmin, 0.0, None)))
+    vb = np.prod(np.clip(omax - omin, 0.0, None), axis=1)
+    union = va + vb - inter
+    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+
+
+def descriptor(points: Float[np.ndarray, "N 3"]) -> Float[np.ndarray, "11"]:
+    """The paper's descriptor [c, std, l, w, h, L, V] of a gravity-aligned oriented box around ``points``.
+
+    The box is rotated about z by the principal axis of the horizontal spread (objects rest on the floor, so
+    yaw is the only free angle); l >= w are its horizontal sides, h its height.
+
+    Shapes:
+        points: (N, 3) -> (11,) float32.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if p.shape[0] == 0:
+        return np.zeros(11, dtype=np.float32)
+    xy = p[:, :2] - p[:, :2].mean(axis=0)
+    if p.shape[0] >= 3:
+        cov = xy.T @ xy
+        _, vecs = np.linalg.eigh(cov)
+        major = vecs[:, 1]
+        # Sign convention so that the same cloud always gives the same frame.
+        if major[0] < 0 or (major[0] == 0 and major[1] < 0):
+            major = -major
+    else:
+        major = np.array([1.0, 0.0])
+    minor = np.array([-major[1], major[0]])
+    u = p[:, :2] @ major
+    w = p[:, :2] @ minor
+    z = p[:, 2]
+    lo = np.array([u.min(), w.min(), z.min()])
+    hi = np.array([u.max(), w.max(), z.max()])
+    mid = (lo + hi) / 2.0
+    centre = np.array([mid[0] * major[0] + mid[1] * minor[0], mid[0] * major[1] + mid[1] * minor[1], mid[2]])
+    local = np.stack([u - mid[0], w - mid[1], z - mid[2]], axis=1)
+    std = local.std(axis=0)
+    sides = hi - lo
+    ln, wd, h = float(sides[0]), float(sides[1]), float(sides[2])
+    return np.array([*centre, *std, ln, wd, h, max(ln, wd, h), ln * wd * h], dtype=np.float32)
+
+
+def normalise(v: np.ndarray) -> np.ndarray:
+    """L2-normalised float32 copy (zero vectors stay zero)."""
+    v = np.asarray(v, dtype=np.float32)
+    n = float(np.linalg.norm(v))
+    return (v / n).astype(np.float32) if n > 0 else v.copy()

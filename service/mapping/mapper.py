@@ -1,0 +1,554 @@
+"""Incremental association of local graphs with the global map (Section 3.3 of the paper).
+
+``Mapper.integrate`` turns one ``LocalGraph`` into one ``FrameDelta``:
+
+1. **Stage 1, greedy**: each segment is scored against the objects whose boxes share a grid cell with its box
+   (affinity = IoU of 3D boxes and cosine of dense features); it joins its best object only above a strict
+   threshold, otherwise it becomes a new object. No segment is ever dropped.
+2. **Stage 2, active refinement**: the objects created or modified in this frame are compared with the
+   objects sharing a voxel block with them (spatial hash), by voxel overlap and feature stability; all merge
+   edges go into one union-find, so a chain A-B-C collapses in the frame it appears. The oldest object of each
+   group survives; the others are retired (``retired_frame``, a ``Merge``), never deleted.
+3. **Spurious objects** (seen once, tiny, not seen again within a grace period) are retired without a merge;
+   their observations stay in history (see ``SpuriousConfig``).
+4. **Predicates** for touching pairs from the configured model; changes become upserts and removals.
+
+All state lives in memory and is a pure function of the ``MapState`` it started from and the local graphs
+it was fed, so ``Mapper(spec, cfg, store.load_state(map_id))`` continues a map exactly. Determinism: every
+set is visited in sorted order and ties go to the oldest object.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from service.errors import Conflict, InvalidInput
+from service.mapping import geometry as geo
+from service.mapping.config import MappingConfig
+from service.mapping.index import BoxGrid, UnionFind, VoxelHash
+from service.mapping.predicates import build_predicate_model
+from service.mapping.predicates.base import PredicateContext, PredicateModel
+from service.records import (
+    FrameDelta,
+    FrameInfo,
+    LocalGraph,
+    LocalSegment,
+    MapSpec,
+    MapState,
+    Merge,
+    ObjectState,
+    Predicate,
+    SegmentRecord,
+)
+
+_MIN_WEIGHT = 1e-3
+
+
+def object_id(map_id: str, seq: int) -> str:
+    """The deterministic id of the ``seq``-th object of a map."""
+    return f"{map_id}:O{seq}"
+
+
+def object_seq(oid: str) -> int:
+    """The sequence number inside an object id ``{map_id}:O{seq}``."""
+    _, sep, tail = oid.rpartition(":O")
+    if not sep or not tail.isdigit():
+        raise InvalidInput(f"object id {oid!r} is not of the form '<map_id>:O<seq>'")
+    return int(tail)
+
+
+def segment_id(map_id: str, frame: int, j: int) -> str:
+    """The deterministic id of the ``j``-th segment of a frame."""
+    return f"{map_id}:F{frame}:S{j}"
+
+
+class _Obj:
+    """Mutable working state of one alive object (exported as an ``ObjectState``)."""
+
+    __slots__ = (
+        "blocks",
+        "bmax",
+        "bmin",
+        "centroid",
+        "dense",
+        "descriptor",
+        "first",
+        "id",
+        "keys",
+        "last",
+        "level",
+        "n_obs",
+        "semantic",
+        "seq",
+        "weight",
+    )
+
+    def __init__(self, seq: int, oid: str) -> None:
+        self.seq = seq
+        self.id = oid
+
+    def to_state(self, retired: int | None = None) -> ObjectState:
+        return ObjectState(
+            id=self.id,
+            first_frame=self.first,
+            last_frame=self.last,
+            n_obs=self.n_obs,
+            weight=self.weight,
+            centroid=self.centroid.copy(),
+            bbox_min=self.bmin.copy(),
+            bbox_max=self.bmax.copy(),
+            descriptor=self.descriptor.copy(),
+            dense=self.dense.copy(),
+            semantic=self.semantic.copy(),
+            voxels=geo.unpack(self.keys),
+            retired_frame=retired,
+        )
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    """A validated local segment with its packed voxel keys."""
+
+    seg: LocalSegment
+    keys: np.ndarray
+    weight: float
+
+
+class Mapper:
+    """The mapping backend of one map: stage 1, stage 2, spurious rule and predicates, frame by frame."""
+
+    def __init__(
+        self,
+        spec: MapSpec,
+        config: MappingConfig | None = None,
+        state: MapState | None = None,
+        *,
+        predicate_model: PredicateModel | None = None,
+    ) -> None:
+        self.spec = spec
+        self.config = config or MappingConfig()
+        self._vs = float(spec.voxel_size)
+        if not self._vs > 0:
+            raise InvalidInput(f"map {spec.map_id}: voxel_size must be > 0, got {spec.voxel_size}")
+        self._block = max(1, round(self.config.stage2.hash_cell_m / self._vs))
+        self._objs: dict[int, _Obj] = {}
+        self._grid = BoxGrid(self.config.stage1.index_cell_m)
+        self._hash = VoxelHash()
+        self._spurious: set[int] = set()
+        self._preds: dict[tuple[str, str, str], Predicate] = {}
+        self._next_seq = 0
+        self._last_frame: int | None = None
+        self._model = (
+            predicate_model if predicate_model is not None else build_predicate_model(self.config.predicates)
+        )
+        if state is not None:
+            self._load(state)
+
+    # ------------------------------------------------------------------ state
+
+    def _load(self, state: MapState) -> None:
+        if state.spec.map_id != self.spec.map_id:
+            raise InvalidInput(
+                f"state of map {state.spec.map_id!r} given to the mapper of map {self.spec.map_id!r}"
+            )
+        self._next_seq = int(state.next_object_seq)
+        self._last_frame = state.last_frame
+        for st in sorted(state.objects, key=lambda o: object_seq(o.id)):
+            if st.retired_frame is not None:
+                continue
+            seq = object_seq(st.id)
+            o = _Obj(seq, st.id)
+            o.first, o.last, o.n_obs, o.weight = (
+                int(st.first_frame),
+                int(st.last_frame),
+                int(st.n_obs),
+                float(st.weight),
+            )
+            o.dense = np.asarray(st.dense, dtype=np.float32).copy()
+            o.semantic = np.asarray(st.semantic, dtype=np.float32).copy()
+            o.keys = geo.pack(st.voxels)
+            o.level = geo.level_of(o.keys, self.config.max_voxels)
+            o.centroid = np.asarray(st.centroid, dtype=np.float32).copy()
+            o.bmin = np.asarray(st.bbox_min, dtype=np.float32).copy()
+            o.bmax = np.asarray(st.bbox_max, dtype=np.float32).copy()
+            o.descriptor = np.asarray(st.descriptor, dtype=np.float32).copy()
+            o.blocks = self._blocks(o.keys)
+            self._objs[seq] = o
+            self._index(o)
+            self._next_seq = max(self._next_seq, seq + 1)
+        for p in state.predicates:
+            self._preds[(p.subject, p.predicate, p.object)] = p
+
+    def state(self) -> MapState:
+        """The working state, equal to what the store's ``load_state`` returns after this mapper's commits."""
+        return MapState(
+            spec=self.spec,
+            last_frame=self._last_frame,
+            objects=tuple(self._objs[s].to_state() for s in sorted(self._objs)),
+            predicates=tuple(self._preds[k] for k in sorted(self._preds)),
+            next_object_seq=self._next_seq,
+        )
+
+    @property
+    def n_objects(self) -> int:
+        """Alive objects in the map."""
+        return len(self._objs)
+
+    @property
+    def last_frame(self) -> int | None:
+        """Index of the last integrated frame."""
+        return self._last_frame
+
+    # -------------------------------------------------------------- geometry
+
+    def _blocks(self, keys: np.ndarray) -> np.ndarray:
+        return geo.pack(np.floor_divide(geo.unpack(keys), self._block))
+
+    def _refresh_geometry(self, o: _Obj) -> None:
+        vs = self._vs
+        cells = geo.unpack(o.keys).astype(np.float64)
+        if cells.shape[0] == 0:
+            zero = np.zeros(3, dtype=np.float32)
+            o.centroid, o.bmin, o.bmax = zero, zero.copy(), zero.copy()
+            o.descriptor = np.zeros(11, dtype=np.float32)
+        else:
+            centres = (cells + 0.5) * vs
+            o.centroid = centres.mean(axis=0).astype(np.float32)
+            o.bmin = (cells.min(axis=0) * vs).astype(np.float32)
+            o.bmax = ((cells.max(axis=0) + 1.0) * vs).astype(np.float32)
+            d = geo.descriptor(centres).astype(np.float64)
+            # Voxel centres span one cell less than the surfaces they sample.
+            d[6:9] += vs
+            d[9] = d[6:9].max()
+            d[10] = d[6] * d[7] * d[8]
+            o.descriptor = d.astype(np.float32)
+        o.level = geo.level_of(o.keys, self.config.max_voxels)
+        o.blocks = self._blocks(o.keys)
+
+    def _index(self, o: _Obj) -> None:
+        self._grid.insert(o.seq, o.bmin, o.bmax)
+        self._hash.insert(o.seq, o.blocks)
+        sp = self.config.spurious
+        if sp.enabled and o.n_obs <= sp.max_obs and o.keys.size < sp.min_voxels:
+            self._spurious.add(o.seq)
+        else:
+            self._spurious.discard(o.seq)
+
+    def _unindex(self, o: _Obj) -> None:
+        self._grid.remove(o.seq)
+        self._hash.remove(o.seq)
+        self._spurious.discard(o.seq)
+
+    def _add_keys(self, o: _Obj, keys: np.ndarray, level: int) -> None:
+        lv = max(o.level, level)
+        mine = geo.thin(o.keys, lv) if lv > o.level else o.keys
+        theirs = geo.thin(keys, lv) if lv > level else keys
+        merged, _ = geo.cap_keys(np.union1d(mine, theirs), lv, self.config.max_voxels)
+        o.keys = merged
+        o.level = geo.level_of(merged, self.config.max_voxels)
+
+    # ------------------------------------------------------------- integrate
+
+    def _prepare(self, local: LocalGraph) -> list[_Prepared]:
+        out = []
+        for j, seg in enumerate(local.segments):
+            if seg.dense.shape != (self.spec.dense_dim,):
+                raise InvalidInput(
+                    f"frame {local.frame_index} segment {j}: dense feature has shape {seg.dense.shape}, "
+                    f"expected ({self.spec.dense_dim},) for map {self.spec.map_id}"
+                )
+            if seg.semantic.shape != (self.spec.semantic_dim,):
+                raise InvalidInput(
+                    f"frame {local.frame_index} segment {j}: semantic feature has shape {seg.semantic.shape}, "
+                    f"expected ({self.spec.semantic_dim},) for map {self.spec.map_id}"
+                )
+            vs = float(seg.view_score)
+            if not math.isfinite(vs):
+                raise InvalidInput(
+                    f"frame {local.frame_index} segment {j}: view_score is {vs}, expected a number in (0, 1]"
+                )
+            out.append(_Prepared(seg, geo.pack(seg.voxels), max(vs, _MIN_WEIGHT)))
+        return out
+
+    def _stage1(self, prepared: list[_Prepared]) -> list[int | None]:
+        """Best existing object per segment, or None: the affinity matrix against the map before this frame."""
+        c = self.config.stage1
+        matches: list[int | None] = []
+        for p in prepared:
+            cands = sorted(self._grid.query(p.seg.bbox_min, p.seg.bbox_max))
+            if not cands:
+                matches.append(None)
+                continue
+            objs = [self._objs[s] for s in cands]
+            omin = np.stack([o.bmin for o in objs])
+            omax = np.stack([o.bmax for o in objs])
+            iou = geo.box_iou(
+                p.seg.bbox_min.astype(np.float32), p.seg.bbox_max.astype(np.float32), omin, omax
+            )
+            dense = geo.normalise(p.seg.dense)
+            cos = np.stack([o.dense for o in objs]) @ dense
+            aff = c.iou_weight * iou + (1.0 - c.iou_weight) * cos
+            ok = (iou >= c.min_iou) & (iou > 0) & (cos >= c.min_cosine) & (aff >= c.threshold)
+            if not ok.any():
+                matches.append(None)
+                continue
+            aff = np.where(ok, aff, -np.inf)
+            matches.append(cands[int(np.argmax(aff))])  # argmax takes the first maximum: the oldest object
+        return matches
+
+    def _new_object(self, p: _Prepared, frame: int) -> _Obj:
+        seq = self._next_seq
+        self._next_seq += 1
+        o = _Obj(seq, object_id(self.spec.map_id, seq))
+        o.first = o.last = frame
+        o.n_obs = 1
+        o.weight = p.weight
+        o.dense = geo.normalise(p.seg.dense)
+        o.semantic = geo.normalise(p.seg.semantic)
+        o.keys, _ = geo.cap_keys(p.keys, 0, self.config.max_voxels)
+        o.level = geo.level_of(o.keys, self.config.max_voxels)
+        self._objs[seq] = o
+        return o
+
+    def _observe(self, o: _Obj, p: _Prepared, frame: int) -> None:
+        w = p.weight
+        o.dense = geo.normalise(o.dense * np.float32(o.weight) + np.float32(w) * geo.normalise(p.seg.dense))
+        o.semantic = geo.normalise(
+            o.semantic * np.float32(o.weight) + np.float32(w) * geo.normalise(p.seg.semantic)
+        )
+        o.weight = o.weight + w
+        o.n_obs += 1
+        o.last = max(o.last, frame)
+        self._add_keys(o, p.keys, 0)
+
+    def _absorb(self, into: _Obj, o: _Obj) -> None:
+        wa, wb = np.float32(into.weight), np.float32(o.weight)
+        into.dense = geo.normalise(into.dense * wa + o.dense * wb)
+        into.semantic = geo.normalise(into.semantic * wa + o.semantic * wb)
+        into.weight = into.weight + o.weight
+        into.n_obs += o.n_obs
+        into.first = min(into.first, o.first)
+        into.last = max(into.last, o.last)
+        self._add_keys(into, o.keys, o.level)
+
+    def _merge_edges(self, active: list[int]) -> list[tuple[int, int]]:
+        """Pairs (a, b), a < b, of alive objects that stage 2 wants merged; each pair tested once."""
+        c = self.config.stage2
+        seen: set[tuple[int, int]] = set()
+        edges = []
+        for a in active:
+            oa = self._objs[a]
+            for b in sorted(self._hash.neighbours(a)):
+                pair = (a, b) if a < b else (b, a)
+                if pair in seen:
+                    continue
+                seen.add(pair)
+                ob = self._objs[b]
+                if float(oa.dense @ ob.dense) < c.min_cosine:
+                    continue
+                if geo.overlap(oa.keys, oa.level, ob.keys, ob.level) >= c.min_overlap:
+                    edges.append(pair)
+        return edges
+
+    def integrate(self, local: LocalGraph) -> FrameDelta:
+        """Associate one frame's local graph with the map and return the change to commit.
+
+        Raises:
+            Conflict: the frame index is not after the last integrated frame.
+            InvalidInput: a segment's features do not have the map's dimensions.
+        """
+        frame = int(local.frame_index)
+        if self._last_frame is not None and frame <= self._last_frame:
+            raise Conflict(
+                f"map {self.spec.map_id}: frame {frame} is not after the last integrated frame {self._last_frame}"
+            )
+        timings: list[tuple[str, float]] = []
+        t0 = time.perf_counter()
+        prepared = self._prepare(local)
+
+        # Stage 1: scores against the map as it was before this frame, then updates in segment order.
+        matches = self._stage1(prepared)
+        created: list[int] = []
+        modified: set[int] = set()
+        seg_obj: list[int] = []
+        for p, m in zip(prepared, matches, strict=True):
+            if m is None:
+                o = self._new_object(p, frame)
+                created.append(o.seq)
+            else:
+                o = self._objs[m]
+                self._observe(o, p, frame)
+                modified.add(o.seq)
+            seg_obj.append(o.seq)
+        for s in sorted(modified.union(created)):
+            o = self._objs[s]
+            self._refresh_geometry(o)
+            self._index(o)
+        t1 = time.perf_counter()
+        timings.append(("stage1", (t1 - t0) * 1e3))
+
+        # Stage 2: the active subset (or the whole map for the baseline) against spatial neighbours.
+        retired: dict[int, ObjectState] = {}
+        merges: list[Merge] = []
+        mode = self.config.refinement
+        active: list[int] = []
+        if mode == "active":
+            active = sorted(modified.union(created))
+        elif mode == "full":
+            every = self.config.stage2.full_every
+            prev = self._last_frame
+            if prev is None or frame // every > prev // every:
+                active = sorted(self._objs)
+        survivor: dict[int, int] = {}
+        if active:
+            uf = UnionFind()
+            for a, b in self._merge_edges(active):
+                uf.union(a, b)
+            for root, members in uf.groups().items():
+                if len(members) < 2:
+                    continue
+                into = self._objs[root]
+                for s in members[1:]:
+                    o = self._objs[s]
+                    self._absorb(into, o)
+                    self._unindex(o)
+                    del self._objs[s]
+                    retired[s] = o.to_state(retired=frame)
+                    merges.append(Merge(absorbed=o.id, into=into.id))
+                    survivor[s] = root
+                self._refresh_geometry(into)
+                self._index(into)
+                modified.add(root)
+        t2 = time.perf_counter()
+        timings.append(("stage2", (t2 - t1) * 1e3))
+
+        # Spurious rule: seen at most max_obs times, tiny, and not seen again within the grace period.
+        sp = self.config.spurious
+        if sp.enabled:
+            for s in sorted(self._spurious):
+                o = self._objs[s]
+                if o.last <= frame - sp.grace_frames:
+                    self._unindex(o)
+                    del self._objs[s]
+                    retired[s] = o.to_state(retired=frame)
+
+        final_obj = [survivor.get(s, s) for s in seg_obj]
+        # An object created in this frame and merged away is still "created" (its id appears in history).
+        touched = sorted((modified.union(created) - set(retired)) & set(self._objs))
+        states: dict[int, ObjectState] = {s: self._objs[s].to_state() for s in touched}
+        states.update(retired)
+
+        preds_up, preds_removed = self._predicates(
+            local, final_obj, {st.id for st in retired.values()}, states
+        )
+        t3 = time.perf_counter()
+        timings.append(("predicates", (t3 - t2) * 1e3))
+
+        mid = self.spec.map_id
+        segments = tuple(
+            SegmentRecord(
+                id=segment_id(mid, frame, j),
+                object_id=object_id(mid, seg_obj[j]),
+                centroid=np.asarray(p.seg.centroid, dtype=np.float32),
+                bbox_min=np.asarray(p.seg.bbox_min, dtype=np.float32),
+                bbox_max=np.asarray(p.seg.bbox_max, dtype=np.float32),
+                descriptor=np.asarray(p.seg.descriptor, dtype=np.float32),
+                n_points=int(p.seg.points.shape[0]),
+                view_score=float(p.seg.view_score),
+                pixel_box=tuple(int(x) for x in p.seg.pixel_box),
+                dense=np.asarray(p.seg.dense, dtype=np.float32),
+                semantic=np.asarray(p.seg.semantic, dtype=np.float32),
+                voxels=np.asarray(p.seg.voxels, dtype=np.int32).reshape(-1, 3),
+            )
+            for j, p in enumerate(prepared)
+        )
+        self._last_frame = frame
+        return FrameDelta(
+            frame=FrameInfo(
+                index=frame,
+                timestamp=float(local.timestamp),
+                T_world_cam=np.asarray(local.T_world_cam, dtype=np.float64),
+                K=np.asarray(local.K, dtype=np.float64),
+                width=int(local.width),
+                height=int(local.height),
+            ),
+            segments=segments,
+            created=tuple(object_id(mid, s) for s in created),
+            objects=tuple(states[s] for s in sorted(states)),
+            merges=tuple(merges),
+            predicates=preds_up,
+            predicates_removed=preds_removed,
+            timings_ms=(*local.timings_ms, *timings),
+        )
+
+    # ------------------------------------------------------------ predicates
+
+    def _touching(self, a: _Obj, b: _Obj) -> bool:
+        pad = self.config.touch_padding_m
+        return bool(np.all(a.bmin - pad <= b.bmax + pad) and np.all(b.bmin - pad <= a.bmax + pad))
+
+    def _predicates(
+        self,
+        local: LocalGraph,
+        final_obj: list[int],
+        gone_ids: set[str],
+        states: dict[int, ObjectState],
+    ) -> tuple[tuple[Predicate, ...], tuple[tuple[str, str, str], ...]]:
+        removed: set[tuple[str, str, str]] = {k for k in self._preds if k[0] in gone_ids or k[2] in gone_ids}
+        pairs: set[tuple[int, int]] = set()
+        for i, j in np.asarray(local.touching, dtype=np.int64).reshape(-1, 2).tolist():
+            a, b = final_obj[i], final_obj[j]
+            if a == b or a not in self._objs or b not in self._objs:
+                continue
+            pairs.add((a, b) if a < b else (b, a))
+        # A pair touching in this view but not as accumulated objects is a view artefact: not evaluated.
+        pairs = {p for p in pairs if self._touching(self._objs[p[0]], self._objs[p[1]])}
+        upserts: list[Predicate] = []
+        if pairs:
+            pair_ids = sorted((self._objs[a].id, self._objs[b].id, a, b) for a, b in pairs)
+            involved = {a for a, b in pairs} | {b for a, b in pairs}
+            id_to_seq = {self._objs[s].id: s for s in involved}
+            live = [
+                p
+                for k, p in sorted(self._preds.items())
+                if k not in removed and (p.subject in id_to_seq or p.object in id_to_seq)
+            ]
+            for p in live:
+                for oid in (p.subject, p.object):
+                    if oid not in id_to_seq:
+                        id_to_seq[oid] = object_seq(oid)
+            objects = []
+            for s in sorted(id_to_seq.values()):
+                if s in states and states[s].retired_frame is None:
+                    objects.append(states[s])
+                elif s in self._objs:
+                    objects.append(self._objs[s].to_state())
+            ctx = PredicateContext(
+                frame_index=int(local.frame_index),
+                local=local,
+                segment_objects=tuple(
+                    self._objs[s].id if s in self._objs else object_id(self.spec.map_id, s) for s in final_obj
+                ),
+                pairs=tuple((x[0], x[1]) for x in pair_ids),
+                objects=tuple(objects),
+                live=tuple(p for p in live if p.subject in id_to_seq and p.object in id_to_seq),
+                voxel_size=self._vs,
+            )
+            wanted = {frozenset((x[0], x[1])) for x in pair_ids}
+            predicted = {}
+            for p in self._model.predict(ctx):
+                if frozenset((p.subject, p.object)) in wanted and p.subject != p.object:
+                    predicted[(p.subject, p.predicate, p.object)] = p
+            for k in self._preds:
+                if k not in removed and frozenset((k[0], k[2])) in wanted and k not in predicted:
+                    removed.add(k)
+            upserts = [predicted[k] for k in sorted(predicted)]
+        for k in removed:
+            self._preds.pop(k, None)
+        for p in upserts:
+            self._preds[(p.subject, p.predicate, p.object)] = p
+        return tuple(upserts), tuple(sorted(removed))
