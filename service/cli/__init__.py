@@ -5,6 +5,7 @@ from __future__ import annotations
 import typer
 
 from service.cli import neo4j as neo4j_cli
+from service.cli import sim as sim_cli
 
 app = typer.Typer(
     name="ssg",
@@ -15,6 +16,7 @@ app = typer.Typer(
 app.add_typer(neo4j_cli.app, name="neo4j")
 bench_app = typer.Typer(help="Benchmarks: each prints a table and, with --json PATH, writes its figures.", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
+app.command(name="sim")(sim_cli.sim)
 
 
 def main() -> None:
