@@ -1,0 +1,148 @@
+"""Compact encodings of the arrays the graph stores, and the content hash of a frame delta.
+
+Neo4j properties cannot hold numpy arrays; lists of floats cost 8 bytes a value and are slow to ship. So large
+arrays travel and rest as byte arrays with a fixed layout (documented in ``cypher/README.md``):
+
+- voxel cells: little-endian int32 triples (12 bytes a cell);
+- an object's dense feature: little-endian float32 (bit-exact for rehydration);
+- a segment's dense and semantic features: little-endian float16 (history, half the size; lossy).
+
+The object's semantic embedding is a list of floats instead, because the vector index reads only lists.
+"""
+
+# ruff: noqa: F821, UP037  (jaxtyping shape strings are not forward references)
+from __future__ import annotations
+
+import hashlib
+import struct
+
+import numpy as np
+from jaxtyping import Float, Int
+
+from service.records import FrameDelta
+
+
+def voxels_to_bytes(voxels: Int[np.ndarray, "M 3"]) -> bytes:
+    """Encode voxel cells as little-endian int32 triples.
+
+    Shapes:
+        voxels: (M, 3) integer cells -> 12 * M bytes.
+    """
+    arr = np.asarray(voxels)
+    if arr.size == 0:
+        return b""
+    return np.ascontiguousarray(arr.reshape(-1, 3), dtype="<i4").tobytes()
+
+
+def voxels_from_bytes(data: bytes | None) -> Int[np.ndarray, "M 3"]:
+    """Decode :func:`voxels_to_bytes` into a native int32 (M, 3) array (a copy, writable)."""
+    if not data:
+        return np.zeros((0, 3), dtype=np.int32)
+    return np.frombuffer(data, dtype="<i4").reshape(-1, 3).astype(np.int32)
+
+
+def f32_to_bytes(vec: Float[np.ndarray, "D"]) -> bytes:
+    """Encode a vector as little-endian float32 bytes (lossless for float32 input)."""
+    return np.ascontiguousarray(np.asarray(vec).reshape(-1), dtype="<f4").tobytes()
+
+
+def f32_from_bytes(data: bytes | None) -> Float[np.ndarray, "D"]:
+    """Decode :func:`f32_to_bytes` into a native float32 vector."""
+    if not data:
+        return np.zeros((0,), dtype=np.float32)
+    return np.frombuffer(data, dtype="<f4").astype(np.float32)
+
+
+def f16_to_bytes(vec: Float[np.ndarray, "D"]) -> bytes:
+    """Encode a vector as little-endian float16 bytes (about 3 significant digits; for history)."""
+    return np.ascontiguousarray(np.asarray(vec).reshape(-1), dtype="<f2").tobytes()
+
+
+def f16_from_bytes(data: bytes | None) -> Float[np.ndarray, "D"]:
+    """Decode :func:`f16_to_bytes` into a float32 vector."""
+    if not data:
+        return np.zeros((0,), dtype=np.float32)
+    return np.frombuffer(data, dtype="<f2").astype(np.float32)
+
+
+def floats(vec: Float[np.ndarray, "D"]) -> list[float]:
+    """A small vector as a list of Python floats (float32 -> float64 is exact, so it round-trips)."""
+    return [float(x) for x in np.asarray(vec, dtype=np.float32).reshape(-1)]
+
+
+class _Hasher:
+    def __init__(self) -> None:
+        self._h = hashlib.sha256()
+
+    def tag(self, name: str) -> None:
+        self.text(name)
+
+    def text(self, s: str) -> None:
+        b = s.encode("utf-8")
+        self._h.update(struct.pack("<Q", len(b)))
+        self._h.update(b)
+
+    def num(self, x: float | int | None) -> None:
+        self.text("None" if x is None else (str(x) if isinstance(x, int) else float(x).hex()))
+
+    def array(self, a: np.ndarray, dtype: str) -> None:
+        arr = np.ascontiguousarray(np.asarray(a), dtype=dtype)
+        self.text(f"{dtype}{arr.shape}")
+        self._h.update(arr.tobytes())
+
+    def hexdigest(self) -> str:
+        return self._h.hexdigest()
+
+
+def delta_hash(delta: FrameDelta) -> str:
+    """A content hash of everything a delta writes (timings excluded): equal deltas, equal hashes.
+
+    Arrays are hashed at the precision the store keeps them in, so a re-sent delta that decodes to the same
+    stored graph hashes the same.
+    """
+    h = _Hasher()
+    fr = delta.frame
+    h.tag("frame")
+    for v in (fr.index, fr.timestamp, fr.width, fr.height):
+        h.num(v)
+    h.array(fr.T_world_cam, "<f8")
+    h.array(fr.K, "<f8")
+    h.tag("segments")
+    for s in delta.segments:
+        h.text(s.id)
+        h.text(s.object_id)
+        for a in (s.centroid, s.bbox_min, s.bbox_max, s.descriptor):
+            h.array(a, "<f4")
+        h.num(s.n_points)
+        h.num(s.view_score)
+        h.text(repr(tuple(int(v) for v in s.pixel_box)))
+        h.array(s.dense, "<f2")
+        h.array(s.semantic, "<f2")
+        h.array(np.asarray(s.voxels).reshape(-1, 3), "<i4")
+    h.tag("created")
+    for c in delta.created:
+        h.text(c)
+    h.tag("objects")
+    for o in delta.objects:
+        h.text(o.id)
+        for v in (o.first_frame, o.last_frame, o.n_obs, o.weight, o.retired_frame):
+            h.num(v)
+        for a in (o.centroid, o.bbox_min, o.bbox_max, o.descriptor, o.dense, o.semantic):
+            h.array(a, "<f4")
+        h.array(np.asarray(o.voxels).reshape(-1, 3), "<i4")
+    h.tag("merges")
+    for m in delta.merges:
+        h.text(m.absorbed)
+        h.text(m.into)
+    h.tag("predicates")
+    for p in delta.predicates:
+        h.text(p.subject)
+        h.text(p.predicate)
+        h.text(p.object)
+        h.num(p.score)
+        h.text(p.source)
+    h.tag("predicates_removed")
+    for t in delta.predicates_removed:
+        for part in t:
+            h.text(part)
+    return h.hexdigest()

@@ -1,0 +1,175 @@
+"""Generated frame deltas with the shapes the mapper produces: for the store's tests, its benchmark and demos.
+
+Deterministic per seed. Objects are random boxes of voxels in a room; every frame observes a few objects
+(new ones first, then revisits), so the map grows by ``new_per_frame`` objects a frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from service.records import (
+    DESCRIPTOR_DIM,
+    FrameDelta,
+    FrameInfo,
+    MapSpec,
+    Merge,
+    ObjectState,
+    Predicate,
+    SegmentRecord,
+)
+
+
+def unit(rng: np.random.Generator, dim: int) -> np.ndarray:
+    """A random L2-normalised float32 vector."""
+    v = rng.standard_normal(dim).astype(np.float32)
+    return (v / np.linalg.norm(v)).astype(np.float32)
+
+
+def voxel_block(rng: np.random.Generator, n: int, origin: np.ndarray) -> np.ndarray:
+    """About ``n`` unique int32 cells in a cube at ``origin`` (a stand-in for an object's occupancy)."""
+    side = max(1, round(n ** (1 / 3)))
+    g = np.stack(np.meshgrid(*(np.arange(side),) * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    return (g[:n] + origin.astype(np.int64)).astype(np.int32)
+
+
+def frame_info(index: int) -> FrameInfo:
+    """A frame node with a plausible pose and intrinsics."""
+    T = np.eye(4)
+    T[:3, 3] = [0.01 * index, 0.0, 1.5]
+    K = np.array([[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]])
+    return FrameInfo(index=index, timestamp=index / 30.0, T_world_cam=T, K=K, width=640, height=480)
+
+
+def segment(
+    map_id: str,
+    frame_idx: int,
+    j: int,
+    object_id: str,
+    state: ObjectState,
+    rng: np.random.Generator,
+    n_voxels: int,
+) -> SegmentRecord:
+    """One observation of ``state``: its geometry jittered, its features perturbed."""
+    vox = state.voxels[: min(n_voxels, len(state.voxels))]
+    jitter = rng.normal(0, 0.005, 3).astype(np.float32)
+    return SegmentRecord(
+        id=f"{map_id}:F{frame_idx}:S{j}",
+        object_id=object_id,
+        centroid=(state.centroid + jitter).astype(np.float32),
+        bbox_min=(state.bbox_min + jitter).astype(np.float32),
+        bbox_max=(state.bbox_max + jitter).astype(np.float32),
+        descriptor=state.descriptor,
+        n_points=int(rng.integers(200, 5000)),
+        view_score=float(rng.uniform(0.2, 1.0)),
+        pixel_box=(10, 20, 110, 220),
+        dense=unit(rng, state.dense.shape[0]),
+        semantic=unit(rng, state.semantic.shape[0]),
+        voxels=vox,
+    )
+
+
+@dataclass
+class SyntheticMap:
+    """Generates successive deltas for one map: ``new_per_frame`` new objects plus revisits each frame."""
+
+    spec: MapSpec
+    seed: int = 0
+    segments_per_frame: int = 30
+    new_per_frame: int = 30
+    voxels_per_object: int = 2000
+    predicates_per_frame: int = 5
+    stride: int = 1
+    objects: dict[str, ObjectState] = field(default_factory=dict)
+    next_seq: int = 0
+    next_frame: int = 0
+
+    def __post_init__(self) -> None:
+        self._rng = np.random.default_rng(self.seed)
+
+    def new_object(self, frame_idx: int) -> ObjectState:
+        rng = self._rng
+        oid = f"{self.spec.map_id}:O{self.next_seq}"
+        self.next_seq += 1
+        origin = rng.integers(-400, 400, 3)
+        vox = voxel_block(rng, self.voxels_per_object, origin)
+        lo = vox.min(0).astype(np.float32) * self.spec.voxel_size
+        hi = (vox.max(0) + 1).astype(np.float32) * self.spec.voxel_size
+        return ObjectState(
+            id=oid,
+            first_frame=frame_idx,
+            last_frame=frame_idx,
+            n_obs=1,
+            weight=float(rng.uniform(0.2, 1.0)),
+            centroid=((lo + hi) / 2).astype(np.float32),
+            bbox_min=lo,
+            bbox_max=hi,
+            descriptor=rng.standard_normal(DESCRIPTOR_DIM).astype(np.float32),
+            dense=unit(rng, self.spec.dense_dim),
+            semantic=unit(rng, self.spec.semantic_dim),
+            voxels=vox,
+        )
+
+    def next_delta(self, *, merge: bool = False) -> FrameDelta:
+        """The next frame's delta; with ``merge`` the last two revisited objects are merged."""
+        rng = self._rng
+        idx = self.next_frame
+        self.next_frame += self.stride
+        created: list[str] = []
+        touched: list[ObjectState] = []
+        for _ in range(min(self.new_per_frame, self.segments_per_frame)):
+            o = self.new_object(idx)
+            created.append(o.id)
+            touched.append(o)
+        alive = [oid for oid, o in self.objects.items() if o.retired_frame is None]
+        n_revisit = min(self.segments_per_frame - len(touched), len(alive))
+        for oid in rng.choice(alive, size=n_revisit, replace=False) if n_revisit else []:
+            o = self.objects[str(oid)]
+            touched.append(
+                ObjectState(
+                    id=o.id,
+                    first_frame=o.first_frame,
+                    last_frame=idx,
+                    n_obs=o.n_obs + 1,
+                    weight=o.weight + 0.5,
+                    centroid=o.centroid,
+                    bbox_min=o.bbox_min,
+                    bbox_max=o.bbox_max,
+                    descriptor=o.descriptor,
+                    dense=unit(rng, self.spec.dense_dim),
+                    semantic=unit(rng, self.spec.semantic_dim),
+                    voxels=o.voxels,
+                )
+            )
+        segs = tuple(
+            segment(self.spec.map_id, idx, j, o.id, o, rng, self.voxels_per_object)
+            for j, o in enumerate(touched)
+        )
+        merges: list[Merge] = []
+        states = {o.id: o for o in touched}
+        if merge and n_revisit >= 2:
+            a, b = touched[-1], touched[-2]
+            merges.append(Merge(absorbed=a.id, into=b.id))
+            states[a.id] = replace(a, retired_frame=idx)
+        absorbed = {m.absorbed for m in merges}
+        live_ids = [o.id for o in touched if o.id not in absorbed]
+        preds = []
+        seen: set[tuple[str, str]] = set()
+        for _ in range(min(self.predicates_per_frame, max(0, len(live_ids) - 1))):
+            i, j = rng.choice(len(live_ids), size=2, replace=False)
+            pair = (live_ids[int(i)], live_ids[int(j)])
+            if pair in seen:
+                continue
+            seen.add(pair)
+            preds.append(Predicate(subject=pair[0], predicate="CLOSE_BY", object=pair[1], score=0.8))
+        self.objects.update(states)
+        return FrameDelta(
+            frame=frame_info(idx),
+            segments=segs,
+            created=tuple(created),
+            objects=tuple(states.values()),
+            merges=tuple(merges),
+            predicates=tuple(preds),
+        )
