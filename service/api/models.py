@@ -1,0 +1,318 @@
+"""Request and response models of the HTTP API (and of the MCP tools, which return the same shapes)."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Vec3 = list[float]
+
+
+class ErrorBody(BaseModel):
+    """Every error: its kind and a message saying what was wrong and what was expected."""
+
+    error: str = Field(description="Error class, e.g. QueryRefused, NotFound, InvalidInput")
+    detail: str = Field(description="What was wrong and what was expected")
+
+
+class MapPublic(BaseModel):
+    map_id: str
+    name: str = ""
+    encoder: str | None = None
+    last_frame: int | None = None
+    n_objects: int | None = None
+    semantic_dim: int | None = None
+    voxel_size: float | None = Field(default=None, description="metres")
+
+
+class MapsPublic(BaseModel):
+    maps: list[MapPublic]
+    count: int
+
+
+class ObjectPublic(BaseModel):
+    """An object's summary; coordinates in metres in the map's world frame."""
+
+    id: str
+    first_frame: int | None = None
+    last_frame: int | None = None
+    retired_frame: int | None = None
+    n_obs: int | None = None
+    centroid: Vec3 | None = None
+    bbox_min: Vec3 | None = None
+    bbox_max: Vec3 | None = None
+    n_voxels: int | None = None
+    distance: float | None = Field(
+        default=None, description="metres from the query point (near queries only)"
+    )
+
+
+class ObjectsPublic(BaseModel):
+    map_id: str
+    as_of: int | None = Field(default=None, description="frame index the list describes; null: now")
+    count: int
+    objects: list[ObjectPublic]
+
+
+class Relation(BaseModel):
+    predicate: str
+    direction: Literal["out", "in"]
+    other: str
+    score: float | None = None
+    source: str | None = None
+    first_frame: int | None = None
+    last_frame: int | None = None
+    retired_frame: int | None = None
+
+
+class MergeRef(BaseModel):
+    object_id: str
+    frame: int | None = None
+
+
+class ObservationPublic(BaseModel):
+    segment_id: str
+    frame_idx: int | None = None
+    n_points: int | None = None
+    view_score: float | None = None
+    centroid: Vec3 | None = None
+
+
+class Geometry(BaseModel):
+    centroid: Vec3 | None = None
+    bbox_min: Vec3 | None = None
+    bbox_max: Vec3 | None = None
+    extent: Vec3 | None = Field(default=None, description="bbox sides, metres")
+    descriptor: list[float] | None = Field(default=None, description="[c(3), std(3), l, w, h, L, V]")
+    n_voxels: int | None = None
+    voxel_size: float | None = None
+
+
+class Features(BaseModel):
+    encoder: str | None = None
+    embedding_dim: int | None = None
+    dense_dim: int | None = None
+    weight: float | None = Field(default=None, description="sum of view scores accumulated")
+
+
+class ObjectDetail(BaseModel):
+    id: str
+    map_id: str
+    first_frame: int | None = None
+    last_frame: int | None = None
+    retired_frame: int | None = None
+    n_obs: int | None = None
+    geometry: Geometry
+    features: Features
+    relations: list[Relation]
+    merged_into: MergeRef | None = None
+    merged_from: list[MergeRef]
+    observations: list[ObservationPublic]
+
+
+class TextQuery(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    text: str = Field(min_length=1, max_length=1000, examples=["a red mug"])
+    top_k: int = Field(default=5, ge=1, le=100)
+    as_of: int | None = Field(
+        default=None, ge=0, description="rank objects alive as of this frame; null: now"
+    )
+
+
+class TextHit(BaseModel):
+    object: ObjectPublic
+    score: float = Field(description="cosine similarity in [-1, 1]")
+
+
+class TextQueryResult(BaseModel):
+    map_id: str
+    text: str
+    encoder: str
+    method: Literal["vector_index", "exact_scan"]
+    hits: list[TextHit]
+
+
+class LabelQuery(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    labels: list[str] | None = Field(
+        default=None,
+        min_length=1,
+        max_length=1000,
+        description="label prompts, e.g. ['chair', 'table', 'floor']",
+    )
+    label_set: Literal["nyu40"] | None = Field(
+        default=None, description="a named label set instead of labels"
+    )
+    as_of: int | None = Field(default=None, ge=0)
+
+
+class ObjectLabel(BaseModel):
+    object_id: str
+    label: str
+    score: float = Field(description="cosine similarity to the best label")
+
+
+class LabelResult(BaseModel):
+    map_id: str
+    encoder: str
+    labels: list[str]
+    objects: list[ObjectLabel]
+
+
+class CypherRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    query: str = Field(
+        min_length=1, max_length=20000, examples=["MATCH (o:Object {map_id: $map_id}) RETURN o.id LIMIT 5"]
+    )
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class CypherResponse(BaseModel):
+    columns: list[str]
+    rows: list[list[Any]]
+    truncated: bool = Field(description="true when rows were cut at row_limit")
+    row_limit: int
+
+
+class SchemaProperty(BaseModel):
+    name: str
+    types: list[str] = Field(default_factory=list, description="Neo4j types seen in the live database")
+    meaning: str = ""
+
+
+class SchemaLabel(BaseModel):
+    label: str
+    key: str = ""
+    meaning: str = ""
+    properties: list[SchemaProperty]
+
+
+class SchemaRelType(BaseModel):
+    type: str
+    meaning: str = ""
+    properties: list[SchemaProperty]
+
+
+class SchemaExample(BaseModel):
+    name: str
+    description: str
+    query: str
+    params: dict[str, Any]
+
+
+class SchemaPublic(BaseModel):
+    """What an LLM agent needs to write Cypher against the graph."""
+
+    model: str = Field(description="the graph model document (markdown): layers, properties, units, frames")
+    labels: list[SchemaLabel]
+    relationship_types: list[SchemaRelType]
+    indexes: list[str]
+    allowed_procedures: list[str]
+    allowed_function_namespaces: list[str]
+    examples: list[SchemaExample]
+    limits: dict[str, float]
+
+
+class FrameAccepted(BaseModel):
+    map_id: str
+    frame_index: int
+    width: int
+    height: int
+    spooled: int = Field(description="frames of this map waiting for the worker")
+
+
+class MergePublic(BaseModel):
+    absorbed: str
+    into: str
+
+
+class PredicatePublic(BaseModel):
+    subject: str
+    predicate: str
+    object: str
+    score: float | None = None
+    source: str | None = None
+
+
+class TriplePublic(BaseModel):
+    subject: str
+    predicate: str
+    object: str
+
+
+class SegmentRefPublic(BaseModel):
+    segment_id: str
+    frame_idx: int
+    object_id: str
+
+
+class FrameChangesPublic(BaseModel):
+    map_id: str
+    frame_index: int
+    created: list[str]
+    updated: list[str]
+    merged: list[MergePublic]
+    predicates_added: list[PredicatePublic]
+    predicates_retired: list[TriplePublic]
+    segments: list[SegmentRefPublic]
+
+
+class MergeEventPublic(BaseModel):
+    absorbed: str
+    into: str
+    frame: int
+
+
+class LineageObservation(BaseModel):
+    frame_idx: int
+    segment_id: str
+    via: str
+
+
+class LineagePublic(BaseModel):
+    object_id: str
+    map_id: str
+    first_frame: int
+    retired_frame: int | None = None
+    observations: list[LineageObservation]
+    absorbed: list[MergeEventPublic]
+    merged_into: MergeEventPublic | None = None
+
+
+class ExportObject(BaseModel):
+    id: str
+    first_frame: int | None = None
+    last_frame: int | None = None
+    n_obs: int | None = None
+    centroid: Vec3 | None = None
+    bbox_min: Vec3 | None = None
+    bbox_max: Vec3 | None = None
+    descriptor: list[float] | None = None
+    voxels: list[list[int]] = Field(description="occupied cells floor(p / voxel_size)")
+    embedding: list[float] | None = None
+
+
+class MapExport(BaseModel):
+    format: Literal["ssg-map-export"] = "ssg-map-export"
+    version: int = 1
+    map: MapPublic
+    objects: list[ExportObject]
+    predicates: list[PredicatePublic]
+
+
+class KeyPublic(BaseModel):
+    key_id: str
+    name: str
+    role: str
+    created_at: float
+    revoked_at: float | None = None
+
+
+class SpoolPublic(BaseModel):
+    pending: dict[str, int]
+    total: int
+    max_frames: int

@@ -1,0 +1,26 @@
+"""Admin: API keys (metadata only) and the spool's state."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Request
+
+from service.api import models
+from service.api.deps import AdminAuth, SpoolDep
+
+router = APIRouter(prefix="/admin", tags=["admin"], dependencies=[AdminAuth])
+
+
+@router.get("/keys", summary="API keys (ids, names, roles; never the keys)")
+def list_keys(request: Request) -> list[models.KeyPublic]:
+    return [
+        models.KeyPublic(
+            key_id=k.key_id, name=k.name, role=k.role.value, created_at=k.created_at, revoked_at=k.revoked_at
+        )
+        for k in request.app.state.verifier.store.load()
+    ]
+
+
+@router.get("/spool", summary="Frames waiting in the ingest spool per map")
+def spool_status(spool: SpoolDep) -> models.SpoolPublic:
+    st = spool.status()
+    return models.SpoolPublic(pending=dict(st.pending), total=st.total, max_frames=spool.max_frames)

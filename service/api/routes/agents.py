@@ -1,0 +1,39 @@
+"""For LLM agents: the graph schema and safe read-only Cypher."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from service.api import models
+from service.api.deps import ReadAuth, RepoDep, SettingsDep
+from service.api.schema import build_schema
+
+router = APIRouter(tags=["agents"], dependencies=[ReadAuth])
+
+
+@router.get(
+    "/schema", summary="Labels, relationship types, properties with units and meaning, example queries"
+)
+def schema(repo: RepoDep, settings: SettingsDep) -> models.SchemaPublic:
+    return build_schema(
+        repo.introspect(),
+        {
+            "cypher_timeout_s": settings.api.cypher_timeout_s,
+            "cypher_row_limit": float(settings.api.cypher_row_limit),
+        },
+    )
+
+
+@router.post(
+    "/cypher",
+    summary="Run one read-only Cypher query (refused unless EXPLAIN says read-only; timeout and row limit)",
+    responses={
+        400: {"model": models.ErrorBody, "description": "refused by a guard, or Neo4j's error message"},
+        504: {"model": models.ErrorBody, "description": "the query ran past its time limit"},
+    },
+)
+def run_cypher(body: models.CypherRequest, repo: RepoDep) -> models.CypherResponse:
+    result = repo.cypher(body.query, body.params)
+    return models.CypherResponse(
+        columns=result.columns, rows=result.rows, truncated=result.truncated, row_limit=repo.cypher_row_limit
+    )
