@@ -94,3 +94,101 @@ def jitter(v: np.ndarray, amount: float, seed: int) -> np.ndarray:
     """``v`` perturbed by noise of relative size ``amount``, renormalised (another view of the same object)."""
     n = np.random.default_rng(seed).standard_normal(v.shape[0]).astype(np.float32)
     return geo.normalise(v + amount * geo.normalise(n))
+
+
+class SyntheticScene:
+    """A scene of boxes (some with a smaller box standing on them) and frames that observe subsets of them.
+
+    Observations are shifted, partially cropped, feature-jittered views; with ``split_prob`` a view is split
+    into two fragments (the over-segmentation stage 2 must repair). Everything is drawn from one seed, so a
+    scene and its frames are reproducible. ``truth[frame]`` lists the ground-truth object of each segment.
+    """
+
+    def __init__(
+        self,
+        *,
+        dense_dim: int = 32,
+        semantic_dim: int = 16,
+        voxel_size: float = 0.05,
+        seed: int = 0,
+        spacing: float = 1.0,
+        row: int = 100,
+    ) -> None:
+        self.dense_dim, self.semantic_dim, self.voxel_size = dense_dim, semantic_dim, voxel_size
+        self.spacing, self.row = spacing, row
+        self._rng = np.random.default_rng(seed)
+        self.boxes: list[tuple[np.ndarray, np.ndarray]] = []
+        self.dense: list[np.ndarray] = []
+        self.semantic: list[np.ndarray] = []
+        self.truth: dict[int, list[int]] = {}
+        self._slots = 0
+
+    def _new(self, bmin: np.ndarray, bmax: np.ndarray) -> int:
+        rng = self._rng
+        self.boxes.append((bmin, bmax))
+        self.dense.append(geo.normalise(rng.standard_normal(self.dense_dim).astype(np.float32)))
+        self.semantic.append(geo.normalise(rng.standard_normal(self.semantic_dim).astype(np.float32)))
+        return len(self.boxes) - 1
+
+    def add_objects(self, n: int, *, stack_prob: float = 0.5) -> list[int]:
+        """Place about ``n`` new objects at fresh grid slots; returns their truth ids."""
+        rng, vs = self._rng, self.voxel_size
+        out: list[int] = []
+        while len(out) < n:
+            k = self._slots
+            self._slots += 1
+            x0, y0 = (k % self.row) * self.spacing, (k // self.row) * self.spacing
+            size = np.round(rng.uniform(0.2, 0.5, size=3) / vs) * vs
+            base_min = np.array([x0, y0, 0.0])
+            base_max = base_min + size
+            out.append(self._new(base_min, base_max))
+            if len(out) < n and rng.random() < stack_prob:
+                top = np.round(rng.uniform(0.1, 0.18, size=3) / vs) * vs
+                tmin = np.array([x0 + vs, y0 + vs, base_max[2]])
+                out.append(self._new(tmin, tmin + top))
+        return out
+
+    def observe(
+        self,
+        frame: int,
+        ids: Sequence[int],
+        *,
+        shift: float = 0.02,
+        crop: float = 0.2,
+        feature_noise: float = 0.15,
+        split_prob: float = 0.0,
+    ) -> LocalGraph:
+        """A local graph seeing the objects ``ids``; ``self.truth[frame]`` gets the truth id of each segment."""
+        rng, vs = self._rng, self.voxel_size
+        segs: list[LocalSegment] = []
+        truth: list[int] = []
+        for t in ids:
+            bmin, bmax = self.boxes[t]
+            d = rng.uniform(-shift, shift, size=3)
+            d[2] = 0.0
+            lo, hi = bmin + d, bmax + d
+            axis = int(rng.integers(0, 2))
+            cut = rng.uniform(0.0, crop) * (hi[axis] - lo[axis])
+            if rng.random() < 0.5:
+                lo = lo.copy()
+                lo[axis] += cut
+            else:
+                hi = hi.copy()
+                hi[axis] -= cut
+            parts = [(lo, hi)]
+            if rng.random() < split_prob and hi[0] - lo[0] > 3 * vs:
+                mid = lo[0] + (hi[0] - lo[0]) / 2
+                parts = [(lo, np.array([mid, hi[1], hi[2]])), (np.array([mid, lo[1], lo[2]]), hi)]
+            for a, b in parts:
+                dense = jitter(self.dense[t], feature_noise, int(rng.integers(1 << 31)))
+                sem = jitter(self.semantic[t], feature_noise, int(rng.integers(1 << 31)))
+                segs.append(box_segment(a, b, dense, sem, vs, view_score=float(rng.uniform(0.3, 1.0))))
+                truth.append(t)
+        self.truth[frame] = truth
+        return local_graph(frame, segs)
+
+    def neighbourhood(self, n: int) -> list[int]:
+        """``n`` objects near a random point of the scene (what one camera view sees)."""
+        centre = self.boxes[int(self._rng.integers(len(self.boxes)))][0]
+        d = np.array([np.linalg.norm(b[0][:2] - centre[:2]) for b in self.boxes])
+        return sorted(np.argsort(d, kind="stable")[:n].tolist())

@@ -287,9 +287,14 @@ class GnnPredicateModel:
         ]
         if not edges:
             return ()
-        f = ctx.frame_index
+        # Local samples are keyed by the segment's content, not its index, so segment order cannot matter.
         lp = np.stack(
-            [sample_points(s.voxels, s.centroid, vs, f"F{f}:S{j}", seed) for j, s in enumerate(segs)]
+            [
+                sample_points(
+                    s.voxels, s.centroid, vs, np.asarray(s.centroid, np.float32).tobytes().hex(), seed
+                )
+                for s in segs
+            ]
         )
         local = (
             torch.from_numpy(lp),
