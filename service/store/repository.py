@@ -190,6 +190,19 @@ class MapStore:
             for r in rows
         ]
 
+    def delete_map(self, map_id: str) -> bool:
+        """Delete a map with all its frames, segments and objects (batched, several transactions).
+
+        Returns:
+            True when the map existed.
+        """
+        with self._session() as session:
+            for layer in ("segments", "objects", "frames"):
+                session.run(cypher.load(f"store/delete_map_{layer}"), map_id=map_id).consume()
+            rec = session.run(cypher.load("store/delete_map_node"), map_id=map_id).single()
+        self._specs.pop(map_id, None)
+        return bool(rec and rec["existed"])
+
     def last_frame(self, map_id: str) -> int | None:
         """Index of the last committed frame (None before the first). Raises NotFound."""
         rec = self._read(lambda tx: tx.run(cypher.load("store/last_frame"), map_id=map_id).single())
