@@ -1,0 +1,55 @@
+"""The single-writer lease: conflicts, renewal, take-over after expiry, and fencing of commits."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from service.errors import InvalidInput, LeaseHeld, NotFound
+from service.store.synthetic import SyntheticMap
+
+
+def test_second_writer_is_refused_while_the_lease_is_live(store, spec) -> None:
+    lease = store.acquire_lease(spec.map_id, "worker-a", ttl_s=30)
+    assert (lease.owner, lease.taken_over_from) == ("worker-a", None)
+    with pytest.raises(LeaseHeld, match="held by 'worker-a'"):
+        store.acquire_lease(spec.map_id, "worker-b", ttl_s=30)
+    again = store.acquire_lease(spec.map_id, "worker-a", ttl_s=60)  # re-acquiring one's own lease renews it
+    assert again.expires_at_ms > lease.expires_at_ms
+    renewed = store.renew_lease(spec.map_id, "worker-a", ttl_s=120)
+    assert renewed.expires_at_ms > again.expires_at_ms
+    with pytest.raises(LeaseHeld, match="held by 'worker-a'"):
+        store.renew_lease(spec.map_id, "worker-b")
+
+
+def test_expired_lease_is_taken_over_and_the_old_writer_is_fenced(store, spec) -> None:
+    gen = SyntheticMap(spec, seed=1, segments_per_frame=4, new_per_frame=2, voxels_per_object=20)
+    store.acquire_lease(spec.map_id, "worker-a", ttl_s=0.2)
+    assert store.commit_frame(spec.map_id, gen.next_delta(), lease_owner="worker-a").applied
+    time.sleep(0.35)
+    with pytest.raises(LeaseHeld, match="no live lease"):
+        store.commit_frame(spec.map_id, gen.next_delta(), lease_owner="worker-a")
+    gen.next_frame -= 1  # that delta was refused; the next one reuses its index
+    taken = store.acquire_lease(spec.map_id, "worker-b", ttl_s=30)
+    assert taken.taken_over_from == "worker-a"
+    with pytest.raises(LeaseHeld, match="held by 'worker-b'"):
+        store.renew_lease(spec.map_id, "worker-a")
+    with pytest.raises(
+        LeaseHeld, match="'worker-a' may not commit frame 1: the live lease is held by 'worker-b'"
+    ):
+        store.commit_frame(spec.map_id, gen.next_delta(), lease_owner="worker-a")
+    assert store.last_frame(spec.map_id) == 0
+    assert store.release_lease(spec.map_id, "worker-a") is False
+    assert store.release_lease(spec.map_id, "worker-b") is True
+    fresh = store.acquire_lease(spec.map_id, "worker-c", ttl_s=30)
+    assert fresh.taken_over_from is None
+
+
+def test_lease_input_errors(store, spec) -> None:
+    with pytest.raises(InvalidInput, match="positive"):
+        store.acquire_lease(spec.map_id, "w", ttl_s=0)
+    with pytest.raises(InvalidInput, match="non-empty"):
+        store.acquire_lease(spec.map_id, "", ttl_s=1)
+    with pytest.raises(NotFound):
+        store.acquire_lease(spec.map_id + "-nope", "w")
