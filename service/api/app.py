@@ -24,7 +24,7 @@ from service import errors
 from service.api.deps import AuthError, EncoderCache
 from service.api.metrics import Metrics
 from service.api.security import KeyStore, KeyVerifier, check_startup, keys_file, reads_open
-from service.config import Settings, get_settings
+from service.config import Settings, check_production, get_settings
 from service.pipeline.protocols import TextEncoder
 from service.spool import Spool
 
@@ -104,9 +104,10 @@ def create_app(
         text_encoder_factory: encoder name -> text encoder (tests); default ``text_encoder_for``.
 
     Raises:
-        InvalidInput: production settings without API keys.
+        InvalidInput: production settings without API keys or with a default Neo4j password.
     """
     settings = settings or get_settings()
+    check_production(settings)
     verifier = KeyVerifier(KeyStore(keys_file(settings)))
     check_startup(settings, verifier)
 

@@ -1,0 +1,131 @@
+"""The auth matrix: each caller (no key, bad key, revoked key, each role) against each endpoint class and binding."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from service.api.app import create_app
+from service.api.security import KeyStore, KeyVerifier, Role, hash_key, is_loopback
+from service.errors import InvalidInput, NotFound
+from tests.api.conftest import make_settings
+
+
+def _frame_parts() -> dict[str, object]:
+    rgb = np.zeros((16, 16, 3), dtype=np.uint8)
+    depth = np.full((16, 16), 1000, dtype=np.uint16)
+    K = [[20.0, 0, 8], [0, 20.0, 8], [0, 0, 1]]
+    return {
+        "files": {"rgb": ("c.png", cv2.imencode(".png", rgb)[1].tobytes()), "depth": ("d.png", cv2.imencode(".png", depth)[1].tobytes())},
+        "data": {"pose": json.dumps(np.eye(4).tolist()), "intrinsics": json.dumps(K), "depth_scale": "1000"},
+    }
+
+
+def _call(c: TestClient, kind: str, map_id: str, headers: dict[str, str]) -> int:
+    if kind == "open":
+        return c.get("/health", headers=headers).status_code
+    if kind == "read":
+        codes = {
+            c.get(f"/maps/{map_id}", headers=headers).status_code,
+            c.get(f"/maps/{map_id}/objects", headers=headers).status_code,
+            c.post("/cypher", json={"query": "RETURN 1 AS x"}, headers=headers).status_code,
+            c.post(f"/maps/{map_id}/query/text", json={"text": "mug"}, headers=headers).status_code,
+            c.get("/metrics", headers=headers).status_code,
+        }
+        assert len(codes) == 1, codes
+        return codes.pop()
+    if kind == "write":
+        return c.post(f"/maps/{map_id}/frames", headers=headers, **_frame_parts()).status_code
+    return c.get("/admin/keys", headers=headers).status_code
+
+
+OK = {"open": 200, "read": 200, "write": 202, "admin": 200}
+# caller -> endpoint class -> status, when reads need a key (not loopback, open_reads unset)
+CLOSED = {
+    "none": {"open": 200, "read": 401, "write": 401, "admin": 401},
+    "bad": {"open": 200, "read": 401, "write": 401, "admin": 401},
+    "revoked": {"open": 200, "read": 401, "write": 401, "admin": 401},
+    "read": {"open": 200, "read": 200, "write": 403, "admin": 403},
+    "write": {"open": 200, "read": 200, "write": 202, "admin": 403},
+    "admin": OK,
+}
+
+
+@pytest.mark.parametrize(
+    ("host", "open_reads", "reads_without_key"),
+    [("127.0.0.1", None, True), ("0.0.0.0", None, False), ("0.0.0.0", True, True), ("127.0.0.1", False, False)],
+)
+def test_auth_matrix(driver, tmp_path: Path, seeded, keys, host, open_reads, reads_without_key) -> None:
+    store = KeyStore(tmp_path / "keys.json")
+    revoked_key, revoked = store.add(Role.admin, name="old")
+    store.revoke(revoked.key_id)
+    callers = {
+        "none": {},
+        "bad": {"Authorization": "Bearer ssg_not-a-key"},
+        "revoked": {"Authorization": f"Bearer {revoked_key}"},
+        **{role: {"Authorization": f"Bearer {key}"} for role, key in keys.items()},
+    }
+    from tests.api.conftest import FakeTextEncoder
+
+    app = create_app(
+        make_settings(tmp_path, host=host, open_reads=open_reads), driver=driver, text_encoder_factory=lambda n: FakeTextEncoder()
+    )
+    with TestClient(app) as c:
+        for caller, headers in callers.items():
+            for kind in ("open", "read", "write", "admin"):
+                expected = CLOSED[caller][kind]
+                if caller == "none" and kind == "read" and reads_without_key:
+                    expected = 200
+                got = _call(c, kind, seeded.map_id, headers)
+                assert got == expected, (host, open_reads, caller, kind, got)
+
+
+def test_401_says_bearer_and_malformed_header(client) -> None:
+    r = client.get("/admin/keys")
+    assert r.status_code == 401 and r.headers["WWW-Authenticate"] == "Bearer"
+    r = client.get("/admin/keys", headers={"Authorization": "Basic abc"})
+    assert r.status_code == 401 and "Bearer" in r.json()["detail"]
+
+
+def test_keys_are_stored_hashed(tmp_path: Path) -> None:
+    store = KeyStore(tmp_path / "k.json")
+    key, rec = store.add(Role.write, name="robot")
+    text = (tmp_path / "k.json").read_text()
+    assert key not in text and hash_key(key) in text
+    assert (tmp_path / "k.json").stat().st_mode & 0o777 == 0o600
+    verifier = KeyVerifier(store)
+    assert verifier.role_of(key) is Role.write
+    store.revoke(rec.key_id)
+    assert verifier.role_of(key) is None
+    with pytest.raises(NotFound):
+        store.revoke("nope")
+
+
+def test_production_refuses_to_start_without_keys(tmp_path: Path) -> None:
+    from pydantic import SecretStr
+
+    settings = make_settings(tmp_path).model_copy(update={"env": "production"})
+    settings.neo4j.password = SecretStr("a-long-production-secret")
+    with pytest.raises(InvalidInput, match="API key"):
+        create_app(settings)
+    KeyStore(tmp_path / "keys.json").add(Role.admin)
+    create_app(settings)
+
+
+def test_loopback_detection() -> None:
+    assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.2")
+
+
+def test_cors_is_configurable(driver, tmp_path: Path) -> None:
+    app = create_app(make_settings(tmp_path, cors_origins=["https://ui.example"]), driver=driver)
+    with TestClient(app) as c:
+        r = c.get("/health", headers={"Origin": "https://ui.example"})
+        assert r.headers.get("access-control-allow-origin") == "https://ui.example"
+        r = c.get("/health", headers={"Origin": "https://evil.example"})
+        assert "access-control-allow-origin" not in r.headers

@@ -1,0 +1,143 @@
+"""POST /maps/{id}/frames: validated frames land in the spool and come back through SpoolSource."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from service.api.app import create_app
+from service.spool import SpoolSource
+from tests.api.conftest import make_settings
+
+H, W = 24, 32
+K = [[30.0, 0.0, 16.0], [0.0, 30.0, 12.0], [0.0, 0.0, 1.0]]
+
+
+def _pose(theta: float = 0.3) -> list[list[float]]:
+    c, s = np.cos(theta), np.sin(theta)
+    return [[c, -s, 0, 1.0], [s, c, 0, 2.0], [0, 0, 1, 0.5], [0, 0, 0, 1]]
+
+
+def _png(arr: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", arr)
+    assert ok
+    return buf.tobytes()
+
+
+def _npy(arr: np.ndarray) -> bytes:
+    b = io.BytesIO()
+    np.save(b, arr)
+    return b.getvalue()
+
+
+def _parts(rgb: bytes, depth: bytes, depth_name: str = "d.png", **form: object) -> dict[str, object]:
+    """Multipart arguments of a TestClient post (with a write key from the test's key file)."""
+    data = {"pose": json.dumps(_pose()), "intrinsics": json.dumps(K), "timestamp": "1.25", **form}
+    return {
+        "files": {"rgb": ("rgb.png", rgb, "image/png"), "depth": (depth_name, depth, "application/octet-stream")},
+        "data": data,
+        "headers": _WRITE,
+    }
+
+
+_WRITE: dict[str, str] = {}
+
+
+@pytest.fixture(autouse=True)
+def _write_key(auth) -> None:
+    _WRITE.clear()
+    _WRITE.update(auth["write"])
+
+
+@pytest.fixture
+def rgb_depth() -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(0)
+    return rng.integers(0, 255, (H, W, 3), dtype=np.uint8), rng.integers(0, 4000, (H, W), dtype=np.uint16)
+
+
+def test_ingest_round_trip_png_and_npy(client, tmp_path: Path, map_id: str, rgb_depth) -> None:
+    rgb, depth_mm = rgb_depth
+    r = client.post(f"/maps/{map_id}/frames", **_parts(_png(rgb[:, :, ::-1]), _png(depth_mm), depth_scale="1000"))
+    assert r.status_code == 202, r.text
+    assert r.json() == {"map_id": map_id, "frame_index": 0, "width": W, "height": H, "spooled": 1}
+    depth_m = (depth_mm / 1000.0).astype(np.float32)
+    r = client.post(f"/maps/{map_id}/frames", **_parts(_png(rgb[:, :, ::-1]), _npy(depth_m), "d.npy"))
+    assert r.status_code == 202 and r.json()["frame_index"] == 1
+    frames = list(SpoolSource(tmp_path / "spool", map_id))
+    assert [f.index for f in frames] == [0, 1]
+    for f in frames:
+        assert np.array_equal(f.rgb, rgb)  # decoded as RGB
+        np.testing.assert_allclose(f.depth, depth_m, rtol=1e-6)
+        np.testing.assert_allclose(f.T_world_cam, np.asarray(_pose()))
+        np.testing.assert_allclose(f.K, np.asarray(K))
+        assert f.timestamp == 1.25
+
+
+def test_ingest_continues_after_the_maps_last_committed_frame(client, tmp_path: Path, seeded, rgb_depth) -> None:
+    rgb, depth_mm = rgb_depth
+    r = client.post(f"/maps/{seeded.map_id}/frames", **_parts(_png(rgb), _png(depth_mm), depth_scale="1000"))
+    assert r.status_code == 202 and r.json()["frame_index"] == 3  # the seeded map has frames 0..2
+
+
+@pytest.mark.parametrize(
+    ("change", "needle"),
+    [
+        ({"pose": json.dumps([[1, 0, 0, 0], [0, 2, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])}, "orthonormal"),
+        ({"pose": json.dumps([[1, 0, 0], [0, 1, 0], [0, 0, 1]])}, "expected 4x4"),
+        ({"pose": "[[1, 0, 0, NaN], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]"}, "non-finite"),
+        ({"pose": json.dumps([[-1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])}, "reflection"),
+        ({"pose": "not json"}, "not a JSON array"),
+        ({"intrinsics": json.dumps([[0, 0, 16], [0, 30, 12], [0, 0, 1]])}, "focal"),
+        ({"depth_scale": "0"}, "depth_scale"),
+        ({"timestamp": "nan"}, "timestamp"),
+    ],
+)
+def test_ingest_refuses_bad_parts(client, map_id: str, rgb_depth, change, needle) -> None:
+    rgb, depth_mm = rgb_depth
+    parts = _parts(_png(rgb), _png(depth_mm), depth_scale="1000")
+    parts["data"].update(change)
+    r = client.post(f"/maps/{map_id}/frames", **parts)
+    assert r.status_code == 422, r.text
+    assert needle in r.json()["detail"]
+
+
+def test_ingest_refuses_bad_images(client, map_id: str, rgb_depth) -> None:
+    rgb, depth_mm = rgb_depth
+    cases = [
+        (_parts(b"garbage", _png(depth_mm), depth_scale="1000"), "rgb cannot be decoded"),
+        (_parts(_png(rgb), _png(depth_mm[:10]), depth_scale="1000"), "same size"),
+        (_parts(_png(rgb), _png((depth_mm // 16).astype(np.uint8)), depth_scale="1000"), "16-bit"),
+        (_parts(_png(rgb), _npy(depth_mm.astype(np.float64)), "d.npy"), "float32"),
+        (_parts(_png(rgb), b"xxxx", "d.bin"), "neither a PNG nor a .npy"),
+        (_parts(_png(rgb), _png(depth_mm)), "depth_scale"),
+    ]
+    for parts, needle in cases:
+        r = client.post(f"/maps/{map_id}/frames", **parts)
+        assert r.status_code == 422, r.text
+        assert needle in r.json()["detail"], r.json()
+
+
+def test_ingest_full_spool_is_429_with_retry_after(driver, tmp_path: Path, map_id: str, rgb_depth) -> None:
+    rgb, depth_mm = rgb_depth
+    app = create_app(make_settings(tmp_path, spool_max_frames=1), driver=driver)
+    with TestClient(app) as c:
+        assert c.post(f"/maps/{map_id}/frames", **_parts(_png(rgb), _png(depth_mm), depth_scale="1000")).status_code == 202
+        r = c.post(f"/maps/{map_id}/frames", **_parts(_png(rgb), _png(depth_mm), depth_scale="1000"))
+    assert r.status_code == 429
+    assert int(r.headers["Retry-After"]) >= 1
+    assert r.json()["error"] == "Overloaded"
+
+
+def test_ingest_upload_limit_is_413(driver, tmp_path: Path, map_id: str) -> None:
+    app = create_app(make_settings(tmp_path, max_upload_mb=0.01), driver=driver)
+    big = np.zeros((200, 200), dtype=np.float32)
+    with TestClient(app) as c:
+        r = c.post(f"/maps/{map_id}/frames", **_parts(b"x" * 20_000, _npy(big), "d.npy"))
+    assert r.status_code == 413
+    assert "upload limit" in r.json()["detail"]

@@ -1,0 +1,119 @@
+"""The durable ingest spool: atomic frames, indices never reused, bounded, acknowledged only after commit."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from service.errors import InvalidInput, NotFound, Overloaded
+from service.records import Frame
+from service.spool import Spool, SpoolSource, pending_indices
+
+
+def _frame(seed: int, h: int = 12, w: int = 16) -> Frame:
+    rng = np.random.default_rng(seed)
+    T = np.eye(4)
+    T[:3, 3] = rng.standard_normal(3)
+    return Frame(
+        index=-1,
+        timestamp=float(seed) * 0.1,
+        rgb=rng.integers(0, 255, (h, w, 3), dtype=np.uint8),
+        depth=rng.random((h, w), dtype=np.float32),
+        K=np.array([[20.0, 0, 8], [0, 20.0, 6], [0, 0, 1]]),
+        T_world_cam=T,
+    )
+
+
+def test_put_iterate_ack_round_trip(tmp_path: Path) -> None:
+    spool = Spool(tmp_path, max_frames=10)
+    frames = [_frame(i) for i in range(3)]
+    assert [spool.put("m1", f) for f in frames] == [0, 1, 2]
+    src = SpoolSource(tmp_path, "m1")
+    assert len(src) == 3
+    got = list(src)
+    assert [f.index for f in got] == [0, 1, 2]
+    for f, g in zip(frames, got, strict=True):
+        assert np.array_equal(f.rgb, g.rgb) and np.array_equal(f.depth, g.depth)
+        assert np.array_equal(f.T_world_cam, g.T_world_cam) and np.array_equal(f.K, g.K)
+        assert g.timestamp == f.timestamp and g.rgb.dtype == np.uint8 and g.depth.dtype == np.float32
+    src.ack(0)
+    src.ack(0)  # idempotent
+    assert [f.index for f in SpoolSource(tmp_path, "m1")] == [1, 2]
+
+
+def test_indices_never_reused_after_ack_and_min_index(tmp_path: Path) -> None:
+    spool = Spool(tmp_path)
+    spool.put("m", _frame(0))
+    SpoolSource(tmp_path, "m").ack(0)
+    assert spool.put("m", _frame(1)) == 1
+    assert spool.put("m", _frame(2), min_index=40) == 40
+    assert spool.put("m", _frame(3)) == 41
+    # A fresh Spool object (an API restart) continues from the persisted counter.
+    assert Spool(tmp_path).put("m", _frame(4)) == 42
+
+
+def test_full_spool_raises_overloaded(tmp_path: Path) -> None:
+    spool = Spool(tmp_path, max_frames=2, retry_after_s=3)
+    spool.put("a", _frame(0))
+    spool.put("b", _frame(1))
+    with pytest.raises(Overloaded) as info:
+        spool.put("a", _frame(2))
+    assert info.value.retry_after_s == 3
+    SpoolSource(tmp_path, "a").ack(0)
+    assert spool.put("a", _frame(2)) == 1
+
+
+def test_partial_writes_are_invisible(tmp_path: Path) -> None:
+    # A crash during a write leaves only a temporary file, which readers never see.
+    spool = Spool(tmp_path)
+    spool.put("m", _frame(0))
+    (tmp_path / "m" / ".tmp-deadbeef").write_bytes(b"half a frame")
+    assert [f.index for f in SpoolSource(tmp_path, "m")] == [0]
+    assert pending_indices(tmp_path / "m") == [0]
+
+
+def _put_many(spool_dir: str, n: int, out: mp.Queue) -> None:
+    spool = Spool(Path(spool_dir), max_frames=1000)
+    out.put([spool.put("m", _frame(i, 4, 4)) for i in range(n)])
+
+
+def test_concurrent_writers_get_distinct_indices(tmp_path: Path) -> None:
+    ctx = mp.get_context("fork")
+    q: mp.Queue = ctx.Queue()
+    procs = [ctx.Process(target=_put_many, args=(str(tmp_path), 8, q)) for _ in range(3)]
+    for p in procs:
+        p.start()
+    got = sorted(i for _ in procs for i in q.get(timeout=60))
+    for p in procs:
+        p.join(timeout=60)
+    assert got == list(range(24))
+    assert pending_indices(tmp_path / "m") == list(range(24))
+
+
+def test_follow_waits_for_new_frames(tmp_path: Path) -> None:
+    spool = Spool(tmp_path)
+    spool.put("m", _frame(0))
+    src = SpoolSource(tmp_path, "m", follow=True, poll_s=0.02, idle_timeout_s=1.0)
+
+    def later() -> None:
+        time.sleep(0.2)
+        spool.put("m", _frame(1))
+
+    t = threading.Thread(target=later)
+    t.start()
+    got = [f.index for f in src]
+    t.join()
+    assert got == [0, 1]
+
+
+def test_bad_map_ids_and_missing_spool(tmp_path: Path) -> None:
+    for bad in ("../x", ".hidden", "a/b", "", "x" * 200):
+        with pytest.raises(InvalidInput):
+            Spool(tmp_path).put(bad, _frame(0))
+    with pytest.raises(NotFound):
+        SpoolSource(tmp_path, "nothing")
