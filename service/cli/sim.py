@@ -4,21 +4,35 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
 
 def sim(
-    out: Path = typer.Option(..., "--out", help="Directory to write the sequence into (created if missing)."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the scene, trajectory and noise."),
-    frames: int = typer.Option(60, "--frames", help="Number of frames along the camera orbit."),
-    noise: int = typer.Option(0, "--noise", min=0, max=3, help="Sensor noise level 0 (exact) to 3."),
-    width: int = typer.Option(640, "--width", help="Image width in pixels."),
-    height: int = typer.Option(480, "--height", help="Image height in pixels."),
-    objects: int | None = typer.Option(None, "--objects", help="Small objects to place (default 10-40 from the seed)."),
-    point_density: float = typer.Option(40000.0, "--point-density", help="Ground-truth surface samples per m^2."),
-    max_points: int = typer.Option(20000, "--max-points", help="Cap on ground-truth samples per object."),
-    preview: bool = typer.Option(False, "--preview", help="Also write preview.png (RGB, depth, instances)."),
+    out: Annotated[
+        Path, typer.Option("--out", help="Directory to write the sequence into (created if missing).")
+    ],
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the scene, trajectory and noise.")] = 0,
+    frames: Annotated[int, typer.Option("--frames", help="Number of frames along the camera orbit.")] = 60,
+    noise: Annotated[
+        int, typer.Option("--noise", min=0, max=3, help="Sensor noise level 0 (exact) to 3.")
+    ] = 0,
+    width: Annotated[int, typer.Option("--width", help="Image width in pixels.")] = 640,
+    height: Annotated[int, typer.Option("--height", help="Image height in pixels.")] = 480,
+    objects: Annotated[
+        int | None,
+        typer.Option("--objects", help="Small objects to try to place (default 10-40 from the seed)."),
+    ] = None,
+    point_density: Annotated[
+        float, typer.Option("--point-density", help="Ground-truth surface samples per square metre.")
+    ] = 40000.0,
+    max_points: Annotated[
+        int, typer.Option("--max-points", help="Cap on ground-truth samples per object.")
+    ] = 20000,
+    preview: Annotated[
+        bool, typer.Option("--preview", help="Also write preview.png (RGB, depth, instances).")
+    ] = False,
 ) -> None:
     """Generate a room with furniture and objects, render an orbit, write frames and ground truth."""
     from service.sources.sim import generate

@@ -7,6 +7,8 @@ Frame ``index`` is the position in the original sequence, so a stride of 5 yield
 
 from __future__ import annotations
 
+import inspect
+from collections.abc import Callable
 from pathlib import Path
 
 from service.errors import InvalidInput
@@ -28,7 +30,9 @@ def detect_format(path: Path) -> str:
     if path.is_file():
         if path.suffix in (".bag", ".mcap", ".db3"):
             return "rosbag"
-        raise InvalidInput(f"{path}: cannot tell the format of this file; write FORMAT:PATH with one of {FORMATS}")
+        raise InvalidInput(
+            f"{path}: cannot tell the format of this file; write FORMAT:PATH with one of {FORMATS}"
+        )
     if (path / "meta.json").is_file() and (path / "frames.json").is_file():
         return "sim"
     if (path / "metadata.yaml").is_file():
@@ -82,35 +86,28 @@ def open_source(
     sel = FrameSelection(stride=stride, start=start, end=end)
     if depth_scale is not None and not depth_scale > 0:
         raise InvalidInput(f"depth_scale must be > 0, got {depth_scale}")
+    factory = _factory(fmt)
+    allowed = set(inspect.signature(factory).parameters) - {"root", "selection", "depth_scale"}
+    unknown = sorted(set(options) - allowed)
+    if unknown:
+        raise InvalidInput(f"format {fmt!r} has no option(s) {unknown}; it takes {sorted(allowed) or 'none'}")
+    return factory(path, selection=sel, depth_scale=depth_scale, **options)
+
+
+def _factory(fmt: str) -> Callable[..., FrameSource]:
     if fmt == "sim":
         from service.sources.sim import SimSource
 
-        _no_options(fmt, options)
-        return SimSource(path, selection=sel, depth_scale=depth_scale)
-    if fmt == "tum":
-        from service.sources.tum import TumSource
+        return SimSource
+    if fmt == "rosbag":
+        from service.sources.rosbag import RosbagSource
 
-        _no_options(fmt, options)
-        return TumSource(path, selection=sel, depth_scale=depth_scale)
-    if fmt == "replica":
-        from service.sources.replica import ReplicaSource
+        return RosbagSource
+    from service.sources import files
 
-        return ReplicaSource(path, selection=sel, depth_scale=depth_scale, **options)  # type: ignore[arg-type]
-    if fmt == "scannet":
-        from service.sources.scannet import ScanNetSource
-
-        _no_options(fmt, options)
-        return ScanNetSource(path, selection=sel, depth_scale=depth_scale)
-    if fmt == "3rscan":
-        from service.sources.rscan import RScanSource
-
-        _no_options(fmt, options)
-        return RScanSource(path, selection=sel, depth_scale=depth_scale)
-    from service.sources.rosbag import RosbagSource
-
-    return RosbagSource(path, selection=sel, depth_scale=depth_scale, **options)  # type: ignore[arg-type]
-
-
-def _no_options(fmt: str, options: dict[str, object]) -> None:
-    if options:
-        raise InvalidInput(f"format {fmt!r} takes no options, got {sorted(options)}")
+    return {
+        "tum": files.tum_source,
+        "replica": files.replica_source,
+        "scannet": files.scannet_source,
+        "3rscan": files.rscan_source,
+    }[fmt]

@@ -85,7 +85,9 @@ def check_intrinsics(K: np.ndarray, where: str) -> Float[np.ndarray, "3 3"]:
     """
     K = np.asarray(K, dtype=np.float64)
     if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise InvalidInput(f"{where}: intrinsics must be a finite 3x3 matrix with fx, fy > 0, got {K.tolist()}")
+        raise InvalidInput(
+            f"{where}: intrinsics must be a finite 3x3 matrix with fx, fy > 0, got {K.tolist()}"
+        )
     return K
 
 
@@ -147,7 +149,9 @@ def read_image(path: Path, *, depth: bool = False) -> np.ndarray:
     return np.ascontiguousarray(img[:, :, ::-1])
 
 
-def metric_depth(raw: np.ndarray, scale: float, where: str, shape: tuple[int, int]) -> Float[np.ndarray, "H W"]:
+def metric_depth(
+    raw: np.ndarray, scale: float, where: str, shape: tuple[int, int]
+) -> Float[np.ndarray, "H W"]:
     """Raw depth divided by ``scale`` (units per metre) as float32 with 0 where invalid, size-checked.
 
     Shapes:

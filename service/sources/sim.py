@@ -147,7 +147,9 @@ def load_ground_truth(directory: str | Path) -> SceneGroundTruth:
     relations = []
     for r in rels:
         if r["predicate"] not in PREDICATES:
-            raise InvalidInput(f"{rel_path}: unknown predicate {r['predicate']!r}; expected one of {PREDICATES}")
+            raise InvalidInput(
+                f"{rel_path}: unknown predicate {r['predicate']!r}; expected one of {PREDICATES}"
+            )
         relations.append(GTRelation(int(r["subject"]), str(r["predicate"]), int(r["object"]), str(r["rule"])))
     return SceneGroundTruth(objects=tuple(objects), relations=tuple(relations))
 
@@ -159,9 +161,9 @@ class SimSource:
     """Reader of the generated layout (see the module docstring)."""
 
     def __init__(
-        self, path: str | Path, *, selection: FrameSelection | None = None, depth_scale: float | None = None
+        self, root: str | Path, *, selection: FrameSelection | None = None, depth_scale: float | None = None
     ) -> None:
-        self.root = Path(path)
+        self.root = Path(root)
         self.name = f"sim:{self.root}"
         meta_path, frames_path = self.root / "meta.json", self.root / "frames.json"
         for p in (meta_path, frames_path):
@@ -171,7 +173,9 @@ class SimSource:
         if meta.get("format") != FORMAT_NAME:
             raise InvalidInput(f"{meta_path}: format is {meta.get('format')!r}, expected {FORMAT_NAME!r}")
         self.K = check_intrinsics(np.asarray(meta["K"]), str(meta_path))
-        self.depth_scale = float(depth_scale if depth_scale is not None else meta.get("depth_scale", DEPTH_SCALE))
+        self.depth_scale = float(
+            depth_scale if depth_scale is not None else meta.get("depth_scale", DEPTH_SCALE)
+        )
         rows = _read_json(frames_path)
         if not isinstance(rows, list) or len(rows) != int(meta.get("frames", len(rows))):
             raise InvalidInput(f"{frames_path}: expected {meta.get('frames')} frames as a list")
@@ -258,9 +262,7 @@ def _palette(rng: np.random.Generator) -> list[float]:
 def _box_body(p, half: list[list[float]], offsets: list[list[float]], pos, yaw: float, rgba) -> int:
     """A static compound of boxes (one link) at ``pos`` rotated by ``yaw``."""
     n = len(half)
-    col = p.createCollisionShapeArray(
-        [p.GEOM_BOX] * n, halfExtents=half, collisionFramePositions=offsets
-    )
+    col = p.createCollisionShapeArray([p.GEOM_BOX] * n, halfExtents=half, collisionFramePositions=offsets)
     vis = p.createVisualShapeArray([p.GEOM_BOX] * n, halfExtents=half, visualFramePositions=offsets)
     uid = p.createMultiBody(0, col, vis, list(pos), p.getQuaternionFromEuler([0, 0, yaw]))
     p.changeVisualShape(uid, -1, rgbaColor=rgba)
@@ -282,7 +284,12 @@ def _build_room(p, rng: np.random.Generator) -> tuple[list[_Body], float, float]
     bodies.append(_Body(uid, "floor", "box", True, True, kind="floor"))
     wall_rgba = [*(0.6 + 0.35 * rng.random(3)).tolist(), 1.0]
     h = 2.6
-    for cx, cy, hx, hy in ((lx + 0.01, 0, 0.01, ly), (-lx - 0.01, 0, 0.01, ly), (0, ly + 0.01, lx, 0.01), (0, -ly - 0.01, lx, 0.01)):
+    for cx, cy, hx, hy in (
+        (lx + 0.01, 0, 0.01, ly),
+        (-lx - 0.01, 0, 0.01, ly),
+        (0, ly + 0.01, lx, 0.01),
+        (0, -ly - 0.01, lx, 0.01),
+    ):
         uid = _box_body(p, [[hx, hy, h / 2]], [[0, 0, 0]], (cx, cy, h / 2), 0.0, wall_rgba)
         bodies.append(_Body(uid, "wall", "box", True, True, kind="wall"))
     return bodies, lx, ly
@@ -292,13 +299,23 @@ def _make_furniture(p, rng: np.random.Generator, kind: str, x: float, y: float, 
     """One piece of furniture; its front (the open side of a shelf) faces along ``yaw``."""
     if kind == "table":
         s = float(rng.uniform(0.55, 0.75))
-        uid = p.loadURDF("table/table.urdf", [x, y, 0], p.getQuaternionFromEuler([0, 0, yaw + math.pi / 2]), useFixedBase=True, globalScaling=s)
+        uid = p.loadURDF(
+            "table/table.urdf",
+            [x, y, 0],
+            p.getQuaternionFromEuler([0, 0, yaw + math.pi / 2]),
+            useFixedBase=True,
+            globalScaling=s,
+        )
         top = 0.625 * s
         surf = ((top, _rect(x, y, 0.72 * s, 0.47 * s, yaw + math.pi / 2), np.zeros(0)),)
         return _Body(uid, "table", "table/table.urdf", False, True, kind="furniture", surfaces=surf)
     rgba = _palette(rng)
     if kind == "cabinet":
-        hx, hy, hz = float(rng.uniform(0.25, 0.4)), float(rng.uniform(0.2, 0.3)), float(rng.uniform(0.25, 0.45))
+        hx, hy, hz = (
+            float(rng.uniform(0.25, 0.4)),
+            float(rng.uniform(0.2, 0.3)),
+            float(rng.uniform(0.25, 0.45)),
+        )
         uid = _box_body(p, [[hy, hx, hz]], [[0, 0, hz]], (x, y, 0), yaw, rgba)
         surf = ((2 * hz, _rect(x, y, hy - 0.02, hx - 0.02, yaw), np.zeros(0)),)
         return _Body(uid, "cabinet", "box:cabinet", False, True, kind="furniture", surfaces=surf)
@@ -315,7 +332,11 @@ def _make_furniture(p, rng: np.random.Generator, kind: str, x: float, y: float, 
         offs.append([0, 0, z])
     uid = _box_body(p, half, offs, (x, y, 0), yaw, rgba)
     surf = tuple(
-        (z + t, _rect(x + math.cos(yaw) * 0.01, y + math.sin(yaw) * 0.01, d - 0.03, w - 2 * t - 0.02, yaw), np.zeros(0))
+        (
+            z + t,
+            _rect(x + math.cos(yaw) * 0.01, y + math.sin(yaw) * 0.01, d - 0.03, w - 2 * t - 0.02, yaw),
+            np.zeros(0),
+        )
         for z in levels
     )
     return _Body(uid, "shelf", "box:shelf", False, True, kind="furniture", surfaces=surf)
@@ -346,7 +367,9 @@ def _build_scene(p, rng: np.random.Generator, n_objects: int | None) -> tuple[li
             body = _make_furniture(p, rng, kind, x, y, yaw)
             lo, hi = p.getAABB(body.uid)
             fp = np.array([[lo[0], lo[1]], [hi[0], hi[1]]])
-            if np.hypot(fp[:, 0], fp[:, 1]).max() < 1.9 and not any(_footprint_overlap(fp, f, 0.1) for f in footprints):
+            if np.hypot(fp[:, 0], fp[:, 1]).max() < 1.9 and not any(
+                _footprint_overlap(fp, f, 0.1) for f in footprints
+            ):
                 footprints.append(fp)
                 bodies.append(body)
                 break
@@ -410,7 +433,22 @@ def _build_scene(p, rng: np.random.Generator, n_objects: int | None) -> tuple[li
                 continue
             pos0 = np.asarray(p.getBasePositionAndOrientation(uid)[0])
             p.resetBasePositionAndOrientation(uid, (pos0 + new_lo - lo).tolist(), orn)
-            placed.append((_Body(uid, asset.class_name, asset.urdf, False, False, asset.flat, asset.container, asset.stackable), new_lo, new_hi))
+            placed.append(
+                (
+                    _Body(
+                        uid,
+                        asset.class_name,
+                        asset.urdf,
+                        False,
+                        False,
+                        asset.flat,
+                        asset.container,
+                        asset.stackable,
+                    ),
+                    new_lo,
+                    new_hi,
+                )
+            )
             ok = True
             break
         if not ok:
@@ -463,7 +501,22 @@ def _read_obj(path: str) -> tuple[np.ndarray, np.ndarray]:
 def _box_triangles(full: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     h = full / 2
     v = np.array([[sx * h[0], sy * h[1], sz * h[2]] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
-    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1], [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    f = np.array(
+        [
+            [0, 1, 3],
+            [0, 3, 2],
+            [4, 6, 7],
+            [4, 7, 5],
+            [0, 4, 5],
+            [0, 5, 1],
+            [2, 3, 7],
+            [2, 7, 6],
+            [0, 2, 6],
+            [0, 6, 4],
+            [1, 5, 7],
+            [1, 7, 3],
+        ]
+    )
     return v, f
 
 
@@ -662,10 +715,17 @@ def _gl_projection(K: np.ndarray, width: int, height: int) -> list[float]:
     return list(p.computeProjectionMatrixFOV(fov, width / height, _NEAR, _FAR))
 
 
-def render(p, T_world_cam: np.ndarray, K: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def render(
+    p, T_world_cam: np.ndarray, K: np.ndarray, width: int, height: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """RGB (uint8), metric depth (float64, metres) and pybullet body uid per pixel (-1 = nothing)."""
     _, _, rgba, zbuf, seg = p.getCameraImage(
-        width, height, _gl_view(T_world_cam), _gl_projection(K, width, height), renderer=p.ER_TINY_RENDERER, shadow=1
+        width,
+        height,
+        _gl_view(T_world_cam),
+        _gl_projection(K, width, height),
+        renderer=p.ER_TINY_RENDERER,
+        shadow=1,
     )
     rgb = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
     zbuf = np.asarray(zbuf, dtype=np.float64).reshape(height, width)
@@ -918,7 +978,9 @@ def contact_sheet(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]], max_r
         d = depth_mm.astype(np.float32)
         valid = d > 0
         scale = float(d[valid].max()) if valid.any() else 1.0
-        cm = cv2.applyColorMap(np.clip(d / scale * 255, 0, 255).astype(np.uint8), cv2.COLORMAP_TURBO)[:, :, ::-1]
+        cm = cv2.applyColorMap(np.clip(d / scale * 255, 0, 255).astype(np.uint8), cv2.COLORMAP_TURBO)[
+            :, :, ::-1
+        ]
         cm[~valid] = 0
         rows.append(np.concatenate([rgb, cm, _instance_colours(inst)], axis=1))
     return np.concatenate(rows, axis=0)

@@ -16,7 +16,15 @@ from service.sources.sim import SimSource, generate, load_ground_truth
 
 SAMPLE = Path(__file__).resolve().parents[1] / "data" / "sample"
 # The exact command that wrote tests/data/sample (`ssg sim` with these options).
-SAMPLE_ARGS = {"seed": 7, "frames": 8, "width": 320, "height": 240, "n_objects": 12, "point_density": 15000.0, "max_points": 3000}
+SAMPLE_ARGS = {
+    "seed": 7,
+    "frames": 8,
+    "width": 320,
+    "height": 240,
+    "n_objects": 12,
+    "point_density": 15000.0,
+    "max_points": 3000,
+}
 
 
 def _files(root: Path) -> dict[str, bytes]:
@@ -73,7 +81,16 @@ def test_sample_instance_ids_match_the_object_table() -> None:
 
 
 def test_relations_are_valid_and_support_pairs_are_in_contact(tmp_path: Path) -> None:
-    out = generate(tmp_path / "c", seed=11, frames=1, width=64, height=48, n_objects=20, point_density=200000.0, max_points=100000)
+    out = generate(
+        tmp_path / "c",
+        seed=11,
+        frames=1,
+        width=64,
+        height=48,
+        n_objects=20,
+        point_density=200000.0,
+        max_points=100000,
+    )
     gt = load_ground_truth(out)
     rels = gt.relations
     assert all(r.predicate in PREDICATES and r.rule for r in rels)
@@ -89,24 +106,45 @@ def test_relations_are_valid_and_support_pairs_are_in_contact(tmp_path: Path) ->
         # The subject is above the place where it touches its support.
         assert float(sub.points[:, 2].mean()) > float(obj.points[j[d < 0.01], 2].mean()) - 1e-3, r
     fg = {o.id for o in gt.objects if not o.background}
-    furniture_on_floor = [r for r in rels if r.object_id == 1 and gt.by_id(r.subject_id).class_name in ("table", "shelf", "cabinet")]
+    furniture_on_floor = [
+        r
+        for r in rels
+        if r.object_id == 1 and gt.by_id(r.subject_id).class_name in ("table", "shelf", "cabinet")
+    ]
     assert len(furniture_on_floor) >= 2
     # Every small object rests on something (or lies on / is inside / leans on it).
-    small = {o.id for o in gt.objects if o.class_name not in ("floor", "wall", "table", "shelf", "cabinet", "picture")}
-    supported = {r.subject_id for r in rels if r.predicate in ("STANDING_ON", "LYING_ON", "INSIDE", "SUPPORTED_BY")}
+    small = {
+        o.id
+        for o in gt.objects
+        if o.class_name not in ("floor", "wall", "table", "shelf", "cabinet", "picture")
+    }
+    supported = {
+        r.subject_id for r in rels if r.predicate in ("STANDING_ON", "LYING_ON", "INSIDE", "SUPPORTED_BY")
+    }
     assert len(small & supported) >= 0.9 * len(small)
     assert {r.subject_id for r in rels if r.predicate == "CLOSE_BY"} <= fg
 
 
 def test_back_projection_lands_on_ground_truth_points(tmp_path: Path) -> None:
-    out = generate(tmp_path / "bp", seed=3, frames=3, width=160, height=120, n_objects=15, point_density=400000.0, max_points=60000)
+    out = generate(
+        tmp_path / "bp",
+        seed=3,
+        frames=3,
+        width=160,
+        height=120,
+        n_objects=15,
+        point_density=400000.0,
+        max_points=60000,
+    )
     gt = load_ground_truth(out)
     small = {o.id: cKDTree(o.points) for o in gt.objects if o.points.shape[0] < 60000 and not o.background}
     checked = 0
     for f in SimSource(out):
         v, u = np.nonzero(f.depth > 0)
         z = f.depth[v, u].astype(np.float64)
-        pc = np.stack([(u - f.K[0, 2]) * z / f.K[0, 0], (v - f.K[1, 2]) * z / f.K[1, 1], z, np.ones_like(z)], 1)
+        pc = np.stack(
+            [(u - f.K[0, 2]) * z / f.K[0, 0], (v - f.K[1, 2]) * z / f.K[1, 1], z, np.ones_like(z)], 1
+        )
         pw = (pc @ f.T_world_cam.T)[:, :3]
         ids = f.instances[v, u]
         for oid, tree in small.items():
@@ -123,7 +161,9 @@ def test_back_projection_lands_on_ground_truth_points(tmp_path: Path) -> None:
 def test_preview_is_a_contact_sheet(tmp_path: Path) -> None:
     import cv2
 
-    out = generate(tmp_path / "p", seed=1, frames=5, width=64, height=48, n_objects=10, max_points=500, preview=True)
+    out = generate(
+        tmp_path / "p", seed=1, frames=5, width=64, height=48, n_objects=10, max_points=500, preview=True
+    )
     sheet = cv2.imread(str(out / "preview.png"))
     assert sheet.shape == (4 * 48, 3 * 64, 3)
     meta = json.loads((out / "meta.json").read_text())
