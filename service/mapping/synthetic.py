@@ -11,7 +11,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from service.mapping import geometry as geo
-from service.records import LocalGraph, LocalSegment
+from service.records import Frame, LocalGraph, LocalSegment
 
 
 def box_segment(
@@ -157,9 +157,14 @@ class SyntheticScene:
         crop: float = 0.2,
         feature_noise: float = 0.15,
         split_prob: float = 0.0,
+        rng: np.random.Generator | None = None,
     ) -> LocalGraph:
-        """A local graph seeing the objects ``ids``; ``self.truth[frame]`` gets the truth id of each segment."""
-        rng, vs = self._rng, self.voxel_size
+        """A local graph seeing the objects ``ids``; ``self.truth[frame]`` gets the truth id of each segment.
+
+        ``rng`` (default: the scene's own stream) makes a frame reproducible on its own.
+        """
+        rng = self._rng if rng is None else rng
+        vs = self.voxel_size
         segs: list[LocalSegment] = []
         truth: list[int] = []
         for t in ids:
@@ -187,8 +192,59 @@ class SyntheticScene:
         self.truth[frame] = truth
         return local_graph(frame, segs)
 
-    def neighbourhood(self, n: int) -> list[int]:
+    def neighbourhood(self, n: int, rng: np.random.Generator | None = None) -> list[int]:
         """``n`` objects near a random point of the scene (what one camera view sees)."""
-        centre = self.boxes[int(self._rng.integers(len(self.boxes)))][0]
-        d = np.array([np.linalg.norm(b[0][:2] - centre[:2]) for b in self.boxes])
+        rng = self._rng if rng is None else rng
+        centre = self.boxes[int(rng.integers(len(self.boxes)))][0]
+        corners = np.stack([b[0][:2] for b in self.boxes])
+        d = np.linalg.norm(corners - centre[:2], axis=1)
         return sorted(np.argsort(d, kind="stable")[:n].tolist())
+
+
+class SyntheticPipeline:
+    """A stand-in perception pipeline: frame ``k`` becomes a reproducible view of a fixed synthetic scene.
+
+    Used by the worker tests and benchmarks where the real pipeline's cost or weights are not the point. Each
+    frame depends only on (seed, index), so a restarted process produces the same local graphs.
+    """
+
+    encoder_name = "synthetic"
+
+    def __init__(
+        self,
+        *,
+        seed: int = 0,
+        n_objects: int = 30,
+        per_frame: int = 10,
+        dense_dim: int = 32,
+        semantic_dim: int = 384,
+        voxel_size: float = 0.05,
+        split_prob: float = 0.3,
+    ) -> None:
+        self.seed, self.per_frame, self.split_prob = seed, per_frame, split_prob
+        self.dense_dim, self.semantic_dim, self.voxel_size = dense_dim, semantic_dim, voxel_size
+        self.scene = SyntheticScene(
+            dense_dim=dense_dim, semantic_dim=semantic_dim, voxel_size=voxel_size, seed=seed, row=6
+        )
+        self.scene.add_objects(n_objects)
+
+    def process(self, frame: Frame) -> LocalGraph:
+        rng = np.random.default_rng([self.seed, int(frame.index)])
+        ids = self.scene.neighbourhood(self.per_frame, rng)
+        return self.scene.observe(int(frame.index), ids, split_prob=self.split_prob, rng=rng)
+
+
+def synthetic_frames(n: int, start: int = 0) -> list[Frame]:
+    """``n`` placeholder frames (1x1 images) with indices ``start..start+n-1``, for ``SyntheticPipeline``."""
+    K = np.array([[1.0, 0.0, 0.5], [0.0, 1.0, 0.5], [0.0, 0.0, 1.0]])
+    return [
+        Frame(
+            index=i,
+            timestamp=i / 30.0,
+            rgb=np.zeros((1, 1, 3), dtype=np.uint8),
+            depth=np.zeros((1, 1), dtype=np.float32),
+            K=K,
+            T_world_cam=np.eye(4),
+        )
+        for i in range(start, start + n)
+    ]

@@ -1,0 +1,383 @@
+"""The mapping worker: frames -> pipeline -> mapper -> one Neo4j transaction per frame, crash-safe.
+
+``run_worker`` takes the map's writer lease, rehydrates the mapper from the store (``load_state``), skips the
+frames already committed, and for each further frame runs perception, association and ``commit_frame``.
+
+Crash safety rests on three facts: the mapper is a pure function of the stored state and the frames it is
+fed (so a restarted worker rebuilds exactly the deltas an uninterrupted one would have made), frames are
+committed in index order, one transaction each, and ``commit_frame`` is idempotent per frame index (a delta
+whose commit outcome is unknown is simply sent again). When Neo4j is unreachable the worker waits with
+exponential backoff and retries the same delta; it never skips a frame.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import socket
+import time
+import uuid
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, TypeVar
+
+import numpy as np
+
+from service.errors import Conflict, InvalidInput, LeaseHeld, StoreUnavailable
+from service.mapping.config import MappingConfig, load_mapping_config
+from service.mapping.mapper import Mapper
+from service.records import Frame, LocalGraph, MapSpec
+
+T = TypeVar("T")
+
+PRESETS = ("offline", "paper", "oracle")
+
+
+class FramePipeline(Protocol):
+    """What the worker needs of the perception pipeline (``service.pipeline.pipeline.Pipeline``)."""
+
+    semantic_dim: int
+    dense_dim: int
+
+    def process(self, frame: Frame) -> LocalGraph: ...
+
+
+@dataclass(frozen=True)
+class RetryPolicy:
+    """Exponential backoff while the store is unavailable."""
+
+    first_s: float = 0.5
+    """First wait."""
+    max_s: float = 8.0
+    """Longest single wait."""
+    give_up_s: float = 600.0
+    """Total time without the store after which the worker stops (StoreUnavailable)."""
+
+
+@dataclass
+class WorkerReport:
+    """What a run did."""
+
+    map_id: str
+    frames_seen: int = 0
+    frames_committed: int = 0
+    frames_skipped: int = 0
+    """Frames at or before the last committed index (already in the map)."""
+    commits_already_applied: int = 0
+    """Commits answered "already applied" (a retried commit whose first try had landed)."""
+    retries: int = 0
+    objects: int = 0
+    last_frame: int | None = None
+    elapsed_s: float = 0.0
+    backend_ms: list[float] = field(default_factory=list)
+    """Association + refinement + predicates + commit, per committed frame."""
+    stage_ms: dict[str, list[float]] = field(default_factory=dict)
+
+    def frames_per_s(self) -> float:
+        return self.frames_committed / self.elapsed_s if self.elapsed_s > 0 else 0.0
+
+    def summary(self) -> str:
+        p = (
+            (lambda q: float(np.percentile(self.backend_ms, q)))
+            if self.backend_ms
+            else (lambda q: float("nan"))
+        )
+        return (
+            f"map {self.map_id}: {self.frames_committed} frames committed, {self.frames_skipped} already in the map, "
+            f"{self.objects} objects, last frame {self.last_frame}, {self.frames_per_s():.2f} frames/s, "
+            f"backend p50 {p(50):.1f} ms p95 {p(95):.1f} ms, {self.retries} retries"
+        )
+
+
+def _transient_errors() -> tuple[type[BaseException], ...]:
+    from neo4j.exceptions import ServiceUnavailable, SessionExpired, TransientError
+
+    return (ServiceUnavailable, SessionExpired, TransientError, StoreUnavailable, ConnectionError)
+
+
+def with_retry(
+    fn: Callable[[], T],
+    what: str,
+    policy: RetryPolicy,
+    report: WorkerReport | None = None,
+    sleep: Callable[[float], None] = time.sleep,
+    on_retry: Callable[[BaseException, float], None] | None = None,
+) -> T:
+    """Call ``fn`` until it succeeds, waiting with exponential backoff on store-unavailable errors.
+
+    Raises:
+        StoreUnavailable: the store stayed unreachable for ``policy.give_up_s``.
+    """
+    errors = _transient_errors()
+    wait = policy.first_s
+    started = time.monotonic()
+    while True:
+        try:
+            return fn()
+        except errors as exc:
+            if time.monotonic() - started > policy.give_up_s:
+                raise StoreUnavailable(
+                    f"{what}: Neo4j stayed unavailable for {policy.give_up_s:.0f} s ({exc}); "
+                    f"the map is intact up to its last committed frame, run the same command again"
+                ) from exc
+            if report is not None:
+                report.retries += 1
+            if on_retry is not None:
+                on_retry(exc, wait)
+            sleep(wait)
+            wait = min(wait * 2, policy.max_s)
+
+
+def build_pipeline(preset: str, config_file: Path | None = None) -> FramePipeline:
+    """The perception pipeline of a preset (``offline``, ``paper``, ``oracle``).
+
+    Raises:
+        InvalidInput: unknown preset.
+    """
+    if preset not in PRESETS:
+        raise InvalidInput(f"unknown preset {preset!r}; expected one of {', '.join(PRESETS)}")
+    from service.pipeline.pipeline import Pipeline
+
+    return Pipeline.from_preset(preset, config_file=config_file)
+
+
+def open_frames(source_spec: str, *, spool_dir: Path | None = None, follow: bool = False) -> Iterable[Frame]:
+    """A frame source: ``spool:MAP_ID`` (the API's ingest spool) or anything ``service.sources.open_source`` reads."""
+    if source_spec.startswith("spool:"):
+        from service.config import get_settings
+        from service.spool import SpoolSource
+
+        map_id = source_spec.partition(":")[2]
+        return SpoolSource(spool_dir or get_settings().api.spool_dir, map_id, follow=follow)
+    from service.sources import open_source
+
+    return open_source(source_spec)
+
+
+def default_owner() -> str:
+    """A writer name unique to this process: host, pid and a random tag."""
+    return f"worker@{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}"
+
+
+class _Lease:
+    """The writer lease: taken at start (waiting for a dead writer's lease to expire), renewed as frames go."""
+
+    def __init__(
+        self, store: Any, map_id: str, owner: str, ttl_s: float, policy: RetryPolicy, report: WorkerReport
+    ):
+        self.store, self.map_id, self.owner, self.ttl_s = store, map_id, owner, ttl_s
+        self.policy, self.report = policy, report
+        self.renewed_at = 0.0
+
+    def acquire(self, wait_s: float) -> None:
+        deadline = time.monotonic() + wait_s
+        while True:
+            try:
+                with_retry(
+                    lambda: self.store.acquire_lease(self.map_id, self.owner, self.ttl_s),
+                    "lease",
+                    self.policy,
+                    self.report,
+                )
+                self.renewed_at = time.monotonic()
+                return
+            except LeaseHeld:
+                # A writer killed with -9 leaves a live lease behind until its ttl passes.
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(min(1.0, self.ttl_s / 4))
+
+    def keep(self) -> None:
+        if time.monotonic() - self.renewed_at < self.ttl_s / 3:
+            return
+        try:
+            with_retry(
+                lambda: self.store.renew_lease(self.map_id, self.owner, self.ttl_s),
+                "lease",
+                self.policy,
+                self.report,
+            )
+        except LeaseHeld:
+            # Expired while the store was away; take it again if nobody else did.
+            with_retry(
+                lambda: self.store.acquire_lease(self.map_id, self.owner, self.ttl_s),
+                "lease",
+                self.policy,
+                self.report,
+            )
+        self.renewed_at = time.monotonic()
+
+    def release(self) -> None:
+        with contextlib.suppress(Exception):
+            self.store.release_lease(self.map_id, self.owner)
+
+
+def _progress(enabled: bool, total: int | None) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="frame", disable=not enabled, dynamic_ncols=True, leave=True)
+
+
+def run_worker(
+    source_spec: str | None,
+    map_id: str,
+    preset: str = "offline",
+    config_file: Path | None = None,
+    *,
+    frames: int | None = None,
+    store: Any = None,
+    pipeline: FramePipeline | None = None,
+    source: Iterable[Frame] | None = None,
+    mapping: MappingConfig | None = None,
+    name: str = "",
+    owner: str | None = None,
+    lease_ttl_s: float = 30.0,
+    lease_wait_s: float | None = None,
+    retry: RetryPolicy | None = None,
+    progress: bool = True,
+    follow: bool = False,
+    on_commit: Callable[[int], None] | None = None,
+) -> WorkerReport:
+    """Map a source into ``map_id``, resuming after the last committed frame.
+
+    Args:
+        source_spec: ``FORMAT:PATH``, a path, or ``spool:MAP_ID``; ignored when ``source`` is given.
+        map_id: the map to write.
+        preset: perception preset; ignored when ``pipeline`` is given.
+        config_file: TOML/JSON with a ``[mapping]`` section (and the pipeline's sections).
+        frames: stop after this many frames of the source (counting skipped ones), ``None``: all.
+        store: a ``MapStore``; default: one on the process's driver from the settings.
+        lease_ttl_s: lease lifetime; renewed every third of it.
+        lease_wait_s: how long to wait for another writer's live lease (default: one ttl plus 5 s, enough for the
+            lease of a killed worker to expire).
+        on_commit: called with each committed frame index (tests use it to kill the process mid-run).
+
+    Raises:
+        LeaseHeld: another live writer holds the map.
+        Conflict: the map was made with another spec, or someone else wrote it meanwhile.
+        StoreUnavailable: Neo4j stayed away longer than the retry policy allows.
+    """
+    policy = retry or RetryPolicy()
+    report = WorkerReport(map_id=map_id)
+    cfg = mapping or load_mapping_config(config_file)
+    pipe = pipeline or build_pipeline(preset, config_file)
+    frames_iter = source if source is not None else open_frames(source_spec or "", follow=follow)
+    driver = None
+    if store is None:
+        from service.config import get_settings
+        from service.store.driver import create_driver
+        from service.store.repository import MapStore
+
+        settings = get_settings()
+        driver = with_retry(lambda: create_driver(settings), "connect", policy, report)
+        store = MapStore(driver, settings.neo4j.database)
+    t_start = time.monotonic()
+    try:
+        with_retry(lambda: store.apply_schema(int(pipe.semantic_dim)), "schema", policy, report)
+        spec = MapSpec(
+            map_id=map_id,
+            encoder=str(getattr(pipe, "encoder_name", preset)),
+            semantic_dim=int(pipe.semantic_dim),
+            dense_dim=int(pipe.dense_dim),
+            voxel_size=float(getattr(pipe, "voxel_size", 0.02)),
+            name=name or map_id,
+        )
+        spec = with_retry(lambda: store.ensure_map(spec), "ensure_map", policy, report)
+        lease = _Lease(store, map_id, owner or default_owner(), lease_ttl_s, policy, report)
+        lease.acquire(lease_ttl_s + 5.0 if lease_wait_s is None else lease_wait_s)
+        try:
+            state = with_retry(lambda: store.load_state(map_id), "load_state", policy, report)
+            mapper = Mapper(spec, cfg, state)
+            committed = state.last_frame
+            total = len(frames_iter) if hasattr(frames_iter, "__len__") else None  # type: ignore[arg-type]
+            if frames is not None:
+                total = min(total, frames) if total is not None else frames
+            bar = _progress(progress, total)
+            try:
+                for frame in _take(frames_iter, frames):
+                    report.frames_seen += 1
+                    if committed is not None and frame.index <= committed:
+                        report.frames_skipped += 1
+                        _ack(frames_iter, frame.index)
+                        bar.update(1)
+                        continue
+                    local = pipe.process(frame)
+                    t0 = time.perf_counter()
+                    delta = mapper.integrate(local)
+                    t1 = time.perf_counter()
+                    lease.keep()
+                    result = _commit(store, map_id, delta, lease, committed, policy, report)
+                    t2 = time.perf_counter()
+                    if not result.applied:
+                        report.commits_already_applied += 1
+                    committed = frame.index
+                    _ack(frames_iter, frame.index)
+                    report.frames_committed += 1
+                    report.backend_ms.append((t2 - t0) * 1e3)
+                    for stage, ms in (
+                        *delta.timings_ms,
+                        ("mapping", (t1 - t0) * 1e3),
+                        ("commit", (t2 - t1) * 1e3),
+                    ):
+                        report.stage_ms.setdefault(stage, []).append(ms)
+                    report.last_frame = committed
+                    report.objects = mapper.n_objects
+                    bar.set_postfix(objects=mapper.n_objects, frame=frame.index, refresh=False)
+                    bar.update(1)
+                    if on_commit is not None:
+                        on_commit(frame.index)
+            finally:
+                bar.close()
+            report.objects = mapper.n_objects
+            report.last_frame = committed
+        finally:
+            lease.release()
+    finally:
+        report.elapsed_s = time.monotonic() - t_start
+        if driver is not None:
+            driver.close()
+    return report
+
+
+def _commit(
+    store: Any,
+    map_id: str,
+    delta: Any,
+    lease: _Lease,
+    committed: int | None,
+    policy: RetryPolicy,
+    report: WorkerReport,
+) -> Any:
+    """Commit one delta, retrying through outages; re-takes a lease that expired while Neo4j was away."""
+
+    def attempt() -> Any:
+        return store.commit_frame(map_id, delta, lease_owner=lease.owner)
+
+    try:
+        return with_retry(attempt, "commit", policy, report)
+    except LeaseHeld:
+        # Our lease lapsed (a long outage). Take it again unless another writer holds it (then LeaseHeld),
+        # and make sure nobody wrote the map in between: its last frame must still be ours.
+        with_retry(lambda: store.acquire_lease(map_id, lease.owner, lease.ttl_s), "lease", policy, report)
+        lease.renewed_at = time.monotonic()
+        last = with_retry(lambda: store.last_frame(map_id), "last_frame", policy, report)
+        if last not in (committed, delta.frame.index):
+            raise Conflict(
+                f"map {map_id}: another writer committed up to frame {last} while this worker was at {committed}; "
+                f"run the worker again to continue from the stored map"
+            ) from None
+        return with_retry(attempt, "commit", policy, report)
+
+
+def _take(it: Iterable[Frame], n: int | None) -> Iterator[Frame]:
+    for k, frame in enumerate(it):
+        if n is not None and k >= n:
+            return
+        yield frame
+
+
+def _ack(source: Any, index: int) -> None:
+    ack = getattr(source, "ack", None)
+    if ack is not None:
+        ack(index)
