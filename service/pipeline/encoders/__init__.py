@@ -12,29 +12,36 @@ from typing import Annotated
 
 from pydantic import Field
 
-from service.errors import InvalidInput
+from service.errors import InvalidInput, ModelUnavailable
 from service.pipeline.encoders.conse import CONSE_NAME, ConSEConfig, ConSEEncoder, SentenceTextEncoder
+from service.pipeline.encoders.dinov2 import DinoV2Config, DinoV2Encoder
 from service.pipeline.encoders.efficientnet import (
     EfficientNetBackbone,
     EfficientNetBackboneSpec,
     EfficientNetConfig,
     EfficientNetEncoder,
 )
+from service.pipeline.encoders.maskclip import CLIPTextEncoder, MaskCLIPConfig, MaskCLIPEncoder
 from service.pipeline.encoders.pooling import pool_masks
 from service.pipeline.protocols import DenseEncoder, TextEncoder, VisionLanguageEncoder
 
-DenseEncoderConfig = Annotated[EfficientNetConfig, Field(discriminator="type")]
-VisionLanguageConfig = Annotated[ConSEConfig, Field(discriminator="type")]
+DenseEncoderConfig = Annotated[EfficientNetConfig | DinoV2Config, Field(discriminator="type")]
+VisionLanguageConfig = Annotated[ConSEConfig | MaskCLIPConfig, Field(discriminator="type")]
 
 __all__ = [
     "CONSE_NAME",
+    "CLIPTextEncoder",
     "ConSEConfig",
     "ConSEEncoder",
     "DenseEncoderConfig",
+    "DinoV2Config",
+    "DinoV2Encoder",
     "EfficientNetBackbone",
     "EfficientNetBackboneSpec",
     "EfficientNetConfig",
     "EfficientNetEncoder",
+    "MaskCLIPConfig",
+    "MaskCLIPEncoder",
     "SentenceTextEncoder",
     "VisionLanguageConfig",
     "build_encoders",
@@ -44,7 +51,7 @@ __all__ = [
 
 
 def build_encoders(
-    dense: EfficientNetConfig, semantic: ConSEConfig
+    dense: EfficientNetConfig | DinoV2Config, semantic: ConSEConfig | MaskCLIPConfig
 ) -> tuple[DenseEncoder, VisionLanguageEncoder]:
     """Builds the dense and the vision-language encoder of a pipeline, sharing what they can.
 
@@ -64,15 +71,33 @@ def build_encoders(
 def text_encoder_for(name: str, **options: object) -> TextEncoder:
     """The text encoder of the embedding space called ``name`` (a map's ``encoder``).
 
-    Options: ``device`` (ConSE's sentence model).
+    ``conse-effnetlite0-minilm`` needs nothing (the sentence model ships in a package); option ``device``.
+    ``maskclip-*`` needs option ``model_path``: the CLIP checkpoint the map was built with (the
+    ``model_path`` of its ``MaskCLIPConfig``); option ``device``. No vision model is loaded for ConSE; for
+    MaskCLIP the checkpoint is loaded whole but only its text tower runs.
 
     Raises:
-        InvalidInput: an unknown encoder name.
+        InvalidInput: an unknown encoder name or option.
         ModelUnavailable: the weights of that encoder cannot be loaded here (the message says what to set).
     """
     if name == CONSE_NAME:
-        unknown = set(options) - {"device"}
-        if unknown:
-            raise InvalidInput(f"unknown options for {CONSE_NAME}: {sorted(unknown)}; expected: device")
+        _check_options(name, options, {"device"})
         return SentenceTextEncoder(device=str(options.get("device", "cpu")))
-    raise InvalidInput(f"unknown encoder {name!r}; expected {CONSE_NAME!r}")
+    if name.startswith("maskclip-"):
+        _check_options(name, options, {"device", "model_path"})
+        model_path = options.get("model_path")
+        if not model_path:
+            raise ModelUnavailable(
+                f"text queries on {name!r} need the CLIP checkpoint it was built with: pass model_path "
+                "(the model_path of the map's MaskCLIPConfig)"
+            )
+        return CLIPTextEncoder.load(str(model_path), name=name, device=str(options.get("device", "cpu")))
+    raise InvalidInput(f"unknown encoder {name!r}; expected {CONSE_NAME!r} or 'maskclip-<checkpoint>'")
+
+
+def _check_options(name: str, options: dict[str, object], allowed: set[str]) -> None:
+    unknown = set(options) - allowed
+    if unknown:
+        raise InvalidInput(
+            f"unknown options for {name}: {sorted(unknown)}; expected: {', '.join(sorted(allowed))}"
+        )

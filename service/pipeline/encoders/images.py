@@ -47,3 +47,43 @@ def resolve_device(device: str) -> str:
             f"device {device!r} was configured but CUDA is not available; use 'cpu' or 'auto'"
         )
     return device
+
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
+CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
+
+
+def patch_grid(height: int, width: int, short_side: int, patch: int) -> tuple[int, int]:
+    """Patches (rows, columns) of an image resized so that its short side is about ``short_side``.
+
+    Both sides are rounded to whole patches (at least one), keeping the aspect ratio as well as that allows.
+    """
+    scale = short_side / min(height, width)
+    return max(1, round(height * scale / patch)), max(1, round(width * scale / patch))
+
+
+def vit_input(
+    rgb: UInt8[np.ndarray, "H W 3"],
+    grid: tuple[int, int],
+    patch: int,
+    mean: tuple[float, float, float],
+    std: tuple[float, float, float],
+    device: str,
+) -> torch.Tensor:
+    """Image resized (bilinear, antialiased) to ``grid`` patches and normalised for a vision transformer.
+
+    Shapes:
+        rgb: (H, W, 3) -> (1, 3, grid[0] * patch, grid[1] * patch)
+    """
+    import torch
+    import torch.nn.functional as F
+
+    x = to_tensor(rgb, device)
+    size = (grid[0] * patch, grid[1] * patch)
+    if tuple(x.shape[-2:]) != size:
+        x = F.interpolate(x, size=size, mode="bilinear", antialias=True, align_corners=False)
+    m = torch.tensor(mean, device=device).view(1, 3, 1, 1)
+    s = torch.tensor(std, device=device).view(1, 3, 1, 1)
+    return (x - m) / s
