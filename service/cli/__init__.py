@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import typer
 
+from service.cli import inspect as inspect_cli
 from service.cli import neo4j as neo4j_cli
 from service.cli import sim as sim_cli
+from service.cli.bench_store import bench_store
 
 app = typer.Typer(
     name="ssg",
@@ -16,7 +18,9 @@ app = typer.Typer(
 app.add_typer(neo4j_cli.app, name="neo4j")
 bench_app = typer.Typer(help="Benchmarks: each prints a table and, with --json PATH, writes its figures.", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
+bench_app.command("store")(bench_store)
 app.command(name="sim")(sim_cli.sim)
+app.command(name="inspect")(inspect_cli.inspect)
 
 
 def main() -> None:

@@ -50,6 +50,34 @@ def _mat_txt(T: np.ndarray) -> str:
     return "\n".join(" ".join(f"{x:.9f}" for x in row) for row in T) + "\n"
 
 
+def _inspect_json(spec: str, *args: str) -> list[dict]:
+    """``ssg inspect SPEC --json``: one JSON object per frame with exactly the documented keys."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from service.cli import app
+
+    result = CliRunner().invoke(app, ["inspect", spec, "--json", *args])
+    assert result.exit_code == 0, result.output
+    rows = [json.loads(line) for line in result.output.splitlines() if line.strip()]
+    for r in rows:
+        assert set(r) == {"index", "timestamp", "width", "height", "depth_range", "pose"}
+        assert len(r["pose"]) == 4 and all(len(row) == 4 for row in r["pose"])
+    return rows
+
+
+def _check_inspect(spec: str, frames, *args: str) -> None:
+    rows = _inspect_json(spec, *args)
+    assert [r["index"] for r in rows] == [f.index for f in frames]
+    for r, f in zip(rows, frames, strict=True):
+        assert (r["width"], r["height"]) == (f.width, f.height)
+        valid = f.depth[f.depth > 0]
+        assert r["depth_range"] == pytest.approx([float(valid.min()), float(valid.max())], abs=1e-4)
+        np.testing.assert_allclose(r["pose"], f.T_world_cam, atol=1e-6)
+        assert r["timestamp"] == pytest.approx(f.timestamp)
+
+
 def _check(frames, rgbs, depths, poses, idx, *, scale: float, rgb_tol: float = 0.0) -> None:
     assert [f.index for f in frames] == idx
     for f in frames:
@@ -72,6 +100,7 @@ def test_sim_sample_with_stride_keeps_original_indices() -> None:
     assert frames[0].depth.shape == (240, 320) and frames[0].instances is not None
     assert detect_format(SAMPLE) == "sim"
     assert [f.index for f in open_source(str(SAMPLE), start=2, end=5)] == [2, 3, 4]
+    _check_inspect(f"sim:{SAMPLE}", frames, "--stride", "5")
 
 
 def test_tum_associates_by_timestamp(tmp_path: Path) -> None:
@@ -101,6 +130,7 @@ def test_tum_associates_by_timestamp(tmp_path: Path) -> None:
     (root / "calibration.txt").write_text("100 101 15.5 11.5\n")
     assert next(iter(open_source(str(root), stride=2))).K[1, 1] == 101
     assert [f.index for f in open_source(str(root), stride=2)] == [0, 2]
+    _check_inspect(f"tum:{root}", list(open_source(str(root), stride=2)), "--stride", "2")
 
 
 def test_replica_nice_slam_layout(tmp_path: Path) -> None:
@@ -117,6 +147,7 @@ def test_replica_nice_slam_layout(tmp_path: Path) -> None:
     f0 = next(iter(custom))
     assert f0.K[0, 0] == 30.0 and f0.depth[5, 5] == pytest.approx(depths[0][5, 5] * 6.5535, abs=1e-3)
     assert detect_format(root) == "replica"
+    _check_inspect(str(root), frames)
 
 
 def test_scannet_registers_larger_colour_onto_depth(tmp_path: Path) -> None:
@@ -139,6 +170,7 @@ def test_scannet_registers_larger_colour_onto_depth(tmp_path: Path) -> None:
     _check(frames, rgbs, depths, poses, [0, 1, 2], scale=1000, rgb_tol=6.0)
     np.testing.assert_allclose(frames[0].K, k_d[:3, :3])
     assert detect_format(root) == "scannet"
+    _check_inspect(f"scannet:{root}", frames)
 
 
 def test_3rscan_sequence(tmp_path: Path) -> None:
@@ -158,6 +190,7 @@ def test_3rscan_sequence(tmp_path: Path) -> None:
     frames = list(open_source(f"3rscan:{root}"))
     _check(frames, rgbs, depths, poses, [0, 1], scale=1000, rgb_tol=6.0)
     assert detect_format(root) == "3rscan"
+    _check_inspect(f"3rscan:{root}", frames)
 
 
 def _ros_messages(ts, rgbs, depths, *, colour_enc: str, depth_enc: str, frame_id: str):
@@ -278,6 +311,7 @@ def test_rosbag2_with_tf_tree(tmp_path: Path) -> None:
     np.testing.assert_allclose(frames[0].K, [[30, 0, 15.5], [0, 30, 11.5], [0, 0, 1]])
     assert [f.timestamp for f in frames] == [100.0, 101.0, 102.0]
     assert [f.index for f in open_source(f"rosbag:{bag}", start=1)] == [1, 2]
+    _check_inspect(f"rosbag:{bag}", frames[1:], "--start", "1", "-o", "world_frame=map")
 
 
 def test_rosbag1_with_pose_topic_and_float_depth(tmp_path: Path) -> None:
@@ -312,6 +346,7 @@ def test_rosbag1_with_pose_topic_and_float_depth(tmp_path: Path) -> None:
             w.write(c_dep, t, ts.serialize_ros1(dep, "sensor_msgs/msg/Image"))
     frames = list(open_source(str(bag)))
     _check(frames, rgbs, depths, poses, [0, 1], scale=1e6)
+    _check_inspect(str(bag), frames, "-o", "pose_topic=/camera_pose")
     # camera_convention="ros" rotates a body-frame pose (x forward) into the optical convention.
     f_ros = next(iter(open_source(f"rosbag:{bag}", camera_convention="ros")))
     np.testing.assert_allclose(f_ros.T_world_cam[:3, 2], poses[0][:3, 0], atol=1e-6)
@@ -331,6 +366,16 @@ def test_unknown_format_and_missing_path() -> None:
         open_source(f"sim:{SAMPLE}", color_topic="/x")
     with pytest.raises(InvalidInput, match="stride"):
         open_source(f"sim:{SAMPLE}", stride=0)
+
+
+def test_inspect_reports_a_bad_source_without_a_traceback() -> None:
+    from typer.testing import CliRunner
+
+    from service.cli import app
+
+    result = CliRunner().invoke(app, ["inspect", "kinect:/tmp/x"])
+    assert isinstance(result.exception, InvalidInput)
+    assert "unknown source format 'kinect'" in str(result.exception)
 
 
 def test_unrecognised_directory(tmp_path: Path) -> None:
@@ -363,7 +408,7 @@ def test_tum_non_unit_quaternion(tmp_path: Path) -> None:
 
 
 def _replica(root: Path, n_rgb: int, n_depth: int, n_pose: int, depth_shape=(H, W)) -> None:
-    rgbs, depths, poses = _scene(max(n_rgb, n_depth, n_pose, 1))
+    rgbs, _depths, poses = _scene(max(n_rgb, n_depth, n_pose, 1))
     for i in range(n_rgb):
         _png(root / f"results/frame{i:06d}.jpg", rgbs[i])
     for i in range(n_depth):
@@ -419,7 +464,7 @@ def test_rosbag_unknown_encoding(tmp_path: Path) -> None:
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
-    rgbs, depths, poses = _scene(1)
+    rgbs, depths, _poses = _scene(1)
     bag = tmp_path / "bad"
     msgs = _ros_messages(ts, rgbs, depths, colour_enc="yuv422", depth_enc="16UC1", frame_id="cam")
     t, img, dep, hdr = msgs[0]
