@@ -137,9 +137,18 @@ def build_pipeline(preset: str, config_file: Path | None = None) -> FramePipelin
     """
     if preset not in PRESETS:
         raise InvalidInput(f"unknown preset {preset!r}; expected one of {', '.join(PRESETS)}")
+    from service.pipeline.config import PipelineConfig
+    from service.pipeline.config import preset as pipeline_preset
     from service.pipeline.pipeline import Pipeline
 
-    return Pipeline.from_preset(preset, config_file=config_file)
+    cfg = pipeline_preset(preset)
+    if config_file is not None:
+        from service.mapping.config import read_config_file
+
+        section = read_config_file(config_file).get("pipeline")
+        if section is not None:
+            cfg = PipelineConfig.parse(section, where=f"{config_file} [pipeline]")
+    return Pipeline.from_config(cfg)
 
 
 def open_frames(source_spec: str, *, spool_dir: Path | None = None, follow: bool = False) -> Iterable[Frame]:

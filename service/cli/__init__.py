@@ -5,6 +5,7 @@ from __future__ import annotations
 import typer
 
 from service.cli import inspect as inspect_cli
+from service.cli import map as map_cli
 from service.cli import neo4j as neo4j_cli
 from service.cli import sim as sim_cli
 from service.cli.bench_store import bench_store
@@ -21,6 +22,7 @@ app.add_typer(bench_app, name="bench")
 bench_app.command("store")(bench_store)
 app.command(name="sim")(sim_cli.sim)
 app.command(name="inspect")(inspect_cli.inspect)
+app.command(name="map")(map_cli.map_command)
 
 
 def main() -> None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import tomllib
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -122,26 +122,46 @@ class MappingConfig(_Strict):
     """Padding added to object boxes to decide that two objects touch (the paper's 5 cm)."""
 
 
+def read_config_file(path: Path) -> dict[str, Any]:
+    """Parse a TOML, JSON or YAML file into a mapping.
+
+    Raises:
+        InvalidInput: the file is missing, unparsable, or not a mapping.
+    """
+    if not path.is_file():
+        raise InvalidInput(f"config file {path} does not exist; expected a .toml, .json or .yaml file")
+    text = path.read_text(encoding="utf-8")
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".json":
+            raw = json.loads(text)
+        elif suffix in (".yaml", ".yml"):
+            import yaml
+
+            raw = yaml.safe_load(text)
+        else:
+            raw = tomllib.loads(text)
+    except Exception as exc:  # each parser has its own error type
+        raise InvalidInput(f"config file {path} is not valid {suffix.lstrip('.') or 'TOML'}: {exc}") from exc
+    if not isinstance(raw, dict):
+        raise InvalidInput(f"config file {path} must hold a mapping of keys, got {type(raw).__name__}")
+    return raw
+
+
 def load_mapping_config(path: Path | None) -> MappingConfig:
-    """Read a TOML or JSON config file; ``None`` gives the defaults.
+    """Read the mapping config from a TOML, JSON or YAML file; ``None`` gives the defaults.
+
+    A worker config holds it under a ``mapping`` key (beside ``pipeline``); a file with neither key is taken
+    as the mapping config itself.
 
     Raises:
         InvalidInput: the file is missing, unparsable, or has unknown or invalid keys.
     """
     if path is None:
         return MappingConfig()
-    if not path.is_file():
-        raise InvalidInput(f"mapping config {path} does not exist; expected a .toml or .json file")
-    text = path.read_text(encoding="utf-8")
-    try:
-        raw = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise InvalidInput(
-            f"mapping config {path} is not valid {path.suffix.lstrip('.') or 'TOML'}: {exc}"
-        ) from exc
-    # A whole worker config may hold the mapping section under [mapping].
-    if isinstance(raw, dict) and "mapping" in raw and isinstance(raw["mapping"], dict):
-        raw = raw["mapping"]
+    raw = read_config_file(path)
+    if "mapping" in raw or "pipeline" in raw:
+        raw = raw.get("mapping") or {}
     try:
         return MappingConfig.model_validate(raw)
     except ValidationError as exc:

@@ -1,0 +1,54 @@
+"""``ssg map``: the worker. Frames -> perception -> association -> one Neo4j transaction per frame."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def map_command(
+    source: Annotated[
+        str,
+        typer.Option(
+            "--source",
+            help="FORMAT:PATH (sim, tum, replica, scannet, 3rscan, rosbag), a dataset path, or spool:MAP_ID "
+            "for the frames ingested through the API.",
+        ),
+    ],
+    map_id: Annotated[str, typer.Option("--map-id", help="The map to write (created on first use).")],
+    preset: Annotated[
+        str, typer.Option("--preset", help="Perception preset: offline (CPU, shipped weights), paper, oracle.")
+    ] = "offline",
+    config: Annotated[
+        Path | None,
+        typer.Option("--config", help="TOML/JSON/YAML file with 'pipeline' and/or 'mapping' sections."),
+    ] = None,
+    frames: Annotated[
+        int | None, typer.Option("--frames", min=1, help="Stop after this many frames of the source.")
+    ] = None,
+    name: Annotated[str, typer.Option("--name", help="Human-readable name of a new map.")] = "",
+    follow: Annotated[
+        bool, typer.Option("--follow", help="With spool:MAP_ID, keep waiting for new frames.")
+    ] = False,
+    lease_ttl: Annotated[
+        float, typer.Option("--lease-ttl", min=0.5, help="Seconds the writer lease lives between renewals.")
+    ] = 30.0,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")] = True,
+) -> None:
+    """Map a source into a map, resuming after its last committed frame (safe to kill and run again)."""
+    from service.worker import run_worker
+
+    report = run_worker(
+        source,
+        map_id,
+        preset,
+        config,
+        frames=frames,
+        name=name,
+        follow=follow,
+        lease_ttl_s=lease_ttl,
+        progress=progress,
+    )
+    typer.echo(report.summary())
