@@ -1,8 +1,7 @@
-// Objects most similar in appearance to a given object (vision-language embedding, vector index).
+// Objects of the same map most similar in appearance to a given object (exact cosine of their embeddings).
 MATCH (q:Object {id: $object_id})
-CALL db.index.vector.queryNodes('object_embedding', 50, q.embedding) YIELD node, score
-WITH q, node, score
-WHERE node.map_id = q.map_id AND node.id <> q.id AND node.retired_frame IS NULL
-RETURN node.id AS id, 2 * score - 1 AS cosine
-ORDER BY cosine DESC
+MATCH (o:Object {map_id: q.map_id})
+WHERE o.id <> q.id AND o.retired_frame IS NULL
+RETURN o.id AS id, 2 * vector.similarity.cosine(q.embedding, o.embedding) - 1 AS cosine
+ORDER BY cosine DESC, id
 LIMIT 5

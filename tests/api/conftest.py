@@ -50,7 +50,17 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return (v / np.linalg.norm(v)).astype(np.float32)
 
 
-def _obj(oid: str, frame: int, centroid: tuple[float, float, float], emb: np.ndarray, cells: int, *, first: int | None = None, n_obs: int = 1, retired: int | None = None) -> ObjectState:
+def _obj(
+    oid: str,
+    frame: int,
+    centroid: tuple[float, float, float],
+    emb: np.ndarray,
+    cells: int,
+    *,
+    first: int | None = None,
+    n_obs: int = 1,
+    retired: int | None = None,
+) -> ObjectState:
     c = np.asarray(centroid, dtype=np.float32)
     base = np.floor(c / VOXEL).astype(np.int32)
     vox = base + np.stack([np.arange(cells), np.zeros(cells), np.zeros(cells)], 1).astype(np.int32)
@@ -116,7 +126,9 @@ def seed_map(driver: object, map_id: str, encoder: str = "test-encoder") -> Seed
 
     store = MapStore(driver)
     store.apply_schema(E)
-    store.ensure_map(MapSpec(map_id=map_id, encoder=encoder, semantic_dim=E, dense_dim=D, voxel_size=VOXEL, name="seeded"))
+    store.ensure_map(
+        MapSpec(map_id=map_id, encoder=encoder, semantic_dim=E, dense_dim=D, voxel_size=VOXEL, name="seeded")
+    )
     v = concept_vectors()
     ids = [f"{map_id}:O{i}" for i in range(5)]
     mug = _obj(ids[0], 0, (1.0, 0.0, 0.8), v["mug"], 3)
@@ -191,7 +203,9 @@ def auth(keys: dict[str, str]) -> dict[str, dict[str, str]]:
 
 
 @pytest.fixture
-def client(driver: object, tmp_path: Path, encoder: FakeTextEncoder, keys: dict[str, str]) -> Iterator[object]:
+def client(
+    driver: object, tmp_path: Path, encoder: FakeTextEncoder, keys: dict[str, str]
+) -> Iterator[object]:
     from fastapi.testclient import TestClient
 
     from service.api.app import create_app

@@ -21,7 +21,10 @@ def _frame_parts() -> dict[str, object]:
     depth = np.full((16, 16), 1000, dtype=np.uint16)
     K = [[20.0, 0, 8], [0, 20.0, 8], [0, 0, 1]]
     return {
-        "files": {"rgb": ("c.png", cv2.imencode(".png", rgb)[1].tobytes()), "depth": ("d.png", cv2.imencode(".png", depth)[1].tobytes())},
+        "files": {
+            "rgb": ("c.png", cv2.imencode(".png", rgb)[1].tobytes()),
+            "depth": ("d.png", cv2.imencode(".png", depth)[1].tobytes()),
+        },
         "data": {"pose": json.dumps(np.eye(4).tolist()), "intrinsics": json.dumps(K), "depth_scale": "1000"},
     }
 
@@ -58,7 +61,12 @@ CLOSED = {
 
 @pytest.mark.parametrize(
     ("host", "open_reads", "reads_without_key"),
-    [("127.0.0.1", None, True), ("0.0.0.0", None, False), ("0.0.0.0", True, True), ("127.0.0.1", False, False)],
+    [
+        ("127.0.0.1", None, True),
+        ("0.0.0.0", None, False),
+        ("0.0.0.0", True, True),
+        ("127.0.0.1", False, False),
+    ],
 )
 def test_auth_matrix(driver, tmp_path: Path, seeded, keys, host, open_reads, reads_without_key) -> None:
     store = KeyStore(tmp_path / "keys.json")
@@ -73,7 +81,9 @@ def test_auth_matrix(driver, tmp_path: Path, seeded, keys, host, open_reads, rea
     from tests.api.conftest import FakeTextEncoder
 
     app = create_app(
-        make_settings(tmp_path, host=host, open_reads=open_reads), driver=driver, text_encoder_factory=lambda n: FakeTextEncoder()
+        make_settings(tmp_path, host=host, open_reads=open_reads),
+        driver=driver,
+        text_encoder_factory=lambda n: FakeTextEncoder(),
     )
     with TestClient(app) as c:
         for caller, headers in callers.items():

@@ -28,7 +28,9 @@ def _fingerprint(driver: object, map_id: str, tag: str) -> dict[str, object]:
         ).single()
         tagged = s.run("MATCH (n) WHERE n.tag = $tag RETURN count(n) AS n", tag=tag).single()["n"]
         labels = sorted(r["label"] for r in s.run("CALL db.labels() YIELD label RETURN label"))
-        keys = sorted(r["k"] for r in s.run("CALL db.propertyKeys() YIELD propertyKey RETURN propertyKey AS k"))
+        keys = sorted(
+            r["k"] for r in s.run("CALL db.propertyKeys() YIELD propertyKey RETURN propertyKey AS k")
+        )
         indexes = sorted(r["name"] for r in s.run("SHOW INDEXES YIELD name RETURN name"))
         constraints = sorted(r["name"] for r in s.run("SHOW CONSTRAINTS YIELD name RETURN name"))
     return {
@@ -127,7 +129,11 @@ def test_lexical_guard_ignores_comments_and_strings() -> None:
 def test_planner_guard_catches_what_the_lexical_guard_does_not(driver) -> None:
     # Second layer on its own: EXPLAIN of writes, LOAD CSV and write procedures is refused.
     with driver.session(default_access_mode=READ_ACCESS) as s:
-        for q in ("CREATE (n:Hostile)", "LOAD CSV FROM 'file:///etc/passwd' AS l RETURN l", "CALL db.createLabel('Hostile')"):
+        for q in (
+            "CREATE (n:Hostile)",
+            "LOAD CSV FROM 'file:///etc/passwd' AS l RETURN l",
+            "CALL db.createLabel('Hostile')",
+        ):
             qt, plan = explain(s, q, {})
             with pytest.raises(QueryRefused):
                 check_plan(qt, plan)

@@ -40,7 +40,10 @@ def _parts(rgb: bytes, depth: bytes, depth_name: str = "d.png", **form: object) 
     """Multipart arguments of a TestClient post (with a write key from the test's key file)."""
     data = {"pose": json.dumps(_pose()), "intrinsics": json.dumps(K), "timestamp": "1.25", **form}
     return {
-        "files": {"rgb": ("rgb.png", rgb, "image/png"), "depth": (depth_name, depth, "application/octet-stream")},
+        "files": {
+            "rgb": ("rgb.png", rgb, "image/png"),
+            "depth": (depth_name, depth, "application/octet-stream"),
+        },
         "data": data,
         "headers": _WRITE,
     }
@@ -63,7 +66,9 @@ def rgb_depth() -> tuple[np.ndarray, np.ndarray]:
 
 def test_ingest_round_trip_png_and_npy(client, tmp_path: Path, map_id: str, rgb_depth) -> None:
     rgb, depth_mm = rgb_depth
-    r = client.post(f"/maps/{map_id}/frames", **_parts(_png(rgb[:, :, ::-1]), _png(depth_mm), depth_scale="1000"))
+    r = client.post(
+        f"/maps/{map_id}/frames", **_parts(_png(rgb[:, :, ::-1]), _png(depth_mm), depth_scale="1000")
+    )
     assert r.status_code == 202, r.text
     assert r.json() == {"map_id": map_id, "frame_index": 0, "width": W, "height": H, "spooled": 1}
     depth_m = (depth_mm / 1000.0).astype(np.float32)
@@ -79,7 +84,9 @@ def test_ingest_round_trip_png_and_npy(client, tmp_path: Path, map_id: str, rgb_
         assert f.timestamp == 1.25
 
 
-def test_ingest_continues_after_the_maps_last_committed_frame(client, tmp_path: Path, seeded, rgb_depth) -> None:
+def test_ingest_continues_after_the_maps_last_committed_frame(
+    client, tmp_path: Path, seeded, rgb_depth
+) -> None:
     rgb, depth_mm = rgb_depth
     r = client.post(f"/maps/{seeded.map_id}/frames", **_parts(_png(rgb), _png(depth_mm), depth_scale="1000"))
     assert r.status_code == 202 and r.json()["frame_index"] == 3  # the seeded map has frames 0..2
@@ -127,7 +134,12 @@ def test_ingest_full_spool_is_429_with_retry_after(driver, tmp_path: Path, map_i
     rgb, depth_mm = rgb_depth
     app = create_app(make_settings(tmp_path, spool_max_frames=1), driver=driver)
     with TestClient(app) as c:
-        assert c.post(f"/maps/{map_id}/frames", **_parts(_png(rgb), _png(depth_mm), depth_scale="1000")).status_code == 202
+        assert (
+            c.post(
+                f"/maps/{map_id}/frames", **_parts(_png(rgb), _png(depth_mm), depth_scale="1000")
+            ).status_code
+            == 202
+        )
         r = c.post(f"/maps/{map_id}/frames", **_parts(_png(rgb), _png(depth_mm), depth_scale="1000"))
     assert r.status_code == 429
     assert int(r.headers["Retry-After"]) >= 1
