@@ -144,9 +144,11 @@ def test_planner_guard_catches_what_the_lexical_guard_does_not(driver) -> None:
 def test_read_mode_stops_a_write_that_passed_both_guards(driver) -> None:
     # Third layer on its own: the READ transaction refuses a write even when no guard looked at it.
     tag = uuid.uuid4().hex
-    with driver.session(default_access_mode=READ_ACCESS) as s:
-        with pytest.raises(Exception, match="read access mode"):
-            s.execute_read(lambda tx: list(tx.run("CREATE (n:Hostile {tag: $tag})", tag=tag)))
+    with (
+        driver.session(default_access_mode=READ_ACCESS) as s,
+        pytest.raises(Exception, match="read access mode"),
+    ):
+        s.execute_read(lambda tx: list(tx.run("CREATE (n:Hostile {tag: $tag})", tag=tag)))
     with driver.session() as s:
         assert s.run("MATCH (n {tag: $tag}) RETURN count(n) AS n", tag=tag).single()["n"] == 0
 
