@@ -167,13 +167,13 @@ def radius_pairs(
                 s, e = s[tri], e[tri]
             d = torch.linalg.vector_norm(pts[s] - pts[e], dim=1)
             close = d <= eps_t
-            src_out.append(order[s[close]])
-            dst_out.append(order[e[close]])
+            src_out.append(s[close])
+            dst_out.append(e[close])
             lo = hi
     if not src_out:
         empty = torch.empty(0, dtype=torch.long, device=device)
         return empty, empty
-    return torch.cat(src_out), torch.cat(dst_out)
+    return order[torch.cat(src_out)], order[torch.cat(dst_out)]
 
 
 def _expand(

@@ -13,6 +13,7 @@ import torch
 from jaxtyping import Float, Int
 from torch import Tensor
 
+from service.errors import InvalidInput
 from service.records import DESCRIPTOR_DIM
 
 
@@ -58,15 +59,28 @@ def voxel_downsample(
             torch.empty(0, dtype=torch.long, device=device),
         )
     cells = torch.floor(points / voxel_size).to(torch.long)
-    key = torch.cat([segment_ids.to(torch.long)[:, None], cells], dim=1)
-    uniq, inverse = torch.unique(key, dim=0, return_inverse=True)
-    m = uniq.shape[0]
+    seg = segment_ids.to(torch.long)
+    # One int64 key per (segment, cell): sorting a 1-D key is much faster than torch.unique(dim=0).
+    lo = cells.min(dim=0).values
+    rel = cells - lo
+    dims = rel.max(dim=0).values + 1
+    sx, sy, sz = int(dims[0]), int(dims[1]), int(dims[2])
+    if float(int(seg.max()) + 1) * sx * sy * sz >= 2**62:
+        raise InvalidInput(f"voxel grid too large for voxel_size={voxel_size} over these points")
+    key = ((seg * sx + rel[:, 0]) * sy + rel[:, 1]) * sz + rel[:, 2]
+    uniq, inverse = torch.unique(key, return_inverse=True)
+    m = uniq.numel()
     sums = torch.zeros((m, 3), dtype=points.dtype, device=device).index_add_(0, inverse, points)
     counts = torch.zeros(m, dtype=points.dtype, device=device).index_add_(
         0, inverse, torch.ones_like(points[:, 0])
     )
     means = (sums / counts[:, None]).to(torch.float32)
-    return means, uniq[:, 1:].to(torch.int32), uniq[:, 0]
+    cz = uniq % sz
+    cy = torch.div(uniq, sz, rounding_mode="floor") % sy
+    cx = torch.div(uniq, sz * sy, rounding_mode="floor") % sx
+    sid = torch.div(uniq, sz * sy * sx, rounding_mode="floor")
+    out_cells = torch.stack([cx, cy, cz], dim=1) + lo
+    return means, out_cells.to(torch.int32), sid
 
 
 def oriented_box(
