@@ -104,7 +104,7 @@ def test_view_score_monotonic_in_each_factor() -> None:
     m = _rect(h, w, 50, 60, 75, 85)
     depths = [_score(m, z) for z in (0.5, 1.0, 2.0, 4.0, 8.0)]
     assert depths[0] == depths[1]  # no penalty before depth_ref
-    assert all(a > b for a, b in itertools.pairwise(depths))
+    assert all(a > b for a, b in itertools.pairwise(depths[1:]))
     inside = _score(_rect(h, w, 10, 30, 10, 30))
     touching = _score(_rect(h, w, 0, 20, 0, 20))
     assert touching < inside
