@@ -146,7 +146,7 @@ class LabelQuery(BaseModel):
     label_set: Literal["nyu40"] | None = Field(
         default=None, description="a named label set instead of labels"
     )
-    as_of: int | None = Field(default=None, ge=0)
+    as_of: int | None = Field(default=None, ge=0, le=2**62)
 
 
 class ObjectLabel(BaseModel):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import typer
 
+from service.cli import api as api_cli
 from service.cli import inspect as inspect_cli
 from service.cli import map as map_cli
 from service.cli import neo4j as neo4j_cli
@@ -23,6 +24,9 @@ bench_app.command("store")(bench_store)
 app.command(name="sim")(sim_cli.sim)
 app.command(name="inspect")(inspect_cli.inspect)
 app.command(name="map")(map_cli.map_command)
+app.command(name="api")(api_cli.api_command)
+app.command(name="mcp")(api_cli.mcp_command)
+app.add_typer(api_cli.keys_app, name="keys")
 
 
 def main() -> None:

@@ -115,6 +115,8 @@ def test_neo4j_errors_are_400_with_its_message(client) -> None:
     assert "Neo4j refused the query" in r.json()["detail"]
     r = client.post("/cypher", json={"query": "RETURN $missing AS x"})
     assert r.status_code == 400
+    r = client.post("/cypher", json={"query": "RETURN $p AS x", "params": {"p": 2**70}})
+    assert r.status_code == 400 and "64-bit" in r.json()["detail"]
     r = client.post("/cypher", json={"query": "RETURN 1/0 AS x"})
     assert r.status_code == 400 and "/ by zero" in r.json()["detail"]
 

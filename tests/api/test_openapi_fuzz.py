@@ -1,0 +1,53 @@
+"""Schemathesis over the OpenAPI spec: generated requests (authorised as admin) never get a 500."""
+
+from __future__ import annotations
+
+import uuid
+from pathlib import Path
+
+import schemathesis
+from hypothesis import HealthCheck, given, settings
+
+from service.api.app import create_app
+from service.api.security import KeyStore, Role
+from tests.api.conftest import FakeTextEncoder, make_settings, seed_map
+
+EXAMPLES_PER_OPERATION = 12
+
+
+def test_no_server_errors(driver, tmp_path: Path) -> None:
+    key, _ = KeyStore(tmp_path / "keys.json").add(Role.admin, name="fuzz")
+    headers = {"Authorization": f"Bearer {key}"}
+    seed_map(driver, f"fuzz-{uuid.uuid4().hex[:8]}")  # one real map so that some generated ids hit data
+    app = create_app(
+        make_settings(tmp_path, cypher_timeout_s=2.0, spool_max_frames=4),
+        driver=driver,
+        text_encoder_factory=lambda name: FakeTextEncoder(name=name),
+    )
+    schema = schemathesis.openapi.from_asgi("/openapi.json", app)
+    failures: list[tuple[str, str, int, str]] = []
+    seen: dict[str, set[int]] = {}
+    operations = [r.ok() for r in schema.get_all_operations()]
+    assert len(operations) >= 18
+
+    def checker(op: object):
+        @given(case=op.as_strategy())  # type: ignore[attr-defined]
+        @settings(
+            max_examples=EXAMPLES_PER_OPERATION,
+            deadline=None,
+            suppress_health_check=list(HealthCheck),
+            derandomize=True,
+            database=None,
+        )
+        def check(case) -> None:
+            response = case.call(headers=headers)
+            seen.setdefault(f"{case.method} {case.path}", set()).add(response.status_code)
+            if response.status_code >= 500 and response.status_code not in (503, 504):
+                failures.append((case.method, case.formatted_path, response.status_code, response.text[:300]))
+
+        return check
+
+    for op in operations:
+        checker(op)()
+    assert failures == []
+    assert len(seen) == len(operations)
