@@ -121,3 +121,79 @@ def test_sam_errors(tmp_path: Path) -> None:
         SamConfig(model_path=str(tmp_path / "absent"), device="cpu").build()
     with pytest.raises(ValidationError):
         SamConfig(model_path="x", points_per_side=0)
+
+
+def _tiny_yolo_seg_checkpoint(directory: Path) -> Path:
+    """A randomly initialised YOLOv8-seg (FastSAM's architecture, one class, 1/16 width) saved as a checkpoint."""
+    import ultralytics
+
+    src = Path(ultralytics.__file__).parent / "cfg" / "models" / "v8" / "yolov8-seg.yaml"
+    text = (
+        src.read_text()
+        .replace("nc: 80", "nc: 1")
+        .replace("  n: [0.33, 0.25, 1024]", "  t: [0.33, 0.0625, 128]")
+    )
+    (directory / "yolov8t-seg.yaml").write_text(text)
+    torch.manual_seed(0)
+    model = ultralytics.YOLO(str(directory / "yolov8t-seg.yaml"), task="segment")
+    model.save(str(directory / "fastsam-tiny.pt"))
+    return directory / "fastsam-tiny.pt"
+
+
+def test_fastsam_builds_and_segments_or_names_the_missing_extra(tmp_path: Path) -> None:
+    """With ultralytics: a tiny YOLOv8-seg checkpoint loads and segments; without: ModelUnavailable says how."""
+    from service.pipeline.segmenters.fastsam import FastSamConfig
+
+    try:
+        import ultralytics  # noqa: F401
+    except ImportError:
+        with pytest.raises(ModelUnavailable, match=r"ssg-mapping\[fastsam\]"):
+            FastSamConfig(model_path=tmp_path / "FastSAM-s.pt", device="cpu").build()
+        return
+    with pytest.raises(ModelUnavailable, match="not found"):
+        FastSamConfig(model_path=tmp_path / "FastSAM-s.pt", device="cpu").build()  # never downloaded
+    ckpt = _tiny_yolo_seg_checkpoint(tmp_path)
+    seg = FastSamConfig(model_path=ckpt, imgsz=64, conf=0.0, device="cpu").build()
+    assert isinstance(seg, Segmenter)
+    out = seg.segment(_frame())
+    assert out.masks.dtype == bool and out.masks.shape[1:] == (48, 64) and len(out.masks) >= 1
+    assert np.all((out.scores >= 0) & (out.scores <= 1))
+    none = FastSamConfig(model_path=ckpt, imgsz=64, conf=1.0, device="cpu").build().segment(_frame())
+    assert none.masks.shape == (0, 48, 64)
+
+
+def test_fastsam_without_ultralytics(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    import sys
+
+    from service.pipeline.segmenters.fastsam import FastSamConfig
+
+    monkeypatch.setitem(sys.modules, "ultralytics", None)  # import fails as if the extra were not installed
+    with pytest.raises(ModelUnavailable, match=r"ssg-mapping\[fastsam\]"):
+        FastSamConfig(model_path=tmp_path / "FastSAM-s.pt", device="cpu").build()
+
+
+def test_fastsam_results_conversion() -> None:
+    """ultralytics Results -> Masks: network-resolution masks resized, empty masks dropped, scores clipped."""
+    from types import SimpleNamespace
+
+    from service.pipeline.segmenters.fastsam import results_to_masks
+
+    data = torch.zeros((3, 24, 32))
+    data[0, 2:10, 4:20] = 1.0
+    data[1, 12:20, 16:30] = 1.0  # data[2] is empty
+    boxes = torch.tensor([0.8, 1.2, 0.5])
+    result = SimpleNamespace(masks=SimpleNamespace(data=data), boxes=_Boxes(boxes))
+    out = results_to_masks(result, 48, 64)
+    assert out.masks.shape == (2, 48, 64)
+    np.testing.assert_allclose(out.scores, [0.8, 1.0])
+    assert out.masks[0, 4:20, 8:40].all() and not out.masks[0, 30:, :].any()
+    empty = results_to_masks(SimpleNamespace(masks=None, boxes=None), 5, 6)
+    assert empty.masks.shape == (0, 5, 6) and empty.scores.shape == (0,)
+
+
+class _Boxes:
+    def __init__(self, conf: torch.Tensor) -> None:
+        self.conf = conf
+
+    def __len__(self) -> int:
+        return len(self.conf)
