@@ -5,10 +5,12 @@ from __future__ import annotations
 import typer
 
 from service.cli import api as api_cli
+from service.cli import eval as eval_cli
 from service.cli import inspect as inspect_cli
 from service.cli import map as map_cli
 from service.cli import neo4j as neo4j_cli
 from service.cli import sim as sim_cli
+from service.cli.bench_api import bench_api
 from service.cli.bench_store import bench_store
 
 app = typer.Typer(
@@ -21,8 +23,10 @@ app.add_typer(neo4j_cli.app, name="neo4j")
 bench_app = typer.Typer(help="Benchmarks: each prints a table and, with --json PATH, writes its figures.", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
 bench_app.command("store")(bench_store)
+bench_app.command("api")(bench_api)
 app.command(name="sim")(sim_cli.sim)
 app.command(name="inspect")(inspect_cli.inspect)
+app.command(name="eval")(eval_cli.eval_map)
 app.command(name="map")(map_cli.map_command)
 app.command(name="api")(api_cli.api_command)
 app.command(name="mcp")(api_cli.mcp_command)

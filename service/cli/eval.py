@@ -1,0 +1,93 @@
+"""``ssg eval --map-id ID --gt DIR``: score a stored map against a generated sequence's ground truth."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+
+def text_label_fn(encoder: Any):
+    """Label function: each object takes the class name whose text embedding is nearest by cosine.
+
+    Raises:
+        InvalidInput: object embeddings and text embeddings differ in dimension.
+    """
+    import numpy as np
+
+    from service.errors import InvalidInput
+
+    def label(emb: np.ndarray, class_names: list[str]) -> np.ndarray:
+        T = np.asarray(encoder.encode_text(list(class_names)), np.float64)
+        if T.shape[1] != emb.shape[1]:
+            raise InvalidInput(
+                f"object embeddings are {emb.shape[1]}-d but the text encoder {getattr(encoder, 'name', '?')!r} "
+                f"gives {T.shape[1]}-d; evaluate with the encoder the map was built with"
+            )
+        T /= np.maximum(np.linalg.norm(T, axis=1, keepdims=True), 1e-12)
+        E = emb.astype(np.float64) / np.maximum(np.linalg.norm(emb, axis=1, keepdims=True), 1e-12)
+        return np.argmax(E @ T.T, axis=1)
+
+    return label
+
+
+def run_eval(
+    driver: Any, map_id: str, gt_dir: Path, *, text_encoder: Any | None = None, semantic: bool = True
+):
+    """Load the map from the store and score it; ``text_encoder`` defaults to the map's own encoder's.
+
+    Returns:
+        ``service.eval.EvalReport``.
+    """
+    from service.eval import evaluate_map
+    from service.sources.sim import load_ground_truth
+    from service.store.repository import MapStore
+
+    gt = load_ground_truth(gt_dir)
+    state = MapStore(driver).load_state(map_id)
+    label_fn = None
+    if semantic:
+        if text_encoder is None:
+            from service.pipeline.encoders import text_encoder_for
+
+            text_encoder = text_encoder_for(state.spec.encoder)
+        label_fn = text_label_fn(text_encoder)
+    return evaluate_map(state.objects, state.predicates, gt, state.spec.voxel_size, label_fn)
+
+
+def _print_table(report: Any) -> None:
+    d = report.as_dict()
+    for group in ("instances", "semantic", "predicates"):
+        values = d[group]
+        typer.echo(f"{group}:")
+        if values is None:
+            typer.echo("  (not computed)")
+            continue
+        for k, v in values.items():
+            typer.echo(f"  {k:<28s} {v:.4f}" if isinstance(v, float) else f"  {k:<28s} {v}")
+
+
+def eval_map(
+    map_id: Annotated[str, typer.Option("--map-id", help="The map to score.")],
+    gt: Annotated[Path, typer.Option("--gt", help="Directory of a sequence written by `ssg sim` (its gt/).")],
+    as_json: Annotated[
+        bool, typer.Option("--json", help="One JSON object: instances, semantic, predicates.")
+    ] = False,
+    semantic: Annotated[
+        bool, typer.Option("--semantic/--no-semantic", help="Score semantics (loads the map's text encoder).")
+    ] = True,
+) -> None:
+    """Instance P/R/F1 at IoU 0.25 and 0.5, mAcc and F-mIoU, predicate recall@k of a stored map."""
+    from service.store.driver import create_driver
+
+    driver = create_driver()
+    try:
+        report = run_eval(driver, map_id, gt, semantic=semantic)
+    finally:
+        driver.close()
+    if as_json:
+        typer.echo(json.dumps(report.as_dict()))
+    else:
+        _print_table(report)

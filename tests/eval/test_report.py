@@ -1,0 +1,123 @@
+"""``evaluate_map`` on maps made from the committed sample's ground truth, perfect and degraded."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from service.eval import evaluate_map, voxelize
+from service.eval.report import cosine_label_fn
+from service.records import ObjectState, Predicate
+from service.sources.sim import SceneGroundTruth, load_ground_truth
+
+SAMPLE = Path(__file__).resolve().parents[1] / "data" / "sample"
+VS = 0.02
+DIM = 384
+
+
+def one_hot(i: int, dim: int = DIM) -> np.ndarray:
+    v = np.zeros(dim, np.float32)
+    v[i] = 1.0
+    return v
+
+
+class OneHotText:
+    """Text encoder stand-in: class name -> one-hot row in the order of ``vocabulary``."""
+
+    name = "one-hot"
+    dim = DIM
+
+    def __init__(self, vocabulary: list[str]) -> None:
+        self.vocabulary = vocabulary
+
+    def encode_text(self, texts: list[str]) -> np.ndarray:
+        return np.stack([one_hot(self.vocabulary.index(t)) for t in texts])
+
+
+def state(oid: str, cells: np.ndarray, emb: np.ndarray) -> ObjectState:
+    lo, hi = cells.min(0) * VS, (cells.max(0) + 1) * VS
+    return ObjectState(
+        id=oid,
+        first_frame=0,
+        last_frame=0,
+        n_obs=1,
+        weight=1.0,
+        centroid=((lo + hi) / 2).astype(np.float32),
+        bbox_min=lo.astype(np.float32),
+        bbox_max=hi.astype(np.float32),
+        descriptor=np.zeros(11, np.float32),
+        dense=one_hot(0, 16),
+        semantic=emb,
+        voxels=cells.astype(np.int32),
+    )
+
+
+def perfect_map(gt: SceneGroundTruth) -> tuple[list[ObjectState], list[Predicate], list[str]]:
+    classes = sorted({o.class_name for o in gt.objects})
+    objs = [
+        state(f"m:O{o.id}", voxelize(o.points, VS), one_hot(classes.index(o.class_name))) for o in gt.objects
+    ]
+    preds = [Predicate(f"m:O{r.subject_id}", r.predicate, f"m:O{r.object_id}", 1.0) for r in gt.relations]
+    return objs, preds, classes
+
+
+@pytest.fixture(scope="module")
+def gt() -> SceneGroundTruth:
+    return load_ground_truth(SAMPLE)
+
+
+def test_perfect_map_scores_one(gt: SceneGroundTruth) -> None:
+    objs, preds, classes = perfect_map(gt)
+    label = cosine_label_fn(OneHotText(classes).encode_text(classes))
+    rep = evaluate_map(objs, preds, gt, VS, label)
+    d = rep.as_dict()
+    n_fg = sum(not o.background for o in gt.objects)
+    assert d["instances"]["f1@0.5"] == 1.0 and d["instances"]["f1@0.25"] == 1.0
+    assert d["instances"]["n_pred"] == n_fg == d["instances"]["n_gt"]
+    assert d["instances"]["ignored_background_objects"] == 5  # floor and four walls
+    assert d["instances"]["under_segmented"] == 0
+    assert d["predicates"]["R@100"] == 1.0 and d["predicates"]["predicate_mR@1"] == 1.0
+    assert dict(rep.object_to_gt) == {f"m:O{o.id}": o.id for o in gt.objects}
+    # Nearest-neighbour transfer from voxel centres: only points where objects touch can flip.
+    assert d["semantic"]["mAcc"] > 0.95 and d["semantic"]["F-mIoU"] > 0.9
+    assert d["semantic"]["n_classes"] == len({o.class_name for o in gt.objects if not o.background})
+
+
+def test_missing_merged_and_split_objects(gt: SceneGroundTruth) -> None:
+    objs, _preds, _classes = perfect_map(gt)
+    fg = [o for o in objs if not gt.by_id(int(o.id.split("O")[1])).background]
+    # Drop two objects, merge two others into one, split a fifth into its lower and upper half.
+    dropped, (m1, m2), split = fg[:2], fg[2:4], fg[4]
+    merged = state("m:merged", np.concatenate([m1.voxels, m2.voxels]), m1.semantic)
+    z = split.voxels[:, 2]
+    lower = state("m:lower", split.voxels[z <= np.median(z)], split.semantic)
+    upper = state("m:upper", split.voxels[z > np.median(z)], split.semantic)
+    keep = [o for o in objs if o not in (*dropped, m1, m2, split)]
+    rep = evaluate_map([*keep, merged, lower, upper], [], gt, VS)
+    inst = rep.instances.as_dict()
+    n_fg = len(fg)
+    assert inst["n_gt"] == n_fg and inst["n_pred"] == n_fg - 2 - 1 + 1
+    # The merged object still matches one of its two parts (their IoUs sum to 1), a half still matches
+    # the split object: 3 objects are lost in all.
+    assert inst["recall@0.5"] == pytest.approx((n_fg - 3) / n_fg)
+    assert inst["precision@0.5"] == pytest.approx((n_fg - 3) / (n_fg - 2))
+    assert (inst["under_segmented"], inst["over_segmented"]) == (1, 1)
+    assert rep.semantic is None
+    assert rep.predicates.as_dict()["R@100"] == 0.0
+
+
+def test_wrong_labels_lower_semantic_scores(gt: SceneGroundTruth) -> None:
+    objs, _, classes = perfect_map(gt)
+    # Every object called "mug": only mug points are right.
+    mug = classes.index("mug")
+    wrong = [state(o.id, o.voxels, one_hot(mug)) for o in objs]
+    label = cosine_label_fn(OneHotText(classes).encode_text(classes))
+    sem = evaluate_map(wrong, [], gt, VS, label).semantic
+    assert sem is not None
+    n_present = sem.n_classes
+    assert sem.macc == pytest.approx(
+        dict((c, a) for c, a, _, _ in sem.per_class)["mug"] / n_present, abs=1e-9
+    )
+    assert sem.macc < 1.0 / n_present + 1e-9
