@@ -4,9 +4,9 @@ The automatic mask generator of Kirillov et al. (2023), without multi-crop: the 
 a regular grid of ``points_per_side`` x ``points_per_side`` single-point prompts is decoded in batches
 (three masks per point); masks are kept when their predicted IoU and their stability score pass the
 thresholds, and box non-maximum suppression (ordered by predicted IoU) removes duplicates. The
-predicted IoU is the confidence of a mask. The stability score is computed on the decoder's low-resolution
-logits (the reference computes it on the 1024-pixel upsampling; the values differ only along boundaries),
-and only the masks that survive are upsampled to the frame.
+predicted IoU is the confidence of a mask. The stability score and the boxes of the NMS are computed on the
+decoder's low-resolution logits (the reference uses the 1024-pixel upsampling; values differ only along
+boundaries), so that only the masks that survive are upsampled to the frame.
 
 Checkpoints: a directory written by ``SamModel.save_pretrained`` (e.g. a copy of facebook/sam-vit-base) or
 a hub id present in the local hugging face cache; nothing is downloaded.
@@ -14,6 +14,7 @@ a hub id present in the local hugging face cache; nothing is downloaded.
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
@@ -132,14 +133,15 @@ def box_nms(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float) -> 
     wh = (rb - lt + 1).clamp(min=0)
     inter = wh[..., 0] * wh[..., 1]
     iou = inter / (area[:, None] + area[None, :] - inter)
-    suppressed = torch.zeros(len(b), dtype=torch.bool, device=b.device)
+    # The greedy sweep is sequential: run it on the host, one vector operation per kept box.
+    over = (iou > iou_threshold).cpu()
+    suppressed = torch.zeros(len(b), dtype=torch.bool)
     keep = []
-    iou_cpu = iou.cpu()
     for i in range(len(b)):
         if suppressed[i]:
             continue
         keep.append(i)
-        suppressed |= (iou_cpu[i] > iou_threshold).to(suppressed.device)
+        suppressed |= over[i]
     return order[torch.tensor(keep, dtype=torch.long, device=b.device)]
 
 
@@ -204,17 +206,24 @@ class SamSegmenter:
                     input_labels=torch.ones((1, len(batch), 1), dtype=torch.long, device=self.device),
                     multimask_output=True,
                 )
-                logits = out.pred_masks[0].flatten(0, 1).float()  # (B * 3, h, w)
+                logits = out.pred_masks[0].flatten(0, 1).float()  # (B * 3, h, w) over the padded square
                 iou = out.iou_scores[0].flatten().float()
                 stable = stability_scores(logits, cfg.mask_threshold, cfg.stability_score_offset)
                 keep = (iou >= cfg.pred_iou_thresh) & (stable >= cfg.stability_score_thresh)
                 logits_kept.append(logits[keep])
                 scores_kept.append(iou[keep])
-            logits = torch.cat(logits_kept) if logits_kept else torch.zeros((0, 1, 1), device=self.device)
-            scores = torch.cat(scores_kept) if scores_kept else torch.zeros(0, device=self.device)
+            logits, scores = torch.cat(logits_kept), torch.cat(scores_kept)
+            # Duplicates are suppressed on the low-resolution masks (inside the unpadded part), so that only
+            # the survivors are upsampled to the frame.
+            low_h = math.ceil(nh * logits.shape[-2] / self._size)
+            low_w = math.ceil(nw * logits.shape[-1] / self._size)
+            low = logits[:, :low_h, :low_w] > cfg.mask_threshold
+            nonempty = low.flatten(1).any(1)
+            logits, scores, low = logits[nonempty], scores[nonempty], low[nonempty]
+            keep = box_nms(mask_boxes(low), scores, cfg.box_nms_thresh)[: cfg.max_masks]
+            logits, scores = logits[keep], scores[keep]
             if len(scores) == 0:
                 return Masks(masks=np.zeros((0, height, width), bool), scores=np.zeros(0, np.float32))
-            # Low-res logits cover the padded square: upsample to it, crop the image, resize to the frame.
             up = F.interpolate(
                 logits[:, None], size=(self._size, self._size), mode="bilinear", align_corners=False
             )
@@ -222,8 +231,6 @@ class SamSegmenter:
             masks = up[:, 0] > cfg.mask_threshold
             nonempty = masks.flatten(1).any(1)
             masks, scores = masks[nonempty], scores[nonempty]
-            keep = box_nms(mask_boxes(masks), scores, cfg.box_nms_thresh)[: cfg.max_masks]
-            masks, scores = masks[keep], scores[keep]
         return Masks(
             masks=masks.cpu().numpy(),
             scores=scores.clamp(0.0, 1.0).cpu().numpy().astype(np.float32),
