@@ -1,0 +1,141 @@
+"""Configuration of the perception pipeline: one pydantic model, each pluggable stage chosen by ``type``.
+
+``preset(name)`` gives the three shipped configurations; ``PipelineConfig.from_file`` reads YAML or JSON
+(the same keys), e.g.::
+
+    segmenter: {type: geometric, max_width: 320}
+    dense: {type: efficientnet}
+    semantic: {type: conse, top_k: 5}
+    dbscan: {eps: 0.05, min_points: 10}
+    voxel_size: 0.02
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from service.errors import InvalidInput
+from service.pipeline.encoders import (
+    ConSEConfig,
+    DenseEncoderConfig,
+    EfficientNetConfig,
+    VisionLanguageConfig,
+)
+from service.pipeline.filters import FilterConfig
+from service.pipeline.refine import RefineConfig
+from service.pipeline.segmenters.geometric import GeometricConfig
+from service.pipeline.segmenters.oracle import OracleConfig
+from service.pipeline.static_map import StaticMapConfig
+from service.pipeline.view_quality import ViewQualityConfig
+
+SegmenterConfig = Annotated[GeometricConfig | OracleConfig, Field(discriminator="type")]
+"""Which segmenter runs, by its ``type`` key."""
+
+PresetName = Literal["offline", "paper", "oracle"]
+PRESETS: tuple[str, ...] = ("offline", "paper", "oracle")
+
+
+class DbscanConfig(BaseModel):
+    """The flying-pixel filter: DBSCAN per segment on pre-voxelized points, largest clusters kept."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    eps: float = Field(0.05, gt=0)
+    """Neighbourhood radius (metres)."""
+    min_points: int = Field(5, ge=1)
+    """Neighbours (the point included) that make a core point."""
+    pre_voxel: float = Field(0.02, ge=0)
+    """Points are first averaged per cell of this size (metres; 0: off), so that DBSCAN's cost and its
+    density scale do not depend on the image resolution or the distance; keep it below ``eps``. At the
+    default (the voxel size) DBSCAN runs on the voxelized cloud, i.e. voxelization comes before the
+    flying-pixel filter instead of after it: a flying pixel is an isolated voxel either way, and the cost
+    drops by the number of pixels per voxel."""
+    keep_ratio: float = Field(0.3, gt=0, le=1)
+    """Clusters at least this fraction of a segment's largest cluster are kept with it."""
+    device: str | None = None
+    """``cpu``, ``cuda``…; unset: the pipeline's device."""
+
+
+class PipelineConfig(BaseModel):
+    """Everything that makes one perception pipeline."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    segmenter: SegmenterConfig = Field(default_factory=GeometricConfig)
+    dense: DenseEncoderConfig = Field(default_factory=EfficientNetConfig)
+    semantic: VisionLanguageConfig = Field(default_factory=ConSEConfig)
+    filters: FilterConfig = Field(default_factory=FilterConfig)
+    refine: RefineConfig = Field(default_factory=RefineConfig)
+    view: ViewQualityConfig = Field(default_factory=ViewQualityConfig)
+    dbscan: DbscanConfig = Field(default_factory=DbscanConfig)
+    voxel_size: float = Field(0.02, gt=0)
+    """Voxel size of segments (metres): points are averaged per voxel, voxels are ``floor(p / voxel_size)``."""
+    max_depth: float = Field(8.0, gt=0)
+    """Depth beyond this (metres) is treated as no measurement."""
+    min_voxels: int = Field(3, ge=1)
+    """Segments with fewer occupied voxels after DBSCAN are dropped."""
+    touch_padding: float = Field(0.05, ge=0)
+    """Boxes padded by this (metres) that intersect make a touching pair (the paper's 5 cm)."""
+    static_map: StaticMapConfig | None = None
+    """Optional mesh of the building; depth on it is dropped before segmentation."""
+    device: str = "cpu"
+    """Device of the pipeline's own torch work (DBSCAN, voxelization)."""
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> PipelineConfig:
+        """Read a YAML (``.yaml``/``.yml``) or JSON file; unknown keys and ``type`` values are errors."""
+        p = Path(path)
+        if not p.is_file():
+            raise InvalidInput(f"pipeline config {p} does not exist")
+        text = p.read_text()
+        try:
+            if p.suffix.lower() in (".yaml", ".yml"):
+                import yaml
+
+                data: Any = yaml.safe_load(text)
+            else:
+                data = json.loads(text)
+        except Exception as exc:
+            raise InvalidInput(f"pipeline config {p} is not valid {p.suffix or 'JSON'}: {exc}") from exc
+        if not isinstance(data, dict):
+            raise InvalidInput(f"pipeline config {p} must be a mapping of keys, got {type(data).__name__}")
+        return cls.parse(data, where=str(p))
+
+    @classmethod
+    def parse(cls, data: dict[str, Any], where: str = "pipeline config") -> PipelineConfig:
+        """Validate a mapping, turning pydantic's error into ``InvalidInput``."""
+        try:
+            return cls.model_validate(data)
+        except ValidationError as exc:
+            raise InvalidInput(f"{where}: {exc}") from exc
+
+
+def preset(name: str) -> PipelineConfig:
+    """The shipped configurations.
+
+    - ``offline``: geometric segmenter + EfficientNet-Lite0 + ConSE (shipped weights only, CPU);
+    - ``paper``: FastSAM + DINOv2 + MaskCLIP on CUDA (needs the weights configured);
+    - ``oracle``: ground-truth masks + EfficientNet-Lite0 + ConSE (evaluates the mapping backend alone).
+
+    Raises:
+        InvalidInput: an unknown name.
+    """
+    if name == "offline":
+        return PipelineConfig()
+    if name == "oracle":
+        return PipelineConfig(segmenter=OracleConfig())
+    if name == "paper":
+        return PipelineConfig.parse(
+            {
+                "segmenter": {"type": "fastsam"},
+                "dense": {"type": "dinov2"},
+                "semantic": {"type": "maskclip"},
+                "device": "cuda",
+            },
+            where="paper preset",
+        )
+    raise InvalidInput(f"unknown pipeline preset {name!r}; expected one of {', '.join(PRESETS)}")

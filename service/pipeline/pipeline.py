@@ -1,0 +1,264 @@
+"""The perception pipeline assembled from its stages: one ``Frame`` in, one ``LocalGraph`` out (Section 3).
+
+Stages, in order, each timed into ``LocalGraph.timings_ms``:
+
+``static_map`` (optional) -> ``segment`` -> ``filter`` -> ``refine`` -> ``view`` -> ``dense`` ->
+``semantic`` -> ``backproject`` -> ``dbscan`` -> ``voxelize`` -> ``geometry`` (descriptors, boxes, touching).
+
+The dense and vision-language encoders are built together by ``service.pipeline.encoders.build_encoders``,
+which shares one EfficientNet-Lite0 pass per frame between ``efficientnet`` and ``conse`` (both encoders get
+the same ``frame.rgb`` array, which is what the shared backbone caches on).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import numpy as np
+from jaxtyping import Bool
+
+from service.errors import InvalidInput
+from service.pipeline.config import PipelineConfig
+from service.pipeline.filters import filter_bank, pixel_boxes
+from service.pipeline.protocols import DenseEncoder, Masks, Segmenter, TextEncoder, VisionLanguageEncoder
+from service.pipeline.refine import refine_masks
+from service.pipeline.view_quality import view_scores
+from service.records import Frame, LocalGraph, LocalSegment
+
+MIN_IMAGE_SIDE = 8
+"""Frames smaller than this on either side are refused: no segmenter or encoder can work on them."""
+
+
+class _Timer:
+    def __init__(self) -> None:
+        self.rows: list[tuple[str, float]] = []
+
+    @contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.rows.append((name, (time.perf_counter() - t0) * 1000.0))
+
+
+class Pipeline:
+    """Turns frames into local scene graphs; build it with ``Pipeline.from_config``."""
+
+    def __init__(
+        self,
+        config: PipelineConfig,
+        segmenter: Segmenter,
+        dense: DenseEncoder,
+        semantic: VisionLanguageEncoder,
+    ) -> None:
+        self.config = config
+        self.segmenter = segmenter
+        self.dense = dense
+        self.semantic = semantic
+        self._static = config.static_map.build() if config.static_map is not None else None
+        self._device = config.dbscan.device or config.device
+
+    @classmethod
+    def from_config(cls, config: PipelineConfig) -> Pipeline:
+        """Build every stage (loads the models the config names)."""
+        from service.pipeline.encoders import build_encoders
+
+        segmenter = config.segmenter.build()
+        dense, semantic = build_encoders(config.dense, config.semantic)
+        return cls(config, segmenter, dense, semantic)
+
+    @property
+    def encoder_name(self) -> str:
+        """Name of the vision-language embedding space (a map's ``encoder``)."""
+        return self.semantic.name
+
+    @property
+    def semantic_dim(self) -> int:
+        return int(self.semantic.dim)
+
+    @property
+    def dense_dim(self) -> int:
+        return int(self.dense.dim)
+
+    @property
+    def voxel_size(self) -> float:
+        return float(self.config.voxel_size)
+
+    def text_encoder(self) -> TextEncoder:
+        """The text encoder of this pipeline's embedding space (for queries)."""
+        return self.semantic.text_encoder()
+
+    def process(self, frame: Frame) -> LocalGraph:
+        """One frame's local graph (empty when nothing in the frame can be segmented).
+
+        Raises:
+            InvalidInput: inconsistent array shapes or types, or an image smaller than 8x8.
+        """
+        _check_frame(frame)
+        timer = _Timer()
+        t_start = time.perf_counter()
+        cfg = self.config
+
+        depth = np.nan_to_num(frame.depth.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        if self._static is not None:
+            with timer.stage("static_map"):
+                depth[self._static.static_mask(frame)] = 0.0
+        depth[(depth < 0) | (depth > cfg.max_depth)] = 0.0
+        clean = Frame(
+            index=frame.index,
+            timestamp=frame.timestamp,
+            rgb=frame.rgb,
+            depth=depth,
+            K=frame.K,
+            T_world_cam=frame.T_world_cam,
+            instances=frame.instances,
+        )
+        if not (depth > 0).any():
+            return self._graph(frame, (), np.zeros((0, 2), np.int64), timer, t_start)
+
+        with timer.stage("segment"):
+            proposed = self.segmenter.segment(clean)
+            _check_masks(proposed, depth.shape)
+        with timer.stage("filter"):
+            keep = filter_bank(proposed, cfg.filters)
+            masks = proposed.masks[keep]
+            scores = np.asarray(proposed.scores, dtype=np.float32)[keep]
+        with timer.stage("refine"):
+            masks = refine_masks(masks, depth, cfg.refine)
+        if masks.shape[0] == 0:
+            return self._graph(frame, (), np.zeros((0, 2), np.int64), timer, t_start)
+        with timer.stage("view"):
+            views = view_scores(masks, depth, cfg.view)
+
+        with timer.stage("dense"):
+            from service.pipeline.encoders import pool_masks
+
+            dense = pool_masks(self.dense.encode(frame.rgb).features, masks)
+        with timer.stage("semantic"):
+            semantic = self.semantic.pool(self.semantic.encode(frame.rgb), masks, views)
+
+        segments, touching = self._lift(clean, masks, scores, views, dense, semantic, timer)
+        return self._graph(frame, segments, touching, timer, t_start)
+
+    def _lift(
+        self,
+        frame: Frame,
+        masks: Bool[np.ndarray, "N H W"],
+        scores: np.ndarray,
+        views: np.ndarray,
+        dense: np.ndarray,
+        semantic: np.ndarray,
+        timer: _Timer,
+    ) -> tuple[tuple[LocalSegment, ...], np.ndarray]:
+        import torch
+
+        from service.pipeline.dbscan import dbscan, keep_largest_clusters
+        from service.pipeline.geometry import backproject, descriptor, touching_pairs, voxel_downsample
+
+        cfg = self.config
+        device = torch.device(self._device)
+        with timer.stage("backproject"):
+            valid = frame.depth > 0
+            seg_idx, vs, us = np.nonzero(masks & valid[None])
+            pts = backproject(frame.depth, frame.K, frame.T_world_cam, vs, us)
+            p = torch.from_numpy(pts).to(device)
+            s = torch.from_numpy(seg_idx.astype(np.int64)).to(device)
+            if cfg.dbscan.pre_voxel > 0 and p.shape[0] > 0:
+                p, _, s = voxel_downsample(p, s, cfg.dbscan.pre_voxel)
+        with timer.stage("dbscan"):
+            labels = dbscan(p, cfg.dbscan.eps, cfg.dbscan.min_points, s)
+            kept = keep_largest_clusters(labels, s, cfg.dbscan.keep_ratio)
+            p, s = p[kept], s[kept]
+        with timer.stage("voxelize"):
+            vp, vc, vs_id = voxel_downsample(p, s, cfg.voxel_size)
+            vp_np, vc_np, sid_np = vp.cpu().numpy(), vc.cpu().numpy(), vs_id.cpu().numpy()
+        with timer.stage("geometry"):
+            boxes = pixel_boxes(masks)
+            bounds = np.searchsorted(sid_np, np.arange(masks.shape[0] + 1))
+            segments: list[LocalSegment] = []
+            for i in range(masks.shape[0]):
+                a, b = bounds[i], bounds[i + 1]
+                if b - a < cfg.min_voxels:
+                    continue
+                points = np.ascontiguousarray(vp_np[a:b])
+                segments.append(
+                    LocalSegment(
+                        mask=masks[i],
+                        pixel_box=tuple(int(x) for x in boxes[i]),  # type: ignore[arg-type]
+                        points=points,
+                        voxels=np.ascontiguousarray(vc_np[a:b]),
+                        centroid=points.mean(axis=0).astype(np.float32),
+                        bbox_min=points.min(axis=0).astype(np.float32),
+                        bbox_max=points.max(axis=0).astype(np.float32),
+                        descriptor=descriptor(points),
+                        dense=np.ascontiguousarray(dense[i], dtype=np.float32),
+                        semantic=np.ascontiguousarray(semantic[i], dtype=np.float32),
+                        view_score=float(views[i]),
+                        n_pixels=int(masks[i].sum()),
+                        confidence=float(scores[i]),
+                    )
+                )
+            if segments:
+                lo = np.stack([sg.bbox_min for sg in segments])
+                hi = np.stack([sg.bbox_max for sg in segments])
+                touching = touching_pairs(lo, hi, cfg.touch_padding)
+            else:
+                touching = np.zeros((0, 2), np.int64)
+        return tuple(segments), touching
+
+    def _graph(
+        self,
+        frame: Frame,
+        segments: tuple[LocalSegment, ...],
+        touching: np.ndarray,
+        timer: _Timer,
+        t_start: float,
+    ) -> LocalGraph:
+        timer.rows.append(("total", (time.perf_counter() - t_start) * 1000.0))
+        return LocalGraph(
+            frame_index=frame.index,
+            timestamp=frame.timestamp,
+            T_world_cam=np.asarray(frame.T_world_cam, dtype=np.float64),
+            K=np.asarray(frame.K, dtype=np.float64),
+            width=frame.width,
+            height=frame.height,
+            segments=segments,
+            touching=touching.astype(np.int64),
+            timings_ms=tuple(timer.rows),
+        )
+
+
+def _check_frame(frame: Frame) -> None:
+    rgb, depth = frame.rgb, frame.depth
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise InvalidInput(f"frame {frame.index}: rgb must be (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
+    if depth.shape != rgb.shape[:2]:
+        raise InvalidInput(f"frame {frame.index}: depth {depth.shape} does not match rgb {rgb.shape[:2]}")
+    if not np.issubdtype(depth.dtype, np.floating):
+        raise InvalidInput(f"frame {frame.index}: depth must be float metres, got {depth.dtype}")
+    h, w = depth.shape
+    if h < MIN_IMAGE_SIDE or w < MIN_IMAGE_SIDE:
+        raise InvalidInput(
+            f"frame {frame.index}: image {w}x{h} is too small; expected at least {MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE}"
+        )
+    K = np.asarray(frame.K)
+    T = np.asarray(frame.T_world_cam)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise InvalidInput(f"frame {frame.index}: K must be a finite 3x3 pinhole matrix with fx, fy > 0")
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise InvalidInput(f"frame {frame.index}: T_world_cam must be a finite 4x4 matrix")
+
+
+def _check_masks(masks: Masks, shape: tuple[int, int]) -> None:
+    m = masks.masks
+    if m.ndim != 3 or m.shape[1:] != shape or m.dtype != np.bool_:
+        raise InvalidInput(
+            f"segmenter returned masks {m.shape} {m.dtype}; expected (N, {shape[0]}, {shape[1]}) bool"
+        )
+    if np.asarray(masks.scores).shape != (m.shape[0],):
+        raise InvalidInput(
+            f"segmenter returned {np.asarray(masks.scores).shape} scores for {m.shape[0]} masks"
+        )
