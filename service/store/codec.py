@@ -67,12 +67,12 @@ def f16_from_bytes(data: bytes | None) -> Float[np.ndarray, "D"]:
 
 def floats(vec: Float[np.ndarray, "D"]) -> list[float]:
     """A small vector as a list of Python floats (float32 -> float64 is exact, so it round-trips)."""
-    return [float(x) for x in np.asarray(vec, dtype=np.float32).reshape(-1)]
+    return np.asarray(vec, dtype=np.float32).reshape(-1).astype(np.float64).tolist()
 
 
 class _Hasher:
     def __init__(self) -> None:
-        self._h = hashlib.sha256()
+        self._h = hashlib.blake2b(digest_size=32)
 
     def tag(self, name: str) -> None:
         self.text(name)
@@ -146,3 +146,15 @@ def delta_hash(delta: FrameDelta) -> str:
         for part in t:
             h.text(part)
     return h.hexdigest()
+
+
+class Rows(list):  # type: ignore[type-arg]
+    """Query parameter rows with a short ``repr``.
+
+    The Python driver (5.28, ``Bolt5x5.run``) formats every RUN message's parameters for its debug log even when
+    debug logging is off; for a frame's 1.7 MB of voxels and features that ``repr`` costs more than the whole
+    server-side write. The packer accepts list subclasses, so wrapping the rows removes that cost.
+    """
+
+    def __repr__(self) -> str:
+        return f"<{len(self)} rows>"

@@ -269,55 +269,42 @@ class MapStore:
         prev_uid = frame_uid(map_id, begin.last_frame) if begin.last_frame is not None else None
         params = {"map_id": map_id, "frame_idx": idx, "frame_uid": uid}
 
-        tx.run(
-            cypher.load("store/commit_frame_node"), props=plan.frame_props, prev_uid=prev_uid, **params
-        ).consume()
-        self._step("frame")
-        if plan.objects:
-            tx.run(cypher.load("store/commit_objects"), rows=plan.objects, **params).consume()
-        self._step("objects")
-        if plan.segments:
-            n = tx.run(cypher.load("store/commit_segments"), rows=plan.segments, **params).single()["written"]
-            if n != len(plan.segments):
-                missing = self._missing_objects(tx, map_id, {r["object_id"] for r in plan.segments})
-                raise InvalidInput(
-                    f"map {map_id} frame {idx}: segments are assigned to objects that neither this delta nor the "
-                    f"map holds: {sorted(missing)}; put each new object's state in delta.objects"
-                )
+        layers = tx.run(
+            cypher.load("store/commit_layers"),
+            frame=plan.frame_props,
+            prev_uid=prev_uid,
+            objects=codec.Rows(plan.objects),
+            segments=codec.Rows(plan.segments),
+            **params,
+        ).single()
+        if layers["segments_written"] != len(plan.segments):
+            missing = self._missing_objects(tx, map_id, {r["object_id"] for r in plan.segments})
+            raise InvalidInput(
+                f"map {map_id} frame {idx}: segments are assigned to objects that neither this delta nor the "
+                f"map holds: {sorted(missing)}; put each new object's state in delta.objects"
+            )
         self._step("segments")
-        if plan.merges:
-            n = tx.run(
-                cypher.load("store/commit_merges"),
-                rows=plan.merges,
-                predicate_types=list(PREDICATES),
-                **params,
-            ).single()["written"]
-            if n != len(plan.merges):
-                ids = {r["absorbed"] for r in plan.merges} | {r["into"] for r in plan.merges}
-                raise InvalidInput(
-                    f"map {map_id} frame {idx}: merges name unknown objects: {sorted(self._missing_objects(tx, map_id, ids))}"
-                )
-        self._step("merges")
-        if plan.predicates:
-            updated = tx.run(
-                cypher.load("store/commit_predicates_update"), rows=plan.predicates, **params
-            ).single()
-            created = tx.run(
-                cypher.load("store/commit_predicates_create"), rows=plan.predicates, **params
-            ).single()
-            if updated["written"] + created["written"] != len(plan.predicates):
-                ids = {r["subject"] for r in plan.predicates} | {r["object"] for r in plan.predicates}
-                raise InvalidInput(
-                    f"map {map_id} frame {idx}: predicates name unknown objects: "
-                    f"{sorted(self._missing_objects(tx, map_id, ids))}"
-                )
-        if plan.predicates_removed:
-            tx.run(
-                cypher.load("store/commit_predicates_retire"), rows=plan.predicates_removed, **params
-            ).consume()
-        self._step("predicates")
-        tx.run(cypher.load("store/commit_map"), next_object_seq=plan.next_object_seq, **params).consume()
-        self._step("map")
+        rel = tx.run(
+            cypher.load("store/commit_relations"),
+            merges=plan.merges,
+            predicates=plan.predicates,
+            predicates_removed=plan.predicates_removed,
+            predicate_types=list(PREDICATES),
+            next_object_seq=plan.next_object_seq,
+            **params,
+        ).single()
+        if rel["merges_written"] != len(plan.merges):
+            ids = {r["absorbed"] for r in plan.merges} | {r["into"] for r in plan.merges}
+            raise InvalidInput(
+                f"map {map_id} frame {idx}: merges name unknown objects: {sorted(self._missing_objects(tx, map_id, ids))}"
+            )
+        if rel["predicates_updated"] + rel["predicates_created"] != len(plan.predicates):
+            ids = {r["subject"] for r in plan.predicates} | {r["object"] for r in plan.predicates}
+            raise InvalidInput(
+                f"map {map_id} frame {idx}: predicates name unknown objects: "
+                f"{sorted(self._missing_objects(tx, map_id, ids))}"
+            )
+        self._step("relations")
         return CommitResult(frame_index=idx, applied=True)
 
     @staticmethod
@@ -656,6 +643,8 @@ def _plan_commit(map_id: str, spec: MapSpec, delta: FrameDelta) -> _CommitPlan:
             raise InvalidInput(f"{where}: predicate {key} listed twice")
         triples.add(key)
     for t in delta.predicates_removed:
+        if tuple(t) in triples:
+            raise InvalidInput(f"{where}: predicate {tuple(t)} is both predicted and removed")
         if len(t) != 3 or t[1] not in PREDICATES:
             raise InvalidInput(
                 f"{where}: removed predicate {t!r} must be (subject, TYPE, object) with TYPE in {PREDICATES}"
@@ -723,8 +712,8 @@ def _plan_commit(map_id: str, spec: MapSpec, delta: FrameDelta) -> _CommitPlan:
         "map_id": map_id,
         "idx": idx,
         "t": float(fr.timestamp),
-        "pose": [float(x) for x in np.asarray(fr.T_world_cam, dtype=np.float64).reshape(16)],
-        "K": [float(x) for x in np.asarray(fr.K, dtype=np.float64).reshape(9)],
+        "pose": np.asarray(fr.T_world_cam, dtype=np.float64).reshape(16).tolist(),
+        "K": np.asarray(fr.K, dtype=np.float64).reshape(9).tolist(),
         "width": int(fr.width),
         "height": int(fr.height),
         "n_segments": len(delta.segments),

@@ -1,0 +1,240 @@
+"""``ssg bench store``: per-frame commit latency of the graph store as a map grows, batched vs naive writes.
+
+Each frame's delta has 30 segments (``new_per_frame`` new objects, the rest revisits of existing ones) with
+512-d embeddings and about 2,000 voxels per object, as the mapper produces them. The batched path is
+``MapStore.commit_frame`` (one managed transaction, ``UNWIND`` batches); the naive path writes the same
+deltas with one auto-commit query per node (frame, each object, each segment) and per merge or predicate,
+the way a first implementation would.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import cypher
+from service.bench.report import percentile_ms, print_table, write_json
+from service.errors import Conflict
+from service.records import FrameDelta, MapSpec
+from service.store import codec
+from service.store.repository import MapStore
+from service.store.synthetic import SyntheticMap
+
+
+@dataclass(frozen=True)
+class StoreBenchConfig:
+    """What the store benchmark writes."""
+
+    objects: int = 10_000
+    """Grow the map until it holds this many objects."""
+    checkpoints: tuple[int, ...] = (1_000, 5_000, 10_000)
+    """Map sizes at which latency is reported (the frames just before each size is reached)."""
+    window: int = 40
+    """Frames per reported window."""
+    segments_per_frame: int = 30
+    new_per_frame: int = 20
+    """New objects per frame; the other segments revisit existing objects (their state is rewritten)."""
+    voxels_per_object: int = 2_000
+    embedding_dim: int = 512
+    dense_dim: int = 512
+    naive_frames: int = 30
+    """Frames written the naive way (the first ones, compared with the batched path's first ones)."""
+    seed: int = 0
+
+
+def _naive_commit(session: Any, map_id: str, delta: FrameDelta, prev_idx: int | None) -> None:
+    """The same graph as ``commit_frame`` writes, one auto-commit query per node and per relationship."""
+    idx = delta.frame.index
+    session.run(
+        cypher.load("store/naive_frame"),
+        map_id=map_id,
+        uid=f"{map_id}:F{idx}",
+        idx=idx,
+        t=float(delta.frame.timestamp),
+        prev_uid=None if prev_idx is None else f"{map_id}:F{prev_idx}",
+    ).consume()
+    for o in delta.objects:
+        c = o.centroid
+        session.run(
+            cypher.load("store/naive_object"),
+            id=o.id,
+            map_id=map_id,
+            first_frame=o.first_frame,
+            last_frame=o.last_frame,
+            n_obs=o.n_obs,
+            weight=o.weight,
+            cx=float(c[0]),
+            cy=float(c[1]),
+            cz=float(c[2]),
+            bbox_min=codec.floats(o.bbox_min),
+            bbox_max=codec.floats(o.bbox_max),
+            embedding=codec.floats(o.semantic),
+            dense=codec.f32_to_bytes(o.dense),
+            voxels=codec.voxels_to_bytes(o.voxels),
+        ).consume()
+    for s in delta.segments:
+        c = s.centroid
+        session.run(
+            cypher.load("store/naive_segment"),
+            id=s.id,
+            map_id=map_id,
+            frame_uid=f"{map_id}:F{idx}",
+            frame_idx=idx,
+            object_id=s.object_id,
+            cx=float(c[0]),
+            cy=float(c[1]),
+            cz=float(c[2]),
+            n_points=s.n_points,
+            view_score=s.view_score,
+            dense=codec.f16_to_bytes(s.dense),
+            semantic=codec.f16_to_bytes(s.semantic),
+            voxels=codec.voxels_to_bytes(s.voxels),
+        ).consume()
+    for m in delta.merges:
+        session.run(
+            cypher.load("store/naive_merge"), absorbed=m.absorbed, into=m.into, frame_idx=idx
+        ).consume()
+    for p in delta.predicates:
+        session.run(
+            cypher.load("store/naive_predicate"),
+            subject=p.subject,
+            predicate=p.predicate,
+            object=p.object,
+            score=p.score,
+            frame_idx=idx,
+        ).consume()
+    session.run(cypher.load("store/naive_map"), map_id=map_id, frame_idx=idx).consume()
+
+
+def run_store_bench(
+    driver: Any, cfg: StoreBenchConfig, *, database: str = "neo4j", progress: bool = True
+) -> dict:
+    """Run the benchmark on ``driver``'s database and return its figures (the maps it writes are deleted).
+
+    Raises:
+        Conflict: the database's vector index has another dimension than ``cfg.embedding_dim``.
+    """
+    store = MapStore(driver, database=database)
+    try:
+        store.apply_schema(cfg.embedding_dim)
+    except Conflict as exc:
+        raise Conflict(
+            f"{exc}. Run the benchmark with --dim equal to the index's dimension, or on another database"
+        ) from exc
+    tag = f"{os.getpid()}-{int(time.time())}"
+    batched_id, naive_id = f"bench-store-{tag}", f"bench-store-naive-{tag}"
+
+    def spec(map_id: str) -> MapSpec:
+        return MapSpec(map_id, "bench", cfg.embedding_dim, cfg.dense_dim, 0.02, name="ssg bench store")
+
+    gen_kw = {
+        "seed": cfg.seed,
+        "segments_per_frame": cfg.segments_per_frame,
+        "new_per_frame": cfg.new_per_frame,
+        "voxels_per_object": cfg.voxels_per_object,
+    }
+    try:
+        store.ensure_map(spec(batched_id))
+        gen = SyntheticMap(spec(batched_id), **gen_kw)
+        sizes: list[int] = []
+        lat: list[float] = []
+        payload_mb: list[float] = []
+        frame = 0
+        while gen.next_seq < cfg.objects:
+            delta = gen.next_delta(merge=frame % 10 == 9)
+            sizes.append(gen.next_seq)
+            payload_mb.append(_payload_mb(delta))
+            t0 = time.perf_counter()
+            res = store.commit_frame(batched_id, delta)
+            lat.append(time.perf_counter() - t0)
+            assert res.applied
+            frame += 1
+            if progress and frame % 50 == 0:
+                print(f"  {gen.next_seq} objects, last commit {lat[-1] * 1000:.1f} ms", flush=True)
+        rows = []
+        windows = []
+        for size in (*cfg.checkpoints, cfg.objects):
+            if size > cfg.objects or any(w["objects"] == size for w in windows):
+                continue
+            end = next((i for i, s in enumerate(sizes) if s >= size), len(sizes) - 1) + 1
+            sample = lat[max(0, end - cfg.window) : end]
+            w = {
+                "objects": size,
+                "frames": len(sample),
+                "p50_ms": percentile_ms(sample, 50),
+                "p95_ms": percentile_ms(sample, 95),
+                "max_ms": percentile_ms(sample, 100),
+            }
+            windows.append(w)
+            rows.append(["batched", size, len(sample), w["p50_ms"], w["p95_ms"], w["max_ms"]])
+
+        store.ensure_map(spec(naive_id))
+        ngen = SyntheticMap(spec(naive_id), **gen_kw)
+        naive_lat: list[float] = []
+        prev: int | None = None
+        with driver.session(database=database) as session:
+            for i in range(min(cfg.naive_frames, len(lat))):
+                delta = ngen.next_delta(merge=i % 10 == 9)
+                t0 = time.perf_counter()
+                _naive_commit(session, naive_id, delta, prev)
+                naive_lat.append(time.perf_counter() - t0)
+                prev = delta.frame.index
+        first = lat[: len(naive_lat)]
+        naive = {
+            "frames": len(naive_lat),
+            "p50_ms": percentile_ms(naive_lat, 50),
+            "p95_ms": percentile_ms(naive_lat, 95),
+            "batched_p50_ms_same_frames": percentile_ms(first, 50),
+            "batched_p95_ms_same_frames": percentile_ms(first, 95),
+        }
+        naive["ratio_p50"] = naive["p50_ms"] / naive["batched_p50_ms_same_frames"]
+        rows.append(["batched, first frames", sizes[len(first) - 1], len(first), naive["batched_p50_ms_same_frames"],
+                     naive["batched_p95_ms_same_frames"], percentile_ms(first, 100)])  # fmt: skip
+        rows.append(["naive (auto-commit per node)", sizes[len(first) - 1], len(naive_lat), naive["p50_ms"],
+                     naive["p95_ms"], percentile_ms(naive_lat, 100)])  # fmt: skip
+        print_table(
+            f"store commit latency per frame ({cfg.segments_per_frame} segments, {cfg.embedding_dim}-d embeddings, "
+            f"~{cfg.voxels_per_object} voxels/object, {sum(payload_mb) / len(payload_mb):.2f} MB/frame); "
+            f"naive/batched p50 ratio {naive['ratio_p50']:.1f}x",
+            ["path", "objects", "frames", "p50 ms", "p95 ms", "max ms"],
+            rows,
+        )
+        return {
+            "config": {k: getattr(cfg, k) for k in cfg.__dataclass_fields__},
+            "frames": len(lat),
+            "payload_mb_per_frame": sum(payload_mb) / len(payload_mb),
+            "batched": windows,
+            "batched_all": {"p50_ms": percentile_ms(lat, 50), "p95_ms": percentile_ms(lat, 95)},
+            "naive": naive,
+        }
+    finally:
+        store.delete_map(batched_id)
+        store.delete_map(naive_id)
+
+
+def _payload_mb(delta: FrameDelta) -> float:
+    n = 0
+    for o in delta.objects:
+        n += o.voxels.size * 4 + o.dense.size * 4 + o.semantic.size * 8
+    for s in delta.segments:
+        n += s.voxels.size * 4 + (s.dense.size + s.semantic.size) * 2
+    return n / 1e6
+
+
+def main(objects: int, json_path: Any, dim: int) -> None:
+    """Entry of the CLI command: the process's driver from the settings, the benchmark, the JSON."""
+    from service.store.driver import create_driver
+
+    cfg = StoreBenchConfig(
+        objects=objects,
+        checkpoints=(*(c for c in (1_000, 5_000, 10_000) if c < objects), objects),
+        embedding_dim=dim,
+    )
+    driver = create_driver()
+    try:
+        figures = run_store_bench(driver, cfg)
+    finally:
+        driver.close()
+    write_json(json_path, "store", figures)
