@@ -8,9 +8,12 @@ from service.cli import api as api_cli
 from service.cli import eval as eval_cli
 from service.cli import inspect as inspect_cli
 from service.cli import map as map_cli
+from service.cli import demo as demo_cli
 from service.cli import neo4j as neo4j_cli
+from service.cli import pipeline as pipeline_cli
 from service.cli import sim as sim_cli
 from service.cli.bench_api import bench_api
+from service.cli.bench_encoders import bench_encoders
 from service.cli.bench_store import bench_store
 
 app = typer.Typer(
@@ -24,10 +27,13 @@ bench_app = typer.Typer(help="Benchmarks: each prints a table and, with --json P
 app.add_typer(bench_app, name="bench")
 bench_app.command("store")(bench_store)
 bench_app.command("api")(bench_api)
+bench_app.command("encoders")(bench_encoders)
+app.command(name="demo")(demo_cli.demo)
 app.command(name="sim")(sim_cli.sim)
 app.command(name="inspect")(inspect_cli.inspect)
 app.command(name="eval")(eval_cli.eval_map)
 app.command(name="map")(map_cli.map_command)
+app.command(name="pipeline")(pipeline_cli.pipeline)
 app.command(name="api")(api_cli.api_command)
 app.command(name="mcp")(api_cli.mcp_command)
 app.add_typer(api_cli.keys_app, name="keys")

@@ -1,0 +1,148 @@
+"""``ssg demo``: the main job on the embedded default, end to end.
+
+Generates a sequence (or reuses it), maps it into the local Neo4j with the offline preset, scores the map
+against the generated ground truth, starts the API and prints a few example queries with their answers.
+Running it again resumes: frames already committed are skipped, so the second run is quick.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+
+def demo(
+    seed: Annotated[int, typer.Option(help="Scene seed of the generated sequence.")] = 7,
+    frames: Annotated[int, typer.Option(help="Frames in the generated sequence.")] = 40,
+    width: Annotated[int, typer.Option(help="Image width.")] = 640,
+    height: Annotated[int, typer.Option(help="Image height.")] = 480,
+    noise: Annotated[int, typer.Option(help="Sensor noise level 0-3.")] = 1,
+    map_id: Annotated[str, typer.Option("--map-id", help="Map to write.")] = "demo",
+    preset: Annotated[str, typer.Option(help="Perception preset: offline, oracle or paper.")] = "offline",
+    port: Annotated[int, typer.Option(help="Port of the API started at the end.")] = 8000,
+    serve: Annotated[bool, typer.Option("--serve/--no-serve", help="Keep the API running after the examples.")] = False,
+    fresh: Annotated[bool, typer.Option(help="Delete the map first and map the sequence again.")] = False,
+) -> None:
+    """Generate a sequence, map it into Neo4j, evaluate it, and query it through the API."""
+    from service.config import get_settings
+    from service.sources import sim
+    from service.store.driver import create_driver
+    from service.store.repository import MapStore
+    from service.worker import run_worker
+
+    settings = get_settings()
+    seq = settings.state_dir / "demo" / f"seed{seed}-f{frames}-{width}x{height}-n{noise}"
+    if not (seq / "meta.json").exists():
+        typer.echo(f"[1/4] generating {frames} frames of scene {seed} into {seq}")
+        t0 = time.monotonic()
+        sim.generate(seq, seed=seed, frames=frames, width=width, height=height, noise=noise)
+        typer.echo(f"      done in {time.monotonic() - t0:.1f} s")
+    else:
+        typer.echo(f"[1/4] reusing the generated sequence {seq}")
+
+    driver = create_driver(settings)
+    try:
+        store = MapStore(driver, settings.neo4j.database)
+        if fresh:
+            store.delete_map(map_id)
+        typer.echo(f"[2/4] mapping it into map {map_id!r} with the {preset} preset (one transaction per frame)")
+        report = run_worker(f"sim:{seq}", map_id, preset, store=store)
+        typer.echo("      " + report.summary())
+        typer.echo("[3/4] scoring the map against the ground truth")
+        from service.cli.eval import _print_table, run_eval
+
+        _print_table(run_eval(driver, map_id, seq))
+    finally:
+        driver.close()
+
+    typer.echo(f"[4/4] starting the API on http://127.0.0.1:{port} and asking it a few questions")
+    api = _start_api(port)
+    try:
+        _examples(f"http://127.0.0.1:{port}", map_id)
+        if serve:
+            typer.echo(f"\nThe API keeps running on http://127.0.0.1:{port} (docs at /docs); Ctrl-C stops it.")
+            api.wait()
+        else:
+            typer.echo(f"\nTo keep querying: `ssg api` (then curl as above), or `./ssg.sh demo --serve`.")
+    finally:
+        if api.poll() is None:
+            api.terminate()
+            try:
+                api.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                api.kill()
+
+
+def _start_api(port: int) -> subprocess.Popen[bytes]:
+    import httpx
+
+    env = dict(os.environ)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "service.cli", "api", "--host", "127.0.0.1", "--port", str(port)],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
+            raise SystemExit(f"the API exited while starting:\n{err[-2000:]}")
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/ready", timeout=1.0).status_code == 200:
+                return proc
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.5)
+    proc.terminate()
+    raise SystemExit(f"the API did not become ready on port {port} within 90 s")
+
+
+def _show(title: str, curl: str, response: Any) -> None:
+    typer.echo(f"\n# {title}\n$ {curl}")
+    text = json.dumps(response, indent=2)
+    lines = text.splitlines()
+    typer.echo("\n".join(lines[:30]) + ("\n  ..." if len(lines) > 30 else ""))
+
+
+def _examples(base: str, map_id: str) -> None:
+    import httpx
+
+    with httpx.Client(base_url=base, timeout=30) as http:
+        body = {"text": "a teddy bear", "top_k": 3}
+        r = http.post(f"/maps/{map_id}/query/text", json=body)
+        r.raise_for_status()
+        hits = r.json()
+        _show(
+            "open-vocabulary text query",
+            f"curl -s -X POST {base}/maps/{map_id}/query/text -H 'content-type: application/json' -d '{json.dumps(body)}'",
+            hits,
+        )
+        query = {
+            "query": "MATCH (a:Object {map_id: $map})-[r]->(b:Object) WHERE r.retired_frame IS NULL "
+            "AND a.retired_frame IS NULL RETURN type(r) AS predicate, count(*) AS n ORDER BY n DESC",
+            "params": {"map": map_id},
+        }
+        r = http.post("/cypher", json=query)
+        r.raise_for_status()
+        _show(
+            "read-only Cypher (what LLM agents send)",
+            f"curl -s -X POST {base}/cypher -H 'content-type: application/json' -d '{json.dumps(query)}'",
+            r.json(),
+        )
+        r = http.get(f"/maps/{map_id}/frames/5/changes")
+        r.raise_for_status()
+        _show("history: what frame 5 changed", f"curl -s {base}/maps/{map_id}/frames/5/changes", r.json())
+        items = hits.get("results") or hits.get("objects") or []
+        if items:
+            oid = items[0].get("id") or items[0].get("object", {}).get("id")
+            r = http.get(f"/objects/{oid}/lineage")
+            r.raise_for_status()
+            _show("lineage of the best match", f"curl -s {base}/objects/{oid}/lineage", r.json())
