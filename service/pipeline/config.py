@@ -27,15 +27,28 @@ from service.pipeline.encoders import (
 )
 from service.pipeline.filters import FilterConfig
 from service.pipeline.refine import RefineConfig
+from service.pipeline.segmenters.fastsam import FastSamConfig
 from service.pipeline.segmenters.geometric import GeometricConfig
 from service.pipeline.segmenters.oracle import OracleConfig
+from service.pipeline.segmenters.sam import SamConfig
 from service.pipeline.static_map import StaticMapConfig
 from service.pipeline.view_quality import ViewQualityConfig
 
-SegmenterConfig = Annotated[GeometricConfig | OracleConfig, Field(discriminator="type")]
+SegmenterConfig = Annotated[
+    GeometricConfig | OracleConfig | SamConfig | FastSamConfig, Field(discriminator="type")
+]
 """Which segmenter runs, by its ``type`` key."""
 
 PresetName = Literal["offline", "paper", "oracle"]
+PAPER_MODELS: dict[str, str] = {
+    "fastsam": "FastSAM-s.pt",
+    "sam": "facebook/sam-vit-base",
+    "dinov2": "facebook/dinov2-small",
+    "maskclip": "openai/clip-vit-base-patch16",
+}
+"""Checkpoints the ``paper`` preset names: hub ids resolve in the local hugging face cache (nothing is
+downloaded), ``FastSAM-s.pt`` relative to the working directory; override ``model_path`` keys to point
+elsewhere (``ssg pipeline --config FILE``)."""
 PRESETS: tuple[str, ...] = ("offline", "paper", "oracle")
 
 
@@ -118,7 +131,8 @@ def preset(name: str) -> PipelineConfig:
     """The shipped configurations.
 
     - ``offline``: geometric segmenter + EfficientNet-Lite0 + ConSE (shipped weights only, CPU);
-    - ``paper``: FastSAM + DINOv2 + MaskCLIP on CUDA (needs the weights configured);
+    - ``paper``: FastSAM-s + DINOv2 ViT-S/14 + MaskCLIP (CLIP ViT-B/16) on CUDA, checkpoints from
+      ``PAPER_MODELS`` (swap in ``{"type": "sam", "model_path": PAPER_MODELS["sam"]}`` for SAM ViT-B);
     - ``oracle``: ground-truth masks + EfficientNet-Lite0 + ConSE (evaluates the mapping backend alone).
 
     Raises:
@@ -131,9 +145,9 @@ def preset(name: str) -> PipelineConfig:
     if name == "paper":
         return PipelineConfig.parse(
             {
-                "segmenter": {"type": "fastsam"},
-                "dense": {"type": "dinov2"},
-                "semantic": {"type": "maskclip"},
+                "segmenter": {"type": "fastsam", "model_path": PAPER_MODELS["fastsam"]},
+                "dense": {"type": "dinov2", "model_path": PAPER_MODELS["dinov2"]},
+                "semantic": {"type": "maskclip", "model_path": PAPER_MODELS["maskclip"]},
                 "device": "cuda",
             },
             where="paper preset",
