@@ -11,7 +11,6 @@ from service.cli import map as map_cli
 from service.cli import demo as demo_cli
 from service.cli import neo4j as neo4j_cli
 from service.cli import pipeline as pipeline_cli
-from service.cli import pipeline as pipeline_cli
 from service.cli import sim as sim_cli
 from service.cli.bench_api import bench_api
 from service.cli.bench_encoders import bench_encoders
@@ -34,7 +33,6 @@ app.command(name="sim")(sim_cli.sim)
 app.command(name="inspect")(inspect_cli.inspect)
 app.command(name="eval")(eval_cli.eval_map)
 app.command(name="map")(map_cli.map_command)
-app.command(name="pipeline")(pipeline_cli.pipeline)
 app.command(name="pipeline")(pipeline_cli.pipeline)
 app.command(name="api")(api_cli.api_command)
 app.command(name="mcp")(api_cli.mcp_command)
