@@ -30,6 +30,9 @@ def sim(
     max_points: Annotated[
         int, typer.Option("--max-points", help="Cap on ground-truth samples per object.")
     ] = 20000,
+    shadows: Annotated[
+        bool, typer.Option("--shadows", help="Render cast shadows (about 3x slower).")
+    ] = False,
     preview: Annotated[
         bool, typer.Option("--preview", help="Also write preview.png (RGB, depth, instances).")
     ] = False,
@@ -48,6 +51,7 @@ def sim(
         n_objects=objects,
         point_density=point_density,
         max_points=max_points,
+        shadows=shadows,
         preview=preview,
     )
     dt = time.perf_counter() - t0

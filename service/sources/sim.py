@@ -716,7 +716,7 @@ def _gl_projection(K: np.ndarray, width: int, height: int) -> list[float]:
 
 
 def render(
-    p, T_world_cam: np.ndarray, K: np.ndarray, width: int, height: int
+    p, T_world_cam: np.ndarray, K: np.ndarray, width: int, height: int, *, shadows: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """RGB (uint8), metric depth (float64, metres) and pybullet body uid per pixel (-1 = nothing)."""
     _, _, rgba, zbuf, seg = p.getCameraImage(
@@ -725,7 +725,7 @@ def render(
         _gl_view(T_world_cam),
         _gl_projection(K, width, height),
         renderer=p.ER_TINY_RENDERER,
-        shadow=1,
+        shadow=int(shadows),
     )
     rgb = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
     zbuf = np.asarray(zbuf, dtype=np.float64).reshape(height, width)
@@ -817,6 +817,7 @@ def generate(
     n_objects: int | None = None,
     point_density: float = 40000.0,
     max_points: int = 20000,
+    shadows: bool = False,
     preview: bool = False,
 ) -> Path:
     """Generate one scene and its sequence into ``out_dir`` (layout in the module docstring).
@@ -831,6 +832,7 @@ def generate(
         n_objects: small objects to try to place (default: 10 to 40, drawn from the seed).
         point_density: ground-truth surface samples per square metre.
         max_points: cap on the samples per object (floor and walls hit it).
+        shadows: render cast shadows (about 3x slower with the tiny renderer).
         preview: also write ``preview.png``.
 
     Returns:
@@ -890,7 +892,7 @@ def generate(
             lut[uid + 1] = oid
         rows, sheet = [], []
         for i, T in enumerate(poses):
-            rgb, depth, seg = render(p, T, K, width, height)
+            rgb, depth, seg = render(p, T, K, width, height, shadows=shadows)
             inst = lut[np.clip(seg + 1, 0, lut_size - 1)]
             d_noisy = _noisy_depth(depth, noise, noise_rng)
             T_rec = _jitter(T, noise, noise_rng)
@@ -923,6 +925,7 @@ def generate(
                 "width": width,
                 "height": height,
                 "noise": noise,
+                "shadows": shadows,
                 "depth_scale": DEPTH_SCALE,
                 "K": _rows(K),
                 "background_classes": list(BACKGROUND_CLASSES),

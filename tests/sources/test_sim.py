@@ -24,6 +24,7 @@ SAMPLE_ARGS = {
     "n_objects": 12,
     "point_density": 15000.0,
     "max_points": 3000,
+    "shadows": True,
 }
 
 
