@@ -10,7 +10,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from service.errors import InvalidInput
-from service.sources import detect_format, open_source
+from service.sources import FrameSource, detect_format, open_source
 
 SAMPLE = Path(__file__).resolve().parents[1] / "data" / "sample"
 H, W = 24, 32
@@ -94,6 +94,7 @@ def _check(frames, rgbs, depths, poses, idx, *, scale: float, rgb_tol: float = 0
 
 def test_sim_sample_with_stride_keeps_original_indices() -> None:
     src = open_source(f"sim:{SAMPLE}", stride=5)
+    assert isinstance(src, FrameSource)
     frames = list(src)
     assert len(src) == 2 and [f.index for f in frames] == [0, 5]
     assert frames[1].timestamp == pytest.approx(0.5)
