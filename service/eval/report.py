@@ -42,11 +42,14 @@ class EvalReport:
     """Map object id -> ground-truth id it lies mostly inside (the correspondence predicates are scored with)."""
     ignored_objects: int
     """Map objects lying mostly on background (floor, walls), left out of the instance scores."""
+    unseen_gt: int
+    """Ground-truth objects left out because the sequence shows them in too few frames."""
     voxel_size: float
 
     def as_dict(self) -> dict[str, object]:
         inst = self.instances.as_dict()
         inst["ignored_background_objects"] = self.ignored_objects
+        inst["unseen_gt_objects"] = self.unseen_gt
         return {
             "instances": inst,
             "semantic": self.semantic.as_dict() if self.semantic is not None else None,
@@ -78,6 +81,7 @@ def evaluate_map(
     label_fn: LabelFn | None = None,
     *,
     cover: float = 0.5,
+    min_visible_frames: int = 1,
 ) -> EvalReport:
     """Score a map's objects and predicates against ground truth.
 
@@ -95,11 +99,12 @@ def evaluate_map(
         voxel_size: the map's voxel size in metres.
         label_fn: optional labelling of embeddings for the semantic scores.
         cover: fraction that counts as "mostly".
+        min_visible_frames: ground-truth objects shown in fewer frames of the sequence are left out of
+            every score (with their relations and points): a map cannot hold what was never seen.
     """
-    fg = [o for o in gt.objects if not o.background]
-    bg = [o for o in gt.objects if o.background]
     gt_cells = [voxelize(o.points, voxel_size) for o in gt.objects]
-    fg_idx = [k for k, o in enumerate(gt.objects) if not o.background]
+    unseen = {o.id for o in gt.objects if 0 <= o.frames_visible < min_visible_frames}
+    fg_idx = [k for k, o in enumerate(gt.objects) if not o.background and o.id not in unseen]
     obj_cells = [np.asarray(o.voxels, np.int64).reshape(-1, 3) for o in objects]
     inter, n_p, _ = intersection_matrix(obj_cells, gt_cells)
     share = inter / np.maximum(n_p[:, None], 1)
@@ -118,7 +123,11 @@ def evaluate_map(
         ok = np.flatnonzero(share[i] >= cover) if share.shape[1] else np.zeros(0, int)
         if len(ok):
             mapping[str(o.id)] = gt.objects[int(ok[np.argmax(iou[i, ok])])].id
-    gt_triplets = [(r.subject_id, r.predicate, r.object_id) for r in gt.relations]
+    gt_triplets = [
+        (r.subject_id, r.predicate, r.object_id)
+        for r in gt.relations
+        if r.subject_id not in unseen and r.object_id not in unseen
+    ]
     pred_triplets = [
         (mapping[p.subject], p.predicate, mapping[p.object], float(p.score))
         for p in predicates
@@ -129,10 +138,11 @@ def evaluate_map(
     if label_fn is not None:
         class_names = sorted({o.class_name for o in gt.objects})
         cidx = {c: i for i, c in enumerate(class_names)}
-        gp = np.concatenate([o.points for o in gt.objects]) if gt.objects else np.zeros((0, 3))
+        scored = [o for o in gt.objects if o.id not in unseen]
+        gp = np.concatenate([o.points for o in scored]) if scored else np.zeros((0, 3))
         gl = (
-            np.concatenate([np.full(len(o.points), cidx[o.class_name]) for o in gt.objects])
-            if gt.objects
+            np.concatenate([np.full(len(o.points), cidx[o.class_name]) for o in scored])
+            if scored
             else np.zeros(0, int)
         )
         if objects:
@@ -144,12 +154,12 @@ def evaluate_map(
         else:
             pp, pl = np.zeros((0, 3)), np.zeros(0, int)
         sem = semantic_scores(gp, gl, pp, pl, class_names, background=gt.background_classes)
-    del fg, bg
     return EvalReport(
         instances=inst,
         semantic=sem,
         predicates=pr,
         object_to_gt=tuple(sorted(mapping.items())),
         ignored_objects=int(on_bg.sum()),
+        unseen_gt=len(unseen),
         voxel_size=float(voxel_size),
     )

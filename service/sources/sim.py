@@ -17,7 +17,8 @@ On-disk layout (``generate`` writes it, ``SimSource`` reads it; every file is de
     DIR/depth/000000.png     depth, 16-bit, millimetres, 0 = no measurement (noise applied)
     DIR/instances/000000.png instance id per pixel, 16-bit, 0 = nothing rendered (outside the room)
     DIR/gt/objects.json      [{"id", "class_name", "asset", "background", "bbox_min", "bbox_max",
-                               "position", "orientation_xyzw", "n_points"}, ...]
+                               "position", "orientation_xyzw", "n_points",
+                               "frames_visible", "max_pixels"}, ...]  (visibility in the rendered frames)
     DIR/gt/points.npz        "obj_<id>": (N, 3) float32 surface samples in the world frame, per object
     DIR/gt/relations.json    [{"subject", "predicate", "object", "rule"}, ...]
     DIR/gt/poses.json        the true camera-to-world poses (``frames.json`` has the jittered ones)
@@ -82,6 +83,8 @@ class GTObject:
     bbox_max: Float[np.ndarray, "3"]  # noqa: UP037 (jaxtyping dimension names)
     points: Float[np.ndarray, "N 3"]
     """Surface samples in the world frame (float32)."""
+    frames_visible: int = -1
+    """Frames of the sequence in which at least one pixel shows the object (-1: not recorded)."""
 
 
 @dataclass(frozen=True)
@@ -142,6 +145,7 @@ def load_ground_truth(directory: str | Path) -> SceneGroundTruth:
                 bbox_min=np.asarray(r["bbox_min"], dtype=np.float64),
                 bbox_max=np.asarray(r["bbox_max"], dtype=np.float64),
                 points=points[key].reshape(-1, 3),
+                frames_visible=int(r.get("frames_visible", -1)),
             )
         )
     relations = []
@@ -877,7 +881,6 @@ def generate(
                     "n_points": len(pts),
                 }
             )
-        _dump(out / "gt" / "objects.json", objects)
         _write_npz(out / "gt" / "points.npz", points)
         _dump(
             out / "gt" / "relations.json",
@@ -891,9 +894,15 @@ def generate(
         for uid, oid in ids.items():
             lut[uid + 1] = oid
         rows, sheet = [], []
+        n_ids = len(bodies) + 1
+        frames_visible = np.zeros(n_ids, np.int64)
+        max_pixels = np.zeros(n_ids, np.int64)
         for i, T in enumerate(poses):
             rgb, depth, seg = render(p, T, K, width, height, shadows=shadows)
             inst = lut[np.clip(seg + 1, 0, lut_size - 1)]
+            px = np.bincount(inst.ravel(), minlength=n_ids)[:n_ids]
+            frames_visible += px > 0
+            max_pixels = np.maximum(max_pixels, px)
             d_noisy = _noisy_depth(depth, noise, noise_rng)
             T_rec = _jitter(T, noise, noise_rng)
             depth_mm = np.clip(np.round(d_noisy * DEPTH_SCALE), 0, 65535).astype(np.uint16)
@@ -914,6 +923,10 @@ def generate(
             if preview:
                 sheet.append((rgb, depth_mm, inst))
         _dump(out / "frames.json", rows)
+        for o in objects:
+            o["frames_visible"] = int(frames_visible[o["id"]])
+            o["max_pixels"] = int(max_pixels[o["id"]])
+        _dump(out / "gt" / "objects.json", objects)
         _dump(out / "gt" / "poses.json", [{"index": i, "pose": _rows(T)} for i, T in enumerate(poses)])
         _dump(
             out / "meta.json",

@@ -108,6 +108,26 @@ def test_missing_merged_and_split_objects(gt: SceneGroundTruth) -> None:
     assert rep.predicates.as_dict()["R@100"] == 0.0
 
 
+def test_objects_never_seen_are_left_out(gt: SceneGroundTruth) -> None:
+    import dataclasses
+
+    objs, preds, _classes = perfect_map(gt)
+    hidden = next(o for o in gt.objects if not o.background)
+    gt2 = dataclasses.replace(
+        gt,
+        objects=tuple(
+            dataclasses.replace(o, frames_visible=0) if o.id == hidden.id else o for o in gt.objects
+        ),
+    )
+    rest = [o for o in objs if o.id != f"m:O{hidden.id}"]
+    rep = evaluate_map(rest, preds, gt2, VS).as_dict()
+    assert rep["instances"]["unseen_gt_objects"] == 1
+    assert rep["instances"]["f1@0.5"] == 1.0
+    assert rep["predicates"]["R@100"] == 1.0
+    counted = evaluate_map(rest, preds, gt2, VS, min_visible_frames=0).as_dict()
+    assert counted["instances"]["recall@0.5"] < 1.0
+
+
 def test_wrong_labels_lower_semantic_scores(gt: SceneGroundTruth) -> None:
     objs, _, classes = perfect_map(gt)
     # Every object called "mug": only mug points are right.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
@@ -176,3 +177,24 @@ def test_generator_rejects_bad_options(tmp_path: Path) -> None:
         generate(tmp_path, seed=0, frames=2, noise=4)
     with pytest.raises(InvalidInput, match="frames"):
         generate(tmp_path, seed=0, frames=0)
+
+
+def test_orbit_is_smooth_and_sees_every_object_several_times(tmp_path: Path) -> None:
+    out = generate(tmp_path / "v", seed=2, frames=16, width=320, height=240, max_points=500)
+    gt = load_ground_truth(out)
+    fg = {o.id for o in gt.objects if not o.background}
+    seen = dict.fromkeys(fg, 0)
+    poses = []
+    for f in SimSource(out):
+        ids, counts = np.unique(f.instances, return_counts=True)
+        for i, n in zip(ids.tolist(), counts.tolist(), strict=True):
+            if i in seen and n >= 10:
+                seen[i] += 1
+        poses.append(f.T_world_cam)
+    # Objects on low shelf boards under other objects hide from most of the orbit; nearly all do not.
+    assert sum(v >= 2 for v in seen.values()) >= 0.9 * len(seen), seen
+    assert all(o.frames_visible >= 2 for o in gt.objects), [(o.id, o.frames_visible) for o in gt.objects]
+    steps = [np.linalg.norm(b[:3, 3] - a[:3, 3]) for a, b in itertools.pairwise(poses)]
+    assert max(steps) < 1.2 and max(steps) / min(steps) < 2.0
+    heights = [T[2, 3] for T in poses]
+    assert max(heights) - min(heights) > 0.3  # several heights
