@@ -7,6 +7,8 @@ and a large one is dominated by the cells it fills.
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 from jaxtyping import Bool, Float
 
@@ -15,12 +17,20 @@ from service.errors import InvalidInput
 # Masks are converted to float in chunks so that 100 full-resolution masks never need 100 x H x W floats.
 _CHUNK = 16
 
+# The dense and the vision-language encoder pool the same masks of a frame, usually on the same grid: the
+# last coverage is kept, keyed by the identity of the masks array (held, so the identity cannot be reused).
+_last_lock = threading.Lock()
+_last: tuple[np.ndarray, tuple[int, int], np.ndarray] | None = None
+
 
 def cell_coverage(masks: Bool[np.ndarray, "N H W"], grid: tuple[int, int]) -> Float[np.ndarray, "N h w"]:
     """Fraction of each feature cell covered by each mask.
 
     The feature grid is taken to span the whole image; when H (or W) is a multiple of h (or w) the result
     is exact, otherwise cells are the adaptive-average-pooling bins of torch (overlapping by one pixel).
+
+    The result for the last masks array is kept and returned again for the same array and grid (so do not
+    modify a masks array in place between pooling calls); it is read-only.
 
     Args:
         masks: Boolean masks at image resolution.
@@ -32,8 +42,20 @@ def cell_coverage(masks: Bool[np.ndarray, "N H W"], grid: tuple[int, int]) -> Fl
     Shapes:
         masks: (N, H, W) -> (N, h, w)
     """
+    global _last
     if masks.ndim != 3:
         raise InvalidInput(f"masks must have shape (N, H, W), got {masks.shape}")
+    with _last_lock:
+        if _last is not None and _last[0] is masks and _last[1] == tuple(grid):
+            return _last[2]
+    coverage = _coverage(masks, (int(grid[0]), int(grid[1])))
+    coverage.flags.writeable = False  # shared between callers through the cache
+    with _last_lock:
+        _last = (masks, (int(grid[0]), int(grid[1])), coverage)
+    return coverage
+
+
+def _coverage(masks: Bool[np.ndarray, "N H W"], grid: tuple[int, int]) -> Float[np.ndarray, "N h w"]:
     n, height, width = masks.shape
     h, w = grid
     if h < 1 or w < 1:

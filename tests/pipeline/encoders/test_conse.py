@@ -37,13 +37,9 @@ def _two_threads() -> None:
 
 
 @pytest.fixture(scope="module")
-def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tmp_path_factory.mktemp("ssg-cache")
-
-
-@pytest.fixture(scope="module")
-def pair(cache_dir: Path) -> tuple[DenseEncoder, ConSEEncoder]:
-    dense, semantic = build_encoders(EfficientNetConfig(), ConSEConfig(cache_dir=cache_dir))
+def pair() -> tuple[DenseEncoder, ConSEEncoder]:
+    # The user cache, as in production: the label embeddings are computed once per machine.
+    dense, semantic = build_encoders(EfficientNetConfig(), ConSEConfig())
     assert isinstance(semantic, ConSEEncoder)
     return dense, semantic
 
@@ -80,8 +76,8 @@ def test_feature_map_golden_values() -> None:
 
 def test_output_stride_16_doubles_the_grid() -> None:
     backbone = EfficientNetBackbone(EfficientNetBackboneSpec(output_stride=16))
-    feats = backbone.features(np.zeros((480, 640, 3), np.uint8))
-    assert tuple(feats.shape) == (1280, 30, 40)
+    feats = backbone.features(np.zeros((96, 160, 3), np.uint8))
+    assert tuple(feats.shape) == (1280, 6, 10)
     probs = backbone.class_probabilities(backbone.features(data.chelsea())).numpy().reshape(-1, 1000).mean(0)
     assert int(np.argmax(probs)) in (281, 282, 285)  # still a cat with dilated weights
 
@@ -183,15 +179,38 @@ def test_text_encoder_for_rejects_unknown_names_and_options() -> None:
         text_encoder_for(CONSE_NAME, model_path="/nowhere")
 
 
-def test_label_embeddings_are_cached(pair: tuple[DenseEncoder, ConSEEncoder], cache_dir: Path) -> None:
-    _, conse = pair
-    files = list((cache_dir / "conse").glob("labels-*.npy"))
+class _CountingText:
+    """Stands in for the sentence model where only the caching around it is under test."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def encode_text(self, texts: list[str]) -> np.ndarray:
+        self.calls += 1
+        rows = np.random.default_rng(len(texts)).normal(size=(len(texts), 384)).astype(np.float32)
+        return rows / np.linalg.norm(rows, axis=1, keepdims=True)
+
+
+def test_label_embeddings_are_cached(tmp_path: Path) -> None:
+    text = _CountingText()
+    first = label_embeddings(text, tmp_path)  # type: ignore[arg-type]
+    assert first.shape == (1000, 384) and text.calls == 1
+    files = list((tmp_path / "conse").glob("labels-*.npy"))
     assert len(files) == 1
-    np.testing.assert_array_equal(np.load(files[0]), conse.label_embeddings)
+    np.testing.assert_array_equal(label_embeddings(text, tmp_path), first)  # type: ignore[arg-type]
+    assert text.calls == 1  # served from the file
     files[0].write_bytes(b"not an npy file")  # a damaged cache is recomputed and rewritten
-    again = label_embeddings(conse.text_encoder(), cache_dir)  # type: ignore[arg-type]
-    np.testing.assert_allclose(again, conse.label_embeddings, atol=1e-6)
-    np.testing.assert_array_equal(np.load(files[0]), again)
+    np.testing.assert_array_equal(label_embeddings(text, tmp_path), first)  # type: ignore[arg-type]
+    assert text.calls == 2
+    np.testing.assert_array_equal(np.load(files[0]), first)
+
+
+def test_shipped_label_embeddings_are_the_sentence_model_s(pair: tuple[DenseEncoder, ConSEEncoder]) -> None:
+    _, conse = pair
+    labels = imagenet_labels()
+    some = [0, 281, 504, 967, 999]
+    fresh = conse.text_encoder().encode_text([labels[i] for i in some])
+    np.testing.assert_allclose(conse.label_embeddings[some], fresh, atol=1e-5)
 
 
 def test_bad_images_are_rejected_or_handled(pair: tuple[DenseEncoder, ConSEEncoder]) -> None:
