@@ -14,6 +14,7 @@ from service.cli import pipeline as pipeline_cli
 from service.cli import sim as sim_cli
 from service.cli.bench_api import bench_api
 from service.cli.bench_encoders import bench_encoders
+from service.cli.bench_pipeline import bench_pipeline
 from service.cli.bench_store import bench_store
 
 app = typer.Typer(
@@ -27,6 +28,7 @@ bench_app = typer.Typer(help="Benchmarks: each prints a table and, with --json P
 app.add_typer(bench_app, name="bench")
 bench_app.command("store")(bench_store)
 bench_app.command("api")(bench_api)
+bench_app.command("pipeline")(bench_pipeline)
 bench_app.command("encoders")(bench_encoders)
 app.command(name="demo")(demo_cli.demo)
 app.command(name="sim")(sim_cli.sim)
