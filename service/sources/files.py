@@ -272,9 +272,18 @@ SCANNET_DEPTH_SCALE = 1000.0
 
 
 def scannet_source(
-    root: Path, *, selection: FrameSelection, depth_scale: float | None = None, fps: float = 30.0
+    root: Path,
+    *,
+    selection: FrameSelection,
+    depth_scale: float | None = None,
+    fps: float = 30.0,
+    skip_invalid_poses: bool = False,
 ) -> FileSequenceSource:
-    """ScanNet frames exported by its SensReader: ``color/N.jpg``, ``depth/N.png``, ``pose/N.txt``, ``intrinsic/``."""
+    """ScanNet frames exported by its SensReader: ``color/N.jpg``, ``depth/N.png``, ``pose/N.txt``, ``intrinsic/``.
+
+    Some ScanNet scenes have frames whose pose is ``-inf`` (tracking lost); they are an error unless
+    ``skip_invalid_poses``, which drops them (the others keep their original index).
+    """
     colour = _numbered(_require_dir(root / "color", "colour images"), r"(\d+)\.(?:jpg|jpeg|png)")
     depth = _numbered(_require_dir(root / "depth", "depth images"), r"(\d+)\.png")
     poses = _numbered(_require_dir(root / "pose", "camera-to-world poses"), r"(\d+)\.txt")
@@ -296,8 +305,13 @@ def scannet_source(
         )
     frames = []
     for i in selection.indices(len(colour)):
-        T = check_pose(_matrix_file(poses[i], (4, 4)), str(poses[i]))
+        T = _matrix_file(poses[i], (4, 4))
+        if skip_invalid_poses and not np.isfinite(T).all():
+            continue
+        T = check_pose(T, str(poses[i]))
         frames.append(FileFrame(i, i / fps, colour[i], depth[i], T))
+    if not frames:
+        raise InvalidInput(f"{root}: no frame with a valid pose in the selected range")
     return FileSequenceSource(
         f"scannet:{root}", frames, K, depth_scale or SCANNET_DEPTH_SCALE, K_color=K_color
     )

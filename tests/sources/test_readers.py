@@ -444,6 +444,21 @@ def test_scannet_non_finite_pose_names_the_file(tmp_path: Path) -> None:
         open_source(f"scannet:{tmp_path}")
 
 
+def test_scannet_can_skip_lost_tracking_frames(tmp_path: Path) -> None:
+    _scannet(tmp_path, np.eye(4))
+    _png(tmp_path / "color/1.png", np.zeros((H, W, 3), np.uint8))
+    _png(tmp_path / "depth/1.png", np.full((H, W), 1000, np.uint16))
+    (tmp_path / "pose/1.txt").write_text(_mat_txt(np.full((4, 4), -np.inf)))
+    _png(tmp_path / "color/2.png", np.zeros((H, W, 3), np.uint8))
+    _png(tmp_path / "depth/2.png", np.full((H, W), 2000, np.uint16))
+    (tmp_path / "pose/2.txt").write_text(_mat_txt(np.eye(4)))
+    frames = list(open_source(f"scannet:{tmp_path}", skip_invalid_poses=True))
+    assert [f.index for f in frames] == [0, 2]
+    assert frames[1].depth[3, 3] == pytest.approx(2.0)
+    with pytest.raises(InvalidInput, match=r"pose/1\.txt: pose has non-finite values"):
+        open_source(f"scannet:{tmp_path}")
+
+
 def test_scannet_non_rigid_pose(tmp_path: Path) -> None:
     _scannet(tmp_path, np.diag([2.0, 1.0, 1.0, 1.0]))
     with pytest.raises(InvalidInput, match=r"pose/0\.txt: pose is not rigid"):
