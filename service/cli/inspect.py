@@ -9,7 +9,7 @@ import typer
 
 
 def parse_options(items: list[str]) -> dict[str, object]:
-    """``KEY=VALUE`` pairs: comma-separated numbers become tuples, numbers floats, the rest strings."""
+    """``KEY=VALUE`` pairs: true/false become booleans, comma-separated numbers tuples, numbers floats, the rest strings."""
     from service.errors import InvalidInput
 
     out: dict[str, object] = {}
@@ -17,6 +17,9 @@ def parse_options(items: list[str]) -> dict[str, object]:
         key, sep, value = item.partition("=")
         if not sep or not key:
             raise InvalidInput(f"option {item!r} must be KEY=VALUE, e.g. color_topic=/camera/color/image_raw")
+        if value.lower() in ("true", "false"):
+            out[key] = value.lower() == "true"
+            continue
         try:
             out[key] = tuple(float(v) for v in value.split(",")) if "," in value else float(value)
         except ValueError:

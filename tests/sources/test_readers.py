@@ -454,6 +454,10 @@ def test_scannet_can_skip_lost_tracking_frames(tmp_path: Path) -> None:
     (tmp_path / "pose/2.txt").write_text(_mat_txt(np.eye(4)))
     frames = list(open_source(f"scannet:{tmp_path}", skip_invalid_poses=True))
     assert [f.index for f in frames] == [0, 2]
+    assert [r["index"] for r in _inspect_json(f"scannet:{tmp_path}", "-o", "skip_invalid_poses=true")] == [
+        0,
+        2,
+    ]
     assert frames[1].depth[3, 3] == pytest.approx(2.0)
     with pytest.raises(InvalidInput, match=r"pose/1\.txt: pose has non-finite values"):
         open_source(f"scannet:{tmp_path}")
