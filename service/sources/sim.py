@@ -56,7 +56,7 @@ from jaxtyping import Float
 
 from service.errors import InvalidInput
 from service.records import PREDICATES, Frame
-from service.sources.base import FrameSelection, check_intrinsics, check_pose, read_image
+from service.sources.base import FrameSelection, check_intrinsics, check_pose, metric_depth, read_image
 
 FORMAT_NAME = "ssg-sim"
 FORMAT_VERSION = 1
@@ -128,7 +128,7 @@ def load_ground_truth(directory: str | Path) -> SceneGroundTruth:
         rows = json.loads(objects_path.read_text())
         rels = json.loads(rel_path.read_text())
     except json.JSONDecodeError as exc:
-        raise InvalidInput(f"{exc.doc[:0]}{objects_path.parent}: malformed JSON ({exc})") from exc
+        raise InvalidInput(f"{objects_path.parent}: malformed JSON in the ground truth ({exc})") from exc
     with np.load(points_path) as npz:
         points = {k: np.asarray(npz[k], dtype=np.float32) for k in npz.files}
     objects = []
@@ -196,8 +196,6 @@ class SimSource:
             rgb = read_image(self.root / r["rgb"])
             raw = read_image(self.root / r["depth"], depth=True)
             inst = read_image(self.root / r["instances"], depth=True) if r.get("instances") else None
-            from service.sources.base import metric_depth
-
             depth = metric_depth(raw, self.depth_scale, str(self.root / r["depth"]), rgb.shape[:2])
             yield Frame(
                 index=int(r["index"]),
@@ -255,8 +253,8 @@ class _Body:
     stackable: bool = False
     kind: str = "object"  # floor | wall | furniture | picture | object
     wall_uid: int | None = None
-    surfaces: tuple[tuple[float, np.ndarray, np.ndarray], ...] = ()
-    """(top z, xy of the rectangle's 4 corners (4, 2), unused) surfaces others can be placed on."""
+    surfaces: tuple[tuple[float, np.ndarray], ...] = ()
+    """Surfaces others can be placed on: (top z, xy of the rectangle's 4 corners (4, 2))."""
 
 
 def _palette(rng: np.random.Generator) -> list[float]:
@@ -311,7 +309,7 @@ def _make_furniture(p, rng: np.random.Generator, kind: str, x: float, y: float, 
             globalScaling=s,
         )
         top = 0.625 * s
-        surf = ((top, _rect(x, y, 0.72 * s, 0.47 * s, yaw + math.pi / 2), np.zeros(0)),)
+        surf = ((top, _rect(x, y, 0.72 * s, 0.47 * s, yaw + math.pi / 2)),)
         return _Body(uid, "table", "table/table.urdf", False, True, kind="furniture", surfaces=surf)
     rgba = _palette(rng)
     if kind == "cabinet":
@@ -321,7 +319,7 @@ def _make_furniture(p, rng: np.random.Generator, kind: str, x: float, y: float, 
             float(rng.uniform(0.25, 0.45)),
         )
         uid = _box_body(p, [[hy, hx, hz]], [[0, 0, hz]], (x, y, 0), yaw, rgba)
-        surf = ((2 * hz, _rect(x, y, hy - 0.02, hx - 0.02, yaw), np.zeros(0)),)
+        surf = ((2 * hz, _rect(x, y, hy - 0.02, hx - 0.02, yaw)),)
         return _Body(uid, "cabinet", "box:cabinet", False, True, kind="furniture", surfaces=surf)
     # shelf: two sides, a back, a bottom, a top and 1-2 boards; local +x is the open front.
     w, d = float(rng.uniform(0.35, 0.5)), 0.17
@@ -339,7 +337,6 @@ def _make_furniture(p, rng: np.random.Generator, kind: str, x: float, y: float, 
         (
             z + t,
             _rect(x + math.cos(yaw) * 0.01, y + math.sin(yaw) * 0.01, d - 0.03, w - 2 * t - 0.02, yaw),
-            np.zeros(0),
         )
         for z in levels
     )
@@ -357,7 +354,6 @@ def _build_scene(p, rng: np.random.Generator, n_objects: int | None) -> tuple[li
 
     p.setAdditionalSearchPath(pybullet_data.getDataPath())
     bodies, lx, ly = _build_room(p, rng)
-    floor = bodies[0]
     n_furn = int(rng.integers(2, 6))
     kinds = ["table", "shelf", *rng.choice(["table", "cabinet", "shelf"], size=n_furn - 2).tolist()]
     footprints: list[np.ndarray] = []
@@ -420,7 +416,7 @@ def _build_scene(p, rng: np.random.Generator, n_objects: int | None) -> tuple[li
                 c = (base[1][:2] + base[2][:2]) / 2 + rng.uniform(-0.01, 0.01, 2)
                 z = float(base[2][2])
             elif roll < 0.85 and surfaces:
-                top, rect, _ = surfaces[int(rng.integers(0, len(surfaces)))]
+                top, rect = surfaces[int(rng.integers(0, len(surfaces)))]
                 c = _sample_in_rect(rng, rect, float(half_xy.max()))
                 z = top
             else:
@@ -467,7 +463,6 @@ def _build_scene(p, rng: np.random.Generator, n_objects: int | None) -> tuple[li
             p.removeBody(b.uid)
         else:
             kept.append(b)
-    del floor
     return [*bodies, *kept], lx, ly
 
 
