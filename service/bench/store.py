@@ -13,6 +13,7 @@ import os
 import time
 from dataclasses import dataclass
 from typing import Any
+from urllib.parse import urlparse
 
 import cypher
 from service.bench.report import percentile_ms, print_table, write_json
@@ -108,10 +109,41 @@ def _naive_commit(session: Any, map_id: str, delta: FrameDelta, prev_idx: int | 
     session.run(cypher.load("store/naive_map"), map_id=map_id, frame_idx=idx).consume()
 
 
+def _server_process(uri: str | None) -> Any:
+    """The Neo4j process behind a loopback URI (to read its CPU time), or None when it is elsewhere."""
+    if uri is None:
+        return None
+    import psutil
+
+    parsed = urlparse(uri)
+    if parsed.hostname not in ("127.0.0.1", "localhost") or parsed.port is None:
+        return None
+    try:
+        for c in psutil.net_connections(kind="tcp"):
+            if c.status == psutil.CONN_LISTEN and c.laddr.port == parsed.port and c.pid:
+                return psutil.Process(c.pid)
+    except (psutil.Error, OSError):
+        return None
+    return None
+
+
+def _cpu_s(proc: Any) -> float:
+    t = proc.cpu_times()
+    return float(t.user + t.system)
+
+
 def run_store_bench(
-    driver: Any, cfg: StoreBenchConfig, *, database: str = "neo4j", progress: bool = True
+    driver: Any,
+    cfg: StoreBenchConfig,
+    *,
+    database: str = "neo4j",
+    progress: bool = True,
+    uri: str | None = None,
 ) -> dict:
     """Run the benchmark on ``driver``'s database and return its figures (the maps it writes are deleted).
+
+    With ``uri`` on this machine, the Neo4j process's CPU time per frame is reported too: on a shared machine
+    it says what the work costs independently of the other load.
 
     Raises:
         Conflict: the database's vector index has another dimension than ``cfg.embedding_dim``.
@@ -142,17 +174,22 @@ def run_store_bench(
         lat: list[float] = []
         payload_mb: list[float] = []
         frame = 0
+        server = _server_process(uri)
+        client_cpu, server_cpu0 = 0.0, _cpu_s(server) if server else 0.0
         while gen.next_seq < cfg.objects:
             delta = gen.next_delta(merge=frame % 10 == 9)
             sizes.append(gen.next_seq)
             payload_mb.append(_payload_mb(delta))
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             res = store.commit_frame(batched_id, delta)
             lat.append(time.perf_counter() - t0)
+            client_cpu += time.process_time() - c0
             assert res.applied
             frame += 1
             if progress and frame % 50 == 0:
                 print(f"  {gen.next_seq} objects, last commit {lat[-1] * 1000:.1f} ms", flush=True)
+        client_cpu_ms = 1000 * client_cpu / len(lat)
+        server_cpu_ms = 1000 * (_cpu_s(server) - server_cpu0) / len(lat) if server else None
         rows = []
         windows = []
         for size in (*cfg.checkpoints, cfg.objects):
@@ -197,7 +234,9 @@ def run_store_bench(
         print_table(
             f"store commit latency per frame ({cfg.segments_per_frame} segments, {cfg.embedding_dim}-d embeddings, "
             f"~{cfg.voxels_per_object} voxels/object, {sum(payload_mb) / len(payload_mb):.2f} MB/frame); "
-            f"naive/batched p50 ratio {naive['ratio_p50']:.1f}x",
+            f"naive/batched p50 ratio {naive['ratio_p50']:.1f}x; CPU per batched frame: client "
+            f"{client_cpu_ms:.1f} ms, server "
+            + (f"{server_cpu_ms:.1f} ms" if server_cpu_ms is not None else "n/a"),
             ["path", "objects", "frames", "p50 ms", "p95 ms", "max ms"],
             rows,
         )
@@ -208,6 +247,9 @@ def run_store_bench(
             "batched": windows,
             "batched_all": {"p50_ms": percentile_ms(lat, 50), "p95_ms": percentile_ms(lat, 95)},
             "naive": naive,
+            "client_cpu_ms_per_frame": client_cpu_ms,
+            "server_cpu_ms_per_frame": server_cpu_ms,
+            "load_average": os.getloadavg(),
         }
     finally:
         store.delete_map(batched_id)
@@ -225,16 +267,17 @@ def _payload_mb(delta: FrameDelta) -> float:
 
 def main(objects: int, json_path: Any, dim: int) -> None:
     """Entry of the CLI command: the process's driver from the settings, the benchmark, the JSON."""
-    from service.store.driver import create_driver
+    from service.store.driver import create_driver, resolve_uri
 
     cfg = StoreBenchConfig(
         objects=objects,
         checkpoints=(*(c for c in (1_000, 5_000, 10_000) if c < objects), objects),
         embedding_dim=dim,
     )
+    uri = resolve_uri()
     driver = create_driver()
     try:
-        figures = run_store_bench(driver, cfg)
+        figures = run_store_bench(driver, cfg, uri=uri)
     finally:
         driver.close()
     write_json(json_path, "store", figures)
