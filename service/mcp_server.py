@@ -14,7 +14,7 @@ from neo4j import READ_ACCESS
 
 from service.api import models
 from service.api.deps import EncoderCache
-from service.api.repository import QueryRepository
+from service.api.repository import QueryRepository, SizeCache
 from service.api.routes.query import run_text_query
 from service.api.schema import build_schema
 from service.config import Settings
@@ -36,6 +36,7 @@ class AgentTools:
         self.settings = settings
         self.store = MapStore(driver, database=settings.neo4j.database)
         self.encoders = EncoderCache(text_encoder_factory)
+        self.sizes = SizeCache()
 
     @contextmanager
     def _repo(self) -> Iterator[QueryRepository]:
@@ -45,6 +46,7 @@ class AgentTools:
                 self.store,
                 cypher_timeout_s=self.settings.api.cypher_timeout_s,
                 cypher_row_limit=self.settings.api.cypher_row_limit,
+                sizes=self.sizes,
             )
 
     def get_schema(self) -> dict[str, Any]:

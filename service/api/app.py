@@ -23,6 +23,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from service import errors
 from service.api.deps import AuthError, EncoderCache
 from service.api.metrics import Metrics
+from service.api.repository import SizeCache
 from service.api.security import KeyStore, KeyVerifier, check_startup, keys_file, reads_open
 from service.config import Settings, check_production, get_settings
 from service.pipeline.protocols import TextEncoder
@@ -144,6 +145,7 @@ def create_app(
     app.state.verifier = verifier
     app.state.open_reads = reads_open(settings)
     app.state.encoders = EncoderCache(text_encoder_factory)
+    app.state.sizes = SizeCache()
     app.state.spool = Spool(settings.api.spool_dir, max_frames=settings.api.spool_max_frames)
     app.state.metrics = Metrics(app)
     if driver is not None:

@@ -316,7 +316,9 @@ def explain(
         raise QueryRefused(f"Neo4j refused the query: {exc.message or exc}") from exc
     except (ValueError, OverflowError, TypeError) as exc:
         # The driver cannot encode a parameter (an integer beyond 64 bits, for instance).
-        raise QueryRefused(f"a parameter cannot be sent to Neo4j: {exc}; expected JSON values within 64-bit range") from exc
+        raise QueryRefused(
+            f"a parameter cannot be sent to Neo4j: {exc}; expected JSON values within 64-bit range"
+        ) from exc
 
 
 def run_read(

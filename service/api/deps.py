@@ -69,6 +69,7 @@ def get_repository(request: Request) -> Iterator[QueryRepository]:
             request.app.state.store,
             cypher_timeout_s=settings.api.cypher_timeout_s,
             cypher_row_limit=settings.api.cypher_row_limit,
+            sizes=request.app.state.sizes,
         )
     finally:
         session.close()

@@ -6,6 +6,7 @@ History reads (the map as of a frame, a frame's changes, lineage) and map specs 
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -20,6 +21,11 @@ from service.records import MapSpec
 from service.store.codec import voxels_from_bytes
 from service.store.models import FrameChanges, Lineage, MapSummary, ObjectSnapshot
 from service.store.repository import MapStore
+
+EXACT_SCAN_MAX = 2000
+"""Maps with at most this many objects are ranked by an exact cosine scan: as fast as the index at that size,
+and exact (HNSW can miss a vector, for instance when several maps hold near-duplicates of it)."""
+_COUNT_TTL_S = 10.0
 
 _OBJECT_FIELDS = (
     "id",
@@ -61,16 +67,38 @@ class Scored:
     """Cosine similarity in [-1, 1]."""
 
 
+class SizeCache:
+    """Object counts per map, remembered for a few seconds (they only grow by a frame's worth meanwhile)."""
+
+    def __init__(self, ttl_s: float = _COUNT_TTL_S) -> None:
+        self.ttl_s = ttl_s
+        self._sizes: dict[str, tuple[float, int]] = {}
+
+    def get(self, map_id: str) -> int | None:
+        hit = self._sizes.get(map_id)
+        return hit[1] if hit is not None and time.monotonic() - hit[0] < self.ttl_s else None
+
+    def put(self, map_id: str, n: int) -> None:
+        self._sizes[map_id] = (time.monotonic(), n)
+
+
 class QueryRepository:
     """Read queries of the API over one session (READ access mode) and the shared ``MapStore``."""
 
     def __init__(
-        self, session: Any, store: MapStore, *, cypher_timeout_s: float, cypher_row_limit: int
+        self,
+        session: Any,
+        store: MapStore,
+        *,
+        cypher_timeout_s: float,
+        cypher_row_limit: int,
+        sizes: SizeCache | None = None,
     ) -> None:
         self.session = session
         self.store = store
         self.cypher_timeout_s = cypher_timeout_s
         self.cypher_row_limit = cypher_row_limit
+        self.sizes = sizes or SizeCache()
 
     def _rows(self, name: str, **params: Any) -> list[dict[str, Any]]:
         text = cypher.load(name)
@@ -170,19 +198,28 @@ class QueryRepository:
 
     # ------------------------------------------------------------------ text
 
+    def n_objects(self, map_id: str) -> int:
+        """Objects of the map (alive or retired), cached a few seconds."""
+        n = self.sizes.get(map_id)
+        if n is None:
+            n = int(self._rows("api/count_objects", map_id=map_id)[0]["n"])
+            self.sizes.put(map_id, n)
+        return n
+
     def nearest(self, map_id: str, vector: np.ndarray, top_k: int) -> tuple[list[Scored], str]:
-        """Objects alive now ranked by cosine to ``vector``: the vector index, else an exact scan.
+        """Objects alive now ranked by cosine to ``vector``: an exact scan for small maps, else the vector index.
 
         The index spans every map, so it is asked for more neighbours than wanted and filtered by map; when
         fewer than ``top_k`` survive the filter, an exact scan of the map answers instead.
         """
         vec = [float(v) for v in vector]
-        fetch = min(max(top_k * 20, 200), 10_000)
-        rows = self._rows(
-            "api/text_query_index", map_id=map_id, vector=vec, fetch=fetch, top_k=top_k, as_of=None
-        )
-        if len(rows) >= top_k:
-            return [Scored(r["id"], 2.0 * float(r["score"]) - 1.0) for r in rows], "vector_index"
+        if self.n_objects(map_id) > EXACT_SCAN_MAX:
+            fetch = min(max(top_k * 20, 200), 10_000)
+            rows = self._rows(
+                "api/text_query_index", map_id=map_id, vector=vec, fetch=fetch, top_k=top_k, as_of=None
+            )
+            if len(rows) >= top_k:
+                return [Scored(r["id"], 2.0 * float(r["score"]) - 1.0) for r in rows], "vector_index"
         rows = self._rows("api/text_query_scan", map_id=map_id, vector=vec, top_k=top_k, as_of=None)
         return [Scored(r["id"], 2.0 * float(r["score"]) - 1.0) for r in rows], "exact_scan"
 
@@ -221,9 +258,9 @@ class QueryRepository:
         )
 
     def introspect(self) -> dict[str, Any]:
-        """Live ``db.schema.*`` introspection: property types per label and relationship type, index names."""
-        node_props = self._rows("api/schema_node_properties")
-        rel_props = self._rows("api/schema_rel_properties")
+        """Live introspection: property types per label and relationship type (sampled), index names."""
+        node_props = self._rows("api/schema_node_properties", sample=25)
+        rel_props = self._rows("api/schema_rel_properties", sample=25)
         indexes = self._rows("api/schema_indexes")
         return {"node_properties": node_props, "rel_properties": rel_props, "indexes": indexes}
 

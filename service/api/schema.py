@@ -20,6 +20,10 @@ _PREDICATE_PROPS = {
 }
 
 
+def _types(types: list[str] | None) -> list[str]:
+    return sorted({str(t).replace(" NOT NULL", "") for t in types or []})
+
+
 @cache
 def model_document() -> str:
     return files("cypher").joinpath("README.md").read_text(encoding="utf-8")
@@ -108,12 +112,12 @@ def build_schema(live: dict[str, Any] | None, limits: dict[str, float]) -> model
         for r in live["node_properties"]:
             for label in r["labels"] or []:
                 if r["property"]:
-                    live_types.setdefault(label, {})[r["property"]] = list(r["types"] or [])
+                    live_types.setdefault(label, {})[r["property"]] = _types(r["types"])
         for r in live["rel_properties"]:
             t = str(r["rel_type"]).strip(":`")
             rel_types.setdefault(t, {})
             if r["property"]:
-                rel_types[t][r["property"]] = list(r["types"] or [])
+                rel_types[t][r["property"]] = _types(r["types"])
         index_names = [
             f"{r['name']} ({r['type']} on {r['labels']} {r['properties']})" for r in live["indexes"]
         ]

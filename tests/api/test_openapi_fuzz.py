@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 import uuid
 from pathlib import Path
 
@@ -27,6 +28,7 @@ def test_no_server_errors(driver, tmp_path: Path) -> None:
     schema = schemathesis.openapi.from_asgi("/openapi.json", app)
     failures: list[tuple[str, str, int, str]] = []
     seen: dict[str, set[int]] = {}
+    slow: list[tuple[float, str, str, str]] = []
     operations = [r.ok() for r in schema.get_all_operations()]
     assert len(operations) >= 18
 
@@ -40,7 +42,11 @@ def test_no_server_errors(driver, tmp_path: Path) -> None:
             database=None,
         )
         def check(case) -> None:
-            response = case.call(headers=headers)
+            t0 = time.monotonic()
+            try:
+                response = case.call(headers=headers, timeout=60)
+            finally:
+                slow.append((time.monotonic() - t0, case.method, case.formatted_path, str(case.body)[:200]))
             seen.setdefault(f"{case.method} {case.path}", set()).add(response.status_code)
             if response.status_code >= 500 and response.status_code not in (503, 504):
                 failures.append((case.method, case.formatted_path, response.status_code, response.text[:300]))
@@ -50,4 +56,5 @@ def test_no_server_errors(driver, tmp_path: Path) -> None:
     for op in operations:
         checker(op)()
     assert failures == []
+    assert max(slow)[0] < 30, sorted(slow, reverse=True)[:3]
     assert len(seen) == len(operations)

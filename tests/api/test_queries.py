@@ -13,11 +13,17 @@ from service.api.export import instance_colours
 from tests.api.conftest import VOXEL, FakeTextEncoder, make_settings
 
 
-def test_text_query_ranks_the_expected_object_first(client, seeded) -> None:
+def test_text_query_ranks_the_expected_object_first(client, seeded, monkeypatch) -> None:
     r = client.post(f"/maps/{seeded.map_id}/query/text", json={"text": "a red mug", "top_k": 1})
     assert r.status_code == 200, r.text
     body = r.json()
-    assert body["method"] == "vector_index" and body["encoder"] == "test-encoder"
+    assert body["method"] == "exact_scan" and body["encoder"] == "test-encoder"  # a small map: exact
+    assert [h["object"]["id"] for h in body["hits"]] == [seeded.mug]
+    assert body["hits"][0]["score"] == pytest.approx(1.0, abs=1e-4)
+    # Through the vector index (what maps above EXACT_SCAN_MAX objects use).
+    monkeypatch.setattr("service.api.repository.EXACT_SCAN_MAX", 0)
+    body = client.post(f"/maps/{seeded.map_id}/query/text", json={"text": "a red mug", "top_k": 1}).json()
+    assert body["method"] == "vector_index"
     assert [h["object"]["id"] for h in body["hits"]] == [seeded.mug]
     assert body["hits"][0]["score"] == pytest.approx(1.0, abs=0.02)
     # top_k larger than what the over-fetched index keeps for this map: the exact scan answers, same order.

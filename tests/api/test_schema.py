@@ -19,7 +19,7 @@ def test_schema_lists_labels_properties_units_and_examples(client, seeded) -> No
     assert {"Map", "Frame", "Segment", "Object"} <= set(labels)
     obj = {p["name"]: p for p in labels["Object"]["properties"]}
     assert "cartesian-3d" in obj["centroid"]["meaning"]
-    assert "Point" in obj["centroid"]["types"]  # from live introspection
+    assert obj["centroid"]["types"] == ["POINT"]  # from live introspection
     assert obj["embedding"]["meaning"] and labels["Object"]["key"].startswith("id")
     assert {p["name"]: p for p in labels["Map"]["properties"]}["voxel_size"]["meaning"] == "m"
     frame = {p["name"]: p for p in labels["Frame"]["properties"]}

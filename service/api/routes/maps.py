@@ -53,7 +53,9 @@ def _inside(o: models.ObjectPublic, lo: list[float], hi: list[float]) -> bool:
 def list_objects(
     map_id: MapIdPath,
     repo: RepoDep,
-    as_of: Annotated[int | None, Query(ge=0, le=2**62, description="frame index; objects alive after it")] = None,
+    as_of: Annotated[
+        int | None, Query(ge=0, le=2**62, description="frame index; objects alive after it")
+    ] = None,
     box_min: Annotated[
         str | None, Query(description="'x,y,z' (m): lower corner of a box on the centroid")
     ] = None,

@@ -1,0 +1,365 @@
+"""``ssg bench api``: text-query and Cypher latency through the HTTP API, and a bounded loopback load run.
+
+Set-up: two maps of 1,000 and 10,000 objects (random unit embeddings plus a few "planted" objects whose
+embedding is the text embedding of a known phrase) committed through ``MapStore.commit_frame``, kept between
+runs (deterministic ids, reused when complete). The API runs with uvicorn in a child process on 127.0.0.1; the
+clients run in this process. Every text query is checked: its planted object must rank first.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import multiprocessing as mp
+import socket
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from service.bench.report import percentile_ms, print_table, write_json
+from service.config import Settings
+from service.records import FrameDelta, FrameInfo, MapSpec, ObjectState
+
+PHRASES = (
+    "a red coffee mug",
+    "a wooden dining table",
+    "an office chair",
+    "a potted plant",
+    "a laptop computer",
+    "a teddy bear",
+    "a yellow rubber duck",
+    "a bookshelf full of books",
+    "a floor lamp",
+    "a television screen",
+    "a bowl of fruit",
+    "a pair of scissors",
+    "a backpack",
+    "a bicycle",
+    "a refrigerator",
+    "a toilet",
+)
+"""Texts whose embeddings are planted as objects; queries are these texts with another wording."""
+QUERIES = (
+    "coffee mug",
+    "dining table",
+    "chair for the office",
+    "plant in a pot",
+    "laptop",
+    "teddy bear toy",
+    "rubber duck",
+    "bookshelf",
+    "lamp standing on the floor",
+    "television",
+    "fruit bowl",
+    "scissors",
+    "backpack bag",
+    "bicycle bike",
+    "fridge refrigerator",
+    "toilet",
+)
+OBJECTS_PER_FRAME = 250
+DIM = 384
+DEFAULT_SIZES = (1000, 10000)
+
+
+@dataclass(frozen=True)
+class BenchMap:
+    map_id: str
+    n_objects: int
+    planted: dict[str, str]
+    """query text -> id of the object that must rank first."""
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _unit_rows(x: np.ndarray) -> np.ndarray:
+    return (x / np.linalg.norm(x, axis=1, keepdims=True)).astype(np.float32)
+
+
+def ensure_bench_map(driver: Any, encoder: Any, n_objects: int, seed: int = 0) -> BenchMap:
+    """Create (or reuse) the map ``bench-api-<n>`` with ``n_objects`` alive objects."""
+    from service.store.repository import MapStore
+
+    store = MapStore(driver)
+    store.apply_schema(DIM)
+    map_id = f"bench-api-{n_objects}"
+    planted_ids = {q: f"{map_id}:O{i}" for i, q in enumerate(QUERIES)}
+    summary = next((m for m in store.list_maps() if m.map_id == map_id), None)
+    if summary is not None and summary.n_objects == n_objects:
+        return BenchMap(map_id, n_objects, planted_ids)
+    if summary is not None:
+        raise RuntimeError(f"map {map_id} exists with {summary.n_objects} objects; expected {n_objects}")
+    store.ensure_map(
+        MapSpec(
+            map_id=map_id, encoder=encoder.name, semantic_dim=DIM, dense_dim=8, voxel_size=0.05, name="bench"
+        )
+    )
+    rng = np.random.default_rng(seed)
+    emb = _unit_rows(rng.standard_normal((n_objects, DIM)))
+    emb[: len(PHRASES)] = encoder.encode_text(list(PHRASES))
+    centroids = rng.uniform(-20, 20, (n_objects, 3)).astype(np.float32)
+    K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    for f, start in enumerate(range(0, n_objects, OBJECTS_PER_FRAME)):
+        objs = []
+        for i in range(start, min(n_objects, start + OBJECTS_PER_FRAME)):
+            c = centroids[i]
+            cell = np.floor(c / 0.05).astype(np.int32)
+            objs.append(
+                ObjectState(
+                    id=f"{map_id}:O{i}",
+                    first_frame=f,
+                    last_frame=f,
+                    n_obs=1,
+                    weight=1.0,
+                    centroid=c,
+                    bbox_min=c - 0.1,
+                    bbox_max=c + 0.1,
+                    descriptor=np.zeros(11, np.float32),
+                    dense=np.full(8, 8**-0.5, np.float32),
+                    semantic=emb[i],
+                    voxels=(cell + np.arange(8)[:, None] * np.array([1, 0, 0])).astype(np.int32),
+                )
+            )
+        info = FrameInfo(index=f, timestamp=float(f), T_world_cam=np.eye(4), K=K, width=640, height=480)
+        store.commit_frame(
+            map_id,
+            FrameDelta(frame=info, segments=(), created=tuple(o.id for o in objs), objects=tuple(objs)),
+        )
+    return BenchMap(map_id, n_objects, planted_ids)
+
+
+def _serve(settings: Settings, port: int) -> None:
+    import uvicorn
+
+    from service.api.app import create_app
+
+    uvicorn.run(create_app(settings), host="127.0.0.1", port=port, log_level="warning", access_log=False)
+
+
+def _wait_ready(base: str, timeout_s: float = 120.0) -> None:
+    import httpx
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(base + "/ready", timeout=2).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.3)
+    raise RuntimeError(f"the API at {base} did not become ready in {timeout_s:g} s")
+
+
+def _latencies(client: Any, n: int, make: Any) -> tuple[list[float], int]:
+    samples, errors = [], 0
+    for i in range(n):
+        t0 = time.perf_counter()
+        ok = make(client, i)
+        samples.append(time.perf_counter() - t0)
+        errors += 0 if ok else 1
+    return samples, errors
+
+
+async def _load(base: str, maps: list[BenchMap], clients: int, duration_s: float) -> dict[str, Any]:
+    import httpx
+
+    stop_at = time.monotonic() + duration_s
+    counts = {"ok": 0, "errors": 0}
+    lat: list[float] = []
+    kinds = ("text", "cypher", "object", "list")
+
+    async def worker(k: int, client: httpx.AsyncClient) -> None:
+        i = k
+        while time.monotonic() < stop_at:
+            m = maps[i % len(maps)]
+            kind = kinds[i % len(kinds)]
+            t0 = time.perf_counter()
+            try:
+                if kind == "text":
+                    r = await client.post(
+                        f"/maps/{m.map_id}/query/text", json={"text": QUERIES[i % len(QUERIES)], "top_k": 5}
+                    )
+                elif kind == "cypher":
+                    r = await client.post(
+                        "/cypher",
+                        json={
+                            "query": "MATCH (o:Object {id: $id}) RETURN o.id, o.n_obs",
+                            "params": {"id": f"{m.map_id}:O{i % m.n_objects}"},
+                        },
+                    )
+                elif kind == "object":
+                    r = await client.get(f"/objects/{m.map_id}:O{(i * 7) % m.n_objects}")
+                else:
+                    r = await client.get(
+                        f"/maps/{m.map_id}/objects", params={"near": "0,0,0", "radius": 3.0, "limit": 20}
+                    )
+                good = r.status_code == 200
+            except httpx.HTTPError:
+                good = False
+            lat.append(time.perf_counter() - t0)
+            counts["ok" if good else "errors"] += 1
+            i += clients
+
+    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
+    async with httpx.AsyncClient(base_url=base, timeout=30.0, limits=limits) as client:
+        t0 = time.monotonic()
+        await asyncio.gather(*(worker(k, client) for k in range(clients)))
+        elapsed = time.monotonic() - t0
+    total = counts["ok"] + counts["errors"]
+    return {
+        "clients": clients,
+        "duration_s": elapsed,
+        "requests": total,
+        "errors": counts["errors"],
+        "throughput_rps": total / elapsed if elapsed > 0 else 0.0,
+        "p50_ms": percentile_ms(lat, 50),
+        "p95_ms": percentile_ms(lat, 95),
+    }
+
+
+def run(
+    settings: Settings,
+    *,
+    sizes: tuple[int, ...] = DEFAULT_SIZES,
+    queries: int = 200,
+    clients: int = 32,
+    duration_s: float = 60.0,
+    json_path: Path | None = None,
+) -> dict[str, Any]:
+    """Run the benchmark and print its table; returns the figures (also written to ``json_path``)."""
+    import httpx
+
+    from service.pipeline.encoders import CONSE_NAME, text_encoder_for
+    from service.store.driver import create_driver
+
+    if not 1 <= clients <= 256 or not 0 < duration_s <= 600:
+        from service.errors import InvalidInput
+
+        raise InvalidInput("clients must be in 1..256 and duration in (0, 600] s")
+    driver = create_driver(settings)
+    encoder = text_encoder_for(CONSE_NAME)
+    try:
+        t0 = time.perf_counter()
+        maps = [ensure_bench_map(driver, encoder, n) for n in sizes]
+        setup_s = time.perf_counter() - t0
+    finally:
+        driver.close()
+    enc_samples = []
+    for i in range(50):
+        t = time.perf_counter()
+        encoder.encode_text([QUERIES[i % len(QUERIES)]])
+        enc_samples.append(time.perf_counter() - t)
+
+    port = _free_port()
+    api_settings = settings.model_copy(
+        update={
+            "api": settings.api.model_copy(update={"host": "127.0.0.1", "port": port, "open_reads": True})
+        }
+    )
+    ctx = mp.get_context("spawn")
+    server = ctx.Process(target=_serve, args=(api_settings, port), daemon=True)
+    server.start()
+    base = f"http://127.0.0.1:{port}"
+    figures: dict[str, Any] = {
+        "setup_s": setup_s,
+        "encode_text_ms": {"p50": percentile_ms(enc_samples, 50), "p95": percentile_ms(enc_samples, 95)},
+    }
+    rows = []
+    try:
+        _wait_ready(base)
+        with httpx.Client(base_url=base, timeout=30.0) as client:
+            for m in maps:
+                wrong = []
+
+                def text(c: httpx.Client, i: int, m: BenchMap = m, wrong: list = wrong) -> bool:
+                    q = QUERIES[i % len(QUERIES)]
+                    r = c.post(f"/maps/{m.map_id}/query/text", json={"text": q, "top_k": 5})
+                    if r.status_code != 200:
+                        return False
+                    if r.json()["hits"][0]["object"]["id"] != m.planted[q]:
+                        wrong.append(q)
+                    return True
+
+                _latencies(client, 20, text)  # warm-up: encoder load, query plans
+                wrong.clear()
+                samples, errors = _latencies(client, queries, text)
+                methods = {
+                    client.post(f"/maps/{m.map_id}/query/text", json={"text": "lamp", "top_k": 5}).json()[
+                        "method"
+                    ]
+                }
+                figures[f"text_query_{m.n_objects}"] = {
+                    "p50_ms": percentile_ms(samples, 50),
+                    "p95_ms": percentile_ms(samples, 95),
+                    "errors": errors,
+                    "wrong_top1": len(wrong),
+                    "method": sorted(methods),
+                }
+                rows.append(
+                    [
+                        f"text query, {m.n_objects} objects",
+                        percentile_ms(samples, 50),
+                        percentile_ms(samples, 95),
+                        "<= 20",
+                        errors + len(wrong),
+                    ]
+                )
+
+            m = maps[-1]
+
+            def lookup(c: httpx.Client, i: int) -> bool:
+                r = c.post(
+                    "/cypher",
+                    json={
+                        "query": "MATCH (o:Object {id: $id}) RETURN o.id AS id, o.n_obs AS n_obs",
+                        "params": {"id": f"{m.map_id}:O{(i * 37) % m.n_objects}"},
+                    },
+                )
+                return (
+                    r.status_code == 200 and r.json()["rows"][0][0] == f"{m.map_id}:O{(i * 37) % m.n_objects}"
+                )
+
+            _latencies(client, 20, lookup)
+            samples, errors = _latencies(client, queries, lookup)
+            figures["cypher_lookup_by_id"] = {
+                "p50_ms": percentile_ms(samples, 50),
+                "p95_ms": percentile_ms(samples, 95),
+                "errors": errors,
+            }
+            rows.append(
+                [
+                    f"Cypher lookup by id, {m.n_objects} objects",
+                    percentile_ms(samples, 50),
+                    percentile_ms(samples, 95),
+                    "<= 10",
+                    errors,
+                ]
+            )
+
+        load = asyncio.run(_load(base, maps, clients, duration_s))
+        figures["load"] = load
+    finally:
+        server.terminate()
+        server.join(timeout=10)
+        if server.is_alive():
+            server.kill()
+    print_table(
+        "ssg bench api (HTTP on 127.0.0.1, uvicorn 1 worker; latencies in ms)",
+        ["measure", "p50", "p95", "target p95", "errors"],
+        rows,
+    )
+    print(
+        f"\nload: {load['clients']} clients x {load['duration_s']:.0f} s: {load['requests']} requests, "
+        f"{load['errors']} errors, {load['throughput_rps']:.0f} req/s (p50 {load['p50_ms']:.1f} ms, p95 {load['p95_ms']:.1f} ms)"
+    )
+    print(
+        f"text encoding alone (MiniLM, CPU): p50 {figures['encode_text_ms']['p50']:.1f} ms, p95 {figures['encode_text_ms']['p95']:.1f} ms"
+    )
+    write_json(json_path, "api", figures)
+    return figures
