@@ -5,10 +5,10 @@ from __future__ import annotations
 import typer
 
 from service.cli import api as api_cli
+from service.cli import demo as demo_cli
 from service.cli import eval as eval_cli
 from service.cli import inspect as inspect_cli
 from service.cli import map as map_cli
-from service.cli import demo as demo_cli
 from service.cli import neo4j as neo4j_cli
 from service.cli import pipeline as pipeline_cli
 from service.cli import sim as sim_cli

@@ -15,6 +15,7 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from typing import TYPE_CHECKING
 
 import numpy as np
 from jaxtyping import Bool
@@ -26,6 +27,9 @@ from service.pipeline.protocols import DenseEncoder, Masks, Segmenter, TextEncod
 from service.pipeline.refine import refine_masks
 from service.pipeline.view_quality import view_scores
 from service.records import Frame, LocalGraph, LocalSegment
+
+if TYPE_CHECKING:
+    import torch
 
 MIN_IMAGE_SIDE = 8
 """Frames smaller than this on either side are refused: no segmenter or encoder can work on them."""
@@ -153,21 +157,12 @@ class Pipeline:
         semantic: np.ndarray,
         timer: _Timer,
     ) -> tuple[tuple[LocalSegment, ...], np.ndarray]:
-        import torch
-
         from service.pipeline.dbscan import dbscan, keep_largest_clusters
-        from service.pipeline.geometry import backproject, descriptor, touching_pairs, voxel_downsample
+        from service.pipeline.geometry import descriptor, touching_pairs, voxel_downsample
 
         cfg = self.config
-        device = torch.device(self._device)
         with timer.stage("backproject"):
-            valid = frame.depth > 0
-            seg_idx, vs, us = np.nonzero(masks & valid[None])
-            pts = backproject(frame.depth, frame.K, frame.T_world_cam, vs, us)
-            p = torch.from_numpy(pts).to(device)
-            s = torch.from_numpy(seg_idx.astype(np.int64)).to(device)
-            if cfg.dbscan.pre_voxel > 0 and p.shape[0] > 0:
-                p, _, s = voxel_downsample(p, s, cfg.dbscan.pre_voxel)
+            p, s = self._points(frame, masks)
         with timer.stage("dbscan"):
             labels = dbscan(p, cfg.dbscan.eps, cfg.dbscan.min_points, s)
             kept = keep_largest_clusters(labels, s, cfg.dbscan.keep_ratio)
@@ -208,6 +203,40 @@ class Pipeline:
             else:
                 touching = np.zeros((0, 2), np.int64)
         return tuple(segments), touching
+
+    def _points(self, frame: Frame, masks: Bool[np.ndarray, "N H W"]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Back-projected world points of every mask (pre-voxelized) and their mask index: DBSCAN's input."""
+        import torch
+
+        from service.pipeline.geometry import backproject, voxel_downsample
+
+        valid = frame.depth > 0
+        seg_idx, vs, us = np.nonzero(masks & valid[None])
+        pts = backproject(frame.depth, frame.K, frame.T_world_cam, vs, us)
+        device = torch.device(self._device)
+        p = torch.from_numpy(pts).to(device)
+        s = torch.from_numpy(seg_idx.astype(np.int64)).to(device)
+        if self.config.dbscan.pre_voxel > 0 and p.shape[0] > 0:
+            p, _, s = voxel_downsample(p, s, self.config.dbscan.pre_voxel)
+        return p, s
+
+    def dbscan_input(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+        """The points DBSCAN clusters for ``frame`` and their segment index (benchmarks compare on these).
+
+        Shapes:
+            returns (N, 3) float32 and (N,) int64
+        """
+        _check_frame(frame)
+        depth = np.nan_to_num(frame.depth.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        depth[(depth < 0) | (depth > self.config.max_depth)] = 0.0
+        clean = Frame(
+            frame.index, frame.timestamp, frame.rgb, depth, frame.K, frame.T_world_cam, frame.instances
+        )
+        proposed = self.segmenter.segment(clean)
+        keep = filter_bank(proposed, self.config.filters)
+        masks = refine_masks(proposed.masks[keep], depth, self.config.refine)
+        p, s = self._points(clean, masks)
+        return p.cpu().numpy(), s.cpu().numpy()
 
     def _graph(
         self,

@@ -1,0 +1,169 @@
+"""``ssg bench pipeline``: per-stage latency of the offline preset at 640x480 on this CPU, frames per second
+end to end, and the batched torch DBSCAN against open3d's ``cluster_dbscan`` and scikit-learn's ``DBSCAN``
+run per segment on the same points of real generated frames."""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from service.bench.report import print_table, write_json
+
+
+def _best(fn: Any, repeat: int) -> float:
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _canon(labels: np.ndarray) -> np.ndarray:
+    """Labels renumbered by first appearance (noise stays -1), to compare clusterings."""
+    out = np.full(labels.shape, -1, np.int64)
+    seen: dict[int, int] = {}
+    for i, lbl in enumerate(labels.tolist()):
+        if lbl >= 0:
+            out[i] = seen.setdefault(lbl, len(seen))
+    return out
+
+
+def dbscan_comparison(
+    batches: list[tuple[np.ndarray, np.ndarray]],
+    eps: float,
+    min_points: int,
+    repeat: int = 3,
+    device: str = "cpu",
+) -> dict[str, float]:
+    """Seconds per frame (best of ``repeat``) of each implementation on the same per-frame segment points."""
+    import open3d as o3d
+    import torch
+    from sklearn.cluster import DBSCAN
+
+    from service.pipeline.dbscan import dbscan
+
+    ours = o3d_t = sk_t = 0.0
+    agree = total = 0
+    for pts, seg in batches:
+        order = np.argsort(seg, kind="stable")
+        pts, seg = pts[order], seg[order]
+        bounds = np.searchsorted(seg, np.unique(seg))
+        parts = np.split(np.arange(len(seg)), bounds[1:])
+        p_t = torch.from_numpy(pts).to(device)
+        s_t = torch.from_numpy(seg).to(device)
+
+        def run_ours(p_t: Any = p_t, s_t: Any = s_t) -> Any:
+            out = dbscan(p_t, eps, min_points, s_t)
+            if out.is_cuda:
+                torch.cuda.synchronize()
+            return out
+
+        clouds = [
+            o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[ix].astype(np.float64))) for ix in parts
+        ]
+
+        def run_o3d(clouds: list[Any] = clouds) -> None:
+            for c in clouds:
+                c.cluster_dbscan(eps, min_points)
+
+        def run_sk(parts: list[np.ndarray] = parts, pts: np.ndarray = pts) -> list[np.ndarray]:
+            return [DBSCAN(eps=eps, min_samples=min_points).fit(pts[ix]).labels_ for ix in parts]
+
+        run_ours()  # warm-up (allocations, CUDA context)
+        ours += _best(run_ours, repeat)
+        o3d_t += _best(run_o3d, repeat)
+        sk_t += _best(run_sk, 1)
+        mine = run_ours().cpu().numpy()
+        for ix, ref in zip(parts, run_sk(), strict=True):
+            agree += int((_canon(mine[ix]) == _canon(ref)).sum())
+            total += len(ix)
+    n = max(len(batches), 1)
+    return {
+        "torch_ms": ours / n * 1000.0,
+        "open3d_ms": o3d_t / n * 1000.0,
+        "sklearn_ms": sk_t / n * 1000.0,
+        "speedup_vs_open3d": o3d_t / ours if ours > 0 else float("nan"),
+        "speedup_vs_sklearn": sk_t / ours if ours > 0 else float("nan"),
+        "label_agreement_with_sklearn": agree / total if total else float("nan"),
+        "points_per_frame": float(np.mean([len(b[0]) for b in batches])) if batches else 0.0,
+        "segments_per_frame": float(np.mean([len(np.unique(b[1])) for b in batches])) if batches else 0.0,
+    }
+
+
+def main(
+    source: str | None, frames: int, json_path: Path | None, threads: int, presets: list[str]
+) -> dict[str, Any]:
+    import torch
+
+    from service.pipeline.config import preset
+    from service.pipeline.pipeline import Pipeline
+    from service.sources import open_source
+
+    torch.set_num_threads(threads)
+    with tempfile.TemporaryDirectory(prefix="ssg-bench-pipeline-") as tmp:
+        if source is None:
+            from service.sources.sim import generate
+
+            t0 = time.perf_counter()
+            generate(Path(tmp) / "seq", seed=11, frames=frames + 1, width=640, height=480, noise=1)
+            print(f"generated {frames + 1} frames at 640x480 in {time.perf_counter() - t0:.1f} s")
+            source = f"sim:{Path(tmp) / 'seq'}"
+        all_frames = list(open_source(source))[: frames + 1]
+        if len(all_frames) < 2:
+            from service.errors import InvalidInput
+
+            raise InvalidInput(f"{source} has {len(all_frames)} frames; the benchmark needs at least 2")
+        figures: dict[str, Any] = {"source": source, "threads": threads, "frames": len(all_frames) - 1}
+        rows = []
+        dbscan_batches: list[tuple[np.ndarray, np.ndarray]] = []
+        for name in presets:
+            pipe = Pipeline.from_config(preset(name))
+            pipe.process(all_frames[0])  # warm-up
+            stage_ms: dict[str, list[float]] = {}
+            segs = []
+            t0 = time.perf_counter()
+            for fr in all_frames[1:]:
+                g = pipe.process(fr)
+                segs.append(len(g.segments))
+                for k, v in g.timings_ms:
+                    stage_ms.setdefault(k, []).append(v)
+            wall = time.perf_counter() - t0
+            fps = (len(all_frames) - 1) / wall
+            h, w = all_frames[0].height, all_frames[0].width
+            stages = {k: float(np.mean(v)) for k, v in stage_ms.items()}
+            figures[name] = {
+                "fps": fps,
+                "stage_ms_mean": stages,
+                "segments_mean": float(np.mean(segs)),
+                "size": [w, h],
+            }
+            rows += [[name, k, v] for k, v in stages.items()]
+            rows.append([name, "frames/s", fps])
+            if name == presets[0]:
+                dbscan_batches = [pipe.dbscan_input(fr) for fr in all_frames[1:]]
+                eps, mp = pipe.config.dbscan.eps, pipe.config.dbscan.min_points
+        print_table(
+            f"pipeline per stage, {w}x{h}, torch threads={threads}", ["preset", "stage", "ms (mean)"], rows
+        )
+        d = dbscan_comparison(dbscan_batches, eps, mp)
+        figures["dbscan"] = d | {"eps": eps, "min_points": mp}
+        print_table(
+            f"DBSCAN per frame (eps={eps}, min_points={mp}; same segment points; torch batched, others per segment)",
+            ["implementation", "ms/frame", "speed-up of torch"],
+            [
+                ["torch (batched union-find)", d["torch_ms"], 1.0],
+                ["open3d cluster_dbscan", d["open3d_ms"], d["speedup_vs_open3d"]],
+                ["sklearn DBSCAN", d["sklearn_ms"], d["speedup_vs_sklearn"]],
+            ],
+        )
+        print(
+            f"points/frame {d['points_per_frame']:.0f}, segments/frame {d['segments_per_frame']:.1f}, "
+            f"labels equal to sklearn's (up to renumbering) on {100 * d['label_agreement_with_sklearn']:.2f} % of points"
+        )
+    write_json(json_path, "pipeline", figures)
+    return figures

@@ -1,0 +1,25 @@
+"""``ssg bench pipeline``: per-stage latency and frames/s of the offline preset, DBSCAN against open3d/sklearn."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def bench_pipeline(
+    source: Annotated[
+        str | None, typer.Option("--source", help="sim:DIR to use; default: generate 640x480")
+    ] = None,
+    frames: Annotated[
+        int, typer.Option("--frames", min=1, help="Timed frames (one more is the warm-up)")
+    ] = 8,
+    threads: Annotated[int, typer.Option("--threads", min=1, help="torch CPU threads")] = 2,
+    preset: Annotated[list[str] | None, typer.Option("--preset", help="Presets to time (repeatable)")] = None,
+    json_path: Annotated[Path | None, typer.Option("--json", help="Write the figures as JSON here.")] = None,
+) -> None:
+    """Offline preset per-stage latency at 640x480, frames/s end to end, DBSCAN speed-ups."""
+    from service.bench.pipeline import main
+
+    main(source, frames, json_path, threads, preset or ["offline"])
