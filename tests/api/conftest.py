@@ -115,11 +115,14 @@ class SeededMap:
     lamp: str
 
 
-def seed_map(driver: object, map_id: str, encoder: str = "test-encoder") -> SeededMap:
+def seed_map(
+    driver: object, map_id: str, encoder: str = "test-encoder", vectors: dict[str, np.ndarray] | None = None
+) -> SeededMap:
     """Three frames: a mug standing on a table, a chair and a duplicate mug, then a lamp and the merge.
 
     Frame 0 creates O0 (mug) and O1 (table) with O0 -STANDING_ON-> O1; frame 1 creates O2 (chair) and
-    O3 (a second mug); frame 2 creates O4 (lamp) and merges O3 into O0.
+    O3 (a second mug); frame 2 creates O4 (lamp) and merges O3 into O0. ``vectors`` (concept -> unit vector)
+    replaces the orthonormal concept vectors.
     """
     from service.records import MapSpec
     from service.store.repository import MapStore
@@ -129,7 +132,7 @@ def seed_map(driver: object, map_id: str, encoder: str = "test-encoder") -> Seed
     store.ensure_map(
         MapSpec(map_id=map_id, encoder=encoder, semantic_dim=E, dense_dim=D, voxel_size=VOXEL, name="seeded")
     )
-    v = concept_vectors()
+    v = vectors if vectors is not None else concept_vectors()
     ids = [f"{map_id}:O{i}" for i in range(5)]
     mug = _obj(ids[0], 0, (1.0, 0.0, 0.8), v["mug"], 3)
     table = _obj(ids[1], 0, (1.0, 0.0, 0.4), v["table"], 6)
