@@ -98,29 +98,48 @@ def load_clip(model_path: str) -> Any:
     return load_pretrained(CLIPModel, model_path, "CLIP", "MaskCLIPConfig.model_path")
 
 
+class _WithConfig:
+    """``from_pretrained`` of a transformers class with a given config (for ``load_pretrained``)."""
+
+    def __init__(self, cls: Any, config: Any) -> None:
+        self._cls, self._config = cls, config
+
+    def from_pretrained(self, source: str, **kwargs: Any) -> Any:
+        return self._cls.from_pretrained(source, config=self._config, **kwargs)
+
+
 class CLIPTextEncoder:
     """``TextEncoder`` of a MaskCLIP space: CLIP's text tower and tokenizer from the same checkpoint."""
 
-    def __init__(self, model: Any, tokenizer: Any, name: str, device: str) -> None:
-        self._model = model
+    def __init__(self, text_model: Any, text_projection: Any, tokenizer: Any, name: str, device: str) -> None:
+        self._text_model = text_model
+        self._projection = text_projection
         self._tokenizer = tokenizer
         self._device = device
         self._lock = threading.Lock()
         self.name = name
-        self.dim = int(model.config.projection_dim)
-        self._max_length = int(model.config.text_config.max_position_embeddings)
+        self.dim = int(text_projection.out_features)
+        self._max_length = int(text_model.config.max_position_embeddings)
 
     @classmethod
     def load(cls, model_path: str, name: str | None = None, device: str = "cpu") -> CLIPTextEncoder:
-        """Loads the CLIP checkpoint (text tower used) and its tokenizer from ``model_path``."""
-        from transformers import AutoTokenizer
+        """Loads only the text tower (and projection) of the CLIP checkpoint at ``model_path``, and its tokenizer."""
+        from transformers import AutoTokenizer, CLIPConfig, CLIPTextModelWithProjection
 
         device = resolve_device(device)
-        model = load_clip(model_path).to(device).eval()
+        full = load_pretrained(CLIPConfig, model_path, "the CLIP config", "MaskCLIPConfig.model_path")
+        # The text config nested in a CLIP config carries a default projection size; the model's is on top.
+        text_config = full.text_config
+        text_config.projection_dim = full.projection_dim
+        loader = _WithConfig(CLIPTextModelWithProjection, text_config)
+        model = load_pretrained(loader, model_path, "CLIP's text tower", "MaskCLIPConfig.model_path")
+        model = model.to(device).eval()
         tokenizer = load_pretrained(
             AutoTokenizer, model_path, "the CLIP tokenizer", "MaskCLIPConfig.model_path"
         )
-        return cls(model, tokenizer, name or maskclip_name(model_path), device)
+        return cls(
+            model.text_model, model.text_projection, tokenizer, name or maskclip_name(model_path), device
+        )
 
     def encode_text(self, texts: list[str]) -> Float[np.ndarray, "T E"]:
         """L2-normalised text embeddings (float32), one row per text."""
@@ -134,11 +153,11 @@ class CLIPTextEncoder:
             tok = self._tokenizer(
                 list(texts), padding=True, truncation=True, max_length=self._max_length, return_tensors="pt"
             )
-            out = self._model.text_model(
+            out = self._text_model(
                 input_ids=tok["input_ids"].to(self._device),
                 attention_mask=tok["attention_mask"].to(self._device),
             )
-            emb = self._model.text_projection(out.pooler_output)
+            emb = self._projection(out.pooler_output)
         return l2_normalise(emb.float().cpu().numpy())
 
 
@@ -162,7 +181,9 @@ class MaskCLIPEncoder:
         self._patch = int(model.config.vision_config.patch_size)
         self.name = config.space_name
         self.dim = int(model.config.projection_dim)
-        self._text = CLIPTextEncoder(self._model, tokenizer, self.name, self.device)
+        self._text = CLIPTextEncoder(
+            self._model.text_model, self._model.text_projection, tokenizer, self.name, self.device
+        )
         # transformers 4.x encoder layers also take a causal mask argument; 5.x does not.
         params = inspect.signature(self._vision.encoder.layers[0].forward).parameters
         self._layer_kwargs = {"causal_attention_mask": None} if "causal_attention_mask" in params else {}
