@@ -9,7 +9,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -40,10 +40,8 @@ _OBJECT_FIELDS = (
 
 
 def _object_public(r: Mapping[str, Any]) -> models.ObjectPublic:
-    return models.ObjectPublic(
-        **{k: r.get(k) for k in _OBJECT_FIELDS},
-        n_voxels=r.get("n_voxels"),
-        distance=r.get("distance"),
+    return models.ObjectPublic.model_validate(
+        {k: r.get(k) for k in (*_OBJECT_FIELDS, "n_voxels", "distance")}
     )
 
 
@@ -206,7 +204,9 @@ class QueryRepository:
             self.sizes.put(map_id, n)
         return n
 
-    def nearest(self, map_id: str, vector: np.ndarray, top_k: int) -> tuple[list[Scored], str]:
+    def nearest(
+        self, map_id: str, vector: np.ndarray, top_k: int
+    ) -> tuple[list[Scored], Literal["vector_index", "exact_scan"]]:
         """Objects alive now ranked by cosine to ``vector``: an exact scan for small maps, else the vector index.
 
         The index spans every map, so it is asked for more neighbours than wanted and filtered by map; when

@@ -275,9 +275,9 @@ def run(
         _wait_ready(base)
         with httpx.Client(base_url=base, timeout=30.0) as client:
             for m in maps:
-                wrong = []
+                wrong: list[str] = []
 
-                def text(c: httpx.Client, i: int, m: BenchMap = m, wrong: list = wrong) -> bool:
+                def text(c: httpx.Client, i: int, m: BenchMap = m, wrong: list[str] = wrong) -> bool:
                     q = QUERIES[i % len(QUERIES)]
                     r = c.post(f"/maps/{m.map_id}/query/text", json={"text": q, "top_k": 5})
                     if r.status_code != 200:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Path
 
@@ -11,7 +11,9 @@ from service.api.deps import ReadAuth, RepoDep
 from service.api.routes.maps import MapIdPath, ObjectIdPath
 
 router = APIRouter(tags=["history"], dependencies=[ReadAuth])
-_ERRORS = {404: {"model": models.ErrorBody, "description": "no such map, frame or object"}}
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    404: {"model": models.ErrorBody, "description": "no such map, frame or object"}
+}
 
 
 @router.get(

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
 import numpy as np
 from fastapi import APIRouter, Path, Query, Response
@@ -15,7 +15,7 @@ from service.errors import InvalidInput
 from service.spool import MAP_ID_PATTERN
 
 router = APIRouter(tags=["maps"], dependencies=[ReadAuth])
-_ERRORS = {
+_ERRORS: dict[int | str, dict[str, Any]] = {
     404: {"model": models.ErrorBody, "description": "no such map or object"},
     422: {"model": models.ErrorBody, "description": "invalid parameters"},
 }

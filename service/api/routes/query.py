@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any, Literal
+
 import numpy as np
 from fastapi import APIRouter
 
@@ -15,7 +17,7 @@ from service.pipeline.protocols import TextEncoder
 from service.records import MapSpec
 
 router = APIRouter(tags=["queries"], dependencies=[ReadAuth])
-_ERRORS = {
+_ERRORS: dict[int | str, dict[str, Any]] = {
     404: {"model": models.ErrorBody, "description": "no such map"},
     409: {"model": models.ErrorBody, "description": "the map's encoder has no matching text encoder here"},
     422: {"model": models.ErrorBody, "description": "invalid body"},
@@ -67,6 +69,7 @@ def run_text_query(
     spec = repo.get_map(map_id)
     enc = text_encoder_for_map(spec, encoders)
     vec = np.asarray(enc.encode_text([q.text])[0], dtype=np.float32)
+    method: Literal["vector_index", "exact_scan"] = "exact_scan"
     if q.as_of is None:
         scored, method = repo.nearest(map_id, vec, q.top_k)
         summaries = repo.objects_by_ids(map_id, [s.object_id for s in scored])
@@ -77,7 +80,7 @@ def run_text_query(
         ]
     else:
         snaps = {s.id: s for s in repo.objects_as_of(map_id, q.as_of)}
-        scored, method = _rank_as_of(repo, map_id, vec, q.top_k, q.as_of), "exact_scan"
+        scored = _rank_as_of(repo, map_id, vec, q.top_k, q.as_of)
         hits = [models.TextHit(object=snapshot_public(snaps[s.object_id]), score=s.score) for s in scored]
     return models.TextQueryResult(map_id=map_id, text=q.text, encoder=enc.name, method=method, hits=hits)
 
