@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -27,7 +27,7 @@ def parse_options(items: list[str]) -> dict[str, object]:
     return out
 
 
-def frame_summary(frame) -> dict[str, object]:
+def frame_summary(frame: Any) -> dict[str, Any]:
     """The JSON record of one frame (keys ``index``, ``timestamp``, ``width``, ``height``, ``depth_range``, ``pose``)."""
     import numpy as np
 

@@ -19,16 +19,23 @@ LabelFn = Callable[[Float[np.ndarray, "N E"], Sequence[str]], Int[np.ndarray, "N
 
 
 class _MapObject(Protocol):
-    id: str
-    voxels: np.ndarray
-    semantic: np.ndarray
+    @property
+    def id(self) -> str: ...
+    @property
+    def voxels(self) -> np.ndarray: ...
+    @property
+    def semantic(self) -> np.ndarray: ...
 
 
 class _MapPredicate(Protocol):
-    subject: str
-    predicate: str
-    object: str
-    score: float
+    @property
+    def subject(self) -> str: ...
+    @property
+    def predicate(self) -> str: ...
+    @property
+    def object(self) -> str: ...
+    @property
+    def score(self) -> float: ...
 
 
 @dataclass(frozen=True)

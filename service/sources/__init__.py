@@ -10,6 +10,7 @@ from __future__ import annotations
 import inspect
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from service.errors import InvalidInput
 from service.sources.base import FrameSelection, FrameSource
@@ -94,7 +95,7 @@ def open_source(
     return factory(path, selection=sel, depth_scale=depth_scale, **options)
 
 
-def _factory(fmt: str) -> Callable[..., FrameSource]:
+def _factory(fmt: str) -> Callable[..., Any]:
     if fmt == "sim":
         from service.sources.sim import SimSource
 
@@ -105,9 +106,10 @@ def _factory(fmt: str) -> Callable[..., FrameSource]:
         return RosbagSource
     from service.sources import files
 
-    return {
+    readers: dict[str, Callable[..., Any]] = {
         "tum": files.tum_source,
         "replica": files.replica_source,
         "scannet": files.scannet_source,
         "3rscan": files.rscan_source,
-    }[fmt]
+    }
+    return readers[fmt]

@@ -21,6 +21,7 @@ from __future__ import annotations
 from collections import defaultdict, deque
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -360,7 +361,8 @@ def _decode_depth(msg, depth_scale: float | None, where: str) -> np.ndarray:
     enc = str(msg.encoding).lower()
     h, w = int(msg.height), int(msg.width)
     if enc in ("16uc1", "mono16"):
-        dtype, scale = np.dtype(np.uint16), 1000.0
+        dtype: np.dtype[Any] = np.dtype(np.uint16)
+        scale = 1000.0
     elif enc == "32fc1":
         dtype, scale = np.dtype(np.float32), 1.0
     else:

@@ -50,6 +50,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from jaxtyping import Float
@@ -208,7 +209,7 @@ class SimSource:
             )
 
 
-def _read_json(path: Path) -> object:
+def _read_json(path: Path) -> Any:
     try:
         return json.loads(path.read_text())
     except json.JSONDecodeError as exc:
@@ -299,6 +300,7 @@ def _build_room(p, rng: np.random.Generator) -> tuple[list[_Body], float, float]
 
 def _make_furniture(p, rng: np.random.Generator, kind: str, x: float, y: float, yaw: float) -> _Body:
     """One piece of furniture; its front (the open side of a shelf) faces along ``yaw``."""
+    surf: tuple[tuple[float, np.ndarray], ...]
     if kind == "table":
         s = float(rng.uniform(0.55, 0.75))
         uid = p.loadURDF(
@@ -458,8 +460,8 @@ def _build_scene(p, rng: np.random.Generator, n_objects: int | None) -> tuple[li
         p.stepSimulation()
     kept = []
     for b, _, _ in placed:
-        pos = np.asarray(p.getBasePositionAndOrientation(b.uid)[0])
-        if pos[2] < -0.02 or abs(pos[0]) > lx or abs(pos[1]) > ly:
+        final = np.asarray(p.getBasePositionAndOrientation(b.uid)[0])
+        if final[2] < -0.02 or abs(final[0]) > lx or abs(final[1]) > ly:
             p.removeBody(b.uid)
         else:
             kept.append(b)
@@ -856,7 +858,8 @@ def generate(
         ids = {b.uid: k + 1 for k, b in enumerate(bodies)}
         relations = _relations(p, bodies, ids)
         pts_rng = np.random.default_rng([seed, 2])
-        objects, points = [], {}
+        objects: list[dict[str, Any]] = []
+        points: dict[str, np.ndarray] = {}
         for b in bodies:
             pts = _sample_surface(_body_triangles(p, b.uid), pts_rng, point_density, max_points)
             lo, hi = p.getAABB(b.uid)
