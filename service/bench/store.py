@@ -161,7 +161,7 @@ def run_store_bench(
     def spec(map_id: str) -> MapSpec:
         return MapSpec(map_id, "bench", cfg.embedding_dim, cfg.dense_dim, 0.02, name="ssg bench store")
 
-    gen_kw = {
+    gen_kw: dict[str, Any] = {
         "seed": cfg.seed,
         "segments_per_frame": cfg.segments_per_frame,
         "new_per_frame": cfg.new_per_frame,
@@ -191,7 +191,7 @@ def run_store_bench(
         client_cpu_ms = 1000 * client_cpu / len(lat)
         server_cpu_ms = 1000 * (_cpu_s(server) - server_cpu0) / len(lat) if server else None
         rows = []
-        windows = []
+        windows: list[dict[str, Any]] = []
         for size in (*cfg.checkpoints, cfg.objects):
             if size > cfg.objects or any(w["objects"] == size for w in windows):
                 continue
@@ -247,6 +247,7 @@ def run_store_bench(
             "batched": windows,
             "batched_all": {"p50_ms": percentile_ms(lat, 50), "p95_ms": percentile_ms(lat, 95)},
             "naive": naive,
+            "map_ids": [batched_id, naive_id],
             "client_cpu_ms_per_frame": client_cpu_ms,
             "server_cpu_ms_per_frame": server_cpu_ms,
             "load_average": os.getloadavg(),

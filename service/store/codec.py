@@ -103,8 +103,8 @@ def delta_hash(delta: FrameDelta) -> str:
     h = _Hasher()
     fr = delta.frame
     h.tag("frame")
-    for v in (fr.index, fr.timestamp, fr.width, fr.height):
-        h.num(v)
+    for fv in (fr.index, fr.timestamp, fr.width, fr.height):
+        h.num(fv)
     h.array(fr.T_world_cam, "<f8")
     h.array(fr.K, "<f8")
     h.tag("segments")

@@ -708,6 +708,7 @@ def _plan_commit(map_id: str, spec: MapSpec, delta: FrameDelta) -> _CommitPlan:
                 },
             }
         )
+    digest = codec.delta_hash(delta)
     frame_props = {
         "map_id": map_id,
         "idx": idx,
@@ -717,13 +718,13 @@ def _plan_commit(map_id: str, spec: MapSpec, delta: FrameDelta) -> _CommitPlan:
         "width": int(fr.width),
         "height": int(fr.height),
         "n_segments": len(delta.segments),
-        "delta_hash": codec.delta_hash(delta),
+        "delta_hash": digest,
         "created": list(delta.created),
         "updated": [oid for oid in object_ids if oid not in created],
     }
     return _CommitPlan(
         frame_idx=idx,
-        delta_hash=frame_props["delta_hash"],
+        delta_hash=digest,
         frame_props=frame_props,
         objects=objects,
         segments=segments,

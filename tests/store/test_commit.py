@@ -31,7 +31,10 @@ def _count(driver, map_id: str, frame_idx: int) -> dict[str, int]:
     return dict(rec)
 
 
-def test_injected_failure_leaves_no_trace_and_retry_applies(store, spec, driver, fingerprint) -> None:
+@pytest.mark.parametrize("failing_step", ["segments", "relations"])
+def test_injected_failure_leaves_no_trace_and_retry_applies(
+    store, spec, driver, fingerprint, failing_step
+) -> None:
     gen = _gen(spec)
     store.commit_frame(spec.map_id, gen.next_delta())
     before_state = store.load_state(spec.map_id)
@@ -40,8 +43,8 @@ def test_injected_failure_leaves_no_trace_and_retry_applies(store, spec, driver,
     assert delta.created and delta.predicates
 
     def boom(step: str) -> None:
-        if step == "segments":
-            raise RuntimeError("injected after the segment write")
+        if step == failing_step:
+            raise RuntimeError(f"injected after the {step} write")
 
     store._fault_hook = boom
     try:
