@@ -160,6 +160,13 @@ def test_presets_and_config_files(tmp_path: Path) -> None:
     assert preset("offline").segmenter.type == "geometric"
     assert preset("oracle").segmenter.type == "oracle"
     assert preset("offline").dense.type == "efficientnet" and preset("offline").semantic.type == "conse"
+    paper = preset("paper")
+    assert (paper.segmenter.type, paper.dense.type, paper.semantic.type, paper.device) == (
+        "fastsam",
+        "dinov2",
+        "maskclip",
+        "cuda",
+    )
     with pytest.raises(InvalidInput, match="unknown pipeline preset"):
         preset("fast")
     (tmp_path / "p.yaml").write_text("segmenter: {type: oracle}\nvoxel_size: 0.05\ndbscan: {eps: 0.1}\n")
@@ -184,7 +191,11 @@ def test_offline_preset_runs_efficientnet_once_per_frame() -> None:
     backbone = pipe.dense.backbone  # type: ignore[attr-defined]
     assert backbone is pipe.semantic.backbone  # type: ignore[attr-defined]
     assert backbone.passes == 2
-    assert pipe.encoder_name == "conse" or pipe.semantic_dim == 384
+    assert (
+        pipe.encoder_name == "conse-effnetlite0-minilm"
+        and pipe.semantic_dim == 384
+        and pipe.dense_dim == 1280
+    )
     for g in graphs:
         _check_graph(g, pipe.voxel_size)
         assert g.segments[0].dense.shape == (1280,) and g.segments[0].semantic.shape == (384,)
