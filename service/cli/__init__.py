@@ -14,6 +14,7 @@ from service.cli import pipeline as pipeline_cli
 from service.cli import sim as sim_cli
 from service.cli.bench_api import bench_api
 from service.cli.bench_encoders import bench_encoders
+from service.cli.bench_mapping import bench_mapping
 from service.cli.bench_pipeline import bench_pipeline
 from service.cli.bench_store import bench_store
 
@@ -27,6 +28,7 @@ app.add_typer(neo4j_cli.app, name="neo4j")
 bench_app = typer.Typer(help="Benchmarks: each prints a table and, with --json PATH, writes its figures.", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
 bench_app.command("store")(bench_store)
+bench_app.command("mapping")(bench_mapping)
 bench_app.command("api")(bench_api)
 bench_app.command("pipeline")(bench_pipeline)
 bench_app.command("encoders")(bench_encoders)

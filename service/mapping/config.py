@@ -26,11 +26,13 @@ class Stage1Config(_Strict):
 
     min_iou: float = Field(default=0.05, ge=0.0, le=1.0)
     """Boxes must overlap at least this much (3D axis-aligned IoU) for a pair to be a candidate at all."""
-    min_cosine: float = Field(default=0.75, ge=-1.0, le=1.0)
-    """Dense-feature cosine below which a pair is never matched, whatever the overlap."""
+    min_cosine: float = Field(default=0.3, ge=-1.0, le=1.0)
+    """Dense-feature cosine below which a pair is never matched, whatever the overlap. Pooled CNN features of
+    one object seen from two sides agree only moderately (median cosine 0.58 on generated scenes, 0.52
+    between neighbouring distinct objects), so geometry carries most of the decision."""
     iou_weight: float = Field(default=0.5, ge=0.0, le=1.0)
     """Affinity = iou_weight * IoU + (1 - iou_weight) * cosine."""
-    threshold: float = Field(default=0.55, ge=0.0, le=1.0)
+    threshold: float = Field(default=0.35, ge=0.0, le=1.0)
     """The strict affinity threshold: a segment merges into its best object only above it; else a new object."""
     index_cell_m: float = Field(default=1.0, gt=0.0)
     """Cell side of the box grid that finds candidate objects for a segment (never all pairs)."""
@@ -41,7 +43,7 @@ class Stage2Config(_Strict):
 
     min_overlap: float = Field(default=0.25, ge=0.0, le=1.0)
     """Voxel overlap |A ∩ B| / min(|A|, |B|) needed to merge two objects."""
-    min_cosine: float = Field(default=0.8, ge=-1.0, le=1.0)
+    min_cosine: float = Field(default=0.3, ge=-1.0, le=1.0)
     """Feature stability: dense-feature cosine of the two running means needed to merge them."""
     hash_cell_m: float = Field(default=0.2, gt=0.0)
     """Side of the spatial-hash cell (a block of voxels) through which neighbours are found."""
@@ -112,7 +114,7 @@ class MappingConfig(_Strict):
     refinement: Literal["active", "none", "full"] = "active"
     """``active``: the paper's per-frame refinement of the active subset; ``none``: greedy association only;
     ``full``: a periodic merge pass over the whole map every ``stage2.full_every`` frames (the baseline)."""
-    max_voxels: int = Field(default=2000, ge=16)
+    max_voxels: int = Field(default=6000, ge=16)
     """Cap of an object's voxel set; above it the set is down-sampled deterministically (consistent hashing,
     so overlaps between two capped objects stay unbiased)."""
     spurious: SpuriousConfig = Field(default_factory=SpuriousConfig)

@@ -27,7 +27,27 @@ def pack(voxels: Int[np.ndarray, "M 3"]) -> Int[np.ndarray, "M"]:
     """
     v = np.asarray(voxels, dtype=np.int64).reshape(-1, 3) + _OFFSET
     keys = (v[:, 0] << (2 * _BITS)) | (v[:, 1] << _BITS) | v[:, 2]
-    return np.unique(keys)
+    return unique_sorted(keys)
+
+
+def unique_sorted(keys: np.ndarray) -> np.ndarray:
+    """Sorted unique values of an int64 array (a sort and a mask: faster here than numpy's hashing unique)."""
+    if keys.size <= 1:
+        return np.asarray(keys, dtype=np.int64).copy()
+    a = np.sort(keys, kind="stable")
+    keep = np.empty(a.shape[0], dtype=bool)
+    keep[0] = True
+    np.not_equal(a[1:], a[:-1], out=keep[1:])
+    return a[keep]
+
+
+def union(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Union of two sorted unique key arrays."""
+    if a.size == 0:
+        return b.copy()
+    if b.size == 0:
+        return a.copy()
+    return unique_sorted(np.concatenate([a, b]))
 
 
 def unpack(keys: Int[np.ndarray, "M"]) -> Int[np.ndarray, "M 3"]:
@@ -130,15 +150,13 @@ def descriptor(points: Float[np.ndarray, "N 3"]) -> Float[np.ndarray, "11"]:
     if p.shape[0] == 0:
         return np.zeros(11, dtype=np.float32)
     xy = p[:, :2] - p[:, :2].mean(axis=0)
-    if p.shape[0] >= 3:
-        cov = xy.T @ xy
-        _, vecs = np.linalg.eigh(cov)
-        major = vecs[:, 1]
-        # Sign convention so that the same cloud always gives the same frame.
-        if major[0] < 0 or (major[0] == 0 and major[1] < 0):
-            major = -major
-    else:
-        major = np.array([1.0, 0.0])
+    # Principal horizontal axis in closed form (2x2 covariance), cheaper than an eigen-solver per object.
+    cxx, cyy, cxy = float(xy[:, 0] @ xy[:, 0]), float(xy[:, 1] @ xy[:, 1]), float(xy[:, 0] @ xy[:, 1])
+    theta = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
+    major = np.array([np.cos(theta), np.sin(theta)])
+    # Sign convention so that the same cloud always gives the same frame.
+    if major[0] < 0 or (major[0] == 0 and major[1] < 0):
+        major = -major
     minor = np.array([-major[1], major[0]])
     u = p[:, :2] @ major
     w = p[:, :2] @ minor

@@ -46,6 +46,7 @@ from service.records import (
 )
 
 _MIN_WEIGHT = 1e-3
+_GEOMETRY_SAMPLE = 1024
 
 
 def object_id(map_id: str, seq: int) -> str:
@@ -210,24 +211,27 @@ class Mapper:
 
     def _refresh_geometry(self, o: _Obj) -> None:
         vs = self._vs
-        cells = geo.unpack(o.keys).astype(np.float64)
-        if cells.shape[0] == 0:
+        o.level = geo.level_of(o.keys, self.config.max_voxels)
+        o.blocks = self._blocks(o.keys)
+        if o.keys.size == 0:
             zero = np.zeros(3, dtype=np.float32)
             o.centroid, o.bmin, o.bmax = zero, zero.copy(), zero.copy()
             o.descriptor = np.zeros(11, dtype=np.float32)
-        else:
-            centres = (cells + 0.5) * vs
-            o.centroid = centres.mean(axis=0).astype(np.float32)
-            o.bmin = (cells.min(axis=0) * vs).astype(np.float32)
-            o.bmax = ((cells.max(axis=0) + 1.0) * vs).astype(np.float32)
-            d = geo.descriptor(centres).astype(np.float64)
-            # Voxel centres span one cell less than the surfaces they sample.
-            d[6:9] += vs
-            d[9] = d[6:9].max()
-            d[10] = d[6] * d[7] * d[8]
-            o.descriptor = d.astype(np.float32)
-        o.level = geo.level_of(o.keys, self.config.max_voxels)
-        o.blocks = self._blocks(o.keys)
+            return
+        cells = geo.unpack(o.keys)
+        o.bmin = (cells.min(axis=0).astype(np.float64) * vs).astype(np.float32)
+        o.bmax = ((cells.max(axis=0).astype(np.float64) + 1.0) * vs).astype(np.float32)
+        # Centroid and descriptor from a consistent sample of at most _GEOMETRY_SAMPLE cells: a deterministic
+        # function of the voxel set, at a fraction of the cost for large objects.
+        sample = geo.cap_keys(o.keys, 0, _GEOMETRY_SAMPLE)[0] if o.keys.size > _GEOMETRY_SAMPLE else o.keys
+        centres = (geo.unpack(sample).astype(np.float64) + 0.5) * vs
+        o.centroid = centres.mean(axis=0).astype(np.float32)
+        d = geo.descriptor(centres).astype(np.float64)
+        # Voxel centres span one cell less than the surfaces they sample.
+        d[6:9] += vs
+        d[9] = d[6:9].max()
+        d[10] = d[6] * d[7] * d[8]
+        o.descriptor = d.astype(np.float32)
 
     def _index(self, o: _Obj) -> None:
         self._grid.insert(o.seq, o.bmin, o.bmax)
@@ -247,7 +251,7 @@ class Mapper:
         lv = max(o.level, level)
         mine = geo.thin(o.keys, lv) if lv > o.level else o.keys
         theirs = geo.thin(keys, lv) if lv > level else keys
-        merged, _ = geo.cap_keys(np.union1d(mine, theirs), lv, self.config.max_voxels)
+        merged, _ = geo.cap_keys(geo.union(mine, theirs), lv, self.config.max_voxels)
         o.keys = merged
         o.level = geo.level_of(merged, self.config.max_voxels)
 

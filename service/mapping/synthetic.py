@@ -113,9 +113,10 @@ class SyntheticScene:
         seed: int = 0,
         spacing: float = 1.0,
         row: int = 100,
+        shell: bool = False,
     ) -> None:
         self.dense_dim, self.semantic_dim, self.voxel_size = dense_dim, semantic_dim, voxel_size
-        self.spacing, self.row = spacing, row
+        self.spacing, self.row, self.shell = spacing, row, shell
         self._rng = np.random.default_rng(seed)
         self.boxes: list[tuple[np.ndarray, np.ndarray]] = []
         self.dense: list[np.ndarray] = []
@@ -187,7 +188,11 @@ class SyntheticScene:
             for a, b in parts:
                 dense = jitter(self.dense[t], feature_noise, int(rng.integers(1 << 31)))
                 sem = jitter(self.semantic[t], feature_noise, int(rng.integers(1 << 31)))
-                segs.append(box_segment(a, b, dense, sem, vs, view_score=float(rng.uniform(0.3, 1.0))))
+                segs.append(
+                    box_segment(
+                        a, b, dense, sem, vs, view_score=float(rng.uniform(0.3, 1.0)), shell=self.shell
+                    )
+                )
                 truth.append(t)
         self.truth[frame] = truth
         return local_graph(frame, segs)

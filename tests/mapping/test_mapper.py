@@ -21,6 +21,12 @@ def _spec(map_id: str = "m") -> MapSpec:
     return MapSpec(map_id=map_id, encoder="test", semantic_dim=E, dense_dim=D, voxel_size=VS)
 
 
+def _other(f: np.ndarray, seed: int) -> np.ndarray:
+    """A unit feature orthogonal to ``f``: another object, as different as features get."""
+    g = syn.unit(D, seed)
+    return geo.normalise(g - float(g @ f) * f)
+
+
 def _seg(bmin, bmax, dense, sem=None, view=1.0):
     return syn.box_segment(bmin, bmax, dense, syn.unit(E, 99) if sem is None else sem, VS, view_score=view)
 
@@ -47,8 +53,9 @@ def test_two_views_of_one_box_merge() -> None:
 
 
 def test_two_touching_boxes_with_different_features_stay_apart() -> None:
-    f, g = syn.unit(D, 1), syn.unit(D, 2)
-    assert abs(float(f @ g)) < 0.5
+    f = syn.unit(D, 1)
+    g = _other(f, 2)
+    assert abs(float(f @ g)) < 1e-5
     m = Mapper(_spec())
     for frame in range(3):
         d = m.integrate(
@@ -66,7 +73,8 @@ def test_two_touching_boxes_with_different_features_stay_apart() -> None:
 
 
 def test_overlapping_boxes_with_different_features_are_not_merged_by_refinement() -> None:
-    f, g = syn.unit(D, 1), syn.unit(D, 2)
+    f = syn.unit(D, 1)
+    g = _other(f, 2)
     m = Mapper(_spec())
     d = m.integrate(
         syn.local_graph(0, [_seg([0, 0, 0], [0.4, 0.4, 0.4], f), _seg([0.1, 0, 0], [0.5, 0.4, 0.4], g)])
@@ -118,7 +126,8 @@ def test_retired_object_stays_in_history() -> None:
 
 
 def test_merge_removes_the_absorbed_objects_predicates() -> None:
-    f, g = syn.unit(D, 1), syn.unit(D, 2)
+    f = syn.unit(D, 1)
+    g = _other(f, 2)
     m = Mapper(_spec())
     # Frame 0: a table top (f) in two fragments far enough apart to stay two objects, a cup (g) on the right one.
     left = _seg([0.0, 0, 0], [0.3, 0.6, 0.3], f)

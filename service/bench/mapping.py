@@ -1,0 +1,247 @@
+"""``ssg bench mapping``: backend latency as the map grows, worker memory, association quality per mode.
+
+Latency: synthetic local graphs of about 30 segments (two thirds re-observations, some fragmented, one
+third new objects) are integrated while the map grows to the requested sizes; each frame is timed for
+association + refinement + predicates and, with a store, the commit. Memory: the process RSS growth per
+1,000 objects. Quality: a generated sequence through a perception preset once, then the mapper in each
+refinement mode (greedy only, active refinement, periodic full-map merge), scored with ``service.eval``.
+"""
+
+from __future__ import annotations
+
+import gc
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from service.mapping.config import MappingConfig
+from service.mapping.mapper import Mapper
+from service.mapping.synthetic import SyntheticScene
+from service.records import FrameDelta, LocalGraph, MapSpec
+
+
+def _rss_mb() -> float:
+    import psutil
+
+    return psutil.Process().memory_info().rss / 2**20
+
+
+@dataclass
+class LatencyPoint:
+    """Per-frame latency while the map had about ``objects`` objects."""
+
+    objects: int
+    frames: int
+    segments_per_frame: float
+    mapping_p50_ms: float
+    mapping_p95_ms: float
+    commit_p50_ms: float | None
+    commit_p95_ms: float | None
+    total_p50_ms: float
+    total_p95_ms: float
+    rss_mb: float
+    stage_p50_ms: dict[str, float] = field(default_factory=dict)
+
+
+def latency(
+    sizes: Sequence[int],
+    *,
+    segments: int = 30,
+    timed_frames: int = 60,
+    store: Any = None,
+    map_id: str = "bench-mapping",
+    dense_dim: int = 384,
+    semantic_dim: int = 384,
+    voxel_size: float = 0.05,
+    seed: int = 0,
+    config: MappingConfig | None = None,
+) -> tuple[list[LatencyPoint], float]:
+    """Grow a map to each size in ``sizes`` and time ``timed_frames`` frames there.
+
+    Growth frames (100 new objects each, not timed) fill the map between sizes; timed frames see
+    ``segments`` segments: 20 re-observations near one spot (a third split in two fragments) and 10 new
+    objects. Returns the points and the RSS growth in MiB per 1,000 objects.
+    """
+    cfg = config or MappingConfig()
+    spec = MapSpec(map_id, "synthetic", semantic_dim, dense_dim, voxel_size, "bench")
+    if store is not None:
+        store.apply_schema(semantic_dim)
+        store.ensure_map(spec)
+    mapper = Mapper(spec, cfg)
+    scene = SyntheticScene(
+        dense_dim=dense_dim, semantic_dim=semantic_dim, voxel_size=voxel_size, seed=seed, row=120
+    )
+    rng = np.random.default_rng(seed)
+    frame = 0
+    gc.collect()
+    rss0, n0 = _rss_mb(), 0
+    points: list[LatencyPoint] = []
+
+    def commit(delta: FrameDelta) -> float:
+        if store is None:
+            return 0.0
+        t = time.perf_counter()
+        store.commit_frame(map_id, delta)
+        return (time.perf_counter() - t) * 1e3
+
+    for target in sorted(sizes):
+        while mapper.n_objects < target - 10 * timed_frames // 2:
+            new = scene.add_objects(min(100, target - mapper.n_objects))
+            commit(mapper.integrate(scene.observe(frame, new, split_prob=0.0, rng=rng)))
+            frame += 1
+        maps, commits, nseg = [], [], []
+        stages: dict[str, list[float]] = {}
+        for _ in range(timed_frames):
+            seen = scene.neighbourhood(segments * 2 // 3, rng)
+            new = scene.add_objects(segments - len(seen) - 3)
+            graph: LocalGraph = scene.observe(frame, seen + new, split_prob=0.15, rng=rng)
+            t0 = time.perf_counter()
+            delta = mapper.integrate(graph)
+            maps.append((time.perf_counter() - t0) * 1e3)
+            commits.append(commit(delta))
+            nseg.append(len(graph.segments))
+            for k, v in delta.timings_ms:
+                stages.setdefault(k, []).append(v)
+            frame += 1
+        total = np.asarray(maps) + np.asarray(commits)
+        gc.collect()
+        points.append(
+            LatencyPoint(
+                objects=mapper.n_objects,
+                frames=timed_frames,
+                segments_per_frame=float(np.mean(nseg)),
+                mapping_p50_ms=float(np.percentile(maps, 50)),
+                mapping_p95_ms=float(np.percentile(maps, 95)),
+                commit_p50_ms=float(np.percentile(commits, 50)) if store is not None else None,
+                commit_p95_ms=float(np.percentile(commits, 95)) if store is not None else None,
+                total_p50_ms=float(np.percentile(total, 50)),
+                total_p95_ms=float(np.percentile(total, 95)),
+                rss_mb=_rss_mb(),
+                stage_p50_ms={k: float(np.percentile(v, 50)) for k, v in stages.items()},
+            )
+        )
+    n1 = mapper.n_objects
+    per_k = (_rss_mb() - rss0) / max(n1 - n0, 1) * 1000.0
+    return points, per_k
+
+
+# ---------------------------------------------------------------------------------------------- quality
+
+
+def history_voxels(deltas: Sequence[FrameDelta], alive: Sequence[str]) -> dict[str, np.ndarray]:
+    """Each alive object's cells aggregated from all its segments and those of objects merged into it.
+
+    This is the map's geometry as the store serves it (``cypher/README.md``: aggregated from segments), not
+    the capped working voxel set.
+    """
+    into: dict[str, str] = {}
+    for d in deltas:
+        for m in d.merges:
+            into[m.absorbed] = m.into
+
+    def root(o: str) -> str:
+        while o in into:
+            o = into[o]
+        return o
+
+    cells: dict[str, list[np.ndarray]] = {o: [] for o in alive}
+    for d in deltas:
+        for s in d.segments:
+            r = root(s.object_id)
+            if r in cells:
+                cells[r].append(np.asarray(s.voxels, np.int64).reshape(-1, 3))
+    return {
+        o: (np.unique(np.concatenate(c), axis=0) if c else np.zeros((0, 3), np.int64))
+        for o, c in cells.items()
+    }
+
+
+@dataclass(frozen=True)
+class _Obj:
+    id: str
+    voxels: np.ndarray
+    semantic: np.ndarray
+
+
+def quality(
+    graphs: Sequence[LocalGraph],
+    spec: MapSpec,
+    gt_dir: Path,
+    modes: Sequence[str] = ("none", "active", "full"),
+    base: MappingConfig | None = None,
+) -> list[dict[str, Any]]:
+    """Instance F1 (and the rest of ``service.eval``) of the map built in each refinement mode."""
+    from service.eval.report import evaluate_map
+    from service.sources.sim import load_ground_truth
+
+    gt = load_ground_truth(gt_dir)
+    base = base or MappingConfig()
+    rows = []
+    for mode in modes:
+        cfg = base.model_copy(update={"refinement": mode})
+        mapper = Mapper(spec, cfg)
+        deltas, ms = [], []
+        seq = list(graphs)
+        if mode == "full" and seq:
+            # ConceptGraphs merges once more when the sequence ends: an empty frame at the next period does it.
+            every = cfg.stage2.full_every
+            last = seq[-1]
+            seq.append(
+                LocalGraph(
+                    frame_index=(last.frame_index // every + 1) * every,
+                    timestamp=last.timestamp,
+                    T_world_cam=last.T_world_cam,
+                    K=last.K,
+                    width=last.width,
+                    height=last.height,
+                    segments=(),
+                    touching=np.zeros((0, 2), np.int64),
+                )
+            )
+        for g in seq:
+            t = time.perf_counter()
+            deltas.append(mapper.integrate(g))
+            ms.append((time.perf_counter() - t) * 1e3)
+        state = mapper.state()
+        vox = history_voxels(deltas, [o.id for o in state.objects])
+        objs = [_Obj(o.id, vox[o.id], o.semantic) for o in state.objects]
+        rep = evaluate_map(objs, state.predicates, gt, spec.voxel_size)
+        inst = rep.instances.as_dict()
+        rows.append(
+            {
+                "mode": mode,
+                "objects": len(objs),
+                "f1@0.5": inst["f1@0.5"],
+                "f1@0.25": inst["f1@0.25"],
+                "precision@0.5": inst["precision@0.5"],
+                "recall@0.5": inst["recall@0.5"],
+                "over_segmented": inst["over_segmented"],
+                "under_segmented": inst["under_segmented"],
+                "merges": sum(len(d.merges) for d in deltas),
+                "mapping_ms_total": float(np.sum(ms)),
+                "mapping_ms_p95": float(np.percentile(ms, 95)) if ms else 0.0,
+                "predicates": rep.predicates.as_dict(),
+            }
+        )
+    return rows
+
+
+def perceive(source: str, preset: str, frames: int | None = None) -> tuple[list[LocalGraph], MapSpec, float]:
+    """Run a preset's pipeline over a source once; returns the local graphs, a spec and frames/s."""
+    from service.sources import open_source
+    from service.worker import build_pipeline
+
+    pipe = build_pipeline(preset)
+    graphs = []
+    t = time.perf_counter()
+    for k, f in enumerate(open_source(source)):
+        if frames is not None and k >= frames:
+            break
+        graphs.append(pipe.process(f))
+    fps = len(graphs) / (time.perf_counter() - t) if graphs else 0.0
+    spec = MapSpec("bench-quality", pipe.encoder_name, pipe.semantic_dim, pipe.dense_dim, pipe.voxel_size)
+    return graphs, spec, fps

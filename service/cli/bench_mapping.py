@@ -1,0 +1,140 @@
+"""``ssg bench mapping``: backend latency per frame as the map grows, worker RSS, quality and fps per preset."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def bench_mapping(
+    sizes: Annotated[
+        str, typer.Option("--sizes", help="Map sizes (objects) to time at, comma-separated.")
+    ] = "1000,10000",
+    segments: Annotated[int, typer.Option("--segments", min=1, help="Segments per timed frame.")] = 30,
+    frames: Annotated[int, typer.Option("--frames", min=5, help="Timed frames at each size.")] = 60,
+    commit: Annotated[
+        bool,
+        typer.Option("--commit/--no-commit", help="Also commit each frame to Neo4j (one transaction each)."),
+    ] = True,
+    voxel_size: Annotated[
+        float, typer.Option("--voxel-size", help="Voxel size of the synthetic frames (m).")
+    ] = 0.02,
+    quality: Annotated[
+        list[Path] | None,
+        typer.Option(
+            "--quality", help="Generated sequence (ssg sim) to score greedy / active / full merge on."
+        ),
+    ] = None,
+    presets: Annotated[
+        str, typer.Option("--presets", help="Presets for quality and end-to-end frames/s, comma-separated.")
+    ] = "oracle,offline",
+    json_path: Annotated[
+        Path | None, typer.Option("--json", help="Write the figures to this JSON file.")
+    ] = None,
+) -> None:
+    """Latency of association + refinement + predicates (+ commit) at ~30 segments/frame, RSS, quality."""
+    import uuid
+
+    from service.bench.mapping import latency, perceive
+    from service.bench.mapping import quality as quality_of
+    from service.bench.report import print_table, write_json
+
+    figures: dict[str, object] = {}
+    store = None
+    driver = None
+    map_id = f"bench-mapping-{uuid.uuid4().hex[:8]}"
+    if commit:
+        from service.config import get_settings
+        from service.store.driver import create_driver
+        from service.store.repository import MapStore
+
+        driver = create_driver(get_settings())
+        store = MapStore(driver, get_settings().neo4j.database)
+    try:
+        wanted = [int(s) for s in sizes.split(",") if s.strip()]
+        points, rss_per_k = latency(
+            wanted, segments=segments, timed_frames=frames, store=store, map_id=map_id, voxel_size=voxel_size
+        )
+    finally:
+        if driver is not None:
+            driver.close()
+    rows = [
+        [
+            p.objects,
+            round(p.segments_per_frame, 1),
+            p.mapping_p50_ms,
+            p.mapping_p95_ms,
+            "-" if p.commit_p50_ms is None else p.commit_p50_ms,
+            "-" if p.commit_p95_ms is None else p.commit_p95_ms,
+            p.total_p50_ms,
+            p.total_p95_ms,
+            round(p.rss_mb),
+        ]
+        for p in points
+    ]
+    print_table(
+        f"backend latency per frame (ms), map {map_id if commit else '(no store)'}, voxel {voxel_size} m",
+        [
+            "objects",
+            "seg/frame",
+            "map p50",
+            "map p95",
+            "commit p50",
+            "commit p95",
+            "total p50",
+            "total p95",
+            "RSS MiB",
+        ],
+        rows,
+    )
+    print(f"worker RSS growth: {rss_per_k:.1f} MiB per 1,000 objects")
+    figures["latency"] = [p.__dict__ for p in points]
+    figures["rss_mib_per_1000_objects"] = rss_per_k
+    figures["map_id"] = map_id if commit else None
+
+    if quality:
+        qrows, qfig, fps = [], [], {}
+        for seq in quality:
+            for preset in [p.strip() for p in presets.split(",") if p.strip()]:
+                graphs, spec, f = perceive(f"sim:{seq}", preset)
+                fps[f"{seq.name}:{preset}"] = f
+                for r in quality_of(graphs, spec, seq):
+                    r.update(sequence=str(seq), preset=preset, perception_fps=f)
+                    qfig.append(r)
+                    qrows.append(
+                        [
+                            seq.name,
+                            preset,
+                            r["mode"],
+                            r["objects"],
+                            r["f1@0.5"],
+                            r["over_segmented"],
+                            r["under_segmented"],
+                            r["merges"],
+                            r["mapping_ms_total"],
+                            r["mapping_ms_p95"],
+                        ]
+                    )
+        print()
+        print_table(
+            "association quality (instance F1 at voxel IoU 0.5) per refinement mode",
+            [
+                "sequence",
+                "preset",
+                "mode",
+                "objects",
+                "F1@0.5",
+                "over",
+                "under",
+                "merges",
+                "map ms total",
+                "map p95",
+            ],
+            qrows,
+        )
+        print("perception frames/s: " + ", ".join(f"{k} {v:.2f}" for k, v in fps.items()))
+        figures["quality"] = qfig
+        figures["perception_fps"] = fps
+    write_json(json_path, "mapping", figures)
