@@ -71,20 +71,36 @@ class _UploadLimit:
             await _error(413, "PayloadTooLarge", too_big)(scope, receive, send)
             return
         seen = 0
+        exceeded = False
+        replied = False
 
         async def counting_receive() -> Any:
-            nonlocal seen
+            nonlocal seen, exceeded
             message = await receive()
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
                 if seen > self.max_bytes:
+                    exceeded = True
                     raise _BodyTooLarge(too_big)
             return message
 
+        async def reply_413() -> None:
+            nonlocal replied
+            if not replied:
+                replied = True
+                await _error(413, "PayloadTooLarge", too_big)(scope, receive, send)
+
+        async def guarded_send(message: Any) -> None:
+            # The framework may turn the aborted body read into its own error response; answer 413 instead.
+            if exceeded:
+                await reply_413()
+                return
+            await send(message)
+
         try:
-            await self.app(scope, counting_receive, send)
-        except _BodyTooLarge as exc:
-            await _error(413, "PayloadTooLarge", str(exc))(scope, receive, send)
+            await self.app(scope, counting_receive, guarded_send)
+        except _BodyTooLarge:
+            await reply_413()
 
 
 class _BodyTooLarge(Exception):

@@ -135,7 +135,11 @@ def ensure_bench_map(driver: Any, encoder: Any, n_objects: int, seed: int = 0) -
 
 
 def _serve(settings: Settings, port: int) -> None:
+    import torch
     import uvicorn
+
+    # One intra-op thread per encode: concurrent requests already use the cores, oversubscription only adds latency.
+    torch.set_num_threads(1)
 
     from service.api.app import create_app
 

@@ -153,3 +153,19 @@ def test_ingest_upload_limit_is_413(driver, tmp_path: Path, map_id: str) -> None
         r = c.post(f"/maps/{map_id}/frames", **_parts(b"x" * 20_000, _npy(big), "d.npy"))
     assert r.status_code == 413
     assert "upload limit" in r.json()["detail"]
+
+
+def test_ingest_chunked_upload_over_the_limit_is_413(driver, tmp_path: Path, map_id: str, auth) -> None:
+    # No Content-Length: the limit is enforced while the body streams in.
+    app = create_app(make_settings(tmp_path, max_upload_mb=0.01), driver=driver)
+
+    def body():
+        yield b'--xx\r\nContent-Disposition: form-data; name="rgb"; filename="a.png"\r\n\r\n'
+        for _ in range(50):
+            yield b"x" * 1000
+        yield b"\r\n--xx--\r\n"
+
+    headers = {**auth["write"], "content-type": "multipart/form-data; boundary=xx"}
+    with TestClient(app) as c:
+        r = c.post(f"/maps/{map_id}/frames", content=body(), headers=headers)
+    assert r.status_code == 413 and r.json()["error"] == "PayloadTooLarge"
