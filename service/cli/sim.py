@@ -30,6 +30,9 @@ def sim(
     max_points: Annotated[
         int, typer.Option("--max-points", help="Cap on ground-truth samples per object.")
     ] = 20000,
+    touching: Annotated[
+        float, typer.Option("--touching", help="Probability that an object is placed against another one.")
+    ] = 0.25,
     shadows: Annotated[
         bool, typer.Option("--shadows", help="Render cast shadows (about 3x slower).")
     ] = False,
@@ -52,6 +55,7 @@ def sim(
         point_density=point_density,
         max_points=max_points,
         shadows=shadows,
+        touching=touching,
         preview=preview,
     )
     dt = time.perf_counter() - t0

@@ -3,7 +3,7 @@
 A scene is a room (floor and four walls), 2 to 5 pieces of furniture (tables from ``pybullet_data``, and a
 shelf and cabinets built from boxes), 0 to 2 pictures fixed to the walls, and 10 to 40 small objects
 (``pybullet_data``'s mug, duck, teddy, lego, jenga, cube, ball, tray and random objects) dropped onto the
-furniture, into trays, onto each other and onto the floor, then settled by the physics. The camera orbits
+furniture, into trays, onto each other, against each other and onto the floor, then settled by the physics. The camera orbits
 the scene once at a varying radius and height, looking at the near side of the scene, so that every
 object is seen several times from different sides.
 
@@ -351,7 +351,9 @@ def _footprint_overlap(a: np.ndarray, b: np.ndarray, margin: float) -> bool:
     return bool(np.all(amin < bmax) and np.all(bmin < amax))
 
 
-def _build_scene(p, rng: np.random.Generator, n_objects: int | None) -> tuple[list[_Body], float, float]:
+def _build_scene(
+    p, rng: np.random.Generator, n_objects: int | None, touching: float = 0.25
+) -> tuple[list[_Body], float, float]:
     import pybullet_data
 
     p.setAdditionalSearchPath(pybullet_data.getDataPath())
@@ -413,20 +415,40 @@ def _build_scene(p, rng: np.random.Generator, n_objects: int | None) -> tuple[li
         for _attempt in range(20):
             stack_bases = [pl for pl in placed if pl[0].stackable or pl[0].container]
             roll = rng.random()
-            if roll < 0.25 and stack_bases:
-                base = stack_bases[int(rng.integers(0, len(stack_bases)))]
-                c = (base[1][:2] + base[2][:2]) / 2 + rng.uniform(-0.01, 0.01, 2)
-                z = float(base[2][2])
-            elif roll < 0.85 and surfaces:
-                top, rect = surfaces[int(rng.integers(0, len(surfaces)))]
-                c = _sample_in_rect(rng, rect, float(half_xy.max()))
-                z = top
+            beside = [pl for pl in placed if not pl[0].container]
+            touch_base: _Body | None = None
+            if touching > 0 and roll < touching and beside:
+                # Against a placed object, on the same support: pushed into contact below.
+                base = beside[int(rng.integers(0, len(beside)))]
+                side = int(rng.integers(0, 4))
+                axis = side // 2
+                c = (base[1][:2] + base[2][:2]) / 2
+                if side % 2 == 0:
+                    c[axis] = base[2][axis] + half_xy[axis]
+                else:
+                    c[axis] = base[1][axis] - half_xy[axis]
+                z = float(base[1][2]) - 0.003
+                touch_base = base[0]
             else:
-                top, rect = 0.0, floor_rect
-                c = _sample_in_rect(rng, rect, float(half_xy.max()))
-                if any(_footprint_overlap(np.array([c - half_xy, c + half_xy]), f, 0.05) for f in footprints):
-                    continue
-                z = top
+                # Rescaled so that touching=0 draws exactly what earlier versions drew.
+                roll = (roll - touching) / (1 - touching)
+            if touch_base is None:
+                if roll < 0.25 and stack_bases:
+                    base = stack_bases[int(rng.integers(0, len(stack_bases)))]
+                    c = (base[1][:2] + base[2][:2]) / 2 + rng.uniform(-0.01, 0.01, 2)
+                    z = float(base[2][2])
+                elif roll < 0.85 and surfaces:
+                    top, rect = surfaces[int(rng.integers(0, len(surfaces)))]
+                    c = _sample_in_rect(rng, rect, float(half_xy.max()))
+                    z = top
+                else:
+                    top, rect = 0.0, floor_rect
+                    c = _sample_in_rect(rng, rect, float(half_xy.max()))
+                    if any(
+                        _footprint_overlap(np.array([c - half_xy, c + half_xy]), f, 0.05) for f in footprints
+                    ):
+                        continue
+                    z = top
             if c is None:
                 continue
             new_lo = np.array([c[0] - half_xy[0], c[1] - half_xy[1], z + 0.003])
@@ -435,6 +457,12 @@ def _build_scene(p, rng: np.random.Generator, n_objects: int | None) -> tuple[li
                 continue
             pos0 = np.asarray(p.getBasePositionAndOrientation(uid)[0])
             p.resetBasePositionAndOrientation(uid, (pos0 + new_lo - lo).tolist(), orn)
+            if touch_base is not None:
+                _push_into_contact(p, uid, touch_base.uid, orn)
+                new_lo, new_hi = (np.asarray(v) for v in p.getAABB(uid))
+                others = [(q_lo, q_hi) for b, q_lo, q_hi in placed if b.uid != touch_base.uid]
+                if any(np.all(new_lo < q_hi) and np.all(q_lo < new_hi) for q_lo, q_hi in others):
+                    continue
             placed.append(
                 (
                     _Body(
@@ -466,6 +494,23 @@ def _build_scene(p, rng: np.random.Generator, n_objects: int | None) -> tuple[li
         else:
             kept.append(b)
     return [*bodies, *kept], lx, ly
+
+
+def _push_into_contact(p, uid: int, other: int, orn) -> None:
+    """Translate body ``uid`` along the closest-point direction until it touches ``other``."""
+    for _ in range(3):
+        cps = p.getClosestPoints(uid, other, 0.3)
+        if not cps:
+            return
+        cp = min(cps, key=lambda c: c[8])
+        if cp[8] <= 0.0005:
+            return
+        pos = np.asarray(p.getBasePositionAndOrientation(uid)[0])
+        step = np.asarray(cp[6]) - np.asarray(cp[5])
+        step[2] = 0.0  # stay on the support; the physics settles the height
+        if np.linalg.norm(step) < 1e-6:
+            return
+        p.resetBasePositionAndOrientation(uid, (pos + step).tolist(), orn)
 
 
 def _sample_in_rect(rng: np.random.Generator, rect: np.ndarray, margin: float) -> np.ndarray | None:
@@ -819,6 +864,7 @@ def generate(
     point_density: float = 40000.0,
     max_points: int = 20000,
     shadows: bool = False,
+    touching: float = 0.25,
     preview: bool = False,
 ) -> Path:
     """Generate one scene and its sequence into ``out_dir`` (layout in the module docstring).
@@ -834,6 +880,8 @@ def generate(
         point_density: ground-truth surface samples per square metre.
         max_points: cap on the samples per object (floor and walls hit it).
         shadows: render cast shadows (about 3x slower with the tiny renderer).
+        touching: probability that a small object is placed against one placed before (0 reproduces
+            sequences of earlier versions, such as the committed sample).
         preview: also write ``preview.png``.
 
     Returns:
@@ -854,7 +902,7 @@ def generate(
     cid = p_mod.connect(p_mod.DIRECT)
     try:
         p = _Client(p_mod, cid)
-        bodies, lx, ly = _build_scene(p, rng, n_objects)
+        bodies, lx, ly = _build_scene(p, rng, n_objects, touching)
         ids = {b.uid: k + 1 for k, b in enumerate(bodies)}
         relations = _relations(p, bodies, ids)
         pts_rng = np.random.default_rng([seed, 2])
@@ -937,6 +985,7 @@ def generate(
                 "height": height,
                 "noise": noise,
                 "shadows": shadows,
+                "touching": touching,
                 "depth_scale": DEPTH_SCALE,
                 "K": _rows(K),
                 "background_classes": list(BACKGROUND_CLASSES),

@@ -26,6 +26,7 @@ SAMPLE_ARGS = {
     "point_density": 15000.0,
     "max_points": 3000,
     "shadows": True,
+    "touching": 0.0,
 }
 
 
@@ -107,6 +108,12 @@ def test_relations_are_valid_and_support_pairs_are_in_contact(tmp_path: Path) ->
         assert float(d.min()) < 0.01, (r, float(d.min()))
         # The subject is above the place where it touches its support.
         assert float(sub.points[:, 2].mean()) > float(obj.points[j[d < 0.01], 2].mean()) - 1e-3, r
+    touching = [r for r in rels if r.predicate in ("TOUCHING", "SUPPORTED_BY")]
+    assert touching, "placing objects against each other makes some touch"
+    for r in touching:
+        sub, obj = gt.by_id(r.subject_id), gt.by_id(r.object_id)
+        d, _ = cKDTree(obj.points).query(sub.points)
+        assert float(d.min()) < 0.01, (r, float(d.min()))
     fg = {o.id for o in gt.objects if not o.background}
     furniture_on_floor = [
         r
