@@ -115,15 +115,16 @@ class QueryRepository:
 
     def map_public(self, map_id: str) -> models.MapPublic:
         spec = self.store.get_map(map_id)
-        summary = next((m for m in self.store.list_maps() if m.map_id == map_id), None)
+        rows = self._rows("api/map_summary", map_id=map_id)
+        summary = rows[0] if rows else {}
         return models.MapPublic(
             map_id=spec.map_id,
             name=spec.name,
             encoder=spec.encoder,
             semantic_dim=spec.semantic_dim,
             voxel_size=spec.voxel_size,
-            last_frame=summary.last_frame if summary else None,
-            n_objects=summary.n_objects if summary else None,
+            last_frame=summary.get("last_frame"),
+            n_objects=summary.get("n_objects"),
         )
 
     # ------------------------------------------------------------------ objects
