@@ -47,7 +47,7 @@ def dbscan_comparison(
 
     from service.pipeline.dbscan import dbscan
 
-    ours = o3d_t = sk_t = 0.0
+    ours = grid_t = o3d_t = sk_t = 0.0
     agree = total = 0
     for pts, seg in batches:
         order = np.argsort(seg, kind="stable")
@@ -74,8 +74,12 @@ def dbscan_comparison(
         def run_sk(parts: list[np.ndarray] = parts, pts: np.ndarray = pts) -> list[np.ndarray]:
             return [DBSCAN(eps=eps, min_samples=min_points).fit(pts[ix]).labels_ for ix in parts]
 
+        def run_grid(p_t: Any = p_t, s_t: Any = s_t) -> Any:
+            return dbscan(p_t, eps, min_points, s_t, neighbours="grid")
+
         run_ours()  # warm-up (allocations, CUDA context)
         ours += _best(run_ours, repeat)
+        grid_t += _best(run_grid, repeat)
         o3d_t += _best(run_o3d, repeat)
         sk_t += _best(run_sk, 1)
         mine = run_ours().cpu().numpy()
@@ -85,6 +89,8 @@ def dbscan_comparison(
     n = max(len(batches), 1)
     return {
         "torch_ms": ours / n * 1000.0,
+        "torch_grid_ms": grid_t / n * 1000.0,
+        "speedup_grid_vs_open3d": o3d_t / grid_t if grid_t > 0 else float("nan"),
         "open3d_ms": o3d_t / n * 1000.0,
         "sklearn_ms": sk_t / n * 1000.0,
         "speedup_vs_open3d": o3d_t / ours if ours > 0 else float("nan"),
@@ -156,7 +162,12 @@ def main(
             f"DBSCAN per frame (eps={eps}, min_points={mp}; same segment points; torch batched, others per segment)",
             ["implementation", "ms/frame", "speed-up of torch"],
             [
-                ["torch (batched union-find)", d["torch_ms"], 1.0],
+                ["torch batched union-find, kd-tree pairs (auto on CPU)", d["torch_ms"], 1.0],
+                [
+                    "torch batched union-find, voxel-grid pairs (CUDA path)",
+                    d["torch_grid_ms"],
+                    d["torch_ms"] / d["torch_grid_ms"],
+                ],
                 ["open3d cluster_dbscan", d["open3d_ms"], d["speedup_vs_open3d"]],
                 ["sklearn DBSCAN", d["sklearn_ms"], d["speedup_vs_sklearn"]],
             ],

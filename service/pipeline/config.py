@@ -69,6 +69,8 @@ class DbscanConfig(BaseModel):
     drops by the number of pixels per voxel."""
     keep_ratio: float = Field(0.3, gt=0, le=1)
     """Clusters at least this fraction of a segment's largest cluster are kept with it."""
+    neighbours: Literal["auto", "grid", "kdtree"] = "auto"
+    """Radius-graph backend: ``grid`` (torch, any device), ``kdtree`` (scipy, CPU), ``auto`` (kdtree on CPU)."""
     device: str | None = None
     """``cpu``, ``cuda``…; unset: the pipeline's device."""
 

@@ -23,6 +23,8 @@ only equal up to a permutation.
 
 from __future__ import annotations
 
+from typing import Literal
+
 import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
@@ -41,6 +43,7 @@ def dbscan(
     min_points: int,
     segment_ids: Int[Tensor, " N"] | None = None,
     chunk_pairs: int = 4_000_000,
+    neighbours: Literal["auto", "grid", "kdtree"] = "auto",
 ) -> Int[Tensor, " N"]:
     """Cluster points with DBSCAN, independently per segment, in one batched pass.
 
@@ -50,6 +53,9 @@ def dbscan(
         min_points: Neighbours (the point itself included) that make a point a core point.
         segment_ids: Segment of each point (any non-negative integers); ``None`` means one segment.
         chunk_pairs: Upper bound on candidate pairs tested at once (memory bound).
+        neighbours: How the radius graph is built: ``grid`` (torch, any device), ``kdtree`` (scipy's
+            cKDTree, CPU only: torch has no spatial index, and the C tree is 3-5x faster than the grid on a
+            CPU), ``auto`` (``kdtree`` on CPU, ``grid`` elsewhere). Both give exactly the same pairs.
 
     Returns:
         Cluster label per point, ``-1`` for noise. Labels are consecutive from 0 over the whole batch, in
@@ -78,7 +84,14 @@ def dbscan(
     if segment_ids.min() < 0:
         raise InvalidInput("segment_ids must be non-negative")
 
-    src, dst = radius_pairs(points, eps, segment_ids, chunk_pairs)
+    if neighbours == "auto":
+        neighbours = "kdtree" if device.type == "cpu" else "grid"
+    if neighbours == "kdtree":
+        src, dst = radius_pairs_kdtree(points, eps, segment_ids)
+    elif neighbours == "grid":
+        src, dst = radius_pairs(points, eps, segment_ids, chunk_pairs)
+    else:
+        raise InvalidInput(f"dbscan neighbours must be auto, grid or kdtree, got {neighbours!r}")
     counts = torch.ones(n, dtype=torch.long, device=device)
     counts.index_add_(0, src, torch.ones_like(src))
     counts.index_add_(0, dst, torch.ones_like(dst))
@@ -176,6 +189,38 @@ def radius_pairs(
     return order[torch.cat(src_out)], order[torch.cat(dst_out)]
 
 
+def radius_pairs_kdtree(
+    points: Float[Tensor, "N 3"], eps: float, segment_ids: Int[Tensor, " N"]
+) -> tuple[Int[Tensor, " E"], Int[Tensor, " E"]]:
+    """The pairs of ``radius_pairs`` from scipy's cKDTree (CPU), one tree per segment.
+
+    Shapes:
+        points: (N, 3); segment_ids: (N,); returns two (E,) int64 tensors on the device of ``points``.
+    """
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    p = points.detach().cpu().numpy()
+    seg = segment_ids.detach().cpu().numpy()
+    order = np.argsort(seg, kind="stable")
+    starts = np.searchsorted(seg[order], np.unique(seg))
+    ends = np.append(starts[1:], len(seg))
+    out = []
+    for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
+        idx = order[a:b]
+        if len(idx) < 2:
+            continue
+        pairs = cKDTree(p[idx], balanced_tree=False, compact_nodes=False).query_pairs(
+            eps, output_type="ndarray"
+        )
+        out.append(idx[pairs])
+    if not out:
+        empty = torch.empty(0, dtype=torch.long, device=points.device)
+        return empty, empty
+    t = torch.from_numpy(np.concatenate(out).astype(np.int64)).to(points.device)
+    return t[:, 0].contiguous(), t[:, 1].contiguous()
+
+
 def _expand(
     start_a: Tensor, n_a: Tensor, start_b: Tensor, n_b: Tensor, sizes: Tensor
 ) -> tuple[Tensor, Tensor]:
@@ -190,6 +235,11 @@ def _expand(
 def _union_find(n: int, src: Tensor, dst: Tensor, device: torch.device) -> Int[Tensor, " N"]:
     """Roots of the connected components of the graph (n nodes, edges src-dst); root = smallest index."""
     parent = torch.arange(n, dtype=torch.long, device=device)
+    if src.numel() == 0:
+        return parent
+    # First round without the gathers: every node is its own root, so the roots are the edge ends.
+    parent.scatter_reduce_(0, torch.maximum(src, dst), torch.minimum(src, dst), reduce="amin")
+    parent = _compress(parent)
     while src.numel() > 0:
         pu, pv = parent[src], parent[dst]
         joins = pu != pv
@@ -198,12 +248,17 @@ def _union_find(n: int, src: Tensor, dst: Tensor, device: torch.device) -> Int[T
         src, dst, pu, pv = src[joins], dst[joins], pu[joins], pv[joins]
         # Hook roots: parent[x] <= x always holds, so the forest stays acyclic and the root is the minimum.
         parent.scatter_reduce_(0, torch.maximum(pu, pv), torch.minimum(pu, pv), reduce="amin")
-        while True:
-            grand = parent[parent]
-            if torch.equal(grand, parent):
-                break
-            parent = grand
+        parent = _compress(parent)
     return parent
+
+
+def _compress(parent: Tensor) -> Tensor:
+    """Pointer jumping until every node points at its root."""
+    while True:
+        grand = parent[parent]
+        if torch.equal(grand, parent):
+            return parent
+        parent = grand
 
 
 def keep_largest_clusters(

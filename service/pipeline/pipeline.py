@@ -164,7 +164,7 @@ class Pipeline:
         with timer.stage("backproject"):
             p, s = self._points(frame, masks)
         with timer.stage("dbscan"):
-            labels = dbscan(p, cfg.dbscan.eps, cfg.dbscan.min_points, s)
+            labels = dbscan(p, cfg.dbscan.eps, cfg.dbscan.min_points, s, neighbours=cfg.dbscan.neighbours)
             kept = keep_largest_clusters(labels, s, cfg.dbscan.keep_ratio)
             p, s = p[kept], s[kept]
         with timer.stage("voxelize"):

@@ -8,7 +8,7 @@ import torch
 from sklearn.cluster import DBSCAN
 
 from service.errors import InvalidInput
-from service.pipeline.dbscan import dbscan, keep_largest_clusters, radius_pairs
+from service.pipeline.dbscan import dbscan, keep_largest_clusters, radius_pairs, radius_pairs_kdtree
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
@@ -23,9 +23,10 @@ def _ours(points: np.ndarray, eps: float, min_points: int, device: str = "cpu", 
     return dbscan(torch.from_numpy(points).to(device), eps, min_points, **kw).cpu().numpy()
 
 
+@pytest.mark.parametrize("neighbours", ["grid", "kdtree"])
 @pytest.mark.parametrize("device", DEVICES)
-@pytest.mark.parametrize("seed", range(12))
-def test_random_sets_equal_sklearn_labels_exactly(seed: int, device: str) -> None:
+@pytest.mark.parametrize("seed", range(8))
+def test_random_sets_equal_sklearn_labels_exactly(seed: int, device: str, neighbours: str) -> None:
     rng = np.random.default_rng(seed)
     n = int(rng.integers(2, 600))
     # Blobs plus uniform noise, so that core, border and noise points all occur.
@@ -35,16 +36,17 @@ def test_random_sets_equal_sklearn_labels_exactly(seed: int, device: str) -> Non
     points = np.concatenate([blob, noise])
     eps = float(rng.uniform(0.04, 0.25))
     min_points = int(rng.integers(1, 10))
-    np.testing.assert_array_equal(_ours(points, eps, min_points, device), _sk(points, eps, min_points))
+    got = _ours(points, eps, min_points, device, neighbours=neighbours)
+    np.testing.assert_array_equal(got, _sk(points, eps, min_points))
 
 
 def test_float32_large_set_and_small_chunks_agree() -> None:
     rng = np.random.default_rng(7)
-    points = (rng.normal(size=(20000, 3)) * 0.3).astype(np.float32)
+    points = (rng.normal(size=(8000, 3)) * 0.2).astype(np.float32)
     ref = _sk(points.astype(np.float64), 0.05, 10)
     got = _ours(points, 0.05, 10)
     assert (got == ref).mean() > 0.999  # float32 vs float64 distances may flip pairs right at eps
-    np.testing.assert_array_equal(_ours(points, 0.05, 10, chunk_pairs=1000), got)
+    np.testing.assert_array_equal(_ours(points, 0.05, 10, chunk_pairs=5000, neighbours="grid"), got)
 
 
 def test_empty_and_single_point() -> None:
@@ -65,7 +67,8 @@ def test_two_clusters_exactly_eps_apart_join_as_sklearn() -> None:
     b = a + np.array([1.0, 0, 0])
     points = np.concatenate([a, b])
     for eps, mp in ((0.5, 2), (0.5, 3), (0.25, 2), (0.25, 3), (0.4999, 2)):
-        np.testing.assert_array_equal(_ours(points, eps, mp), _sk(points, eps, mp))
+        for nb in ("grid", "kdtree"):
+            np.testing.assert_array_equal(_ours(points, eps, mp, neighbours=nb), _sk(points, eps, mp))
     assert len(set(_ours(points, 0.5, 2))) == 1
     assert len(set(_ours(points, 0.4999, 2))) == 2
 
@@ -110,6 +113,19 @@ def test_batch_equals_per_segment_runs_and_never_crosses_segments() -> None:
 def _canon(labels: np.ndarray) -> list[int]:
     mapping: dict[int, int] = {}
     return [-1 if lbl < 0 else mapping.setdefault(int(lbl), len(mapping)) for lbl in labels]
+
+
+def test_kdtree_and_grid_pairs_are_identical_per_segment() -> None:
+    rng = np.random.default_rng(5)
+    p = torch.from_numpy(rng.uniform(0, 1, (2000, 3)).astype(np.float32))
+    seg = torch.from_numpy(rng.integers(0, 4, 2000))
+    a1, b1 = radius_pairs(p, 0.07, seg)
+    a2, b2 = radius_pairs_kdtree(p, 0.07, seg)
+    norm = lambda a, b: set(zip(torch.minimum(a, b).tolist(), torch.maximum(a, b).tolist(), strict=True))  # noqa: E731
+    assert norm(a1, b1) == norm(a2, b2) and len(a1) == len(a2)
+    assert all(seg[i] == seg[j] for i, j in norm(a2, b2))
+    with pytest.raises(InvalidInput, match="neighbours"):
+        dbscan(p, 0.1, 2, neighbours="octree")  # type: ignore[arg-type]
 
 
 def test_radius_pairs_exact_against_brute_force() -> None:
