@@ -246,6 +246,7 @@ def run_worker(
     retry: RetryPolicy | None = None,
     progress: bool = True,
     follow: bool = False,
+    spool_dir: Path | None = None,
     on_commit: Callable[[int], None] | None = None,
 ) -> WorkerReport:
     """Map a source into ``map_id``, resuming after the last committed frame.
@@ -260,6 +261,7 @@ def run_worker(
         lease_ttl_s: lease lifetime; renewed every third of it.
         lease_wait_s: how long to wait for another writer's live lease (default: one ttl plus 5 s, enough for the
             lease of a killed worker to expire).
+        spool_dir: the API's spool directory for ``spool:MAP_ID`` (default: the settings').
         on_commit: called with each committed frame index (tests use it to kill the process mid-run).
 
     Raises:
@@ -271,7 +273,9 @@ def run_worker(
     report = WorkerReport(map_id=map_id)
     cfg = mapping or load_mapping_config(config_file)
     pipe = pipeline or build_pipeline(preset, config_file)
-    frames_iter = source if source is not None else open_frames(source_spec or "", follow=follow)
+    frames_iter = (
+        source if source is not None else open_frames(source_spec or "", spool_dir=spool_dir, follow=follow)
+    )
     driver = None
     if store is None:
         from service.config import get_settings

@@ -98,10 +98,16 @@ def level_of(keys: np.ndarray, cap: int) -> int:
 
 def cap_keys(keys: np.ndarray, level: int, cap: int) -> tuple[np.ndarray, int]:
     """Thin ``keys`` (already at ``level``) further until at most ``cap`` remain; returns (keys, level)."""
-    while keys.size > cap and level < MAX_LEVEL:
+    if keys.size <= cap:
+        return keys, level
+    h = _mix(keys)  # hashed once; each further level only tests one more bit
+    keep = np.ones(keys.size, dtype=bool)
+    while level < MAX_LEVEL:
         level += 1
-        keys = thin(keys, level)
-    return keys, level
+        keep &= (h & np.uint64(1 << (level - 1))) == 0
+        if int(np.count_nonzero(keep)) <= cap:
+            break
+    return keys[keep], level
 
 
 def overlap(a: np.ndarray, level_a: int, b: np.ndarray, level_b: int) -> float:

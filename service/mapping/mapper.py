@@ -46,7 +46,7 @@ from service.records import (
 )
 
 _MIN_WEIGHT = 1e-3
-_GEOMETRY_SAMPLE = 1024
+_GEOMETRY_SAMPLE = 256
 
 
 def object_id(map_id: str, seq: int) -> str:
@@ -221,12 +221,11 @@ class Mapper:
         cells = geo.unpack(o.keys)
         o.bmin = (cells.min(axis=0).astype(np.float64) * vs).astype(np.float32)
         o.bmax = ((cells.max(axis=0).astype(np.float64) + 1.0) * vs).astype(np.float32)
-        # Centroid and descriptor from a consistent sample of at most _GEOMETRY_SAMPLE cells: a deterministic
-        # function of the voxel set, at a fraction of the cost for large objects.
+        # The descriptor from a consistent sample of at most _GEOMETRY_SAMPLE cells: a deterministic function
+        # of the voxel set, at a fraction of the cost for large objects.
+        o.centroid = ((cells.mean(axis=0, dtype=np.float64) + 0.5) * vs).astype(np.float32)
         sample = geo.cap_keys(o.keys, 0, _GEOMETRY_SAMPLE)[0] if o.keys.size > _GEOMETRY_SAMPLE else o.keys
-        centres = (geo.unpack(sample).astype(np.float64) + 0.5) * vs
-        o.centroid = centres.mean(axis=0).astype(np.float32)
-        d = geo.descriptor(centres).astype(np.float64)
+        d = geo.descriptor((geo.unpack(sample).astype(np.float64) + 0.5) * vs).astype(np.float64)
         # Voxel centres span one cell less than the surfaces they sample.
         d[6:9] += vs
         d[9] = d[6:9].max()
@@ -251,9 +250,10 @@ class Mapper:
         lv = max(o.level, level)
         mine = geo.thin(o.keys, lv) if lv > o.level else o.keys
         theirs = geo.thin(keys, lv) if lv > level else keys
-        merged, _ = geo.cap_keys(geo.union(mine, theirs), lv, self.config.max_voxels)
+        merged, level = geo.cap_keys(geo.union(mine, theirs), lv, self.config.max_voxels)
         o.keys = merged
-        o.level = geo.level_of(merged, self.config.max_voxels)
+        # Provisional until _refresh_geometry derives it from the set itself (what a resumed map would see).
+        o.level = level
 
     # ------------------------------------------------------------- integrate
 

@@ -319,3 +319,48 @@ def _bounce(data: Path, port: int) -> None:
     local_neo4j.kill(data)
     time.sleep(1.0)
     local_neo4j.start(data, bolt_port=port, heap="512m", pagecache="256m", timeout_s=240)
+
+
+def _ssg_map(uri: str, map_id: str) -> subprocess.Popen[str]:
+    root = Path(__file__).resolve().parents[2]
+    env = {**os.environ, "NEO4J_URI": uri, "PYTHONPATH": str(root), "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "service.cli", "map", "--source", f"sim:{root / 'tests/data/sample'}"]
+    cmd += ["--map-id", map_id, "--preset", "oracle", "--no-progress", "--lease-ttl", "3"]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=root)
+
+
+@pytest.mark.slow
+@pytest.mark.neo4j
+def test_ssg_map_killed_mid_run_on_the_sample_resumes_to_the_same_map(
+    driver: Any, map_id: str, neo4j_server: tuple[str, Any]
+) -> None:
+    """The real command and the real oracle pipeline on the committed sample, killed with SIGKILL mid-run."""
+    uri = neo4j_server[0]
+    store = _store(driver)
+    ref = map_id + "-ref"
+    done = _ssg_map(uri, ref)
+    out, err = done.communicate(timeout=900)
+    assert done.returncode == 0, err[-3000:]
+    n = store.last_frame(ref) + 1
+    assert n == 8
+    proc = _ssg_map(uri, map_id)
+    deadline = time.monotonic() + 900
+    while time.monotonic() < deadline:
+        try:
+            last = store.last_frame(map_id)
+        except Exception:  # the map does not exist until the worker created it
+            last = None
+        if last is not None and last >= 2:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=60)
+    killed_at = store.last_frame(map_id)
+    assert killed_at is not None and killed_at < n - 1, "the run finished before it could be killed"
+    again = _ssg_map(uri, map_id)
+    out, err = again.communicate(timeout=900)
+    assert again.returncode == 0, err[-3000:]
+    assert f"{n - 1 - killed_at} frames committed, {killed_at + 1} already in the map" in out
+    assert state_diffs(_renamed(store.load_state(ref), ref, map_id), store.load_state(map_id)) == []
+    assert _history(store, ref, n) == _history(store, map_id, n)
+    assert _frame_count(driver, map_id) == n

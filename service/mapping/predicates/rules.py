@@ -26,6 +26,8 @@ from service.mapping.config import RulesPredicateConfig
 from service.mapping.predicates.base import PredicateContext
 from service.records import ObjectState, Predicate
 
+_MAX_CONTACT_POINTS = 512
+
 
 def _seq(oid: str) -> int:
     return int(oid.rpartition(":O")[2])
@@ -72,12 +74,19 @@ class RulesPredicateModel:
     def _min_distance(self, s: ObjectState, o: ObjectState, voxel: float) -> float:
         """Smallest distance between the voxel centres of two objects, restricted to their contact zone."""
         reach = self.config.contact_tol_m + 2 * voxel
+        # Boxes further apart than the contact reach cannot have voxels in contact: their gap is the answer.
+        gap = float(np.max(np.maximum(s.bbox_min - o.bbox_max, o.bbox_min - s.bbox_max)))
+        if gap > reach:
+            return gap
         ps = (s.voxels.astype(np.float64) + 0.5) * voxel
         po = (o.voxels.astype(np.float64) + 0.5) * voxel
         ps = ps[np.all((ps >= o.bbox_min - reach) & (ps <= o.bbox_max + reach), axis=1)]
         po = po[np.all((po >= s.bbox_min - reach) & (po <= s.bbox_max + reach), axis=1)]
         if ps.shape[0] == 0 or po.shape[0] == 0:
             return float("inf")
+        # A regular sub-sample bounds the cost for large contact zones (rows are in a fixed cell order).
+        ps = ps[:: max(1, ps.shape[0] // _MAX_CONTACT_POINTS)]
+        po = po[:: max(1, po.shape[0] // _MAX_CONTACT_POINTS)]
         d, _ = cKDTree(po).query(ps, k=1)
         return float(np.min(d))
 
