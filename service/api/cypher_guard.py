@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import base64
 import re
+import threading
+from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -234,6 +236,36 @@ def check_plan(query_type: str | None, plan: Mapping[str, Any] | None) -> None:
             raise QueryRefused("administration commands are refused; expected a read-only query")
 
 
+class _ReadOnlyVerdicts:
+    """Query texts that EXPLAIN already found read-only, so that a repeated query costs one round trip.
+
+    Parameters cannot change a query's clauses, procedures or operators, so the verdict holds for the text.
+    Bounded (least recently used first out) and shared by the threads of the process.
+    """
+
+    def __init__(self, capacity: int = 2048) -> None:
+        self.capacity = capacity
+        self._texts: OrderedDict[str, None] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def known_read_only(self, query: str) -> bool:
+        with self._lock:
+            if query in self._texts:
+                self._texts.move_to_end(query)
+                return True
+            return False
+
+    def remember(self, query: str) -> None:
+        with self._lock:
+            self._texts[query] = None
+            self._texts.move_to_end(query)
+            while len(self._texts) > self.capacity:
+                self._texts.popitem(last=False)
+
+
+_VERDICTS = _ReadOnlyVerdicts()
+
+
 @dataclass(frozen=True)
 class CypherResult:
     """Rows of a read-only query, JSON-ready, cut at the row limit."""
@@ -331,8 +363,10 @@ def run_read(
         QueryTimeout: the query ran past ``timeout_s`` and the server stopped it.
     """
     check_lexical(query)
-    query_type, plan = explain(session, query, params)
-    check_plan(query_type, plan)
+    if not _VERDICTS.known_read_only(query):
+        query_type, plan = explain(session, query, params)
+        check_plan(query_type, plan)
+        _VERDICTS.remember(query)
 
     @unit_of_work(timeout=timeout_s)
     def work(tx: Any) -> CypherResult:

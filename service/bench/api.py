@@ -175,6 +175,7 @@ async def _load(base: str, maps: list[BenchMap], clients: int, duration_s: float
 
     stop_at = time.monotonic() + duration_s
     counts = {"ok": 0, "errors": 0}
+    error_kinds: dict[str, int] = {}
     lat: list[float] = []
     kinds = ("text", "cypher", "object", "list")
 
@@ -204,8 +205,13 @@ async def _load(base: str, maps: list[BenchMap], clients: int, duration_s: float
                         f"/maps/{m.map_id}/objects", params={"near": "0,0,0", "radius": 3.0, "limit": 20}
                     )
                 good = r.status_code == 200
-            except httpx.HTTPError:
+                if not good:
+                    key = f"{kind} {r.status_code}: {r.text[:120]}"
+                    error_kinds[key] = error_kinds.get(key, 0) + 1
+            except httpx.HTTPError as exc:
                 good = False
+                key = f"{kind} {type(exc).__name__}"
+                error_kinds[key] = error_kinds.get(key, 0) + 1
             lat.append(time.perf_counter() - t0)
             counts["ok" if good else "errors"] += 1
             i += clients
@@ -221,6 +227,7 @@ async def _load(base: str, maps: list[BenchMap], clients: int, duration_s: float
         "duration_s": elapsed,
         "requests": total,
         "errors": counts["errors"],
+        "error_kinds": error_kinds,
         "throughput_rps": total / elapsed if elapsed > 0 else 0.0,
         "p50_ms": percentile_ms(lat, 50),
         "p95_ms": percentile_ms(lat, 95),
@@ -246,6 +253,9 @@ def run(
         from service.errors import InvalidInput
 
         raise InvalidInput("clients must be in 1..256 and duration in (0, 600] s")
+    import torch
+
+    torch.set_num_threads(1)  # as in the server process: the figure is one request's encoding cost
     driver = create_driver(settings)
     encoder = text_encoder_for(CONSE_NAME)
     try:

@@ -158,3 +158,29 @@ def test_read_mode_stops_a_write_that_passed_both_guards(driver) -> None:
 def test_run_read_timeout_raises_query_timeout(driver) -> None:
     with driver.session(default_access_mode=READ_ACCESS) as s, pytest.raises(QueryTimeout):
         run_read(s, RUNAWAY_QUERY, {}, timeout_s=0.5, row_limit=10)
+
+
+def test_explain_verdict_is_remembered_per_query_text(driver, monkeypatch) -> None:
+    from service.api import cypher_guard
+
+    calls: list[str] = []
+    real = cypher_guard.explain
+
+    def counting(session, query, params):
+        calls.append(query)
+        return real(session, query, params)
+
+    monkeypatch.setattr(cypher_guard, "explain", counting)
+    monkeypatch.setattr(cypher_guard, "_VERDICTS", cypher_guard._ReadOnlyVerdicts(capacity=1))
+    q = f"RETURN $x AS x, '{uuid.uuid4().hex}' AS tag"
+    with driver.session(default_access_mode=READ_ACCESS) as s:
+        assert run_read(s, q, {"x": 1}, timeout_s=5, row_limit=10).rows[0][0] == 1
+        assert run_read(s, q, {"x": 2}, timeout_s=5, row_limit=10).rows[0][0] == 2
+        assert calls == [q]
+        run_read(s, "RETURN 1 AS y", {}, timeout_s=5, row_limit=10)  # evicts q (capacity 1)
+        run_read(s, q, {"x": 3}, timeout_s=5, row_limit=10)
+        assert calls == [q, "RETURN 1 AS y", q]
+        # A refused query is never remembered: it is refused again.
+        for _ in range(2):
+            with pytest.raises(QueryRefused):
+                run_read(s, "LOAD CSV FROM 'file:///x' AS l RETURN l", {}, timeout_s=5, row_limit=10)
