@@ -41,7 +41,9 @@ class StoreBenchConfig:
     embedding_dim: int = 512
     dense_dim: int = 512
     naive_frames: int = 30
-    """Frames written the naive way (the first ones, compared with the batched path's first ones)."""
+    """Frames written the naive way, interleaved with the same deltas written by ``commit_frame``."""
+    warmup_frames: int = 10
+    """Frames committed to a scratch map (then deleted) before timing starts."""
     seed: int = 0
 
 
@@ -156,7 +158,11 @@ def run_store_bench(
             f"{exc}. Run the benchmark with --dim equal to the index's dimension, or on another database"
         ) from exc
     tag = f"{os.getpid()}-{int(time.time())}"
-    batched_id, naive_id = f"bench-store-{tag}", f"bench-store-naive-{tag}"
+    batched_id, naive_id, pair_id = (
+        f"bench-store-{tag}",
+        f"bench-store-naive-{tag}",
+        f"bench-store-pair-{tag}",
+    )
 
     def spec(map_id: str) -> MapSpec:
         return MapSpec(map_id, "bench", cfg.embedding_dim, cfg.dense_dim, 0.02, name="ssg bench store")
@@ -167,7 +173,14 @@ def run_store_bench(
         "new_per_frame": cfg.new_per_frame,
         "voxels_per_object": cfg.voxels_per_object,
     }
+    warm_id = f"bench-store-warm-{tag}"
     try:
+        # Warm-up on a scratch map: query planning and JIT compilation are paid once per server, not per frame.
+        store.ensure_map(spec(warm_id))
+        wgen = SyntheticMap(spec(warm_id), **gen_kw)
+        for i in range(cfg.warmup_frames):
+            store.commit_frame(warm_id, wgen.next_delta(merge=i % 10 == 9))
+        store.delete_map(warm_id)
         store.ensure_map(spec(batched_id))
         gen = SyntheticMap(spec(batched_id), **gen_kw)
         sizes: list[int] = []
@@ -207,29 +220,37 @@ def run_store_bench(
             windows.append(w)
             rows.append(["batched", size, len(sample), w["p50_ms"], w["p95_ms"], w["max_ms"]])
 
+        # Naive vs batched on the same deltas, interleaved frame by frame on two fresh maps, so that both see
+        # the same map sizes, the same warmed-up server and the same load from other processes.
         store.ensure_map(spec(naive_id))
-        ngen = SyntheticMap(spec(naive_id), **gen_kw)
+        store.ensure_map(spec(pair_id))
+        ngen, pgen = SyntheticMap(spec(naive_id), **gen_kw), SyntheticMap(spec(pair_id), **gen_kw)
         naive_lat: list[float] = []
+        pair_lat: list[float] = []
         prev: int | None = None
         with driver.session(database=database) as session:
-            for i in range(min(cfg.naive_frames, len(lat))):
+            for i in range(cfg.naive_frames):
+                pdelta = pgen.next_delta(merge=i % 10 == 9)
+                t0 = time.perf_counter()
+                store.commit_frame(pair_id, pdelta)
+                pair_lat.append(time.perf_counter() - t0)
                 delta = ngen.next_delta(merge=i % 10 == 9)
                 t0 = time.perf_counter()
                 _naive_commit(session, naive_id, delta, prev)
                 naive_lat.append(time.perf_counter() - t0)
                 prev = delta.frame.index
-        first = lat[: len(naive_lat)]
         naive = {
             "frames": len(naive_lat),
+            "objects": ngen.next_seq,
             "p50_ms": percentile_ms(naive_lat, 50),
             "p95_ms": percentile_ms(naive_lat, 95),
-            "batched_p50_ms_same_frames": percentile_ms(first, 50),
-            "batched_p95_ms_same_frames": percentile_ms(first, 95),
+            "batched_p50_ms_same_frames": percentile_ms(pair_lat, 50),
+            "batched_p95_ms_same_frames": percentile_ms(pair_lat, 95),
         }
         naive["ratio_p50"] = naive["p50_ms"] / naive["batched_p50_ms_same_frames"]
-        rows.append(["batched, first frames", sizes[len(first) - 1], len(first), naive["batched_p50_ms_same_frames"],
-                     naive["batched_p95_ms_same_frames"], percentile_ms(first, 100)])  # fmt: skip
-        rows.append(["naive (auto-commit per node)", sizes[len(first) - 1], len(naive_lat), naive["p50_ms"],
+        rows.append(["batched, same deltas as naive", ngen.next_seq, len(pair_lat), naive["batched_p50_ms_same_frames"],
+                     naive["batched_p95_ms_same_frames"], percentile_ms(pair_lat, 100)])  # fmt: skip
+        rows.append(["naive (auto-commit per node)", ngen.next_seq, len(naive_lat), naive["p50_ms"],
                      naive["p95_ms"], percentile_ms(naive_lat, 100)])  # fmt: skip
         print_table(
             f"store commit latency per frame ({cfg.segments_per_frame} segments, {cfg.embedding_dim}-d embeddings, "
@@ -247,14 +268,14 @@ def run_store_bench(
             "batched": windows,
             "batched_all": {"p50_ms": percentile_ms(lat, 50), "p95_ms": percentile_ms(lat, 95)},
             "naive": naive,
-            "map_ids": [batched_id, naive_id],
+            "map_ids": [batched_id, naive_id, pair_id],
             "client_cpu_ms_per_frame": client_cpu_ms,
             "server_cpu_ms_per_frame": server_cpu_ms,
             "load_average": os.getloadavg(),
         }
     finally:
-        store.delete_map(batched_id)
-        store.delete_map(naive_id)
+        for mid in (warm_id, batched_id, naive_id, pair_id):
+            store.delete_map(mid)
 
 
 def _payload_mb(delta: FrameDelta) -> float:

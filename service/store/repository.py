@@ -36,6 +36,12 @@ SCHEMA_VERSION = 1
 SCHEMA_NODE_ID = "ssg"
 VECTOR_INDEX = "object_embedding"
 _MAX_EMBEDDING_DIM = 4096  # Neo4j 5.26's limit for vector indexes
+HNSW_M = 16
+HNSW_EF_CONSTRUCTION = 32
+"""HNSW build beam of the vector index. Every frame upserts ~30 embeddings inside its commit, and Lucene's
+default (100) made that the largest cost of a commit (about 1 ms of server CPU per 512-d vector on a 10k-vector
+index). Measured on 9,000 clustered 512-d vectors: 100 -> 27 ms CPU per 30-vector commit, recall@10 0.940;
+32 -> 18 ms, recall@10 0.943; 16 -> 14 ms, recall@10 0.907."""
 
 
 def frame_uid(map_id: str, frame_idx: int) -> str:
@@ -109,7 +115,12 @@ class MapStore:
                 )
             for statement in cypher.statements("schema/constraints"):
                 session.run(statement).consume()
-            session.run(cypher.load("schema/vector_index"), dim=embedding_dim).consume()
+            session.run(
+                cypher.load("schema/vector_index"),
+                dim=embedding_dim,
+                hnsw_m=HNSW_M,
+                ef_construction=HNSW_EF_CONSTRUCTION,
+            ).consume()
             session.run(cypher.load("schema/await_indexes"), timeout_s=120).consume()
             session.execute_write(
                 lambda tx: tx.run(

@@ -16,10 +16,11 @@ def test_bench_runs_and_cleans_up(store, driver) -> None:
         embedding_dim=384,
         dense_dim=8,
         naive_frames=2,
+        warmup_frames=2,
     )
     figures = run_store_bench(driver, cfg, progress=False)
     assert [w["objects"] for w in figures["batched"]] == [20, 40]
     assert figures["frames"] == 10
     assert figures["naive"]["frames"] == 2 and figures["naive"]["ratio_p50"] > 0
-    assert len(figures["map_ids"]) == 2
+    assert len(figures["map_ids"]) == 3
     assert not set(figures["map_ids"]) & {m.map_id for m in store.list_maps()}
