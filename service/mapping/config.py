@@ -64,8 +64,8 @@ class SpuriousConfig(_Strict):
     """Turn the rule off to keep every object alive forever."""
     max_obs: int = Field(default=1, ge=1)
     """Observation count at or below which an object may be spurious."""
-    min_voxels: int = Field(default=8, ge=1)
-    """Voxel count below which an object is tiny."""
+    min_voxels: int = Field(default=40, ge=1)
+    """Voxel count below which an object is tiny (40 cells: a 12 cm object's visible side at 2 cm voxels)."""
     grace_frames: int = Field(default=5, ge=1)
     """Frames the object gets to be observed again before it is retired."""
 
