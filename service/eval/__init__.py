@@ -13,7 +13,7 @@ and the assignment); nothing here touches the store or the models.
 
 from service.eval.instances import InstanceMetrics, match_instances, voxel_iou_matrix, voxelize
 from service.eval.predicates import PredicateMetrics, predicate_recall
-from service.eval.report import EvalReport, evaluate_map
+from service.eval.report import EvalReport, cosine_label_fn, evaluate_map
 from service.eval.semantic import SemanticMetrics, semantic_scores
 
 __all__ = [
@@ -21,6 +21,7 @@ __all__ = [
     "InstanceMetrics",
     "PredicateMetrics",
     "SemanticMetrics",
+    "cosine_label_fn",
     "evaluate_map",
     "match_instances",
     "predicate_recall",
