@@ -254,6 +254,7 @@ def quality(
                 "background_objects": n_bg,
                 "merges": sum(len(d.merges) for d in deltas),
                 "mapping_ms_total": float(np.sum(ms)),
+                "refinement_ms_total": float(sum(v for d in deltas for k, v in d.timings_ms if k == "stage2")),
                 "mapping_ms_p95": float(np.percentile(ms, 95)) if ms else 0.0,
                 "predicates": rep.predicates.as_dict(),
             }

@@ -113,6 +113,7 @@ def bench_mapping(
                             r["over_segmented"],
                             r["under_segmented"],
                             r["merges"],
+                            r["refinement_ms_total"],
                             r["mapping_ms_total"],
                             r["mapping_ms_p95"],
                         ]
@@ -129,6 +130,7 @@ def bench_mapping(
                 "over",
                 "under",
                 "merges",
+                "refine ms",
                 "map ms total",
                 "map p95",
             ],
