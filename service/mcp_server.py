@@ -13,7 +13,7 @@ from typing import Any
 from neo4j import READ_ACCESS
 
 from service.api import models
-from service.api.deps import EncoderCache
+from service.api.deps import READ_RETRY_S, EncoderCache, ReadOnlyDriver
 from service.api.repository import QueryRepository, SizeCache
 from service.api.routes.query import run_text_query
 from service.api.schema import build_schema
@@ -34,13 +34,17 @@ class AgentTools:
     ) -> None:
         self.driver = driver
         self.settings = settings
-        self.store = MapStore(driver, database=settings.neo4j.database)
+        self.store = MapStore(ReadOnlyDriver(driver), database=settings.neo4j.database)
         self.encoders = EncoderCache(text_encoder_factory)
         self.sizes = SizeCache()
 
     @contextmanager
     def _repo(self) -> Iterator[QueryRepository]:
-        with self.driver.session(database=self.settings.neo4j.database, default_access_mode=READ_ACCESS) as s:
+        with self.driver.session(
+            database=self.settings.neo4j.database,
+            default_access_mode=READ_ACCESS,
+            max_transaction_retry_time=READ_RETRY_S,
+        ) as s:
             yield QueryRepository(
                 s,
                 self.store,

@@ -21,7 +21,7 @@ from neo4j.exceptions import ServiceUnavailable, SessionExpired
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from service import errors
-from service.api.deps import AuthError, EncoderCache
+from service.api.deps import AuthError, EncoderCache, ReadOnlyDriver
 from service.api.metrics import Metrics
 from service.api.repository import SizeCache
 from service.api.security import KeyStore, KeyVerifier, check_startup, keys_file, reads_open
@@ -138,7 +138,7 @@ def create_app(
 
             owned = create_driver(settings)
             app.state.driver = owned
-        app.state.store = MapStore(app.state.driver, database=settings.neo4j.database)
+        app.state.store = MapStore(ReadOnlyDriver(app.state.driver), database=settings.neo4j.database)
         try:
             yield
         finally:
@@ -167,7 +167,7 @@ def create_app(
     if driver is not None:
         from service.store.repository import MapStore
 
-        app.state.store = MapStore(driver, database=settings.neo4j.database)
+        app.state.store = MapStore(ReadOnlyDriver(driver), database=settings.neo4j.database)
 
     @app.exception_handler(errors.SSGError)
     async def _domain(_: Request, exc: errors.SSGError) -> JSONResponse:

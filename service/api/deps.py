@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable, Iterator
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, Request
 from neo4j import READ_ACCESS
@@ -15,6 +15,25 @@ from service.config import Settings
 from service.errors import InvalidInput, StoreUnavailable
 from service.pipeline.protocols import TextEncoder
 from service.spool import Spool
+
+READ_RETRY_S = 2.0
+"""How long a request's read retries a transient store failure before answering 503 (the driver's default, 30 s,
+would hold every request of an outage for half a minute)."""
+
+
+class ReadOnlyDriver:
+    """The process's driver as the API hands it to ``MapStore``: READ sessions with the short retry budget."""
+
+    def __init__(self, driver: Any) -> None:
+        self._driver = driver
+
+    def session(self, **config: Any) -> Any:
+        config.setdefault("default_access_mode", READ_ACCESS)
+        config.setdefault("max_transaction_retry_time", READ_RETRY_S)
+        return self._driver.session(**config)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._driver, name)
 
 
 class AuthError(Exception):
@@ -62,7 +81,11 @@ def get_repository(request: Request) -> Iterator[QueryRepository]:
             "the API has no connection to Neo4j; expected the store to be reachable at start-up"
         )
     settings: Settings = request.app.state.settings
-    session = driver.session(database=settings.neo4j.database, default_access_mode=READ_ACCESS)
+    session = driver.session(
+        database=settings.neo4j.database,
+        default_access_mode=READ_ACCESS,
+        max_transaction_retry_time=READ_RETRY_S,
+    )
     try:
         yield QueryRepository(
             session,

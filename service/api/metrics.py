@@ -40,7 +40,11 @@ class _StateCollector(Collector):
             # A scrape must not fail because the store is down; /ready reports that.
             with contextlib.suppress(Exception):
                 settings = self.app.state.settings
-                with driver.session(database=settings.neo4j.database, default_access_mode=READ_ACCESS) as s:
+                with driver.session(
+                    database=settings.neo4j.database,
+                    default_access_mode=READ_ACCESS,
+                    max_transaction_retry_time=1.0,
+                ) as s:
                     rows = s.execute_read(
                         lambda tx: [r.data() for r in tx.run(cypher.load("api/frames_committed"))]
                     )

@@ -216,3 +216,11 @@ def client(
     app = create_app(make_settings(tmp_path), driver=driver, text_encoder_factory=lambda name: encoder)
     with TestClient(app) as c:
         yield c
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])

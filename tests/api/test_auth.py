@@ -139,3 +139,23 @@ def test_cors_is_configurable(driver, tmp_path: Path) -> None:
         assert r.headers.get("access-control-allow-origin") == "https://ui.example"
         r = c.get("/health", headers={"Origin": "https://evil.example"})
         assert "access-control-allow-origin" not in r.headers
+
+
+def test_store_down_is_503_and_health_stays_up(tmp_path: Path, monkeypatch) -> None:
+    from neo4j import GraphDatabase
+
+    monkeypatch.setattr("service.api.deps.READ_RETRY_S", 0.2)
+    from tests.api.conftest import _free_port  # type: ignore[attr-defined]
+
+    dead = GraphDatabase.driver(f"bolt://127.0.0.1:{_free_port()}", connection_timeout=1.0)
+    app = create_app(make_settings(tmp_path), driver=dead)
+    with TestClient(app) as c:
+        assert c.get("/health").status_code == 200
+        for path in ("/ready", "/maps", "/maps/x/objects"):
+            r = c.get(path)
+            assert r.status_code == 503, (path, r.text)
+            assert r.json()["error"] == "StoreUnavailable"
+        r = c.post("/cypher", json={"query": "RETURN 1 AS x"})
+        assert r.status_code == 503
+        assert "ssg_worker_lag_frames" in c.get("/metrics").text
+    dead.close()
