@@ -56,14 +56,15 @@ def write_dinov2(path: Path, tiny: bool = False) -> Path:
     from transformers import Dinov2Config, Dinov2Model
 
     if tiny:
-        cfg = Dinov2Config(hidden_size=32, num_hidden_layers=4, num_attention_heads=2, intermediate_size=64)
+        cfg = Dinov2Config(hidden_size=32, num_hidden_layers=4, num_attention_heads=2, mlp_ratio=2)
     else:
         cfg = Dinov2Config(
             hidden_size=384,
             num_hidden_layers=12,
             num_attention_heads=6,
-            intermediate_size=1536,
+            mlp_ratio=4,
             patch_size=14,
+            image_size=518,
         )
     Dinov2Model(cfg).eval().save_pretrained(path)
     return path
@@ -73,11 +74,10 @@ def write_clip(path: Path, tiny: bool = False) -> Path:
     from transformers import CLIPConfig, CLIPModel, CLIPTextConfig, CLIPVisionConfig
 
     words = 20 if tiny else _WORDS
-    specials = {"bos_token_id": words + 1, "eos_token_id": words + 2, "pad_token_id": words + 2}
     if tiny:
         text = CLIPTextConfig(
             vocab_size=words + 3, hidden_size=32, intermediate_size=64, num_hidden_layers=2, num_attention_heads=2,
-            max_position_embeddings=16, **specials,
+            max_position_embeddings=16, bos_token_id=words + 1, eos_token_id=words + 2, pad_token_id=words + 2,
         )  # fmt: skip
         vision = CLIPVisionConfig(
             hidden_size=32, intermediate_size=64, num_hidden_layers=3, num_attention_heads=2, image_size=32,
@@ -87,7 +87,7 @@ def write_clip(path: Path, tiny: bool = False) -> Path:
     else:
         text = CLIPTextConfig(
             vocab_size=49408, hidden_size=512, intermediate_size=2048, num_hidden_layers=12, num_attention_heads=8,
-            max_position_embeddings=77, **specials,
+            max_position_embeddings=77, bos_token_id=words + 1, eos_token_id=words + 2, pad_token_id=words + 2,
         )  # fmt: skip
         vision = CLIPVisionConfig(
             hidden_size=768, intermediate_size=3072, num_hidden_layers=12, num_attention_heads=12, image_size=224,

@@ -24,7 +24,7 @@ def tiny_dinov2(tmp_path_factory: pytest.TempPathFactory) -> Path:
         hidden_size=32,
         num_hidden_layers=3,
         num_attention_heads=2,
-        intermediate_size=64,
+        mlp_ratio=2,
         patch_size=14,
         image_size=56,
     )
