@@ -37,7 +37,7 @@ def _npy(arr: np.ndarray) -> bytes:
 
 
 def _parts(rgb: bytes, depth: bytes, depth_name: str = "d.png", **form: object) -> dict[str, object]:
-    """Multipart arguments of a TestClient post (with a write key from the test's key file)."""
+    """Multipart arguments of a TestClient post."""
     data = {"pose": json.dumps(_pose()), "intrinsics": json.dumps(K), "timestamp": "1.25", **form}
     return {
         "files": {
@@ -45,17 +45,14 @@ def _parts(rgb: bytes, depth: bytes, depth_name: str = "d.png", **form: object) 
             "depth": (depth_name, depth, "application/octet-stream"),
         },
         "data": data,
-        "headers": _WRITE,
     }
 
 
-_WRITE: dict[str, str] = {}
-
-
-@pytest.fixture(autouse=True)
-def _write_key(auth) -> None:
-    _WRITE.clear()
-    _WRITE.update(auth["write"])
+@pytest.fixture
+def writer(client, auth):
+    """The test client carrying a write key."""
+    client.headers.update(auth["write"])
+    return client
 
 
 @pytest.fixture
@@ -64,15 +61,15 @@ def rgb_depth() -> tuple[np.ndarray, np.ndarray]:
     return rng.integers(0, 255, (H, W, 3), dtype=np.uint8), rng.integers(0, 4000, (H, W), dtype=np.uint16)
 
 
-def test_ingest_round_trip_png_and_npy(client, tmp_path: Path, map_id: str, rgb_depth) -> None:
+def test_ingest_round_trip_png_and_npy(writer, tmp_path: Path, map_id: str, rgb_depth) -> None:
     rgb, depth_mm = rgb_depth
-    r = client.post(
+    r = writer.post(
         f"/maps/{map_id}/frames", **_parts(_png(rgb[:, :, ::-1]), _png(depth_mm), depth_scale="1000")
     )
     assert r.status_code == 202, r.text
     assert r.json() == {"map_id": map_id, "frame_index": 0, "width": W, "height": H, "spooled": 1}
     depth_m = (depth_mm / 1000.0).astype(np.float32)
-    r = client.post(f"/maps/{map_id}/frames", **_parts(_png(rgb[:, :, ::-1]), _npy(depth_m), "d.npy"))
+    r = writer.post(f"/maps/{map_id}/frames", **_parts(_png(rgb[:, :, ::-1]), _npy(depth_m), "d.npy"))
     assert r.status_code == 202 and r.json()["frame_index"] == 1
     frames = list(SpoolSource(tmp_path / "spool", map_id))
     assert [f.index for f in frames] == [0, 1]
@@ -85,10 +82,10 @@ def test_ingest_round_trip_png_and_npy(client, tmp_path: Path, map_id: str, rgb_
 
 
 def test_ingest_continues_after_the_maps_last_committed_frame(
-    client, tmp_path: Path, seeded, rgb_depth
+    writer, tmp_path: Path, seeded, rgb_depth
 ) -> None:
     rgb, depth_mm = rgb_depth
-    r = client.post(f"/maps/{seeded.map_id}/frames", **_parts(_png(rgb), _png(depth_mm), depth_scale="1000"))
+    r = writer.post(f"/maps/{seeded.map_id}/frames", **_parts(_png(rgb), _png(depth_mm), depth_scale="1000"))
     assert r.status_code == 202 and r.json()["frame_index"] == 3  # the seeded map has frames 0..2
 
 
@@ -105,16 +102,16 @@ def test_ingest_continues_after_the_maps_last_committed_frame(
         ({"timestamp": "nan"}, "timestamp"),
     ],
 )
-def test_ingest_refuses_bad_parts(client, map_id: str, rgb_depth, change, needle) -> None:
+def test_ingest_refuses_bad_parts(writer, map_id: str, rgb_depth, change, needle) -> None:
     rgb, depth_mm = rgb_depth
     parts = _parts(_png(rgb), _png(depth_mm), depth_scale="1000")
     parts["data"].update(change)
-    r = client.post(f"/maps/{map_id}/frames", **parts)
+    r = writer.post(f"/maps/{map_id}/frames", **parts)
     assert r.status_code == 422, r.text
     assert needle in r.json()["detail"]
 
 
-def test_ingest_refuses_bad_images(client, map_id: str, rgb_depth) -> None:
+def test_ingest_refuses_bad_images(writer, map_id: str, rgb_depth) -> None:
     rgb, depth_mm = rgb_depth
     cases = [
         (_parts(b"garbage", _png(depth_mm), depth_scale="1000"), "rgb cannot be decoded"),
@@ -125,15 +122,17 @@ def test_ingest_refuses_bad_images(client, map_id: str, rgb_depth) -> None:
         (_parts(_png(rgb), _png(depth_mm)), "depth_scale"),
     ]
     for parts, needle in cases:
-        r = client.post(f"/maps/{map_id}/frames", **parts)
+        r = writer.post(f"/maps/{map_id}/frames", **parts)
         assert r.status_code == 422, r.text
         assert needle in r.json()["detail"], r.json()
 
 
-def test_ingest_full_spool_is_429_with_retry_after(driver, tmp_path: Path, map_id: str, rgb_depth) -> None:
+def test_ingest_full_spool_is_429_with_retry_after(
+    driver, tmp_path: Path, map_id: str, rgb_depth, auth
+) -> None:
     rgb, depth_mm = rgb_depth
     app = create_app(make_settings(tmp_path, spool_max_frames=1), driver=driver)
-    with TestClient(app) as c:
+    with TestClient(app, headers=auth["write"]) as c:
         assert (
             c.post(
                 f"/maps/{map_id}/frames", **_parts(_png(rgb), _png(depth_mm), depth_scale="1000")
@@ -146,10 +145,10 @@ def test_ingest_full_spool_is_429_with_retry_after(driver, tmp_path: Path, map_i
     assert r.json()["error"] == "Overloaded"
 
 
-def test_ingest_upload_limit_is_413(driver, tmp_path: Path, map_id: str) -> None:
+def test_ingest_upload_limit_is_413(driver, tmp_path: Path, map_id: str, auth) -> None:
     app = create_app(make_settings(tmp_path, max_upload_mb=0.01), driver=driver)
     big = np.zeros((200, 200), dtype=np.float32)
-    with TestClient(app) as c:
+    with TestClient(app, headers=auth["write"]) as c:
         r = c.post(f"/maps/{map_id}/frames", **_parts(b"x" * 20_000, _npy(big), "d.npy"))
     assert r.status_code == 413
     assert "upload limit" in r.json()["detail"]
