@@ -12,7 +12,6 @@ import os
 import subprocess
 import sys
 import time
-from pathlib import Path
 from typing import Annotated, Any
 
 import typer
@@ -70,7 +69,7 @@ def demo(
             typer.echo(f"\nThe API keeps running on http://127.0.0.1:{port} (docs at /docs); Ctrl-C stops it.")
             api.wait()
         else:
-            typer.echo(f"\nTo keep querying: `ssg api` (then curl as above), or `./ssg.sh demo --serve`.")
+            typer.echo("\nTo keep querying: `ssg api` (then curl as above), or `./ssg.sh demo --serve`.")
     finally:
         if api.poll() is None:
             api.terminate()
