@@ -37,6 +37,28 @@ def backproject(
     return pw.astype(np.float32)
 
 
+def world_point_map(
+    depth: Float[np.ndarray, "H W"], K: Float[np.ndarray, "3 3"], T_world_cam: Float[np.ndarray, "4 4"]
+) -> Float[np.ndarray, "H W 3"]:
+    """World point of every pixel (float32), computed once per frame so that overlapping masks share it.
+
+    Shapes:
+        depth: (H, W) -> (H, W, 3) float32
+    """
+    h, w = depth.shape
+    z = depth.astype(np.float32)
+    u = np.arange(w, dtype=np.float32)[None, :]
+    v = np.arange(h, dtype=np.float32)[:, None]
+    x = (u - np.float32(K[0, 2])) * (z / np.float32(K[0, 0]))
+    y = (v - np.float32(K[1, 2])) * (z / np.float32(K[1, 1]))
+    R = T_world_cam[:3, :3].astype(np.float32)
+    t = T_world_cam[:3, 3].astype(np.float32)
+    out = np.empty((h, w, 3), np.float32)
+    for r in range(3):
+        out[..., r] = R[r, 0] * x + R[r, 1] * y + R[r, 2] * z + t[r]
+    return out
+
+
 def voxel_downsample(
     points: Float[Tensor, "N 3"],
     segment_ids: Int[Tensor, " N"],

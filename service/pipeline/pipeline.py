@@ -208,11 +208,11 @@ class Pipeline:
         """Back-projected world points of every mask (pre-voxelized) and their mask index: DBSCAN's input."""
         import torch
 
-        from service.pipeline.geometry import backproject, voxel_downsample
+        from service.pipeline.geometry import voxel_downsample, world_point_map
 
         valid = frame.depth > 0
         seg_idx, vs, us = np.nonzero(masks & valid[None])
-        pts = backproject(frame.depth, frame.K, frame.T_world_cam, vs, us)
+        pts = world_point_map(frame.depth, frame.K, frame.T_world_cam)[vs, us]
         device = torch.device(self._device)
         p = torch.from_numpy(pts).to(device)
         s = torch.from_numpy(seg_idx.astype(np.int64)).to(device)

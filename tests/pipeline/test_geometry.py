@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from service.pipeline.geometry import backproject, descriptor, oriented_box, touching_pairs, voxel_downsample
+from service.pipeline.geometry import (
+    backproject,
+    descriptor,
+    oriented_box,
+    touching_pairs,
+    voxel_downsample,
+    world_point_map,
+)
 
 K = np.array([[100.0, 0, 50], [0, 100.0, 40], [0, 0, 1]])
 
@@ -73,3 +80,15 @@ def test_touching_pairs_with_5cm_padding() -> None:
     # Gap 0.09 <= 0.1 (two paddings) touches, gap 0.11 does not.
     assert touching_pairs(lo, hi).tolist() == [[0, 1], [1, 2]]
     assert touching_pairs(lo[:1], hi[:1]).shape == (0, 2)
+
+
+def test_world_point_map_equals_backproject() -> None:
+    rng = np.random.default_rng(2)
+    depth = rng.uniform(0.5, 6.0, (30, 40)).astype(np.float32)
+    T = np.eye(4)
+    T[:3, :3] = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]], float)
+    T[:3, 3] = [0.5, -2.0, 1.0]
+    vs, us = np.nonzero(np.ones((30, 40), bool))
+    np.testing.assert_allclose(
+        world_point_map(depth, K, T)[vs, us], backproject(depth, K, T, vs, us), atol=1e-5
+    )
