@@ -242,8 +242,12 @@ def run(
     clients: int = 32,
     duration_s: float = 60.0,
     json_path: Path | None = None,
+    keep: bool = False,
 ) -> dict[str, Any]:
-    """Run the benchmark and print its table; returns the figures (also written to ``json_path``)."""
+    """Run the benchmark and print its table; returns the figures (also written to ``json_path``).
+
+    The bench maps are deleted at the end unless ``keep`` (then the next run reuses them).
+    """
     import httpx
 
     from service.pipeline.encoders import CONSE_NAME, text_encoder_for
@@ -363,6 +367,15 @@ def run(
         server.join(timeout=10)
         if server.is_alive():
             server.kill()
+        if not keep:
+            from service.store.repository import MapStore
+
+            cleanup = create_driver(settings)
+            try:
+                for m in maps:
+                    MapStore(cleanup).delete_map(m.map_id)
+            finally:
+                cleanup.close()
     print_table(
         "ssg bench api (HTTP on 127.0.0.1, uvicorn 1 worker; latencies in ms)",
         ["measure", "p50", "p95", "target p95", "errors"],

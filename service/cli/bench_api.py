@@ -16,6 +16,7 @@ def bench_api(
     clients: Annotated[int, typer.Option(help="Concurrent clients of the load run.")] = 32,
     queries: Annotated[int, typer.Option(help="Sequential queries per latency measure.")] = 200,
     sizes: Annotated[str, typer.Option(help="Comma-separated map sizes (objects).")] = "1000,10000",
+    keep: Annotated[bool, typer.Option(help="Keep the bench maps (bench-api-N) for the next run.")] = False,
 ) -> None:
     """Latency p50/p95 of text queries at each map size and of a Cypher lookup by id; load run throughput."""
     from service.bench.api import run
