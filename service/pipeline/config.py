@@ -57,17 +57,17 @@ class DbscanConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    eps: float = Field(0.05, gt=0)
+    eps: float = Field(default=0.05, gt=0)
     """Neighbourhood radius (metres)."""
-    min_points: int = Field(5, ge=1)
+    min_points: int = Field(default=5, ge=1)
     """Neighbours (the point included) that make a core point."""
-    pre_voxel: float = Field(0.02, ge=0)
+    pre_voxel: float = Field(default=0.02, ge=0)
     """Points are first averaged per cell of this size (metres; 0: off), so that DBSCAN's cost and its
     density scale do not depend on the image resolution or the distance; keep it below ``eps``. At the
     default (the voxel size) DBSCAN runs on the voxelized cloud, i.e. voxelization comes before the
     flying-pixel filter instead of after it: a flying pixel is an isolated voxel either way, and the cost
     drops by the number of pixels per voxel."""
-    keep_ratio: float = Field(0.3, gt=0, le=1)
+    keep_ratio: float = Field(default=0.3, gt=0, le=1)
     """Clusters at least this fraction of a segment's largest cluster are kept with it."""
     neighbours: Literal["auto", "grid", "kdtree"] = "auto"
     """Radius-graph backend: ``grid`` (torch, any device), ``kdtree`` (scipy, CPU), ``auto`` (kdtree on CPU)."""
@@ -87,13 +87,13 @@ class PipelineConfig(BaseModel):
     refine: RefineConfig = Field(default_factory=RefineConfig)
     view: ViewQualityConfig = Field(default_factory=ViewQualityConfig)
     dbscan: DbscanConfig = Field(default_factory=DbscanConfig)
-    voxel_size: float = Field(0.02, gt=0)
+    voxel_size: float = Field(default=0.02, gt=0)
     """Voxel size of segments (metres): points are averaged per voxel, voxels are ``floor(p / voxel_size)``."""
-    max_depth: float = Field(8.0, gt=0)
+    max_depth: float = Field(default=8.0, gt=0)
     """Depth beyond this (metres) is treated as no measurement."""
-    min_voxels: int = Field(3, ge=1)
+    min_voxels: int = Field(default=3, ge=1)
     """Segments with fewer occupied voxels after DBSCAN are dropped."""
-    touch_padding: float = Field(0.05, ge=0)
+    touch_padding: float = Field(default=0.05, ge=0)
     """Boxes padded by this (metres) that intersect make a touching pair (the paper's 5 cm)."""
     static_map: StaticMapConfig | None = None
     """Optional mesh of the building; depth on it is dropped before segmentation."""

@@ -15,13 +15,13 @@ class FilterConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    min_confidence: float = Field(0.3, ge=0, le=1)
+    min_confidence: float = Field(default=0.3, ge=0, le=1)
     """Masks scored below this by the segmenter are dropped."""
-    min_area: float = Field(0.0008, ge=0, le=1)
+    min_area: float = Field(default=0.0008, ge=0, le=1)
     """Smallest mask, as a fraction of the image area (0.0008: 61 px at 320x240, 246 px at 640x480)."""
-    max_aspect: float = Field(12.0, ge=1)
+    max_aspect: float = Field(default=12.0, ge=1)
     """Largest ratio of the long to the short side of a mask's pixel box."""
-    max_area: float = Field(1.0, gt=0, le=1)
+    max_area: float = Field(default=1.0, gt=0, le=1)
     """Largest mask, as a fraction of the image area (1: no limit)."""
 
 

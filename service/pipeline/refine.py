@@ -15,9 +15,9 @@ class RefineConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     enabled: bool = True
-    depth_abs: float = Field(0.02, ge=0)
+    depth_abs: float = Field(default=0.02, ge=0)
     """Constant part of the discontinuity threshold (metres)."""
-    depth_rel: float = Field(0.01, ge=0)
+    depth_rel: float = Field(default=0.01, ge=0)
     """Quadratic part (metres per square metre of depth): noise of depth sensors grows with depth squared."""
 
 

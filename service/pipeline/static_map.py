@@ -22,7 +22,7 @@ class StaticMapConfig(BaseModel):
 
     mesh: Path
     """Mesh file open3d reads (.ply, .obj, .stl, .off, .gltf)."""
-    tolerance: float = Field(0.05, gt=0)
+    tolerance: float = Field(default=0.05, gt=0)
     """A measured range within this distance (metres) of the mesh along the ray is static."""
 
     def build(self) -> StaticMapFilter:

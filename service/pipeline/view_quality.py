@@ -27,11 +27,11 @@ class ViewQualityConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    area_ref: float = Field(0.05, gt=0, le=1)
-    depth_ref: float = Field(1.0, ge=0)
-    depth_scale: float = Field(3.0, gt=0)
-    max_depth: float = Field(10.0, gt=0)
-    border_penalty: float = Field(0.15, ge=0, lt=0.25)
+    area_ref: float = Field(default=0.05, gt=0, le=1)
+    depth_ref: float = Field(default=1.0, ge=0)
+    depth_scale: float = Field(default=3.0, gt=0)
+    max_depth: float = Field(default=10.0, gt=0)
+    border_penalty: float = Field(default=0.15, ge=0, lt=0.25)
 
 
 def view_scores(

@@ -40,29 +40,29 @@ class GeometricConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     type: Literal["geometric"] = "geometric"
-    max_width: int = Field(320, ge=16)
+    max_width: int = Field(default=320, ge=16)
     """Work on an image at most this wide (integer down-sampling); masks are returned at full size."""
-    max_depth: float = Field(8.0, gt=0)
+    max_depth: float = Field(default=8.0, gt=0)
     """Depths beyond this (metres) count as invalid."""
-    depth_abs: float = Field(0.02, ge=0)
+    depth_abs: float = Field(default=0.02, ge=0)
     """Constant part of the depth-discontinuity threshold (metres)."""
-    depth_rel: float = Field(0.01, ge=0)
+    depth_rel: float = Field(default=0.01, ge=0)
     """Quadratic part of the depth-discontinuity threshold (metres per square metre of depth)."""
-    concave_deg: float = Field(25.0, gt=0, lt=180)
+    concave_deg: float = Field(default=25.0, gt=0, lt=180)
     """Minimum angle between the normals of a concave fold that cuts segments (degrees)."""
-    fold_deg: float = Field(45.0, gt=0, lt=180)
+    fold_deg: float = Field(default=45.0, gt=0, lt=180)
     """Folds sharper than this (convex or concave) suppress colour edges: shading, not a boundary."""
-    normal_smooth: int = Field(5, ge=1)
+    normal_smooth: int = Field(default=5, ge=1)
     """Box filter (pixels, odd) applied to the depth before normals are taken (noise)."""
-    normal_step: int = Field(2, ge=1)
+    normal_step: int = Field(default=2, ge=1)
     """Pixel step of the finite differences for normals (working resolution)."""
     colour_edges: bool = True
     """Cut at strong colour edges too."""
-    canny_low: float = Field(30.0, ge=0)
-    canny_high: float = Field(60.0, ge=0)
-    min_pixels: int = Field(40, ge=1)
+    canny_low: float = Field(default=30.0, ge=0)
+    canny_high: float = Field(default=60.0, ge=0)
+    min_pixels: int = Field(default=40, ge=1)
     """Smallest component kept, in working-resolution pixels."""
-    grow_steps: int = Field(5, ge=0)
+    grow_steps: int = Field(default=5, ge=0)
     """Region-growing steps that give edge pixels back to a neighbouring component."""
 
     def build(self) -> GeometricSegmenter:

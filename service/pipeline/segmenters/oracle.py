@@ -21,7 +21,7 @@ class OracleConfig(BaseModel):
     type: Literal["oracle"] = "oracle"
     ignore_ids: tuple[int, ...] = ()
     """Instance ids never returned (e.g. the floor and walls, to mimic the paper's static-map filter)."""
-    min_pixels: int = Field(1, ge=1)
+    min_pixels: int = Field(default=1, ge=1)
     """Instances with fewer visible pixels are left out."""
 
     def build(self) -> OracleSegmenter:
