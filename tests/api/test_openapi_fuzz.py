@@ -19,7 +19,8 @@ EXAMPLES_PER_OPERATION = 12
 def test_no_server_errors(driver, tmp_path: Path) -> None:
     key, _ = KeyStore(tmp_path / "keys.json").add(Role.admin, name="fuzz")
     headers = {"Authorization": f"Bearer {key}"}
-    seed_map(driver, f"fuzz-{uuid.uuid4().hex[:8]}")  # one real map so that some generated ids hit data
+    real = seed_map(driver, f"fuzz-{uuid.uuid4().hex[:8]}")  # a real map: half the cases are pointed at it
+    turn = [0]
     app = create_app(
         make_settings(tmp_path, cypher_timeout_s=2.0, spool_max_frames=4),
         driver=driver,
@@ -42,6 +43,12 @@ def test_no_server_errors(driver, tmp_path: Path) -> None:
             database=None,
         )
         def check(case) -> None:
+            turn[0] += 1
+            params = case.path_parameters or {}
+            if turn[0] % 2 == 0 and "map_id" in params:
+                params["map_id"] = real.map_id
+            if turn[0] % 2 == 0 and "object_id" in params:
+                params["object_id"] = real.mug
             t0 = time.monotonic()
             try:
                 response = case.call(headers=headers, timeout=60)
@@ -56,5 +63,8 @@ def test_no_server_errors(driver, tmp_path: Path) -> None:
     for op in operations:
         checker(op)()
     assert failures == []
+    # The cases pointed at the real map reached the code behind the 404s.
+    for op in ("GET /maps/{map_id}/objects", "GET /objects/{object_id}", "POST /maps/{map_id}/query/text"):
+        assert 200 in seen[op], (op, seen[op])
     assert max(slow)[0] < 30, sorted(slow, reverse=True)[:3]
     assert len(seen) == len(operations)
