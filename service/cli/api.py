@@ -13,10 +13,14 @@ keys_app = typer.Typer(help="API keys (stored hashed; roles read < write < admin
 
 
 def api_command(
-    host: Annotated[str | None, typer.Option(help="Bind address (default 127.0.0.1; elsewhere every endpoint needs a key).")] = None,
+    host: Annotated[
+        str | None,
+        typer.Option(help="Bind address (default 127.0.0.1; elsewhere every endpoint needs a key)."),
+    ] = None,
     port: Annotated[int | None, typer.Option(help="TCP port (default 8000).")] = None,
     open_reads: Annotated[
-        bool | None, typer.Option("--open-reads/--closed-reads", help="Reads without a key (default: only on loopback).")
+        bool | None,
+        typer.Option("--open-reads/--closed-reads", help="Reads without a key (default: only on loopback)."),
     ] = None,
     log_level: Annotated[str, typer.Option(help="uvicorn log level.")] = "info",
 ) -> None:
@@ -26,7 +30,9 @@ def api_command(
     from service.api.app import create_app
 
     settings = get_settings()
-    updates = {k: v for k, v in {"host": host, "port": port, "open_reads": open_reads}.items() if v is not None}
+    updates = {
+        k: v for k, v in {"host": host, "port": port, "open_reads": open_reads}.items() if v is not None
+    }
     settings = settings.model_copy(update={"api": settings.api.model_copy(update=updates)})
     app = create_app(settings)
     uvicorn.run(app, host=settings.api.host, port=settings.api.port, log_level=log_level)
@@ -67,7 +73,11 @@ def keys_list() -> None:
     if not keys:
         typer.echo(f"no keys in {path}")
     for k in keys:
-        state = "active" if k.revoked_at is None else "revoked " + time.strftime("%Y-%m-%d %H:%M", time.gmtime(k.revoked_at))
+        state = (
+            "active"
+            if k.revoked_at is None
+            else "revoked " + time.strftime("%Y-%m-%d %H:%M", time.gmtime(k.revoked_at))
+        )
         created = time.strftime("%Y-%m-%d %H:%M", time.gmtime(k.created_at))
         typer.echo(f"{k.key_id}  {k.role.value:<5}  {state:<24}  created {created}  {k.name}")
 
