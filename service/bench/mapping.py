@@ -39,6 +39,9 @@ class LatencyPoint:
     segments_per_frame: float
     mapping_p50_ms: float
     mapping_p95_ms: float
+    mapping_cpu_p50_ms: float
+    """Process CPU time of the same work: what the frame costs on an uncontended core."""
+    mapping_cpu_p95_ms: float
     commit_p50_ms: float | None
     commit_p95_ms: float | None
     total_p50_ms: float
@@ -93,15 +96,16 @@ def latency(
             new = scene.add_objects(min(100, target - mapper.n_objects))
             commit(mapper.integrate(scene.observe(frame, new, split_prob=0.0, rng=rng)))
             frame += 1
-        maps, commits, nseg = [], [], []
+        maps, cpus, commits, nseg = [], [], [], []
         stages: dict[str, list[float]] = {}
         for _ in range(timed_frames):
             seen = scene.neighbourhood(segments * 2 // 3, rng)
             new = scene.add_objects(segments - len(seen) - 3)
             graph: LocalGraph = scene.observe(frame, seen + new, split_prob=0.15, rng=rng)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             delta = mapper.integrate(graph)
             maps.append((time.perf_counter() - t0) * 1e3)
+            cpus.append((time.process_time() - c0) * 1e3)
             commits.append(commit(delta))
             nseg.append(len(graph.segments))
             for k, v in delta.timings_ms:
@@ -116,6 +120,8 @@ def latency(
                 segments_per_frame=float(np.mean(nseg)),
                 mapping_p50_ms=float(np.percentile(maps, 50)),
                 mapping_p95_ms=float(np.percentile(maps, 95)),
+                mapping_cpu_p50_ms=float(np.percentile(cpus, 50)),
+                mapping_cpu_p95_ms=float(np.percentile(cpus, 95)),
                 commit_p50_ms=float(np.percentile(commits, 50)) if store is not None else None,
                 commit_p95_ms=float(np.percentile(commits, 95)) if store is not None else None,
                 total_p50_ms=float(np.percentile(total, 50)),
@@ -254,7 +260,9 @@ def quality(
                 "background_objects": n_bg,
                 "merges": sum(len(d.merges) for d in deltas),
                 "mapping_ms_total": float(np.sum(ms)),
-                "refinement_ms_total": float(sum(v for d in deltas for k, v in d.timings_ms if k == "stage2")),
+                "refinement_ms_total": float(
+                    sum(v for d in deltas for k, v in d.timings_ms if k == "stage2")
+                ),
                 "mapping_ms_p95": float(np.percentile(ms, 95)) if ms else 0.0,
                 "predicates": rep.predicates.as_dict(),
             }

@@ -66,6 +66,8 @@ def bench_mapping(
             round(p.segments_per_frame, 1),
             p.mapping_p50_ms,
             p.mapping_p95_ms,
+            p.mapping_cpu_p50_ms,
+            p.mapping_cpu_p95_ms,
             "-" if p.commit_p50_ms is None else p.commit_p50_ms,
             "-" if p.commit_p95_ms is None else p.commit_p95_ms,
             p.total_p50_ms,
@@ -81,6 +83,8 @@ def bench_mapping(
             "seg/frame",
             "map p50",
             "map p95",
+            "map cpu p50",
+            "map cpu p95",
             "commit p50",
             "commit p95",
             "total p50",
@@ -89,7 +93,9 @@ def bench_mapping(
         ],
         rows,
     )
-    print(f"worker RSS growth: {rss_per_k:.1f} MiB per 1,000 objects")
+    import os
+
+    print(f"worker RSS growth: {rss_per_k:.1f} MiB per 1,000 objects; load average {os.getloadavg()[0]:.1f}")
     figures["latency"] = [p.__dict__ for p in points]
     figures["rss_mib_per_1000_objects"] = rss_per_k
     figures["map_id"] = map_id if commit else None

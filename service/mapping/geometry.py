@@ -17,6 +17,7 @@ _BITS = 21
 _OFFSET = 1 << (_BITS - 1)
 _MASK = (1 << _BITS) - 1
 MAX_LEVEL = 20
+_LEVEL_SAMPLE = 64
 
 
 def pack(voxels: Int[np.ndarray, "M 3"]) -> Int[np.ndarray, "M"]:
@@ -25,16 +26,24 @@ def pack(voxels: Int[np.ndarray, "M 3"]) -> Int[np.ndarray, "M"]:
     Shapes:
         voxels: (M, 3) integer cells -> (K,) int64 keys, K <= M.
     """
+    return unique_sorted(pack_raw(voxels))
+
+
+def pack_raw(voxels: Int[np.ndarray, "M 3"]) -> Int[np.ndarray, "M"]:
+    """int64 keys of voxel cells in row order (duplicates kept).
+
+    Shapes:
+        voxels: (M, 3) -> (M,) int64.
+    """
     v = np.asarray(voxels, dtype=np.int64).reshape(-1, 3) + _OFFSET
-    keys = (v[:, 0] << (2 * _BITS)) | (v[:, 1] << _BITS) | v[:, 2]
-    return unique_sorted(keys)
+    return (v[:, 0] << (2 * _BITS)) | (v[:, 1] << _BITS) | v[:, 2]
 
 
 def unique_sorted(keys: np.ndarray) -> np.ndarray:
     """Sorted unique values of an int64 array (a sort and a mask: faster here than numpy's hashing unique)."""
     if keys.size <= 1:
         return np.asarray(keys, dtype=np.int64).copy()
-    a = np.sort(keys, kind="stable")
+    a = np.sort(keys)
     keep = np.empty(a.shape[0], dtype=bool)
     keep[0] = True
     np.not_equal(a[1:], a[:-1], out=keep[1:])
@@ -84,14 +93,15 @@ def level_of(keys: np.ndarray, cap: int) -> int:
     """The thinning level of a stored voxel set, derived from the set alone (so a resumed map agrees).
 
     A set smaller than a quarter of the cap was never thinned; otherwise its level is the number of low hash
-    bits that all its cells share (a set of several hundred cells shares extra bits only with probability
-    2^-size).
+    bits shared by an evenly spaced sample of 64 of its cells (all cells of a level-l set share l bits; a
+    sample shares one more only with probability 2^-64). A deterministic function of the set either way.
     """
     if keys.size < max(cap // 4, 1):
         return 0
-    acc = np.bitwise_or.reduce(_mix(keys))
+    sample = keys[:: max(1, keys.size // _LEVEL_SAMPLE)]
+    acc = int(np.bitwise_or.reduce(_mix(sample)))
     level = 0
-    while level < MAX_LEVEL and not (int(acc) >> level) & 1:
+    while level < MAX_LEVEL and not (acc >> level) & 1:
         level += 1
     return level
 

@@ -173,11 +173,11 @@ class Mapper:
             o.semantic = np.asarray(st.semantic, dtype=np.float32).copy()
             o.keys = geo.pack(st.voxels)
             o.level = geo.level_of(o.keys, self.config.max_voxels)
+            o.blocks = geo.unique_sorted(geo.pack_raw(np.floor_divide(geo.unpack(o.keys), self._block)))
             o.centroid = np.asarray(st.centroid, dtype=np.float32).copy()
             o.bmin = np.asarray(st.bbox_min, dtype=np.float32).copy()
             o.bmax = np.asarray(st.bbox_max, dtype=np.float32).copy()
             o.descriptor = np.asarray(st.descriptor, dtype=np.float32).copy()
-            o.blocks = self._blocks(o.keys)
             self._objs[seq] = o
             self._index(o)
             self._next_seq = max(self._next_seq, seq + 1)
@@ -206,31 +206,47 @@ class Mapper:
 
     # -------------------------------------------------------------- geometry
 
-    def _blocks(self, keys: np.ndarray) -> np.ndarray:
-        return geo.pack(np.floor_divide(geo.unpack(keys), self._block))
-
     def _refresh_geometry(self, o: _Obj) -> None:
-        vs = self._vs
-        o.level = geo.level_of(o.keys, self.config.max_voxels)
-        o.blocks = self._blocks(o.keys)
-        if o.keys.size == 0:
-            zero = np.zeros(3, dtype=np.float32)
-            o.centroid, o.bmin, o.bmax = zero, zero.copy(), zero.copy()
-            o.descriptor = np.zeros(11, dtype=np.float32)
+        self._refresh_many([o])
+
+    def _refresh_many(self, objs: list[_Obj]) -> None:
+        """Box, centroid, descriptor, thinning level and hash blocks of objects whose voxels changed.
+
+        One vectorised pass over all their cells (segment-wise reductions), because per-object numpy calls
+        dominate the frame time otherwise. Every value is a function of the object's voxel set alone.
+        """
+        vs, cap = self._vs, self.config.max_voxels
+        live = [o for o in objs if o.keys.size]
+        for o in objs:
+            if not o.keys.size:
+                zero = np.zeros(3, dtype=np.float32)
+                o.centroid, o.bmin, o.bmax = zero, zero.copy(), zero.copy()
+                o.descriptor = np.zeros(11, dtype=np.float32)
+                o.level, o.blocks = 0, np.zeros(0, dtype=np.int64)
+        if not live:
             return
-        cells = geo.unpack(o.keys)
-        o.bmin = (cells.min(axis=0).astype(np.float64) * vs).astype(np.float32)
-        o.bmax = ((cells.max(axis=0).astype(np.float64) + 1.0) * vs).astype(np.float32)
-        # The descriptor from a consistent sample of at most _GEOMETRY_SAMPLE cells: a deterministic function
-        # of the voxel set, at a fraction of the cost for large objects.
-        o.centroid = ((cells.mean(axis=0, dtype=np.float64) + 0.5) * vs).astype(np.float32)
-        sample = geo.cap_keys(o.keys, 0, _GEOMETRY_SAMPLE)[0] if o.keys.size > _GEOMETRY_SAMPLE else o.keys
-        d = geo.descriptor((geo.unpack(sample).astype(np.float64) + 0.5) * vs).astype(np.float64)
-        # Voxel centres span one cell less than the surfaces they sample.
-        d[6:9] += vs
-        d[9] = d[6:9].max()
-        d[10] = d[6] * d[7] * d[8]
-        o.descriptor = d.astype(np.float32)
+        sizes = np.array([o.keys.size for o in live])
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        cells = geo.unpack(np.concatenate([o.keys for o in live]))
+        mins = np.minimum.reduceat(cells, starts, axis=0).astype(np.float64)
+        maxs = np.maximum.reduceat(cells, starts, axis=0).astype(np.float64)
+        sums = np.add.reduceat(cells.astype(np.float64), starts, axis=0)
+        blocks = geo.pack_raw(np.floor_divide(cells, self._block))
+        for k, o in enumerate(live):
+            o.level = geo.level_of(o.keys, cap)
+            o.blocks = geo.unique_sorted(blocks[starts[k] : starts[k] + sizes[k]])
+            o.bmin = (mins[k] * vs).astype(np.float32)
+            o.bmax = ((maxs[k] + 1.0) * vs).astype(np.float32)
+            o.centroid = ((sums[k] / sizes[k] + 0.5) * vs).astype(np.float32)
+            # The descriptor from an evenly spaced sample of the (sorted) cells: a deterministic function of
+            # the voxel set, at a fraction of the cost for large objects.
+            sample = o.keys[:: max(1, o.keys.size // _GEOMETRY_SAMPLE)]
+            d = geo.descriptor((geo.unpack(sample).astype(np.float64) + 0.5) * vs).astype(np.float64)
+            # Voxel centres span one cell less than the surfaces they sample.
+            d[6:9] += vs
+            d[9] = d[6:9].max()
+            d[10] = d[6] * d[7] * d[8]
+            o.descriptor = d.astype(np.float32)
 
     def _index(self, o: _Obj) -> None:
         self._grid.insert(o.seq, o.bmin, o.bmax)
@@ -388,9 +404,9 @@ class Mapper:
                 self._observe(o, p, frame)
                 modified.add(o.seq)
             seg_obj.append(o.seq)
-        for s in sorted(modified.union(created)):
-            o = self._objs[s]
-            self._refresh_geometry(o)
+        changed = [self._objs[s] for s in sorted(modified.union(created))]
+        self._refresh_many(changed)
+        for o in changed:
             self._index(o)
         t1 = time.perf_counter()
         timings.append(("stage1", (t1 - t0) * 1e3))
