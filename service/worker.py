@@ -37,8 +37,17 @@ PRESETS = ("offline", "paper", "oracle")
 class FramePipeline(Protocol):
     """What the worker needs of the perception pipeline (``service.pipeline.pipeline.Pipeline``)."""
 
-    semantic_dim: int
-    dense_dim: int
+    @property
+    def semantic_dim(self) -> int: ...
+
+    @property
+    def dense_dim(self) -> int: ...
+
+    @property
+    def encoder_name(self) -> str: ...
+
+    @property
+    def voxel_size(self) -> float: ...
 
     def process(self, frame: Frame) -> LocalGraph: ...
 
@@ -290,10 +299,10 @@ def run_worker(
         with_retry(lambda: store.apply_schema(int(pipe.semantic_dim)), "schema", policy, report)
         spec = MapSpec(
             map_id=map_id,
-            encoder=str(getattr(pipe, "encoder_name", preset)),
+            encoder=str(pipe.encoder_name),
             semantic_dim=int(pipe.semantic_dim),
             dense_dim=int(pipe.dense_dim),
-            voxel_size=float(getattr(pipe, "voxel_size", 0.02)),
+            voxel_size=float(pipe.voxel_size),
             name=name or map_id,
         )
         spec = with_retry(lambda: store.ensure_map(spec), "ensure_map", policy, report)

@@ -7,7 +7,7 @@ objects compared at the higher of their two levels keep exactly the same cells o
 overlap is estimated without bias.
 """
 
-# ruff: noqa: F821, UP037  (jaxtyping shape strings are not forward references)
+# ruff: noqa: F821  (jaxtyping shape strings are not forward references)
 from __future__ import annotations
 
 import numpy as np

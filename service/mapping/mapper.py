@@ -88,6 +88,25 @@ class _Obj:
         "weight",
     )
 
+    seq: int
+    id: str
+    first: int
+    last: int
+    n_obs: int
+    weight: float
+    dense: np.ndarray
+    semantic: np.ndarray
+    keys: np.ndarray
+    """Sorted packed voxel keys (``geometry.pack``)."""
+    level: int
+    """Consistent-thinning level of ``keys``."""
+    blocks: np.ndarray
+    """Sorted packed keys of the spatial-hash blocks the object occupies."""
+    centroid: np.ndarray
+    bmin: np.ndarray
+    bmax: np.ndarray
+    descriptor: np.ndarray
+
     def __init__(self, seq: int, oid: str) -> None:
         self.seq = seq
         self.id = oid
@@ -479,7 +498,12 @@ class Mapper:
                 descriptor=np.asarray(p.seg.descriptor, dtype=np.float32),
                 n_points=int(p.seg.points.shape[0]),
                 view_score=float(p.seg.view_score),
-                pixel_box=tuple(int(x) for x in p.seg.pixel_box),
+                pixel_box=(
+                    int(p.seg.pixel_box[0]),
+                    int(p.seg.pixel_box[1]),
+                    int(p.seg.pixel_box[2]),
+                    int(p.seg.pixel_box[3]),
+                ),
                 dense=np.asarray(p.seg.dense, dtype=np.float32),
                 semantic=np.asarray(p.seg.semantic, dtype=np.float32),
                 voxels=np.asarray(p.seg.voxels, dtype=np.int32).reshape(-1, 3),

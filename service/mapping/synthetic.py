@@ -15,8 +15,8 @@ from service.records import Frame, LocalGraph, LocalSegment
 
 
 def box_segment(
-    bmin: Sequence[float],
-    bmax: Sequence[float],
+    bmin: Sequence[float] | np.ndarray,
+    bmax: Sequence[float] | np.ndarray,
     dense: np.ndarray,
     semantic: np.ndarray,
     voxel_size: float,
@@ -92,7 +92,7 @@ def unit(dim: int, seed: int) -> np.ndarray:
 
 def jitter(v: np.ndarray, amount: float, seed: int) -> np.ndarray:
     """``v`` perturbed by noise of relative size ``amount``, renormalised (another view of the same object)."""
-    n = np.random.default_rng(seed).standard_normal(v.shape[0]).astype(np.float32)
+    n = np.asarray(np.random.default_rng(seed).standard_normal(v.shape[0]), dtype=np.float32)
     return geo.normalise(v + amount * geo.normalise(n))
 
 

@@ -18,7 +18,9 @@ def test_toml_with_mapping_and_pipeline_sections(tmp_path: Path) -> None:
     )
     cfg = load_mapping_config(p)
     assert cfg.refinement == "full" and cfg.max_voxels == 500 and cfg.stage2.full_every == 7
-    assert isinstance(cfg.predicates, GnnPredicateConfig) and cfg.predicates.checkpoint == Path("ipp.safetensors")
+    assert isinstance(cfg.predicates, GnnPredicateConfig) and cfg.predicates.checkpoint == Path(
+        "ipp.safetensors"
+    )
 
 
 def test_json_and_yaml_mapping_files(tmp_path: Path) -> None:
