@@ -13,6 +13,7 @@ services:
       NEO4J_server_memory_heap_max__size: "${NEO4J_HEAP:-2g}"
       NEO4J_server_memory_pagecache_size: "${NEO4J_PAGECACHE:-2g}"
       NEO4J_db_transaction_timeout: "60s"
+      NEO4J_db_memory_transaction_max: "1g"
     ports:
       - "127.0.0.1:7687:7687"
     volumes:

@@ -19,6 +19,9 @@ need_apt() {
 setup() {
   command -v java >/dev/null 2>&1 || need_apt openjdk-17-jre-headless
   command -v mvn  >/dev/null 2>&1 || need_apt maven
+  # open3d's wheel links libusb and libgomp, which slim Debian images lack.
+  dpkg -s libusb-1.0-0 >/dev/null 2>&1 || need_apt libusb-1.0-0
+  dpkg -s libgomp1 >/dev/null 2>&1 || need_apt libgomp1
   if [ ! -x "$PY" ]; then
     python3 -m venv "$VENV"
     "$PY" -m pip install -q --upgrade pip setuptools wheel
