@@ -41,7 +41,7 @@ class Stage1Config(_Strict):
 class Stage2Config(_Strict):
     """Active refinement: objects created or modified this frame against their spatial neighbours."""
 
-    min_overlap: float = Field(default=0.25, ge=0.0, le=1.0)
+    min_overlap: float = Field(default=0.55, ge=0.0, le=1.0)
     """Voxel overlap |A ∩ B| / min(|A|, |B|) needed to merge two objects."""
     min_cosine: float = Field(default=0.3, ge=-1.0, le=1.0)
     """Feature stability: dense-feature cosine of the two running means needed to merge them."""

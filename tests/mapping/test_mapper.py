@@ -86,8 +86,8 @@ def _chain(config: MappingConfig) -> tuple[Mapper, object]:
     f = syn.unit(D, 1)
     segs = [
         _seg([0.0, 0, 0], [0.3, 0.3, 0.3], syn.jitter(f, 0.1, 1)),
-        _seg([0.2, 0, 0], [0.5, 0.3, 0.3], syn.jitter(f, 0.1, 2)),
-        _seg([0.4, 0, 0], [0.7, 0.3, 0.3], syn.jitter(f, 0.1, 3)),
+        _seg([0.1, 0, 0], [0.9, 0.3, 0.3], syn.jitter(f, 0.1, 2)),
+        _seg([0.6, 0, 0], [0.9, 0.3, 0.3], syn.jitter(f, 0.1, 3)),
     ]
     # A and C share no voxel: only the chain through B can join them.
     a, c = geo.pack(segs[0].voxels), geo.pack(segs[2].voxels)
@@ -102,7 +102,7 @@ def test_chain_a_b_c_collapses_within_one_frame() -> None:
     assert {(x.absorbed, x.into) for x in d.merges} == {("m:O1", "m:O0"), ("m:O2", "m:O0")}
     (alive,) = m.state().objects
     assert alive.id == "m:O0" and alive.n_obs == 3
-    assert alive.bbox_min[0] == pytest.approx(0.0) and alive.bbox_max[0] == pytest.approx(0.7)
+    assert alive.bbox_min[0] == pytest.approx(0.0) and alive.bbox_max[0] == pytest.approx(0.9)
 
 
 def test_greedy_only_keeps_the_chain_fragments() -> None:
