@@ -160,6 +160,7 @@ class Mapper:
         self._hash = VoxelHash()
         self._spurious: set[int] = set()
         self._preds: dict[tuple[str, str, str], Predicate] = {}
+        self._pred_of: dict[str, set[tuple[str, str, str]]] = {}
         self._next_seq = 0
         self._last_frame: int | None = None
         self._model = (
@@ -201,7 +202,7 @@ class Mapper:
             self._index(o)
             self._next_seq = max(self._next_seq, seq + 1)
         for p in state.predicates:
-            self._preds[(p.subject, p.predicate, p.object)] = p
+            self._pred_add(p)
 
     def state(self) -> MapState:
         """The working state, equal to what the store's ``load_state`` returns after this mapper's commits."""
@@ -542,7 +543,7 @@ class Mapper:
         gone_ids: set[str],
         states: dict[int, ObjectState],
     ) -> tuple[tuple[Predicate, ...], tuple[tuple[str, str, str], ...]]:
-        removed: set[tuple[str, str, str]] = {k for k in self._preds if k[0] in gone_ids or k[2] in gone_ids}
+        removed: set[tuple[str, str, str]] = {k for g in gone_ids for k in self._pred_of.get(g, ())}
         pairs: set[tuple[int, int]] = set()
         for i, j in np.asarray(local.touching, dtype=np.int64).reshape(-1, 2).tolist():
             a, b = final_obj[i], final_obj[j]
@@ -556,11 +557,9 @@ class Mapper:
             pair_ids = sorted((self._objs[a].id, self._objs[b].id, a, b) for a, b in pairs)
             involved = {a for a, b in pairs} | {b for a, b in pairs}
             id_to_seq = {self._objs[s].id: s for s in involved}
-            live = [
-                p
-                for k, p in sorted(self._preds.items())
-                if k not in removed and (p.subject in id_to_seq or p.object in id_to_seq)
-            ]
+            # Through the per-object index: the cost follows the objects of this frame, not the map.
+            near = {k for oid in id_to_seq for k in self._pred_of.get(oid, ())} - removed
+            live = [self._preds[k] for k in sorted(near)]
             for p in live:
                 for oid in (p.subject, p.object):
                     if oid not in id_to_seq:
@@ -587,12 +586,27 @@ class Mapper:
             for p in self._model.predict(ctx):
                 if frozenset((p.subject, p.object)) in wanted and p.subject != p.object:
                     predicted[(p.subject, p.predicate, p.object)] = p
-            for k in self._preds:
-                if k not in removed and frozenset((k[0], k[2])) in wanted and k not in predicted:
+            for k in near:
+                if frozenset((k[0], k[2])) in wanted and k not in predicted:
                     removed.add(k)
             upserts = [predicted[k] for k in sorted(predicted)]
         for k in removed:
-            self._preds.pop(k, None)
+            self._pred_remove(k)
         for p in upserts:
-            self._preds[(p.subject, p.predicate, p.object)] = p
+            self._pred_add(p)
         return tuple(upserts), tuple(sorted(removed))
+
+    def _pred_add(self, p: Predicate) -> None:
+        k = (p.subject, p.predicate, p.object)
+        self._preds[k] = p
+        self._pred_of.setdefault(p.subject, set()).add(k)
+        self._pred_of.setdefault(p.object, set()).add(k)
+
+    def _pred_remove(self, k: tuple[str, str, str]) -> None:
+        self._preds.pop(k, None)
+        for oid in (k[0], k[2]):
+            keys = self._pred_of.get(oid)
+            if keys is not None:
+                keys.discard(k)
+                if not keys:
+                    del self._pred_of[oid]
