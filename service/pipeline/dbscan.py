@@ -92,9 +92,24 @@ def dbscan(
         src, dst = radius_pairs(points, eps, segment_ids, chunk_pairs)
     else:
         raise InvalidInput(f"dbscan neighbours must be auto, grid or kdtree, got {neighbours!r}")
-    counts = torch.ones(n, dtype=torch.long, device=device)
-    counts.index_add_(0, src, torch.ones_like(src))
-    counts.index_add_(0, dst, torch.ones_like(dst))
+    return _labels_from_pairs(n, src, dst, min_points, None)
+
+
+def _labels_from_pairs(
+    n: int, src: Tensor, dst: Tensor, min_points: float, weights: Tensor | None
+) -> Int[Tensor, " N"]:
+    """DBSCAN labels from the radius graph (each unordered pair once): cores, union-find, borders."""
+    device = src.device
+    if weights is None:
+        counts = torch.ones(n, dtype=torch.long, device=device)
+        counts.index_add_(0, src, torch.ones_like(src))
+        counts.index_add_(0, dst, torch.ones_like(dst))
+    else:
+        # sklearn's sample_weight: a point is core when the weights in its neighbourhood (itself included)
+        # sum to at least min_samples.
+        counts = weights.clone()
+        counts.index_add_(0, src, weights[dst])
+        counts.index_add_(0, dst, weights[src])
     core = counts >= min_points
 
     both = core[src] & core[dst]
@@ -118,6 +133,189 @@ def dbscan(
         _, inverse = torch.unique(labels[clustered], return_inverse=True)
         labels[clustered] = inverse
     return labels
+
+
+def lattice_offsets(radius: float) -> list[tuple[int, int, int]]:
+    """The forward half (lexicographically positive) of the integer offsets ``d`` with ``|d| <= radius``."""
+    r = int(radius)
+    r2 = radius * radius
+    return [
+        (dx, dy, dz)
+        for dx in range(-r, r + 1)
+        for dy in range(-r, r + 1)
+        for dz in range(-r, r + 1)
+        if (dx, dy, dz) > (0, 0, 0) and dx * dx + dy * dy + dz * dz <= r2
+    ]
+
+
+def lattice_dbscan(
+    cells: Int[Tensor, "N 3"],
+    radius: float,
+    min_points: float,
+    segment_ids: Int[Tensor, " N"] | None = None,
+    weights: Float[Tensor, " N"] | None = None,
+) -> Int[Tensor, " N"]:
+    """DBSCAN of distinct integer lattice points (voxel cells), independently per segment, without a tree.
+
+    Because the points are integers, the ``radius``-neighbours of a cell are the cell plus one of the few
+    integer offsets inside the ball (``lattice_offsets``: 3 forward offsets for radius 1, 13 for sqrt(3), 16
+    for 2, 40 for 2.5). Cells are keyed by ``(segment, x, y, z)`` as one int64, sorted once, and each forward
+    offset is one vectorised ``searchsorted`` over all cells of all segments; the pairs then go through the
+    same core / union-find / border steps as ``dbscan``. The result is exactly scikit-learn's
+    ``DBSCAN(eps=radius, min_samples=min_points).fit(cells, sample_weight=weights)`` per segment, labels
+    numbered as in ``dbscan``.
+
+    Args:
+        cells: Distinct integer cells within each segment (a duplicate ``(segment, cell)`` is an error).
+        radius: Neighbourhood radius in cells (``<= radius`` is a neighbour).
+        min_points: Weight (the point's own included) that makes a core point.
+        segment_ids: Segment of each cell; ``None`` means one segment.
+        weights: Weight of each cell (e.g. the number of points it stands for); ``None`` means 1 each.
+
+    Shapes:
+        cells: (N, 3) integer; segment_ids, weights: (N,); returns (N,) int64 on the device of ``cells``.
+    """
+    if cells.ndim != 2 or cells.shape[1] != 3:
+        raise InvalidInput(f"lattice_dbscan expects cells of shape (N, 3), got {tuple(cells.shape)}")
+    if cells.dtype.is_floating_point or cells.dtype == torch.bool:
+        raise InvalidInput(f"lattice_dbscan expects integer cells, got {cells.dtype}")
+    if not radius >= 1:
+        raise InvalidInput(f"lattice_dbscan radius must be >= 1 cell, got {radius}")
+    if not min_points > 0:
+        raise InvalidInput(f"lattice_dbscan min_points must be > 0, got {min_points}")
+    n = cells.shape[0]
+    device = cells.device
+    if n == 0:
+        return torch.empty(0, dtype=torch.long, device=device)
+    if segment_ids is None:
+        segment_ids = torch.zeros(n, dtype=torch.long, device=device)
+    elif segment_ids.shape != (n,):
+        raise InvalidInput(f"segment_ids must have shape ({n},), got {tuple(segment_ids.shape)}")
+    seg = segment_ids.to(device=device, dtype=torch.long)
+    if seg.min() < 0:
+        raise InvalidInput("segment_ids must be non-negative")
+    if weights is not None:
+        if weights.shape != (n,):
+            raise InvalidInput(f"weights must have shape ({n},), got {tuple(weights.shape)}")
+        weights = weights.to(device=device, dtype=torch.float64)
+        if not bool((weights > 0).all()):
+            raise InvalidInput("lattice_dbscan weights must be positive")
+    r = int(radius)
+    c = cells.to(torch.long)
+    c = c - c.min(dim=0).values + r  # room for the negative offsets
+    dims = c.max(dim=0).values + r + 1
+    sx, sy, sz = int(dims[0]), int(dims[1]), int(dims[2])
+    if float(int(seg.max()) + 1) * sx * sy * sz >= 2**62:
+        raise InvalidInput("lattice_dbscan grid too large for int64 keys; the cells span too far")
+    keys = ((seg * sx + c[:, 0]) * sy + c[:, 1]) * sz + c[:, 2]
+    deltas = [(dx * sy + dy) * sz + dz for dx, dy, dz in lattice_offsets(radius)]
+    if device.type == "cpu":
+        src, dst = _lattice_pairs_numpy(keys, deltas)
+    else:
+        src, dst = _lattice_pairs_torch(keys, deltas)
+    return _labels_from_pairs(n, src, dst, min_points, weights)
+
+
+NEIGHBOURHOOD_26 = 1.75
+"""A lattice radius whose ball holds exactly the 26-neighbourhood (sqrt(3) <= 1.75 < 2)."""
+
+
+def cell_dbscan(
+    points: Float[Tensor, "N 3"],
+    cell: float,
+    min_points: int,
+    segment_ids: Int[Tensor, " N"] | None = None,
+    radius: float = NEIGHBOURHOOD_26,
+) -> Int[Tensor, " N"]:
+    """DBSCAN of the occupied cells of side ``cell`` (weighted by their points), labels given back per point.
+
+    The flying-pixel filter of the pipeline at a fraction of the cost of point DBSCAN: points are binned into
+    cells of side ``cell`` (the DBSCAN ``eps``), each occupied ``(segment, cell)`` becomes one lattice point
+    weighing its number of points, and ``lattice_dbscan`` clusters those with the 26-neighbourhood. A cell is
+    core when it and its 26 neighbours hold at least ``min_points`` points. Two points closer than ``cell``
+    lie in the same or adjacent cells, so whatever chain of core points point DBSCAN at ``eps = cell`` joins,
+    this joins too (it never splits a surface that point DBSCAN keeps whole); a gap of more than two cells
+    always separates.
+
+    Shapes:
+        points: (N, 3); segment_ids: (N,); returns (N,) int64, -1 for noise.
+    """
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise InvalidInput(f"cell_dbscan expects points of shape (N, 3), got {tuple(points.shape)}")
+    if not cell > 0:
+        raise InvalidInput(f"cell_dbscan cell must be > 0, got {cell}")
+    n = points.shape[0]
+    device = points.device
+    if n == 0:
+        return torch.empty(0, dtype=torch.long, device=device)
+    if not torch.isfinite(points).all():
+        raise InvalidInput("cell_dbscan expects finite coordinates; drop NaN/inf points first")
+    seg = (
+        torch.zeros(n, dtype=torch.long, device=device)
+        if segment_ids is None
+        else segment_ids.to(device=device, dtype=torch.long)
+    )
+    if seg.shape != (n,) or seg.min() < 0:
+        raise InvalidInput(f"segment_ids must be ({n},) non-negative integers")
+    c = torch.floor(points / cell).to(torch.long)
+    c = c - c.min(dim=0).values
+    dims = c.max(dim=0).values + 1
+    sx, sy, sz = int(dims[0]), int(dims[1]), int(dims[2])
+    if float(int(seg.max()) + 1) * sx * sy * sz >= 2**62:
+        raise InvalidInput(f"cell_dbscan grid too large for cell={cell} over these points")
+    key = ((seg * sx + c[:, 0]) * sy + c[:, 1]) * sz + c[:, 2]
+    uniq, inverse, counts = torch.unique(key, return_inverse=True, return_counts=True)
+    cz = uniq % sz
+    cy = torch.div(uniq, sz, rounding_mode="floor") % sy
+    cx = torch.div(uniq, sz * sy, rounding_mode="floor") % sx
+    useg = torch.div(uniq, sz * sy * sx, rounding_mode="floor")
+    labels = lattice_dbscan(
+        torch.stack([cx, cy, cz], dim=1), radius, min_points, useg, weights=counts.to(torch.float64)
+    )
+    return labels[inverse]
+
+
+def _lattice_pairs_torch(keys: Tensor, deltas: list[int]) -> tuple[Tensor, Tensor]:
+    sorted_keys, order = torch.sort(keys)
+    n = keys.numel()
+    if n > 1 and bool((sorted_keys[1:] == sorted_keys[:-1]).any()):
+        raise InvalidInput("lattice_dbscan expects distinct cells per segment; merge duplicates into weights")
+    src_out: list[Tensor] = []
+    dst_out: list[Tensor] = []
+    for delta in deltas:
+        target = sorted_keys + delta
+        pos = torch.searchsorted(sorted_keys, target).clamp_max_(n - 1)
+        hit = sorted_keys[pos] == target
+        src_out.append(order[hit])
+        dst_out.append(order[pos[hit]])
+    empty = torch.empty(0, dtype=torch.long, device=keys.device)
+    return (torch.cat(src_out) if src_out else empty), (torch.cat(dst_out) if dst_out else empty)
+
+
+def _lattice_pairs_numpy(keys: Tensor, deltas: list[int]) -> tuple[Tensor, Tensor]:
+    """The CPU path of the lattice lookups: numpy's sort and searchsorted of sorted queries are about twice
+    as fast as torch's on CPU (SIMD sort, cache-friendly binary search)."""
+    import numpy as np
+
+    k = keys.numpy()
+    order = np.argsort(k)
+    sk = k[order]
+    n = sk.size
+    if n > 1 and bool((sk[1:] == sk[:-1]).any()):
+        raise InvalidInput("lattice_dbscan expects distinct cells per segment; merge duplicates into weights")
+    src_out = []
+    dst_out = []
+    for delta in deltas:
+        target = sk + delta
+        pos = np.searchsorted(sk, target)
+        np.minimum(pos, n - 1, out=pos)
+        hit = np.flatnonzero(sk[pos] == target)
+        src_out.append(order[hit])
+        dst_out.append(order[pos[hit]])
+    if not src_out:
+        empty = torch.empty(0, dtype=torch.long)
+        return empty, empty
+    return torch.from_numpy(np.concatenate(src_out)), torch.from_numpy(np.concatenate(dst_out))
 
 
 def radius_pairs(

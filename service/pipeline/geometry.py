@@ -80,6 +80,11 @@ def voxel_downsample(
             torch.empty((0, 3), dtype=torch.int32, device=device),
             torch.empty(0, dtype=torch.long, device=device),
         )
+    if device.type == "cpu":
+        means_np, cells_np, sid_np = voxel_downsample_np(
+            points.detach().numpy(), segment_ids.numpy(), voxel_size
+        )
+        return torch.from_numpy(means_np), torch.from_numpy(cells_np), torch.from_numpy(sid_np)
     cells = torch.floor(points / voxel_size).to(torch.long)
     seg = segment_ids.to(torch.long)
     # One int64 key per (segment, cell): sorting a 1-D key is much faster than torch.unique(dim=0).
@@ -103,6 +108,34 @@ def voxel_downsample(
     sid = torch.div(uniq, sz * sy * sx, rounding_mode="floor")
     out_cells = torch.stack([cx, cy, cz], dim=1) + lo
     return means, out_cells.to(torch.int32), sid
+
+
+def voxel_downsample_np(
+    points: Float[np.ndarray, "N 3"], segment_ids: Int[np.ndarray, " N"], voxel_size: float
+) -> tuple[Float[np.ndarray, "M 3"], Int[np.ndarray, "M 3"], Int[np.ndarray, " M"]]:
+    """``voxel_downsample`` in numpy (its CPU path): numpy's SIMD argsort and ``reduceat`` over the sorted
+    points are several times faster than torch's unique and ``index_add_`` on a CPU.
+
+    Shapes:
+        points: (N, 3), N >= 1; segment_ids: (N,); returns (M, 3) float32, (M, 3) int32, (M,) int64.
+    """
+    cells = np.floor(points / np.float32(voxel_size)).astype(np.int64)
+    seg = segment_ids.astype(np.int64)
+    lo = cells.min(axis=0)
+    rel = cells - lo
+    dims = rel.max(axis=0) + 1
+    sx, sy, sz = int(dims[0]), int(dims[1]), int(dims[2])
+    if float(int(seg.max()) + 1) * sx * sy * sz >= 2**62:
+        raise InvalidInput(f"voxel grid too large for voxel_size={voxel_size} over these points")
+    key = ((seg * sx + rel[:, 0]) * sy + rel[:, 1]) * sz + rel[:, 2]
+    order = np.argsort(key)
+    sk = key[order]
+    first = np.flatnonzero(np.concatenate([[True], sk[1:] != sk[:-1]]))
+    sums = np.add.reduceat(points[order].astype(np.float64), first, axis=0)
+    counts = np.diff(np.append(first, sk.size))
+    means = (sums / counts[:, None]).astype(np.float32)
+    out_cells = (cells[order[first]]).astype(np.int32)
+    return means, out_cells, seg[order[first]]
 
 
 def oriented_box(

@@ -65,11 +65,21 @@ class Pipeline:
         self._static = config.static_map.build() if config.static_map is not None else None
         self._device = config.dbscan.device or config.device
 
+    @staticmethod
+    def set_threads(config: PipelineConfig) -> None:
+        """Set torch's CPU threads once from ``config.torch_threads`` (default: all cores)."""
+        import os
+
+        import torch
+
+        torch.set_num_threads(config.torch_threads or os.cpu_count() or 1)
+
     @classmethod
     def from_config(cls, config: PipelineConfig) -> Pipeline:
         """Build every stage (loads the models the config names)."""
         from service.pipeline.encoders import build_encoders
 
+        cls.set_threads(config)
         segmenter = config.segmenter.build()
         dense, semantic = build_encoders(config.dense, config.semantic)
         return cls(config, segmenter, dense, semantic)
@@ -157,19 +167,26 @@ class Pipeline:
         semantic: np.ndarray,
         timer: _Timer,
     ) -> tuple[tuple[LocalSegment, ...], np.ndarray]:
-        from service.pipeline.dbscan import dbscan, keep_largest_clusters
+        from service.pipeline.dbscan import cell_dbscan, dbscan, keep_largest_clusters
         from service.pipeline.geometry import descriptor, touching_pairs, voxel_downsample
 
         cfg = self.config
         with timer.stage("backproject"):
-            p, s = self._points(frame, masks)
+            p, c, s = self._points(frame, masks)
         with timer.stage("dbscan"):
-            labels = dbscan(p, cfg.dbscan.eps, cfg.dbscan.min_points, s, neighbours=cfg.dbscan.neighbours)
-            kept = keep_largest_clusters(labels, s, cfg.dbscan.keep_ratio)
+            d = cfg.dbscan
+            if d.method == "cells":
+                labels = cell_dbscan(p, d.eps, d.min_points, s)
+            else:
+                labels = dbscan(p, d.eps, d.min_points, s, neighbours=d.neighbours)
+            kept = keep_largest_clusters(labels, s, d.keep_ratio)
             p, s = p[kept], s[kept]
+            c = c[kept] if c is not None else None
         with timer.stage("voxelize"):
-            vp, vc, vs_id = voxel_downsample(p, s, cfg.voxel_size)
-            vp_np, vc_np, sid_np = vp.cpu().numpy(), vc.cpu().numpy(), vs_id.cpu().numpy()
+            if c is None or d.pre_voxel != cfg.voxel_size:
+                p, c, s = voxel_downsample(p, s, cfg.voxel_size)
+            # Otherwise the pre-voxels are the voxels already (same cells, one mean each).
+            vp_np, vc_np, sid_np = p.cpu().numpy(), c.cpu().numpy(), s.cpu().numpy()
         with timer.stage("geometry"):
             boxes = pixel_boxes(masks)
             bounds = np.searchsorted(sid_np, np.arange(masks.shape[0] + 1))
@@ -204,21 +221,28 @@ class Pipeline:
                 touching = np.zeros((0, 2), np.int64)
         return tuple(segments), touching
 
-    def _points(self, frame: Frame, masks: Bool[np.ndarray, "N H W"]) -> tuple[torch.Tensor, torch.Tensor]:
-        """Back-projected world points of every mask (pre-voxelized) and their mask index: DBSCAN's input."""
+    def _points(
+        self, frame: Frame, masks: Bool[np.ndarray, "N H W"]
+    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+        """Back-projected world points of every mask (pre-voxelized), their cells (``None`` without
+        pre-voxelization) and their mask index: DBSCAN's input, sorted by mask then cell."""
         import torch
 
         from service.pipeline.geometry import voxel_downsample, world_point_map
 
-        valid = frame.depth > 0
-        seg_idx, vs, us = np.nonzero(masks & valid[None])
-        pts = world_point_map(frame.depth, frame.K, frame.T_world_cam)[vs, us]
+        # The valid pixels of any mask are back-projected once (not the whole image), then gathered per mask.
+        union = masks.any(axis=0) & (frame.depth > 0)
+        flat = np.flatnonzero(union)
+        world = world_point_map(frame.depth, frame.K, frame.T_world_cam).reshape(-1, 3)[flat]
+        m = masks.reshape(masks.shape[0], -1)[:, flat]
+        seg_idx, j = np.nonzero(m)
+        pts = world[j]
         device = torch.device(self._device)
         p = torch.from_numpy(pts).to(device)
         s = torch.from_numpy(seg_idx.astype(np.int64)).to(device)
         if self.config.dbscan.pre_voxel > 0 and p.shape[0] > 0:
-            p, _, s = voxel_downsample(p, s, self.config.dbscan.pre_voxel)
-        return p, s
+            return voxel_downsample(p, s, self.config.dbscan.pre_voxel)
+        return p, None, s
 
     def dbscan_input(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
         """The points DBSCAN clusters for ``frame`` and their segment index (benchmarks compare on these).
@@ -235,7 +259,7 @@ class Pipeline:
         proposed = self.segmenter.segment(clean)
         keep = filter_bank(proposed, self.config.filters)
         masks = refine_masks(proposed.masks[keep], depth, self.config.refine)
-        p, s = self._points(clean, masks)
+        p, _, s = self._points(clean, masks)
         return p.cpu().numpy(), s.cpu().numpy()
 
     def _graph(

@@ -45,21 +45,32 @@ def view_scores(
     cfg = config or ViewQualityConfig()
     n, h, w = masks.shape
     out = np.zeros(n, dtype=np.float32)
+    if n == 0:
+        return out
     z = np.nan_to_num(depth, nan=0.0)
     half_diag = 0.5 * np.hypot(h - 1, w - 1) if (h > 1 or w > 1) else 1.0
-    for i in range(n):
-        m = masks[i]
-        vs, us = np.nonzero(m)
-        if vs.size == 0:
-            continue
-        s_size = min(1.0, vs.size / (h * w) / cfg.area_ref) ** 0.5
-        r = np.hypot(us.mean() - (w - 1) / 2.0, vs.mean() - (h - 1) / 2.0) / half_diag
-        s_centre = 1.0 - 0.5 * min(1.0, r)
-        zs = z[vs, us]
+    # All masks at once from row and column sums (no per-pixel index lists); only the depth median needs
+    # each mask's pixels.
+    rows = masks.sum(axis=2, dtype=np.int64)
+    cols = masks.sum(axis=1, dtype=np.int64)
+    count = rows.sum(axis=1)
+    present = np.flatnonzero(count)
+    if present.size == 0:
+        return out
+    rows, cols, c = rows[present], cols[present], count[present].astype(np.float64)
+    s_size = np.minimum(1.0, c / (h * w) / cfg.area_ref) ** 0.5
+    mv = rows @ np.arange(h, dtype=np.float64) / c
+    mu = cols @ np.arange(w, dtype=np.float64) / c
+    r = np.hypot(mu - (w - 1) / 2.0, mv - (h - 1) / 2.0) / half_diag
+    s_centre = 1.0 - 0.5 * np.minimum(1.0, r)
+    zm = np.full(present.size, float(cfg.max_depth))  # no valid depth counts as max_depth
+    for j, i in enumerate(present.tolist()):
+        zs = z[masks[i]]
         zs = zs[zs > 0]
-        zm = float(np.median(zs)) if zs.size else cfg.max_depth
-        s_depth = 1.0 / (1.0 + max(0.0, zm - cfg.depth_ref) / cfg.depth_scale)
-        k = int(vs.min() == 0) + int(vs.max() == h - 1) + int(us.min() == 0) + int(us.max() == w - 1)
-        s_border = 1.0 - cfg.border_penalty * k
-        out[i] = s_size * s_centre * s_depth * s_border
+        if zs.size:
+            zm[j] = float(np.median(zs))
+    s_depth = 1.0 / (1.0 + np.maximum(0.0, zm - cfg.depth_ref) / cfg.depth_scale)
+    k = (rows[:, 0] > 0).astype(np.int64) + (rows[:, -1] > 0) + (cols[:, 0] > 0) + (cols[:, -1] > 0)
+    s_border = 1.0 - cfg.border_penalty * k
+    out[present] = (s_size * s_centre * s_depth * s_border).astype(np.float32)
     return out
