@@ -37,6 +37,8 @@ class StoreBenchConfig:
     segments_per_frame: int = 30
     new_per_frame: int = 20
     """New objects per frame; the other segments revisit existing objects (their state is rewritten)."""
+    revisit_window: int | None = None
+    """Revisit only among the most recent objects of this many (None: any object of the map, uniformly)."""
     voxels_per_object: int = 2_000
     embedding_dim: int = 512
     dense_dim: int = 512
@@ -172,6 +174,7 @@ def run_store_bench(
         "segments_per_frame": cfg.segments_per_frame,
         "new_per_frame": cfg.new_per_frame,
         "voxels_per_object": cfg.voxels_per_object,
+        "revisit_window": cfg.revisit_window,
     }
     warm_id = f"bench-store-warm-{tag}"
     try:
@@ -185,6 +188,8 @@ def run_store_bench(
         gen = SyntheticMap(spec(batched_id), **gen_kw)
         sizes: list[int] = []
         lat: list[float] = []
+        # Cumulative CPU seconds after each frame (client, server), for CPU per frame in each window.
+        cpu_marks: list[tuple[float, float]] = []
         payload_mb: list[float] = []
         frame = 0
         server = _server_process(uri)
@@ -197,6 +202,7 @@ def run_store_bench(
             res = store.commit_frame(batched_id, delta)
             lat.append(time.perf_counter() - t0)
             client_cpu += time.process_time() - c0
+            cpu_marks.append((client_cpu, _cpu_s(server) if server else 0.0))
             assert res.applied
             frame += 1
             if progress and frame % 50 == 0:
@@ -209,16 +215,22 @@ def run_store_bench(
             if size > cfg.objects or any(w["objects"] == size for w in windows):
                 continue
             end = next((i for i, s in enumerate(sizes) if s >= size), len(sizes) - 1) + 1
-            sample = lat[max(0, end - cfg.window) : end]
+            start = max(0, end - cfg.window)
+            sample = lat[start:end]
+            c_start = cpu_marks[start - 1] if start > 0 else (0.0, server_cpu0)
+            c_end = cpu_marks[end - 1]
             w = {
                 "objects": size,
                 "frames": len(sample),
                 "p50_ms": percentile_ms(sample, 50),
                 "p95_ms": percentile_ms(sample, 95),
                 "max_ms": percentile_ms(sample, 100),
+                "client_cpu_ms": 1000 * (c_end[0] - c_start[0]) / len(sample),
+                "server_cpu_ms": 1000 * (c_end[1] - c_start[1]) / len(sample) if server else None,
             }
             windows.append(w)
-            rows.append(["batched", size, len(sample), w["p50_ms"], w["p95_ms"], w["max_ms"]])
+            rows.append(["batched", size, len(sample), w["p50_ms"], w["p95_ms"], w["max_ms"],
+                         f"{w['client_cpu_ms']:.1f}", "n/a" if server is None else f"{w['server_cpu_ms']:.1f}"])  # fmt: skip
 
         # Naive vs batched on the same deltas, interleaved frame by frame on two fresh maps, so that both see
         # the same map sizes, the same warmed-up server and the same load from other processes.
@@ -249,16 +261,16 @@ def run_store_bench(
         }
         naive["ratio_p50"] = naive["p50_ms"] / naive["batched_p50_ms_same_frames"]
         rows.append(["batched, same deltas as naive", ngen.next_seq, len(pair_lat), naive["batched_p50_ms_same_frames"],
-                     naive["batched_p95_ms_same_frames"], percentile_ms(pair_lat, 100)])  # fmt: skip
+                     naive["batched_p95_ms_same_frames"], percentile_ms(pair_lat, 100), "", ""])  # fmt: skip
         rows.append(["naive (auto-commit per node)", ngen.next_seq, len(naive_lat), naive["p50_ms"],
-                     naive["p95_ms"], percentile_ms(naive_lat, 100)])  # fmt: skip
+                     naive["p95_ms"], percentile_ms(naive_lat, 100), "", ""])  # fmt: skip
         print_table(
             f"store commit latency per frame ({cfg.segments_per_frame} segments, {cfg.embedding_dim}-d embeddings, "
             f"~{cfg.voxels_per_object} voxels/object, {sum(payload_mb) / len(payload_mb):.2f} MB/frame); "
             f"naive/batched p50 ratio {naive['ratio_p50']:.1f}x; CPU per batched frame: client "
             f"{client_cpu_ms:.1f} ms, server "
             + (f"{server_cpu_ms:.1f} ms" if server_cpu_ms is not None else "n/a"),
-            ["path", "objects", "frames", "p50 ms", "p95 ms", "max ms"],
+            ["path", "objects", "frames", "p50 ms", "p95 ms", "max ms", "client CPU ms", "server CPU ms"],
             rows,
         )
         return {
@@ -287,7 +299,9 @@ def _payload_mb(delta: FrameDelta) -> float:
     return n / 1e6
 
 
-def main(objects: int, json_path: Any, dim: int) -> None:
+def main(
+    objects: int, json_path: Any, dim: int, new_per_frame: int = 20, revisit_window: int | None = None
+) -> None:
     """Entry of the CLI command: the process's driver from the settings, the benchmark, the JSON."""
     from service.store.driver import create_driver, resolve_uri
 
@@ -295,6 +309,8 @@ def main(objects: int, json_path: Any, dim: int) -> None:
         objects=objects,
         checkpoints=(*(c for c in (1_000, 5_000, 10_000) if c < objects), objects),
         embedding_dim=dim,
+        new_per_frame=new_per_frame,
+        revisit_window=revisit_window,
     )
     uri = resolve_uri()
     driver = create_driver()

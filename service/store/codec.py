@@ -3,42 +3,67 @@
 Neo4j properties cannot hold numpy arrays; lists of floats cost 8 bytes a value and are slow to ship. So large
 arrays travel and rest as byte arrays with a fixed layout (documented in ``cypher/README.md``):
 
-- voxel cells: little-endian int32 triples (12 bytes a cell);
+- voxel cells: little-endian int32 triples (12 bytes a cell); from 64 cells on, the triples are delta-coded
+  (each cell minus the one before, int32 wrap-around) and zlib-compressed behind a one-byte tag, because they
+  are most of a frame's bytes (Bolt, transaction log and store) and neighbouring cells differ by small steps.
+  A compressed blob's length is never a multiple of 12, which tells the two layouts apart;
 - an object's dense feature: little-endian float32 (bit-exact for rehydration);
 - a segment's dense and semantic features: little-endian float16 (history, half the size; lossy).
 
 The object's semantic embedding is a list of floats instead, because the vector index reads only lists.
 """
 
-# ruff: noqa: F821, UP037  (jaxtyping shape strings are not forward references)
+# ruff: noqa: F821  (jaxtyping shape strings are not forward references)
 from __future__ import annotations
 
 import hashlib
 import struct
+import zlib
 
 import numpy as np
 from jaxtyping import Float, Int
 
+from service.errors import InvalidInput
 from service.records import FrameDelta
+
+VOXEL_COMPRESS_MIN = 64
+"""Voxel arrays of at least this many cells are stored compressed; smaller ones as plain triples."""
+_VOXEL_TAG = b"Z"
 
 
 def voxels_to_bytes(voxels: Int[np.ndarray, "M 3"]) -> bytes:
-    """Encode voxel cells as little-endian int32 triples.
+    """Encode voxel cells as little-endian int32 triples, delta-coded and zlib-compressed when large.
+
+    The layout (``cypher/README.md``): fewer than ``VOXEL_COMPRESS_MIN`` cells: the plain triples (12 * M
+    bytes); otherwise ``b"Z"`` + zlib(level 1) of the triples' row deltas (first row as is), plus one zero byte
+    when that length would be a multiple of 12. Lossless, order kept.
 
     Shapes:
-        voxels: (M, 3) integer cells -> 12 * M bytes.
+        voxels: (M, 3) integer cells -> at most 12 * M + 1 bytes (about a tenth of that for object surfaces).
     """
     arr = np.asarray(voxels)
     if arr.size == 0:
         return b""
-    return np.ascontiguousarray(arr.reshape(-1, 3), dtype="<i4").tobytes()
+    cells = np.ascontiguousarray(arr.reshape(-1, 3), dtype="<i4")
+    if cells.shape[0] < VOXEL_COMPRESS_MIN:
+        return cells.tobytes()
+    deltas = cells.copy()
+    deltas[1:] -= cells[:-1]  # int32 wraps around, and the cumulative sum in decoding wraps back
+    out = _VOXEL_TAG + zlib.compress(deltas.tobytes(), 1)
+    return out + b"\0" if len(out) % 12 == 0 else out
 
 
 def voxels_from_bytes(data: bytes | None) -> Int[np.ndarray, "M 3"]:
-    """Decode :func:`voxels_to_bytes` into a native int32 (M, 3) array (a copy, writable)."""
+    """Decode :func:`voxels_to_bytes` (either layout) into a native int32 (M, 3) array (a copy, writable)."""
     if not data:
         return np.zeros((0, 3), dtype=np.int32)
-    return np.frombuffer(data, dtype="<i4").reshape(-1, 3).astype(np.int32)
+    if len(data) % 12 == 0:
+        return np.frombuffer(data, dtype="<i4").reshape(-1, 3).astype(np.int32)
+    if data[:1] != _VOXEL_TAG:
+        raise InvalidInput(f"voxel bytes of length {len(data)} are neither int32 triples nor tagged compressed")
+    raw = zlib.decompressobj().decompress(data[1:])  # a trailing pad byte is left as unused data
+    deltas = np.frombuffer(raw, dtype="<i4").reshape(-1, 3).astype(np.int32)
+    return np.cumsum(deltas, axis=0, dtype=np.int32)
 
 
 def f32_to_bytes(vec: Float[np.ndarray, "D"]) -> bytes:

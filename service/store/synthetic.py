@@ -1,7 +1,9 @@
 """Generated frame deltas with the shapes the mapper produces: for the store's tests, its benchmark and demos.
 
 Deterministic per seed. Objects are random boxes of voxels in a room; every frame observes a few objects
-(new ones first, then revisits), so the map grows by ``new_per_frame`` objects a frame.
+(new ones first, then revisits), so the map grows by ``new_per_frame`` objects a frame. A revisited object's
+embedding is the running mean of noisy observations of a fixed hidden embedding (as the mapper's fusion makes
+it), so it moves by about 1/n_obs a frame instead of jumping to a fresh random vector.
 """
 
 from __future__ import annotations
@@ -29,10 +31,18 @@ def unit(rng: np.random.Generator, dim: int) -> np.ndarray:
 
 
 def voxel_block(rng: np.random.Generator, n: int, origin: np.ndarray) -> np.ndarray:
-    """About ``n`` unique int32 cells in a cube at ``origin`` (a stand-in for an object's occupancy)."""
-    side = max(1, round(n ** (1 / 3)))
-    g = np.stack(np.meshgrid(*(np.arange(side),) * 3, indexing="ij"), axis=-1).reshape(-1, 3)
-    return (g[:n] + origin.astype(np.int64)).astype(np.int32)
+    """At most ``n`` unique int32 cells, sorted, on a sphere's surface at ``origin`` (a stand-in for an object's
+    occupancy: depth sensors see surfaces, and a surface's cells compress like real ones, a solid cube's would
+    not)."""
+    radius = max(1.0, float(np.sqrt(n / (4 * np.pi))))
+    pts = rng.standard_normal((4 * n + 8, 3))
+    pts *= radius / np.linalg.norm(pts, axis=1, keepdims=True)
+    # Unique cells through one scalar key per cell (lexicographic order kept): much faster than unique rows.
+    off, span = int(np.ceil(radius)) + 1, 2 * (int(np.ceil(radius)) + 1) + 1
+    c = np.floor(pts).astype(np.int64) + off
+    keys = np.unique((c[:, 0] * span + c[:, 1]) * span + c[:, 2])[:n]
+    cells = np.stack([keys // (span * span), (keys // span) % span, keys % span], axis=1) - off
+    return (cells + origin.astype(np.int64)).astype(np.int32)
 
 
 def frame_info(index: int) -> FrameInfo:
@@ -82,12 +92,29 @@ class SyntheticMap:
     voxels_per_object: int = 2000
     predicates_per_frame: int = 5
     stride: int = 1
+    revisit_window: int | None = None
+    """Revisit only the most recently created objects of this many (the camera sees what it saw lately);
+    None: any alive object, uniformly (fewest observations per object, the worst case for the index)."""
+    observation_noise: float = 0.25
+    """Relative norm of the noise of one embedding observation (cosine ~0.97 to the object's hidden one)."""
     objects: dict[str, ObjectState] = field(default_factory=dict)
     next_seq: int = 0
     next_frame: int = 0
 
     def __post_init__(self) -> None:
         self._rng = np.random.default_rng(self.seed)
+        # Per object: its hidden embedding and the sum of its observations (the state is their mean).
+        self._truth: dict[str, np.ndarray] = {}
+        self._obs_sum: dict[str, np.ndarray] = {}
+
+    def _observe(self, oid: str) -> np.ndarray:
+        """Add one noisy observation of the object's hidden embedding; return the normalised running mean."""
+        t = self._truth[oid]
+        noise = self._rng.standard_normal(t.shape[0]) * (self.observation_noise / np.sqrt(t.shape[0]))
+        obs = t + noise
+        total = self._obs_sum[oid] + obs / np.linalg.norm(obs)
+        self._obs_sum[oid] = total
+        return (total / np.linalg.norm(total)).astype(np.float32)
 
     def new_object(self, frame_idx: int) -> ObjectState:
         rng = self._rng
@@ -97,6 +124,9 @@ class SyntheticMap:
         vox = voxel_block(rng, self.voxels_per_object, origin)
         lo = vox.min(0).astype(np.float32) * self.spec.voxel_size
         hi = (vox.max(0) + 1).astype(np.float32) * self.spec.voxel_size
+        self._truth[oid] = unit(rng, self.spec.semantic_dim).astype(np.float64)
+        self._obs_sum[oid] = np.zeros(self.spec.semantic_dim)
+        semantic = self._observe(oid)
         return ObjectState(
             id=oid,
             first_frame=frame_idx,
@@ -108,7 +138,7 @@ class SyntheticMap:
             bbox_max=hi,
             descriptor=rng.standard_normal(DESCRIPTOR_DIM).astype(np.float32),
             dense=unit(rng, self.spec.dense_dim),
-            semantic=unit(rng, self.spec.semantic_dim),
+            semantic=semantic,
             voxels=vox,
         )
 
@@ -124,6 +154,9 @@ class SyntheticMap:
             created.append(o.id)
             touched.append(o)
         alive = [oid for oid, o in self.objects.items() if o.retired_frame is None]
+        if self.revisit_window is not None:
+            # dict order is creation order: the most recent objects are last.
+            alive = alive[-self.revisit_window :]
         n_revisit = min(self.segments_per_frame - len(touched), len(alive))
         for oid in rng.choice(alive, size=n_revisit, replace=False) if n_revisit else []:
             o = self.objects[str(oid)]
@@ -139,7 +172,7 @@ class SyntheticMap:
                     bbox_max=o.bbox_max,
                     descriptor=o.descriptor,
                     dense=unit(rng, self.spec.dense_dim),
-                    semantic=unit(rng, self.spec.semantic_dim),
+                    semantic=self._observe(o.id),
                     voxels=o.voxels,
                 )
             )

@@ -5,7 +5,9 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
+from service.errors import InvalidInput
 from service.records import MapSpec
 from service.store import codec
 from service.store.synthetic import SyntheticMap
@@ -48,3 +50,22 @@ def test_rows_keep_their_content_but_not_their_repr() -> None:
     rows = codec.Rows([{"a": b"x" * 10_000}])
     assert rows == [{"a": b"x" * 10_000}]
     assert repr(rows) == "<1 rows>"
+
+
+def test_large_voxel_arrays_are_compressed_losslessly_and_tell_their_layout() -> None:
+    rng = np.random.default_rng(3)
+    surface = np.cumsum(rng.integers(-1, 2, (2000, 3)), axis=0).astype(np.int32) + 400
+    extremes = rng.integers(-(2**31), 2**31, (500, 3)).astype(np.int32)  # deltas wrap around int32
+    for v in (surface, extremes, surface[: codec.VOXEL_COMPRESS_MIN]):
+        b = codec.voxels_to_bytes(v)
+        assert b[:1] == b"Z" and len(b) % 12 != 0
+        out = codec.voxels_from_bytes(b)
+        assert out.dtype == np.int32 and out.flags.writeable
+        np.testing.assert_array_equal(out, v)
+    assert len(codec.voxels_to_bytes(surface)) < 12 * len(surface) / 4
+    small = surface[: codec.VOXEL_COMPRESS_MIN - 1]
+    assert len(codec.voxels_to_bytes(small)) == 12 * len(small)
+    # Blobs of the plain layout (written before compression) still decode.
+    np.testing.assert_array_equal(codec.voxels_from_bytes(surface.astype("<i4").tobytes()), surface)
+    with pytest.raises(InvalidInput, match="neither"):
+        codec.voxels_from_bytes(b"Q" + bytes(12))

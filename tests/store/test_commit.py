@@ -168,7 +168,8 @@ def test_vector_query_right_after_commit_finds_new_objects(store, spec, driver) 
             m=spec.map_id,
         ).data()
     assert rows and rows[0]["id"] == target.id
-    assert rows[0]["score"] == pytest.approx(1.0, abs=1e-4)
+    # The index scores on its scalar-quantized copy (quantization is on), so an exact match scores ~1, not 1.
+    assert rows[0]["score"] == pytest.approx(1.0, abs=1e-3)
 
 
 def test_map_spec_conflicts_name_the_difference(store, spec) -> None:
