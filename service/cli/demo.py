@@ -12,6 +12,8 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
+from pathlib import Path
 from typing import Annotated, Any
 
 import typer
@@ -26,7 +28,9 @@ def demo(
     map_id: Annotated[str, typer.Option("--map-id", help="Map to write.")] = "demo",
     preset: Annotated[str, typer.Option(help="Perception preset: offline, oracle or paper.")] = "offline",
     port: Annotated[int, typer.Option(help="Port of the API started at the end.")] = 8000,
-    serve: Annotated[bool, typer.Option("--serve/--no-serve", help="Keep the API running after the examples.")] = False,
+    serve: Annotated[
+        bool, typer.Option("--serve/--no-serve", help="Keep the API running after the examples.")
+    ] = False,
     fresh: Annotated[bool, typer.Option(help="Delete the map first and map the sequence again.")] = False,
 ) -> None:
     """Generate a sequence, map it into Neo4j, evaluate it, and query it through the API."""
@@ -51,7 +55,9 @@ def demo(
         store = MapStore(driver, settings.neo4j.database)
         if fresh:
             store.delete_map(map_id)
-        typer.echo(f"[2/4] mapping it into map {map_id!r} with the {preset} preset (one transaction per frame)")
+        typer.echo(
+            f"[2/4] mapping it into map {map_id!r} with the {preset} preset (one transaction per frame)"
+        )
         report = run_worker(f"sim:{seq}", map_id, preset, store=store)
         typer.echo("      " + report.summary())
         typer.echo("[3/4] scoring the map against the ground truth")
@@ -64,9 +70,11 @@ def demo(
     typer.echo(f"[4/4] starting the API on http://127.0.0.1:{port} and asking it a few questions")
     api = _start_api(port)
     try:
-        _examples(f"http://127.0.0.1:{port}", map_id)
+        _examples(f"http://127.0.0.1:{port}", map_id, _gt_namer(seq))
         if serve:
-            typer.echo(f"\nThe API keeps running on http://127.0.0.1:{port} (docs at /docs); Ctrl-C stops it.")
+            typer.echo(
+                f"\nThe API keeps running on http://127.0.0.1:{port} (docs at /docs); Ctrl-C stops it."
+            )
             api.wait()
         else:
             typer.echo("\nTo keep querying: `ssg api` (then curl as above), or `./ssg.sh demo --serve`.")
@@ -104,44 +112,91 @@ def _start_api(port: int) -> subprocess.Popen[bytes]:
     raise SystemExit(f"the API did not become ready on port {port} within 90 s")
 
 
-def _show(title: str, curl: str, response: Any) -> None:
+def _show(title: str, curl: str, lines: list[str]) -> None:
     typer.echo(f"\n# {title}\n$ {curl}")
-    text = json.dumps(response, indent=2)
-    lines = text.splitlines()
-    typer.echo("\n".join(lines[:30]) + ("\n  ..." if len(lines) > 30 else ""))
+    for line in lines:
+        typer.echo(f"  {line}")
 
 
-def _examples(base: str, map_id: str) -> None:
+def _fmt_vec(v: Any) -> str:
+    return "(" + ", ".join(f"{float(x):.2f}" for x in v) + ")" if v else "?"
+
+
+def _gt_namer(seq: Path) -> Callable[[Any], str]:
+    """Names the ground-truth object nearest to a map position (the demo knows the truth; a robot would not)."""
+    import numpy as np
+
+    from service.sources.sim import load_ground_truth
+
+    objs = [o for o in load_ground_truth(seq).objects if len(o.points)]
+
+    def name(centroid: Any) -> str:
+        if not centroid or not objs:
+            return "?"
+        c = np.asarray(centroid, np.float32)
+        dist = [float(np.min(np.linalg.norm(o.points - c, axis=1))) for o in objs]
+        i = int(np.argmin(dist))
+        return f"{objs[i].class_name} ({dist[i] * 100:.0f} cm)"
+
+    return name
+
+
+def _examples(base: str, map_id: str, gt_name: Callable[[Any], str]) -> None:
     import httpx
 
+    post = "-H 'content-type: application/json' -d"
     with httpx.Client(base_url=base, timeout=30) as http:
-        body = {"text": "a teddy bear", "top_k": 3}
-        r = http.post(f"/maps/{map_id}/query/text", json=body)
-        r.raise_for_status()
-        hits = r.json()
-        _show(
-            "open-vocabulary text query",
-            f"curl -s -X POST {base}/maps/{map_id}/query/text -H 'content-type: application/json' -d '{json.dumps(body)}'",
-            hits,
-        )
+        for text in ("a teddy bear", "a mug", "a table"):
+            body = {"text": text, "top_k": 3}
+            r = http.post(f"/maps/{map_id}/query/text", json=body)
+            r.raise_for_status()
+            hits = r.json()["hits"]
+            _show(
+                f"open-vocabulary text query: {text!r}",
+                f"curl -s -X POST {base}/maps/{map_id}/query/text {post} '{json.dumps(body)}'",
+                [
+                    f"{h['object']['id']:<16} cosine {h['score']:.3f}  centroid {_fmt_vec(h['object'].get('centroid'))} m"
+                    f"  ground truth nearby: {gt_name(h['object'].get('centroid'))}"
+                    for h in hits
+                ],
+            )
+        best = hits[0]["object"]["id"] if hits else None
         query = {
-            "query": "MATCH (a:Object {map_id: $map})-[r]->(b:Object) WHERE r.retired_frame IS NULL "
-            "AND a.retired_frame IS NULL RETURN type(r) AS predicate, count(*) AS n ORDER BY n DESC",
+            "query": "MATCH (a:Object {map_id: $map})-[r:STANDING_ON]->(b:Object) "
+            "WHERE r.retired_frame IS NULL AND a.retired_frame IS NULL "
+            "RETURN a.id AS object, b.id AS support, round(r.score, 2) AS score ORDER BY score DESC LIMIT 5",
             "params": {"map": map_id},
         }
         r = http.post("/cypher", json=query)
         r.raise_for_status()
+        res = r.json()
         _show(
-            "read-only Cypher (what LLM agents send)",
-            f"curl -s -X POST {base}/cypher -H 'content-type: application/json' -d '{json.dumps(query)}'",
-            r.json(),
+            "read-only Cypher, as an LLM agent sends it: what stands on what",
+            f"curl -s -X POST {base}/cypher {post} '{json.dumps(query)}'",
+            [" | ".join(res["columns"])] + [" | ".join(str(c) for c in row) for row in res["rows"]],
         )
         r = http.get(f"/maps/{map_id}/frames/5/changes")
         r.raise_for_status()
-        _show("history: what frame 5 changed", f"curl -s {base}/maps/{map_id}/frames/5/changes", r.json())
-        items = hits.get("results") or hits.get("objects") or []
-        if items:
-            oid = items[0].get("id") or items[0].get("object", {}).get("id")
-            r = http.get(f"/objects/{oid}/lineage")
+        ch = r.json()
+        _show(
+            "history: what frame 5 changed",
+            f"curl -s {base}/maps/{map_id}/frames/5/changes",
+            [
+                f"created {len(ch['created'])} objects, updated {len(ch['updated'])}, merged {len(ch['merged'])}, "
+                f"predicates added {len(ch.get('predicates_added', []))}, retired {len(ch.get('predicates_retired', []))}"
+            ],
+        )
+        if best:
+            r = http.get(f"/objects/{best}/lineage")
             r.raise_for_status()
-            _show("lineage of the best match", f"curl -s {base}/objects/{oid}/lineage", r.json())
+            lin = r.json()
+            obs = lin.get("observations", [])
+            frames = sorted({o["frame_idx"] for o in obs})
+            _show(
+                "lineage of the last best match",
+                f"curl -s {base}/objects/{best}/lineage",
+                [
+                    f"{len(obs)} observations in frames {frames[:12]}{' ...' if len(frames) > 12 else ''}",
+                    f"absorbed: {[a['absorbed'] for a in lin.get('absorbed', [])][:6]}  merged into: {(lin.get('merged_into') or {}).get('into')}",
+                ],
+            )
