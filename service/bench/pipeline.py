@@ -15,12 +15,20 @@ from service.bench.report import print_table, write_json
 
 
 def _best(fn: Any, repeat: int) -> float:
-    best = float("inf")
+    """Best wall time of ``repeat`` runs (seconds)."""
+    return _best_both(fn, repeat)[0]
+
+
+def _best_both(fn: Any, repeat: int) -> tuple[float, float]:
+    """Best wall and best process CPU time of ``repeat`` runs (seconds): on a shared machine the CPU time is
+    the steadier figure."""
+    best_w = best_c = float("inf")
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+        best_w = min(best_w, time.perf_counter() - t0)
+        best_c = min(best_c, time.process_time() - c0)
+    return best_w, best_c
 
 
 def _canon(labels: np.ndarray) -> np.ndarray:
@@ -45,10 +53,16 @@ def dbscan_comparison(
     import torch
     from sklearn.cluster import DBSCAN
 
-    from service.pipeline.dbscan import dbscan
+    from service.pipeline.dbscan import cell_dbscan, dbscan, keep_largest_clusters
 
-    ours = grid_t = o3d_t = sk_t = 0.0
-    agree = total = 0
+    t: dict[str, float] = {}
+
+    def add(name: str, fn: Any, rep: int) -> None:
+        w, c = _best_both(fn, rep)
+        t[name + "_ms"] = t.get(name + "_ms", 0.0) + w
+        t[name + "_cpu_ms"] = t.get(name + "_cpu_ms", 0.0) + c
+
+    agree = total = kept_agree = 0
     for pts, seg in batches:
         order = np.argsort(seg, kind="stable")
         pts, seg = pts[order], seg[order]
@@ -59,6 +73,12 @@ def dbscan_comparison(
 
         def run_ours(p_t: Any = p_t, s_t: Any = s_t) -> Any:
             out = dbscan(p_t, eps, min_points, s_t)
+            if out.is_cuda:
+                torch.cuda.synchronize()
+            return out
+
+        def run_cells(p_t: Any = p_t, s_t: Any = s_t) -> Any:
+            out = cell_dbscan(p_t, eps, min_points, s_t)
             if out.is_cuda:
                 torch.cuda.synchronize()
             return out
@@ -78,24 +98,33 @@ def dbscan_comparison(
             return dbscan(p_t, eps, min_points, s_t, neighbours="grid")
 
         run_ours()  # warm-up (allocations, CUDA context)
-        ours += _best(run_ours, repeat)
-        grid_t += _best(run_grid, repeat)
-        o3d_t += _best(run_o3d, repeat)
-        sk_t += _best(run_sk, 1)
+        run_cells()
+        add("cells", run_cells, repeat)
+        add("torch", run_ours, repeat)
+        add("torch_grid", run_grid, repeat)
+        add("open3d", run_o3d, repeat)
+        add("sklearn", run_sk, 1)
         mine = run_ours().cpu().numpy()
         for ix, ref in zip(parts, run_sk(), strict=True):
             agree += int((_canon(mine[ix]) == _canon(ref)).sum())
             total += len(ix)
+        # The flying-pixel filter's purpose: which points survive, cells against exact point DBSCAN.
+        keep_cells = keep_largest_clusters(run_cells(), s_t).cpu().numpy()
+        keep_exact = keep_largest_clusters(run_ours(), s_t).cpu().numpy()
+        kept_agree += int((keep_cells == keep_exact).sum())
     n = max(len(batches), 1)
-    return {
-        "torch_ms": ours / n * 1000.0,
-        "torch_grid_ms": grid_t / n * 1000.0,
-        "speedup_grid_vs_open3d": o3d_t / grid_t if grid_t > 0 else float("nan"),
-        "open3d_ms": o3d_t / n * 1000.0,
-        "sklearn_ms": sk_t / n * 1000.0,
-        "speedup_vs_open3d": o3d_t / ours if ours > 0 else float("nan"),
-        "speedup_vs_sklearn": sk_t / ours if ours > 0 else float("nan"),
+    out = {k: v / n * 1000.0 for k, v in t.items()}
+    for name in ("cells", "torch", "torch_grid"):
+        out[f"speedup_{name}_vs_open3d"] = (
+            t["open3d_ms"] / t[name + "_ms"] if t.get(name + "_ms") else float("nan")
+        )
+        out[f"speedup_{name}_vs_open3d_cpu"] = (
+            t["open3d_cpu_ms"] / t[name + "_cpu_ms"] if t.get(name + "_cpu_ms") else float("nan")
+        )
+    out["speedup_torch_vs_sklearn"] = t["sklearn_ms"] / t["torch_ms"] if t.get("torch_ms") else float("nan")
+    return out | {
         "label_agreement_with_sklearn": agree / total if total else float("nan"),
+        "kept_agreement_cells_vs_points": kept_agree / total if total else float("nan"),
         "points_per_frame": float(np.mean([len(b[0]) for b in batches])) if batches else 0.0,
         "segments_per_frame": float(np.mean([len(np.unique(b[1])) for b in batches])) if batches else 0.0,
     }
@@ -110,7 +139,7 @@ def main(
     from service.pipeline.pipeline import Pipeline
     from service.sources import open_source
 
-    torch.set_num_threads(threads)
+    torch.set_num_threads(threads or 1)
     with tempfile.TemporaryDirectory(prefix="ssg-bench-pipeline-") as tmp:
         if source is None:
             from service.sources.sim import generate
@@ -128,28 +157,32 @@ def main(
         rows = []
         dbscan_batches: list[tuple[np.ndarray, np.ndarray]] = []
         for name in presets:
-            pipe = Pipeline.from_config(preset(name))
+            pipe = Pipeline.from_config(preset(name).model_copy(update={"torch_threads": threads}))
             pipe.process(all_frames[0])  # warm-up
             stage_ms: dict[str, list[float]] = {}
             segs = []
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             for fr in all_frames[1:]:
                 g = pipe.process(fr)
                 segs.append(len(g.segments))
                 for k, v in g.timings_ms:
                     stage_ms.setdefault(k, []).append(v)
             wall = time.perf_counter() - t0
+            cpu = time.process_time() - c0
             fps = (len(all_frames) - 1) / wall
             h, w = all_frames[0].height, all_frames[0].width
             stages = {k: float(np.mean(v)) for k, v in stage_ms.items()}
             figures[name] = {
                 "fps": fps,
+                "cpu_ms_per_frame": cpu / (len(all_frames) - 1) * 1000.0,
+                "fps_by_cpu_time": (len(all_frames) - 1) / cpu if cpu > 0 else float("nan"),
                 "stage_ms_mean": stages,
                 "segments_mean": float(np.mean(segs)),
                 "size": [w, h],
             }
             rows += [[name, k, v] for k, v in stages.items()]
-            rows.append([name, "frames/s", fps])
+            rows.append([name, "frames/s (wall)", fps])
+            rows.append([name, "CPU ms/frame (process time)", figures[name]["cpu_ms_per_frame"]])
             if name == presets[0]:
                 dbscan_batches = [pipe.dbscan_input(fr) for fr in all_frames[1:]]
                 eps, mp = pipe.config.dbscan.eps, pipe.config.dbscan.min_points
@@ -160,21 +193,29 @@ def main(
         figures["dbscan"] = d | {"eps": eps, "min_points": mp}
         print_table(
             f"DBSCAN per frame (eps={eps}, min_points={mp}; same segment points; torch batched, others per segment)",
-            ["implementation", "ms/frame", "speed-up of torch"],
+            ["implementation", "ms/frame", "CPU ms/frame", "open3d / this (wall)", "open3d / this (CPU)"],
             [
-                ["torch batched union-find, kd-tree pairs (auto on CPU)", d["torch_ms"], 1.0],
                 [
-                    "torch batched union-find, voxel-grid pairs (CUDA path)",
-                    d["torch_grid_ms"],
-                    d["torch_ms"] / d["torch_grid_ms"],
-                ],
-                ["open3d cluster_dbscan", d["open3d_ms"], d["speedup_vs_open3d"]],
-                ["sklearn DBSCAN", d["sklearn_ms"], d["speedup_vs_sklearn"]],
+                    label,
+                    d[key + "_ms"],
+                    d[key + "_cpu_ms"],
+                    d["open3d_ms"] / d[key + "_ms"],
+                    d["open3d_cpu_ms"] / d[key + "_cpu_ms"],
+                ]
+                for label, key in (
+                    ("cells of side eps, 26-neighbourhood (pipeline default)", "cells"),
+                    ("exact points, kd-tree pairs (auto on CPU)", "torch"),
+                    ("exact points, voxel-grid pairs (CUDA path)", "torch_grid"),
+                    ("open3d cluster_dbscan", "open3d"),
+                    ("sklearn DBSCAN", "sklearn"),
+                )
             ],
         )
         print(
-            f"points/frame {d['points_per_frame']:.0f}, segments/frame {d['segments_per_frame']:.1f}, "
-            f"labels equal to sklearn's (up to renumbering) on {100 * d['label_agreement_with_sklearn']:.2f} % of points"
+            f"points/frame {d['points_per_frame']:.0f}, segments/frame {d['segments_per_frame']:.1f}; exact "
+            f"labels equal to sklearn's (up to renumbering) on {100 * d['label_agreement_with_sklearn']:.2f} % "
+            f"of points; kept/dropped by cells as by exact point DBSCAN on "
+            f"{100 * d['kept_agreement_cells_vs_points']:.2f} %"
         )
     write_json(json_path, "pipeline", figures)
     return figures

@@ -15,7 +15,9 @@ def bench_pipeline(
     frames: Annotated[
         int, typer.Option("--frames", min=1, help="Timed frames (one more is the warm-up)")
     ] = 8,
-    threads: Annotated[int, typer.Option("--threads", min=1, help="torch CPU threads")] = 2,
+    threads: Annotated[
+        int, typer.Option("--threads", min=0, help="torch CPU threads (0: all cores; see torch_threads)")
+    ] = 1,
     preset: Annotated[list[str] | None, typer.Option("--preset", help="Presets to time (repeatable)")] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="Write the figures as JSON here.")] = None,
 ) -> None:

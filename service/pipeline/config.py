@@ -105,9 +105,11 @@ class PipelineConfig(BaseModel):
     """Optional mesh of the building; depth on it is dropped before segmentation."""
     device: str = "cpu"
     """Device of the pipeline's own torch work (DBSCAN, voxelization)."""
-    torch_threads: int | None = Field(default=None, ge=1)
-    """torch CPU threads, set once when the pipeline is built; unset: ``os.cpu_count()`` (the encoders'
-    convolutions are the only multi-threaded stage)."""
+    torch_threads: int = Field(default=1, ge=0)
+    """torch CPU threads, set once when the pipeline is built (0: ``os.cpu_count()``). One by default: on a
+    shared 2-core machine two OpenMP threads spin-wait for each other (EfficientNet 2.2 s instead of 0.2 s
+    per frame measured here; ``OMP_WAIT_POLICY=PASSIVE`` recovers it but gains nothing); raise it on a
+    machine with idle cores."""
 
     @classmethod
     def from_file(cls, path: str | Path) -> PipelineConfig:

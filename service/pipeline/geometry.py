@@ -119,23 +119,33 @@ def voxel_downsample_np(
     Shapes:
         points: (N, 3), N >= 1; segment_ids: (N,); returns (M, 3) float32, (M, 3) int32, (M,) int64.
     """
-    cells = np.floor(points / np.float32(voxel_size)).astype(np.int64)
-    seg = segment_ids.astype(np.int64)
-    lo = cells.min(axis=0)
-    rel = cells - lo
-    dims = rel.max(axis=0) + 1
-    sx, sy, sz = int(dims[0]), int(dims[1]), int(dims[2])
+    step = points.dtype.type(voxel_size)  # divide in the points' dtype, as the torch path does
+    # Column by column: reductions along axis 0 of an (N, 3) array are strided and several times slower.
+    cols = [np.floor(points[:, k] / step).astype(np.int64) for k in range(3)]
+    seg = segment_ids.astype(np.int64, copy=False)
+    lo = [int(c.min()) for c in cols]
+    dims = [int(c.max()) - low + 1 for c, low in zip(cols, lo, strict=True)]
+    sx, sy, sz = dims
     if float(int(seg.max()) + 1) * sx * sy * sz >= 2**62:
         raise InvalidInput(f"voxel grid too large for voxel_size={voxel_size} over these points")
-    key = ((seg * sx + rel[:, 0]) * sy + rel[:, 1]) * sz + rel[:, 2]
+    key = ((seg * sx + (cols[0] - lo[0])) * sy + (cols[1] - lo[1])) * sz + (cols[2] - lo[2])
     order = np.argsort(key)
     sk = key[order]
-    first = np.flatnonzero(np.concatenate([[True], sk[1:] != sk[:-1]]))
-    sums = np.add.reduceat(points[order].astype(np.float64), first, axis=0)
-    counts = np.diff(np.append(first, sk.size))
-    means = (sums / counts[:, None]).astype(np.float32)
-    out_cells = (cells[order[first]]).astype(np.int32)
-    return means, out_cells, seg[order[first]]
+    new_cell = np.empty(sk.size, dtype=bool)
+    new_cell[0] = True
+    np.not_equal(sk[1:], sk[:-1], out=new_cell[1:])
+    first = np.flatnonzero(new_cell)
+    group = np.cumsum(new_cell) - 1
+    counts = np.bincount(group).astype(np.float64)
+    ps = points[order]
+    # bincount sums in float64, one coordinate at a time: faster than a 2-D reduceat.
+    means = np.empty((first.size, 3), dtype=np.float32)
+    out_cells = np.empty((first.size, 3), dtype=np.int32)
+    rep = order[first]
+    for k in range(3):
+        means[:, k] = np.bincount(group, weights=ps[:, k]) / counts
+        out_cells[:, k] = cols[k][rep]
+    return means, out_cells, seg[rep]
 
 
 def oriented_box(

@@ -67,7 +67,7 @@ class Pipeline:
 
     @staticmethod
     def set_threads(config: PipelineConfig) -> None:
-        """Set torch's CPU threads once from ``config.torch_threads`` (default: all cores)."""
+        """Set torch's CPU threads once from ``config.torch_threads`` (0: all cores)."""
         import os
 
         import torch
@@ -189,6 +189,7 @@ class Pipeline:
             vp_np, vc_np, sid_np = p.cpu().numpy(), c.cpu().numpy(), s.cpu().numpy()
         with timer.stage("geometry"):
             boxes = pixel_boxes(masks)
+            n_pixels = masks.sum(axis=(1, 2))
             bounds = np.searchsorted(sid_np, np.arange(masks.shape[0] + 1))
             segments: list[LocalSegment] = []
             for i in range(masks.shape[0]):
@@ -209,7 +210,7 @@ class Pipeline:
                         dense=np.ascontiguousarray(dense[i], dtype=np.float32),
                         semantic=np.ascontiguousarray(semantic[i], dtype=np.float32),
                         view_score=float(views[i]),
-                        n_pixels=int(masks[i].sum()),
+                        n_pixels=int(n_pixels[i]),
                         confidence=float(scores[i]),
                     )
                 )

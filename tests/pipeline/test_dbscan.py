@@ -8,7 +8,15 @@ import torch
 from sklearn.cluster import DBSCAN
 
 from service.errors import InvalidInput
-from service.pipeline.dbscan import dbscan, keep_largest_clusters, radius_pairs, radius_pairs_kdtree
+from service.pipeline.dbscan import (
+    cell_dbscan,
+    dbscan,
+    keep_largest_clusters,
+    lattice_dbscan,
+    lattice_offsets,
+    radius_pairs,
+    radius_pairs_kdtree,
+)
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
@@ -156,3 +164,93 @@ def test_bad_input_raises_invalid_input() -> None:
         dbscan(torch.zeros(4, 3), 0.0, 2)
     with pytest.raises(InvalidInput, match="finite"):
         dbscan(torch.tensor([[float("nan"), 0.0, 0.0]]), 0.1, 1)
+
+
+def test_lattice_offsets_are_the_forward_half_of_the_integer_ball() -> None:
+    assert [len(lattice_offsets(r)) for r in (1, 1.75, 2, 2.5)] == [3, 13, 16, 40]
+    for r in (1, 1.5, 2.5):
+        offs = lattice_offsets(r)
+        assert all(o > (0, 0, 0) and sum(x * x for x in o) <= r * r for o in offs)
+        assert not {tuple(-x for x in o) for o in offs} & set(offs)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("seed", range(10))
+def test_lattice_dbscan_equals_sklearn_with_weights(seed: int, device: str) -> None:
+    rng = np.random.default_rng(100 + seed)
+    cells = np.unique(rng.integers(-5, int(rng.integers(4, 25)), (int(rng.integers(1, 900)), 3)), axis=0)
+    weights = rng.integers(1, 4, len(cells)).astype(np.float64)
+    # Radii away from sqrt(integer) boundaries, where float rounding decides sklearn's own pairs.
+    radius = float(rng.choice([1.0, 1.5, 1.75, 2.0, 2.5, 3.2]))
+    min_points = int(rng.integers(1, 12))
+    ref = DBSCAN(eps=radius, min_samples=min_points).fit(cells.astype(float), sample_weight=weights).labels_
+    got = lattice_dbscan(
+        torch.from_numpy(cells).to(device), radius, min_points, weights=torch.from_numpy(weights).to(device)
+    )
+    np.testing.assert_array_equal(got.cpu().numpy(), ref)
+    unweighted = lattice_dbscan(torch.from_numpy(cells).to(device), radius, min_points).cpu().numpy()
+    np.testing.assert_array_equal(
+        unweighted, DBSCAN(eps=radius, min_samples=min_points).fit(cells.astype(float)).labels_
+    )
+
+
+def test_lattice_dbscan_batch_equals_per_segment_runs() -> None:
+    rng = np.random.default_rng(5)
+    cells = rng.integers(0, 12, (1500, 3))
+    seg = rng.integers(0, 4, 1500)
+    key = np.unique(np.c_[seg, cells], axis=0)
+    seg, cells = key[:, 0], key[:, 1:]
+    got = lattice_dbscan(torch.from_numpy(cells), 1.75, 6, torch.from_numpy(seg)).numpy()
+    for s in range(4):
+        ix = seg == s
+        ref = DBSCAN(eps=1.75, min_samples=6).fit(cells[ix].astype(float)).labels_
+        assert _canon(got[ix]) == _canon(ref)
+        assert (got[ix] >= 0).any() and not set(got[ix][got[ix] >= 0]) & set(got[~ix][got[~ix] >= 0])
+
+
+def test_lattice_dbscan_bad_input() -> None:
+    with pytest.raises(InvalidInput, match="distinct"):
+        lattice_dbscan(torch.tensor([[0, 0, 0], [0, 0, 0]]), 1.0, 1)
+    with pytest.raises(InvalidInput, match="integer"):
+        lattice_dbscan(torch.zeros(2, 3), 1.0, 1)
+    with pytest.raises(InvalidInput, match="radius"):
+        lattice_dbscan(torch.tensor([[0, 0, 0]]), 0.5, 1)
+    assert lattice_dbscan(torch.zeros((0, 3), dtype=torch.long), 1.0, 1).shape == (0,)
+
+
+def test_cell_dbscan_never_splits_what_point_dbscan_joins() -> None:
+    rng = np.random.default_rng(3)
+    # Two noisy surfaces 30 cm apart, a thin bar, and scattered flying points.
+    u = rng.uniform(0, 1, (3000, 2))
+    plane = np.c_[u, 0.02 * rng.normal(size=3000)]
+    plane2 = np.c_[u[:1500] * 0.5, 0.3 + 0.02 * rng.normal(size=1500)]
+    bar = np.c_[np.linspace(0, 1, 200), np.full(200, 1.5), np.zeros(200)]
+    flying = rng.uniform(-1, 2, (40, 3)) + np.array([0.0, 0.0, 1.0])
+    points = np.concatenate([plane, plane2, bar, flying]).astype(np.float32)
+    eps, min_points = 0.05, 5
+    sk = DBSCAN(eps=eps, min_samples=min_points).fit(points)
+    cells = cell_dbscan(torch.from_numpy(points), eps, min_points).numpy()
+    core = np.zeros(len(points), bool)
+    core[sk.core_sample_indices_] = True
+    for lbl in np.unique(sk.labels_[sk.labels_ >= 0]):
+        got = np.unique(cells[core & (sk.labels_ == lbl)])
+        assert len(got) == 1 and got[0] >= 0
+    # The surfaces stay apart, and the far flying points are noise.
+    assert cells[0] != cells[3000] and cells[0] >= 0 and cells[3000] >= 0
+    assert (cells[-40:] == -1).mean() > 0.9
+
+
+def test_cell_dbscan_equals_lattice_dbscan_of_weighted_cells() -> None:
+    rng = np.random.default_rng(4)
+    points = rng.uniform(0, 0.5, (2000, 3)).astype(np.float32)
+    seg = rng.integers(0, 3, 2000)
+    got = cell_dbscan(torch.from_numpy(points), 0.05, 8, torch.from_numpy(seg)).numpy()
+    cells = np.floor(points / np.float32(0.05)).astype(np.int64)
+    key, inverse, counts = np.unique(np.c_[seg, cells], axis=0, return_inverse=True, return_counts=True)
+    for s in range(3):
+        ix = key[:, 0] == s
+        ref = DBSCAN(eps=1.75, min_samples=8).fit(key[ix, 1:].astype(float), sample_weight=counts[ix]).labels_
+        per_point = np.full(len(key), -2)
+        per_point[ix] = ref
+        pts = seg == s
+        assert _canon(got[pts]) == _canon(per_point[inverse.ravel()][pts])

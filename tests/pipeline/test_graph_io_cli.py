@@ -86,4 +86,5 @@ def test_dbscan_comparison_agrees_with_sklearn() -> None:
     out = dbscan_comparison([(pts, seg)], eps=0.03, min_points=4, repeat=1)
     assert out["label_agreement_with_sklearn"] > 0.99
     assert out["points_per_frame"] == 500 and out["segments_per_frame"] == 2
-    assert out["torch_ms"] > 0 and out["open3d_ms"] > 0 and out["sklearn_ms"] > 0
+    assert out["torch_ms"] > 0 and out["open3d_ms"] > 0 and out["sklearn_ms"] > 0 and out["cells_ms"] > 0
+    assert out["torch_cpu_ms"] >= 0 and 0.5 < out["kept_agreement_cells_vs_points"] <= 1.0

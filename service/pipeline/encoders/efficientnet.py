@@ -47,6 +47,11 @@ class EfficientNetBackboneSpec(BaseModel):
     """32: the network as trained (15 x 20 cells at 640 x 480); 16: last stage dilated (30 x 40 cells)."""
     device: str = "cpu"
     """``cpu``, ``cuda``, ``cuda:N`` or ``auto``."""
+    fold_batchnorm: bool = True
+    """Fold each eval-mode batch norm into its convolution and the symmetric "same" padding of stride-1
+    convolutions into the convolution itself: the same features to ~1e-5, about 30 % less CPU time."""
+    channels_last: bool = True
+    """Run in the channels-last memory layout (faster depthwise convolutions on CPU, ~7 %)."""
 
 
 def shipped_weights_path() -> Path:
@@ -100,6 +105,40 @@ def _dilate_last_stage(model: Any) -> None:
         conv.dilation = (2, 2)
 
 
+def fold_for_inference(model: Any) -> Any:
+    """Folds every batch norm of an eval-mode EfficientNet-Lite into the preceding convolution (weights
+    scaled, a bias added; the norm becomes the identity) and turns stride-1 convolutions with symmetric
+    "same" padding into plain ``nn.Conv2d`` with that padding (no separate pad copy per layer). Only the
+    stride-2 convolutions keep the dynamic, asymmetric TF padding. Returns the model, modified in place."""
+    import torch
+    from torch import nn
+
+    pairs = [(model, "_conv_stem", "_bn0"), (model, "_conv_head", "_bn1")]
+    for block in model._blocks:
+        if hasattr(block, "_expand_conv"):
+            pairs.append((block, "_expand_conv", "_bn0"))
+        pairs += [(block, "_depthwise_conv", "_bn1"), (block, "_project_conv", "_bn2")]
+    with torch.no_grad():
+        for owner, conv_name, bn_name in pairs:
+            conv, bn = getattr(owner, conv_name), getattr(owner, bn_name)
+            scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+            bias0 = conv.bias if conv.bias is not None else torch.zeros_like(bn.running_mean)
+            kh, kw = conv.weight.shape[-2:]
+            dh, dw = conv.dilation
+            if tuple(conv.stride) == (1, 1) and (kh - 1) * dh % 2 == 0 and (kw - 1) * dw % 2 == 0:
+                pad = ((kh - 1) * dh // 2, (kw - 1) * dw // 2)
+                conv = nn.Conv2d(
+                    conv.in_channels, conv.out_channels, (kh, kw), 1, pad, conv.dilation, conv.groups
+                )
+                conv.weight = nn.Parameter(getattr(owner, conv_name).weight * scale[:, None, None, None])
+            else:
+                conv.weight = nn.Parameter(conv.weight * scale[:, None, None, None])
+            conv.bias = nn.Parameter((bias0 - bn.running_mean) * scale + bn.bias)
+            setattr(owner, conv_name, conv)
+            setattr(owner, bn_name, nn.Identity())
+    return model.eval()
+
+
 class EfficientNetBackbone:
     """EfficientNet-Lite0 that runs at most once per image: the last image's features are kept.
 
@@ -112,7 +151,11 @@ class EfficientNetBackbone:
 
         self.spec = spec
         self.device = resolve_device(spec.device)
-        self._model: Any = load_efficientnet_lite0(spec.weights_path, spec.output_stride).to(self.device)
+        model = load_efficientnet_lite0(spec.weights_path, spec.output_stride)
+        if spec.fold_batchnorm:
+            model = fold_for_inference(model)
+        self._memory_format = torch.channels_last if spec.channels_last else torch.contiguous_format
+        self._model: Any = model.to(self.device, memory_format=self._memory_format)
         self._mean = torch.full((1, 3, 1, 1), _MEAN, device=self.device)
         self._std = torch.full((1, 3, 1, 1), _STD, device=self.device)
         self._lock = threading.Lock()
@@ -133,7 +176,9 @@ class EfficientNetBackbone:
         with self._lock:
             if self._last_rgb is rgb and self._last_features is not None:
                 return self._last_features
-            x = (to_tensor(rgb, self.device) - self._mean) / self._std
+            x = ((to_tensor(rgb, self.device) - self._mean) / self._std).contiguous(
+                memory_format=self._memory_format
+            )
             with torch.inference_mode():
                 out = self._model.extract_features(x)[0]
             self.passes += 1
