@@ -175,12 +175,14 @@ def _examples(base: str, map_id: str, gt_name: Callable[[Any], str]) -> None:
             f"curl -s -X POST {base}/cypher {post} '{json.dumps(query)}'",
             [" | ".join(res["columns"])] + [" | ".join(str(c) for c in row) for row in res["rows"]],
         )
-        r = http.get(f"/maps/{map_id}/frames/5/changes")
+        last = int(http.get(f"/maps/{map_id}").json().get("last_frame") or 0)
+        n = last // 2
+        r = http.get(f"/maps/{map_id}/frames/{n}/changes")
         r.raise_for_status()
         ch = r.json()
         _show(
-            "history: what frame 5 changed",
-            f"curl -s {base}/maps/{map_id}/frames/5/changes",
+            f"history: what frame {n} changed",
+            f"curl -s {base}/maps/{map_id}/frames/{n}/changes",
             [
                 f"created {len(ch['created'])} objects, updated {len(ch['updated'])}, merged {len(ch['merged'])}, "
                 f"predicates added {len(ch.get('predicates_added', []))}, retired {len(ch.get('predicates_retired', []))}"
