@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# Runs every benchmark and writes its JSON into benchmarks/ (the README quotes these files).
+# The store benchmark uses 512-d embeddings, so it runs on a Neo4j of its own (the vector index has one
+# dimension per database); the others use the embedded default (NEO4J_URI, or the local instance).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT=${1:-benchmarks}
+SSG=.venv/bin/ssg
+mkdir -p "$OUT"
+uri=$($SSG neo4j start --data var/bench-neo4j-512 --bolt-port 7697 2>/dev/null)
+NEO4J_URI=$uri $SSG bench store --objects 10000 --dim 512 --json "$OUT/store.json"
+$SSG neo4j stop --data var/bench-neo4j-512 >/dev/null
+$SSG bench mapping --json "$OUT/mapping.json"
+$SSG bench pipeline --json "$OUT/pipeline.json"
+$SSG bench encoders --json "$OUT/encoders.json"
+$SSG bench api --json "$OUT/api.json"
