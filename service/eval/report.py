@@ -1,4 +1,17 @@
-"""``evaluate_map``: instances, semantics and predicates of a map against a generated scene's ground truth."""
+"""``evaluate_map``: instances, semantics and predicates of a map against a generated scene's ground truth.
+
+Background rule (instances). Floor and walls (the ground truth's ``background`` objects) are not instances:
+as in ScanNet's and ConceptGraphs' protocols they are left out of instance scoring, and so is every map
+object that is background. Whether a map object is background is decided *geometrically*, not by shared
+cells with the ground-truth samples (floor and walls are sampled far too sparsely for the eval grid: a
+map floor shares only ~10% of its cells with them). A map voxel (its centre) is a background voxel when it
+lies within ``bg_margin`` of a background object's box (floor and walls are boxes; their ``bbox_min`` /
+``bbox_max`` are exact) *and* no foreground ground-truth surface sample is nearer to it than that box,
+so the bottom layer of a book lying on the floor stays the book's. A map object is background when at
+least ``cover`` of its voxels are background voxels. ``bg_margin`` defaults to
+``max(0.03 m, 1.5 * voxel_size)``: depth noise, pose jitter and voxel quantisation keep a map floor within
+it.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +20,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-from jaxtyping import Float, Int
+from jaxtyping import Bool, Float, Int
 
 from service.eval.instances import InstanceMetrics, intersection_matrix, match_instances, voxelize
 from service.eval.predicates import PredicateMetrics, predicate_recall
@@ -80,6 +93,44 @@ def cosine_label_fn(text_embeddings: Float[np.ndarray, "C E"]) -> LabelFn:
     return label
 
 
+def background_objects(
+    obj_cells: Sequence[np.ndarray],
+    gt: SceneGroundTruth,
+    voxel_size: float,
+    *,
+    margin: float,
+    cover: float = 0.5,
+) -> Bool[np.ndarray, "P"]:  # noqa: F821 (jaxtyping dimension name)
+    """Which map objects are background (floor, walls) by the module docstring's geometric rule.
+
+    Shapes:
+        obj_cells: P arrays (Mi, 3) int cells -> (P,) bool
+    """
+    from scipy.spatial import cKDTree
+
+    bg = [o for o in gt.objects if o.background]
+    out = np.zeros(len(obj_cells), bool)
+    if not bg or not len(obj_cells):
+        return out
+    lo = np.stack([np.asarray(o.bbox_min, np.float64) for o in bg])
+    hi = np.stack([np.asarray(o.bbox_max, np.float64) for o in bg])
+    fg = [o.points for o in gt.objects if not o.background and len(o.points)]
+    tree = cKDTree(np.concatenate(fg).astype(np.float64)) if fg else None
+    for i, cells in enumerate(obj_cells):
+        if not len(cells):
+            continue
+        c = (np.asarray(cells, np.float64) + 0.5) * voxel_size
+        # Distance from each centre to each box (0 inside), then to the nearest box.
+        gap = np.maximum(np.maximum(lo[None] - c[:, None], c[:, None] - hi[None]), 0.0)
+        d_bg = np.linalg.norm(gap, axis=2).min(axis=1)
+        near = d_bg <= margin
+        if tree is not None and near.any():
+            d_fg, _ = tree.query(c[near], distance_upper_bound=margin)
+            near[np.flatnonzero(near)[d_fg < d_bg[near]]] = False
+        out[i] = near.mean() >= cover
+    return out
+
+
 def evaluate_map(
     objects: Sequence[_MapObject],
     predicates: Sequence[_MapPredicate],
@@ -89,12 +140,13 @@ def evaluate_map(
     *,
     cover: float = 0.5,
     min_visible_frames: int = 1,
+    bg_margin: float | None = None,
 ) -> EvalReport:
     """Score a map's objects and predicates against ground truth.
 
     Ground-truth objects are voxelized from their surface points at the map's voxel size; background
-    objects (floor, walls) are excluded from instance matching, and map objects lying mostly
-    (>= ``cover`` of their cells) on background are left out of it too. Each remaining map object is
+    objects (floor, walls) are excluded from instance matching, and map objects that are background by
+    the geometric rule of the module docstring (``background_objects``) are left out of it too. Each remaining map object is
     assigned to the ground-truth object it lies mostly inside; predicates are scored through that
     assignment. With ``label_fn``, each object's embedding is labelled among the ground-truth class names
     (background included) and mAcc / F-mIoU are computed on the ground-truth points.
@@ -108,6 +160,8 @@ def evaluate_map(
         cover: fraction that counts as "mostly".
         min_visible_frames: ground-truth objects shown in fewer frames of the sequence are left out of
             every score (with their relations and points): a map cannot hold what was never seen.
+        bg_margin: distance (metres) from a background box within which a map voxel can be background
+            (module docstring); default ``max(0.03, 1.5 * voxel_size)``.
     """
     gt_cells = [voxelize(o.points, voxel_size) for o in gt.objects]
     unseen = {o.id for o in gt.objects if 0 <= o.frames_visible < min_visible_frames}
@@ -115,10 +169,8 @@ def evaluate_map(
     obj_cells = [np.asarray(o.voxels, np.int64).reshape(-1, 3) for o in objects]
     inter, n_p, _ = intersection_matrix(obj_cells, gt_cells)
     share = inter / np.maximum(n_p[:, None], 1)
-    bg_cols = [k for k, o in enumerate(gt.objects) if o.background]
-    on_bg = (
-        share[:, bg_cols].sum(axis=1) >= cover if bg_cols and len(objects) else np.zeros(len(objects), bool)
-    )
+    margin = max(0.03, 1.5 * voxel_size) if bg_margin is None else float(bg_margin)
+    on_bg = background_objects(obj_cells, gt, voxel_size, margin=margin, cover=cover)
     kept = [i for i in range(len(objects)) if not on_bg[i]]
     inst = match_instances([obj_cells[i] for i in kept], [gt_cells[k] for k in fg_idx], cover=cover)
     # Each map object goes to a ground-truth object it lies mostly inside; where several qualify (small
