@@ -71,8 +71,8 @@ class DbscanConfig(BaseModel):
     """Clusters at least this fraction of a segment's largest cluster are kept with it."""
     method: Literal["cells", "points"] = "cells"
     """``cells``: DBSCAN of the occupied cells of side ``eps`` weighted by their points, 26-neighbourhood
-    (``dbscan.cell_dbscan``: never splits what point DBSCAN joins, ~8x cheaper than open3d's on a frame;
-    the kept points agree with point DBSCAN's on 99.7 % of the points of generated frames). ``points``:
+    (``dbscan.cell_dbscan``: never splits what point DBSCAN joins, ~7x cheaper than open3d's on a frame;
+    points kept or dropped as by point DBSCAN on 99.5 % of the points of generated frames). ``points``:
     exact DBSCAN of the pre-voxelized points (``dbscan.dbscan``, sklearn's labels)."""
     neighbours: Literal["auto", "grid", "kdtree"] = "auto"
     """Radius-graph backend of ``points``: ``grid`` (torch, any device), ``kdtree`` (scipy, CPU), ``auto``

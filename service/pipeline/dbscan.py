@@ -15,6 +15,12 @@ The algorithm, all of it vectorised so that it runs unchanged on CPU and CUDA:
    each round, and rounds repeat until no edge joins two trees. The root of a cluster is its smallest core index.
 4. **Border points** (not core, with a core neighbour) take the smallest root among their core neighbours.
 
+The pipeline's flying-pixel filter uses ``cell_dbscan`` instead: the same steps on the occupied cells of side
+``eps`` (weighted by their points, 26-neighbourhood), whose neighbours are integer offsets found by one
+``searchsorted`` per offset (``lattice_dbscan``, exactly sklearn's DBSCAN of integer points with
+``sample_weight``). It never splits what point DBSCAN at ``eps`` joins and is ~7x cheaper than open3d's
+``cluster_dbscan`` on the 113k pre-voxelized points of a 640x480 frame (``ssg bench pipeline``).
+
 Since roots are the smallest core index of each cluster, labels relabelled in increasing root order are
 *identical* to scikit-learn's (which numbers clusters in the order of their first core point and gives a
 border point to the first cluster that reaches it, i.e. the one with the smallest first core point), not
