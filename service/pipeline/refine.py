@@ -1,5 +1,11 @@
 """Refinement of mask boundaries by depth discontinuities (Section 3.1): a segment must not bleed across a
-physical edge, so mask pixels beyond a depth edge from the segment's dominant depth region are dropped."""
+physical edge, so mask pixels beyond a depth edge from the segment's dominant depth region are dropped.
+
+Before that, *flying pixels* leave every mask: depth sensors mix the two sides of a depth edge into pixels
+floating between them (a curtain attached to the object's silhouette that no later stage removes, since it
+is connected to the object). A pixel is flying when the depth range of its 3x3 neighbourhood exceeds
+``max(flying_abs, flying_rel * z)`` and its own depth is that far from both the nearest and the farthest
+neighbour: the near and far sides of a true edge sit at one end of the range and are kept."""
 
 from __future__ import annotations
 
@@ -19,6 +25,33 @@ class RefineConfig(BaseModel):
     """Constant part of the discontinuity threshold (metres)."""
     depth_rel: float = Field(default=0.01, ge=0)
     """Quadratic part (metres per square metre of depth): noise of depth sensors grows with depth squared."""
+    flying: bool = True
+    """Drop flying pixels (module docstring) from every mask before back-projection."""
+    flying_abs: float = Field(default=0.03, ge=0)
+    """Constant floor of the flying-pixel threshold (metres)."""
+    flying_rel: float = Field(default=0.03, ge=0)
+    """Part of the flying-pixel threshold proportional to depth (3% of z)."""
+
+
+def flying_pixels(
+    depth: Float[np.ndarray, "H W"], flying_abs: float, flying_rel: float
+) -> Bool[np.ndarray, "H W"]:
+    """Pixels whose depth floats between the near and the far side of their 3x3 neighbourhood.
+
+    With ``t = max(flying_abs, flying_rel * z)``: the neighbourhood's range exceeds ``t`` and the pixel is
+    more than ``t`` from its nearest and from its farthest neighbour. Pixels without depth are never
+    flying, and are ignored as neighbours.
+
+    Shapes:
+        depth: (H, W) -> (H, W) bool
+    """
+    z = np.nan_to_num(depth.astype(np.float32), nan=0.0)
+    valid = z > 0
+    kernel = np.ones((3, 3), np.uint8)
+    hi = cv2.dilate(z, kernel, borderType=cv2.BORDER_REPLICATE)
+    lo = cv2.erode(np.where(valid, z, np.float32(np.inf)), kernel, borderType=cv2.BORDER_REPLICATE)
+    t = np.maximum(flying_abs, flying_rel * z)
+    return valid & (hi - lo > t) & (z - lo > t) & (hi - z > t)
 
 
 def depth_edges(
@@ -47,7 +80,8 @@ def depth_edges(
 def refine_masks(
     masks: Bool[np.ndarray, "N H W"], depth: Float[np.ndarray, "H W"], config: RefineConfig
 ) -> Bool[np.ndarray, "N H W"]:
-    """Each mask cut at depth edges, keeping its largest piece (its dominant depth region).
+    """Each mask without flying pixels, cut at depth edges, keeping its largest piece (its dominant depth
+    region).
 
     The edge pixels next to the kept piece are given back (a one-pixel dilation inside the original mask):
     an edge marks both sides of a discontinuity, and the near side belongs to the piece. A mask that is all
@@ -56,7 +90,11 @@ def refine_masks(
     Shapes:
         masks: (N, H, W), depth: (H, W) -> (N, H, W) bool
     """
-    if not config.enabled or masks.shape[0] == 0:
+    if masks.shape[0] == 0:
+        return masks
+    if config.flying:
+        masks = masks & ~flying_pixels(depth, config.flying_abs, config.flying_rel)[None]
+    if not config.enabled:
         return masks
     edges = depth_edges(depth, config.depth_abs, config.depth_rel)
     out = masks.copy()
