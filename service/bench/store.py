@@ -291,11 +291,12 @@ def run_store_bench(
 
 
 def _payload_mb(delta: FrameDelta) -> float:
+    """The large arrays' bytes as the store sends and keeps them (voxels compressed, embeddings as float64)."""
     n = 0
     for o in delta.objects:
-        n += o.voxels.size * 4 + o.dense.size * 4 + o.semantic.size * 8
+        n += len(codec.voxels_to_bytes(o.voxels)) + o.dense.size * 4 + o.semantic.size * 8
     for s in delta.segments:
-        n += s.voxels.size * 4 + (s.dense.size + s.semantic.size) * 2
+        n += len(codec.voxels_to_bytes(s.voxels)) + (s.dense.size + s.semantic.size) * 2
     return n / 1e6
 
 
