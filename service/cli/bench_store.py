@@ -14,6 +14,12 @@ def bench_store(
     dim: Annotated[
         int, typer.Option(help="Embedding dimension (must match the database's vector index).")
     ] = 512,
+    new_per_frame: Annotated[
+        int, typer.Option(help="New objects per frame of 30 segments; the rest re-observe existing objects.")
+    ] = 20,
+    revisit_window: Annotated[
+        int | None, typer.Option(help="Re-observe only among the newest N objects (default: all).")
+    ] = None,
 ) -> None:
     """Per-frame commit latency (p50, p95) at several map sizes, and the naive one-query-per-node baseline.
 
@@ -24,4 +30,6 @@ def bench_store(
 
     if objects < 100:
         raise typer.BadParameter("--objects must be at least 100")
-    main(objects, json_path, dim)
+    if not 0 <= new_per_frame <= 30:
+        raise typer.BadParameter("--new-per-frame must be between 0 and 30 (segments per frame)")
+    main(objects, json_path, dim, new_per_frame, revisit_window)

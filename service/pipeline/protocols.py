@@ -72,7 +72,12 @@ class VisionLanguageEncoder(Protocol):
 
     def encode(self, rgb: np.ndarray) -> FeatureMap: ...
 
-    def pool(self, fmap: FeatureMap, masks: Bool[np.ndarray, "N H W"], weights: Float[np.ndarray, "N"] | None = None) -> Float[np.ndarray, "N E"]:
+    def pool(
+        self,
+        fmap: FeatureMap,
+        masks: Bool[np.ndarray, "N H W"],
+        weights: Float[np.ndarray, "N"] | None = None,
+    ) -> Float[np.ndarray, "N E"]:
         """One L2-normalised embedding per mask (gated integration happens here for MaskCLIP)."""
         ...
 

@@ -4,7 +4,7 @@ Frozen dataclasses, numpy arrays for geometry and features (float32, int32 voxel
 ``service.records``.
 """
 
-# ruff: noqa: F821, UP037  (jaxtyping shape strings are not forward references)
+# ruff: noqa: F821  (jaxtyping shape strings are not forward references)
 from __future__ import annotations
 
 from dataclasses import dataclass

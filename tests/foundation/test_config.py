@@ -38,7 +38,9 @@ def test_get_settings_is_cached_until_cleared(monkeypatch: pytest.MonkeyPatch) -
 
 
 @pytest.mark.parametrize("password", [None, "neo4j", "password", "short"])
-def test_production_refuses_default_or_missing_password(monkeypatch: pytest.MonkeyPatch, password: str | None) -> None:
+def test_production_refuses_default_or_missing_password(
+    monkeypatch: pytest.MonkeyPatch, password: str | None
+) -> None:
     monkeypatch.setenv("SSG_ENV", "production")
     monkeypatch.delenv("NEO4J_PASSWORD", raising=False)
     if password is not None:
@@ -47,7 +49,9 @@ def test_production_refuses_default_or_missing_password(monkeypatch: pytest.Monk
         check_production(Settings())
 
 
-def test_production_accepts_a_real_password_and_development_needs_none(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_production_accepts_a_real_password_and_development_needs_none(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     monkeypatch.setenv("SSG_ENV", "production")
     monkeypatch.setenv("NEO4J_PASSWORD", "a-long-unique-password")
     check_production(Settings())
