@@ -22,6 +22,11 @@ def bench_pipeline(
     json_path: Annotated[Path | None, typer.Option("--json", help="Write the figures as JSON here.")] = None,
 ) -> None:
     """Offline preset per-stage latency at 640x480, frames/s end to end, DBSCAN speed-ups."""
+    import os
+
+    # Before torch loads OpenMP: idle threads sleep instead of spinning, which on a shared machine turns
+    # --threads 2 from 7x slower than one thread into about as fast.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from service.bench.pipeline import main
 
     main(source, frames, json_path, threads, preset or ["offline"])
