@@ -114,9 +114,12 @@ class MappingConfig(_Strict):
     refinement: Literal["active", "none", "full"] = "active"
     """``active``: the paper's per-frame refinement of the active subset; ``none``: greedy association only;
     ``full``: a periodic merge pass over the whole map every ``stage2.full_every`` frames (the baseline)."""
-    max_voxels: int = Field(default=6000, ge=16)
+    max_voxels: int = Field(default=20000, ge=16)
     """Cap of an object's voxel set; above it the set is down-sampled deterministically (consistent hashing,
-    so overlaps between two capped objects stay unbiased)."""
+    so overlaps between two capped objects stay unbiased). 20,000 cells hold a shelf or table at 2 cm
+    (up to ~11,000 cells seen): at 6,000 their stored sets lost half their cells and every large object
+    fell below IoU 0.5 in ``ssg eval`` (oracle, noise 0, active: F1@0.5 0.750 -> 0.900 on seed 11,
+    0.762 -> 0.825 on seed 13)."""
     spurious: SpuriousConfig = Field(default_factory=SpuriousConfig)
     predicates: PredicateConfig = Field(default_factory=RulesPredicateConfig)
     """Predicate model for touching pairs; ``type`` = ``rules`` or ``gnn``."""
