@@ -28,13 +28,17 @@ class Neo4jSettings(BaseSettings):
 
     uri: str | None = Field(default=None, validation_alias=AliasChoices("NEO4J_URI", "SSG_NEO4J__URI"))
     """Bolt URI of an existing Neo4j. Unset: the project's local Neo4j, started on demand (embedded default)."""
-    user: str = Field(default="neo4j", validation_alias=AliasChoices("NEO4J_USER", "NEO4J_USERNAME", "SSG_NEO4J__USER"))
+    user: str = Field(
+        default="neo4j", validation_alias=AliasChoices("NEO4J_USER", "NEO4J_USERNAME", "SSG_NEO4J__USER")
+    )
     """User name; ignored by the local instance unless a password is configured."""
     password: SecretStr | None = Field(
         default=None, validation_alias=AliasChoices("NEO4J_PASSWORD", "SSG_NEO4J__PASSWORD")
     )
     """Password. Unset: no authentication (only acceptable on the loopback development instance)."""
-    database: str = Field(default="neo4j", validation_alias=AliasChoices("NEO4J_DATABASE", "SSG_NEO4J__DATABASE"))
+    database: str = Field(
+        default="neo4j", validation_alias=AliasChoices("NEO4J_DATABASE", "SSG_NEO4J__DATABASE")
+    )
     """Database name inside the DBMS."""
 
 
@@ -78,6 +82,15 @@ class ApiSettings(BaseModel):
     """Largest accepted ingest request."""
 
 
+class ModelSettings(BaseModel):
+    """Where the checkpoints of the learned models are (nothing is downloaded at run time)."""
+
+    clip_path: Path | None = None
+    """CLIP checkpoint (transformers format) used by MaskCLIP maps; the API's text queries on such maps need it."""
+    device: str = "cpu"
+    """Device of the text encoders the API loads."""
+
+
 class Settings(BaseSettings):
     """All settings of the service."""
 
@@ -88,6 +101,7 @@ class Settings(BaseSettings):
     neo4j: Neo4jSettings = Field(default_factory=Neo4jSettings)
     local_neo4j: LocalNeo4jSettings = Field(default_factory=LocalNeo4jSettings)
     api: ApiSettings = Field(default_factory=ApiSettings)
+    models: ModelSettings = Field(default_factory=ModelSettings)
     state_dir: Path = Field(default_factory=default_state_dir)
     """Working directory of the embedded default (Neo4j data, spool, generated sequences)."""
 

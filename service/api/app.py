@@ -160,7 +160,7 @@ def create_app(
     app.state.store = None
     app.state.verifier = verifier
     app.state.open_reads = reads_open(settings)
-    app.state.encoders = EncoderCache(text_encoder_factory)
+    app.state.encoders = EncoderCache(text_encoder_factory, settings.models)
     app.state.sizes = SizeCache()
     app.state.spool = Spool(settings.api.spool_dir, max_frames=settings.api.spool_max_frames)
     app.state.metrics = Metrics(app)

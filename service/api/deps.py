@@ -11,7 +11,7 @@ from neo4j import READ_ACCESS
 
 from service.api.repository import QueryRepository
 from service.api.security import KeyVerifier, Role
-from service.config import Settings
+from service.config import ModelSettings, Settings
 from service.errors import InvalidInput, StoreUnavailable
 from service.pipeline.protocols import TextEncoder
 from service.spool import Spool
@@ -47,8 +47,11 @@ class AuthError(Exception):
 class EncoderCache:
     """Text encoders loaded lazily, once per encoder name, shared by all requests of the process."""
 
-    def __init__(self, factory: Callable[[str], TextEncoder] | None = None) -> None:
+    def __init__(
+        self, factory: Callable[[str], TextEncoder] | None = None, models: ModelSettings | None = None
+    ) -> None:
         self._factory = factory
+        self._models = models or ModelSettings()
         self._encoders: dict[str, TextEncoder] = {}
         self._lock = threading.Lock()
 
@@ -56,14 +59,17 @@ class EncoderCache:
         with self._lock:
             enc = self._encoders.get(name)
             if enc is None:
-                factory = self._factory
-                if factory is None:
-                    from service.pipeline.encoders import text_encoder_for
-
-                    factory = text_encoder_for
-                enc = factory(name)
+                enc = self._default(name) if self._factory is None else self._factory(name)
                 self._encoders[name] = enc
             return enc
+
+    def _default(self, name: str) -> TextEncoder:
+        from service.pipeline.encoders import text_encoder_for
+
+        options: dict[str, object] = {"device": self._models.device}
+        if name.startswith("maskclip-") and self._models.clip_path is not None:
+            options["model_path"] = str(self._models.clip_path)
+        return text_encoder_for(name, **options)
 
 
 def get_settings(request: Request) -> Settings:
