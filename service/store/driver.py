@@ -46,7 +46,11 @@ def create_driver(settings: Settings | None = None, *, start_local: bool = True)
     auth = None
     if settings.neo4j.password is not None:
         auth = (settings.neo4j.user, settings.neo4j.password.get_secret_value())
-    driver = GraphDatabase.driver(uri, auth=auth, max_connection_pool_size=64)
+    # The service's queries are fixed files; Neo4j's planner notices about them (unknown property keys on a
+    # fresh database) are noise in every log, so the server is asked not to send them.
+    driver = GraphDatabase.driver(
+        uri, auth=auth, max_connection_pool_size=64, notifications_min_severity="OFF"
+    )
     try:
         driver.verify_connectivity()
     except Exception as exc:
