@@ -25,8 +25,12 @@ class RefineConfig(BaseModel):
     """Constant part of the discontinuity threshold (metres)."""
     depth_rel: float = Field(default=0.01, ge=0)
     """Quadratic part (metres per square metre of depth): noise of depth sensors grows with depth squared."""
-    flying: bool = True
-    """Drop flying pixels (module docstring) from every mask before back-projection."""
+    flying: bool = False
+    """Drop flying pixels (module docstring) from every mask before back-projection. Off by default: on
+    generated noise-1 sequences (oracle preset, 40 frames, 320x240) it raises the perfect-association
+    ceiling on seed 13 (F1@0.5 0.557 -> 0.590; seed 11 unchanged, 0.462) but lowers the mapped F1 on seed 13
+    (active 0.475 -> 0.379, full 0.483 -> 0.448; seed 11 unchanged): surface thickening by depth noise and
+    pose jitter, not the curtains, limits those maps."""
     flying_abs: float = Field(default=0.03, ge=0)
     """Constant floor of the flying-pixel threshold (metres)."""
     flying_rel: float = Field(default=0.03, ge=0)

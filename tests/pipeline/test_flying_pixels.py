@@ -33,11 +33,11 @@ def test_missing_depth_is_never_flying_nor_a_neighbour() -> None:
     assert not flying_pixels(d, 0.03, 0.03).any()
 
 
-def test_refine_masks_drops_flying_pixels_unless_disabled() -> None:
+def test_refine_masks_drops_flying_pixels_when_enabled() -> None:
     d = _step()
     masks = np.zeros((1, 20, 20), bool)
     masks[0, :, :11] = True  # the box and its curtain column
-    out = refine_masks(masks, d, RefineConfig())
+    out = refine_masks(masks, d, RefineConfig(flying=True))
     assert not out[0, :, 10].any() and out[0, :, :10].all()
-    kept = refine_masks(masks, d, RefineConfig(flying=False, enabled=False))
+    kept = refine_masks(masks, d, RefineConfig(enabled=False))  # the default keeps them
     assert kept[0, :, 10].all()
