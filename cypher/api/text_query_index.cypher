@@ -1,12 +1,15 @@
 // Nearest objects by cosine through the vector index (it spans all maps: over-fetch $fetch, then filter).
-// The index proposes candidates (its scores are approximate: quantised HNSW); each candidate is re-scored
-// exactly, so both paths report the same score for the same object. Scores are (1 + cosine) / 2; the
-// service reports the cosine.
-CALL db.index.vector.queryNodes('object_embedding', $fetch, $vector) YIELD node
-WITH node AS o
+// The index's scores are approximate (quantised HNSW), so the best 4 * top_k candidates of this map are
+// re-scored exactly and re-ranked: both paths report the same score for the same object. Scores are
+// (1 + cosine) / 2; the service reports the cosine.
+CALL db.index.vector.queryNodes('object_embedding', $fetch, $vector) YIELD node, score
+WITH node AS o, score
 WHERE o.map_id = $map_id
   AND ($as_of IS NULL OR (o.first_frame <= $as_of AND (o.retired_frame IS NULL OR o.retired_frame > $as_of)))
   AND ($as_of IS NOT NULL OR o.retired_frame IS NULL)
+WITH o, score
+ORDER BY score DESC
+LIMIT 4 * $top_k
 WITH o, vector.similarity.cosine(o.embedding, $vector) AS score
 RETURN o.id AS id, score
 ORDER BY score DESC, id

@@ -47,7 +47,9 @@ def bench_encoders(
     frames: Annotated[
         int, typer.Option(help="Timed frames per configuration (one more is run as warm-up).")
     ] = 10,
-    threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
+    threads: Annotated[
+        int, typer.Option(help="torch CPU threads (1 is fastest on a shared 2-core machine).")
+    ] = 1,
     masks: Annotated[int, typer.Option(help="Masks pooled per frame.")] = 30,
     width: Annotated[int, typer.Option(help="Frame width.")] = 640,
     height: Annotated[int, typer.Option(help="Frame height.")] = 480,
@@ -64,6 +66,10 @@ def bench_encoders(
     ] = None,
 ) -> None:
     """Milliseconds per frame of EfficientNet-Lite0 + ConSE (offline preset) at stride 32 and 16."""
+    import os
+
+    # As in `ssg bench pipeline`: idle OpenMP threads sleep instead of spinning on a shared machine.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     import torch
 
     from service.bench.report import print_table, write_json

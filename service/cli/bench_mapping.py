@@ -58,6 +58,8 @@ def bench_mapping(
             wanted, segments=segments, timed_frames=frames, store=store, map_id=map_id, voxel_size=voxel_size
         )
     finally:
+        if store is not None:
+            store.delete_map(map_id)  # a benchmark leaves no map behind (it would skew the vector index)
         if driver is not None:
             driver.close()
     rows = [
