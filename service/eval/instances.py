@@ -31,7 +31,7 @@ def _keys(cells: np.ndarray) -> np.ndarray:
 
 def intersection_matrix(
     pred: Sequence[np.ndarray], gt: Sequence[np.ndarray]
-) -> tuple[Int[np.ndarray, "P G"], Int[np.ndarray, "P"], Int[np.ndarray, "G"]]:  # noqa: F821, UP037 (jaxtyping dimension names)
+) -> tuple[Int[np.ndarray, "P G"], Int[np.ndarray, "P"], Int[np.ndarray, "G"]]:  # noqa: F821 (jaxtyping dimension names)
     """Shared cells of every (prediction, ground truth) pair, and the cell count of each.
 
     Shapes:

@@ -36,9 +36,9 @@ class SemanticMetrics:
 
 def semantic_scores(
     gt_points: Float[np.ndarray, "N 3"],
-    gt_labels: Int[np.ndarray, "N"],  # noqa: F821, UP037 (jaxtyping dimension names)
+    gt_labels: Int[np.ndarray, "N"],  # noqa: F821 (jaxtyping dimension names)
     pred_points: Float[np.ndarray, "M 3"],
-    pred_labels: Int[np.ndarray, "M"],  # noqa: F821, UP037 (jaxtyping dimension names)
+    pred_labels: Int[np.ndarray, "M"],  # noqa: F821 (jaxtyping dimension names)
     class_names: Sequence[str],
     background: Sequence[str] = ("wall", "floor", "ceiling"),
     max_distance: float | None = None,

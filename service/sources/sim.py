@@ -80,8 +80,8 @@ class GTObject:
     class_name: str
     asset: str
     background: bool
-    bbox_min: Float[np.ndarray, "3"]  # noqa: UP037 (jaxtyping dimension names)
-    bbox_max: Float[np.ndarray, "3"]  # noqa: UP037 (jaxtyping dimension names)
+    bbox_min: Float[np.ndarray, "3"]
+    bbox_max: Float[np.ndarray, "3"]
     points: Float[np.ndarray, "N 3"]
     """Surface samples in the world frame (float32)."""
     frames_visible: int = -1
