@@ -215,12 +215,18 @@ class QueryRepository:
         """
         vec = [float(v) for v in vector]
         if self.n_objects(map_id) > EXACT_SCAN_MAX:
-            fetch = min(max(top_k * 20, 200), 10_000)
-            rows = self._rows(
-                "api/text_query_index", map_id=map_id, vector=vec, fetch=fetch, top_k=top_k, as_of=None
-            )
-            if len(rows) >= top_k:
-                return [Scored(r["id"], 2.0 * float(r["score"]) - 1.0) for r in rows], "vector_index"
+            # Other maps' objects can crowd the neighbours of a text; widen the net once before scanning.
+            for fetch in (max(top_k * 20, 200), max(top_k * 200, 2000)):
+                rows = self._rows(
+                    "api/text_query_index",
+                    map_id=map_id,
+                    vector=vec,
+                    fetch=min(fetch, 10_000),
+                    top_k=top_k,
+                    as_of=None,
+                )
+                if len(rows) >= top_k:
+                    return [Scored(r["id"], 2.0 * float(r["score"]) - 1.0) for r in rows], "vector_index"
         rows = self._rows("api/text_query_scan", map_id=map_id, vector=vec, top_k=top_k, as_of=None)
         return [Scored(r["id"], 2.0 * float(r["score"]) - 1.0) for r in rows], "exact_scan"
 
