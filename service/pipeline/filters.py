@@ -35,9 +35,9 @@ def pixel_boxes(masks: Bool[np.ndarray, "N H W"]) -> Int[np.ndarray, "N 4"]:
     out = np.tile(np.array([0, 0, -1, -1], dtype=np.int64), (n, 1))
     if n == 0:
         return out
-    cols = masks.any(axis=1)
-    rows = masks.any(axis=2)
-    has = cols.any(axis=1)
+    cols: np.ndarray = np.any(masks, axis=1)
+    rows: np.ndarray = np.any(masks, axis=2)
+    has: np.ndarray = np.any(cols, axis=1)
     w, h = masks.shape[2], masks.shape[1]
     out[has, 0] = np.argmax(cols[has], axis=1)
     out[has, 2] = w - 1 - np.argmax(cols[has, ::-1], axis=1)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -41,7 +42,7 @@ def save_local_graph(path: str | Path, graph: LocalGraph, *, voxel_size: float, 
         return np.concatenate([[0], np.cumsum([len(a) for a in arrs])]).astype(np.int64)
 
     masks = np.stack([s.mask for s in segs]) if segs else np.zeros((0, graph.height, graph.width), bool)
-    arrays = {
+    arrays: dict[str, Any] = {
         "header": np.array(json.dumps(header)),
         "T_world_cam": np.asarray(graph.T_world_cam, np.float64),
         "K": np.asarray(graph.K, np.float64),

@@ -40,8 +40,8 @@ class StaticMapFilter:
         self.tolerance = float(tolerance)
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(
-            o3d.core.Tensor(np.asarray(vertices, dtype=np.float32)),
-            o3d.core.Tensor(np.asarray(triangles, dtype=np.uint32)),
+            o3d.core.Tensor.from_numpy(np.ascontiguousarray(vertices, dtype=np.float32)),
+            o3d.core.Tensor.from_numpy(np.ascontiguousarray(triangles, dtype=np.uint32)),
         )
 
     @classmethod
@@ -50,7 +50,7 @@ class StaticMapFilter:
 
         if not Path(path).is_file():
             raise InvalidInput(f"static map mesh {path} does not exist; expected a mesh file open3d reads")
-        mesh = o3d.io.read_triangle_mesh(str(path))
+        mesh = o3d.io.read_triangle_mesh(Path(path))
         return cls(np.asarray(mesh.vertices), np.asarray(mesh.triangles), tolerance)
 
     def static_mask(self, frame: Frame) -> np.ndarray:
@@ -72,7 +72,9 @@ class StaticMapFilter:
         ranges = depth[vs, us] * norm
         d_world = (d_cam / norm[:, None]) @ T[:3, :3].T
         origin = np.broadcast_to(T[:3, 3], d_world.shape)
-        rays = o3d.core.Tensor(np.concatenate([origin, d_world], axis=1).astype(np.float32))
+        rays = o3d.core.Tensor.from_numpy(
+            np.ascontiguousarray(np.concatenate([origin, d_world], axis=1), dtype=np.float32)
+        )
         t_hit = self._scene.cast_rays(rays)["t_hit"].numpy()
         on = np.isfinite(t_hit) & (np.abs(t_hit - ranges) <= self.tolerance)
         out = np.zeros((h, w), dtype=bool)
