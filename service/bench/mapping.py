@@ -173,35 +173,6 @@ class _Obj:
     semantic: np.ndarray
 
 
-def _drop_background(
-    objs: list[_Obj], gt: Any, voxel_size: float, cover: float = 0.5
-) -> tuple[list[_Obj], int]:
-    """Leave out map objects lying mostly inside a background object's box (floor, walls).
-
-    ``service.eval`` tells background by voxel overlap with the ground-truth surface samples, but a floor
-    of 6 x 6 m carries only a few thousand samples, so a map floor overlaps them by about 10 % and would
-    count as a false positive. The boxes of the background objects (padded by two voxels) do not have
-    that problem.
-    """
-    pad = 2 * voxel_size
-
-    def share(centres: np.ndarray, background: bool) -> float:
-        inside = np.zeros(len(centres), bool)
-        for g in gt.objects:
-            if g.background == background:
-                lo, hi = np.asarray(g.bbox_min) - pad, np.asarray(g.bbox_max) + pad
-                inside |= np.all((centres >= lo) & (centres <= hi), axis=1)
-        return float(inside.mean()) if len(centres) else 0.0
-
-    kept = []
-    for o in objs:
-        centres = (np.asarray(o.voxels, np.float64) + 0.5) * voxel_size
-        # A picture on a wall lies in the wall's box too, but also in its own: only the rest is background.
-        if not (share(centres, True) >= cover and share(centres, False) < cover):
-            kept.append(o)
-    return kept, len(objs) - len(kept)
-
-
 def quality(
     graphs: Sequence[LocalGraph],
     spec: MapSpec,
@@ -244,20 +215,20 @@ def quality(
         state = mapper.state()
         vox = history_voxels(deltas, [o.id for o in state.objects])
         objs = [_Obj(o.id, vox[o.id], o.semantic) for o in state.objects]
-        objs, n_bg = _drop_background(objs, gt, spec.voxel_size)
+        # Background (floor, walls) is recognised by evaluate_map itself, as `ssg eval` does.
         rep = evaluate_map(objs, state.predicates, gt, spec.voxel_size)
         inst = rep.instances.as_dict()
         rows.append(
             {
                 "mode": mode,
-                "objects": len(objs),
+                "objects": len(objs) - rep.ignored_objects,
                 "f1@0.5": inst["f1@0.5"],
                 "f1@0.25": inst["f1@0.25"],
                 "precision@0.5": inst["precision@0.5"],
                 "recall@0.5": inst["recall@0.5"],
                 "over_segmented": inst["over_segmented"],
                 "under_segmented": inst["under_segmented"],
-                "background_objects": n_bg,
+                "background_objects": rep.ignored_objects,
                 "merges": sum(len(d.merges) for d in deltas),
                 "mapping_ms_total": float(np.sum(ms)),
                 "refinement_ms_total": float(
