@@ -43,6 +43,30 @@ _OFFSETS = [(0, 0, 0)] + [
 ]
 
 
+def _check_points(caller: str, points: torch.Tensor) -> None:
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise InvalidInput(f"{caller} expects points of shape (N, 3), got {tuple(points.shape)}")
+
+
+def _checked_segment_ids(caller: str, points: torch.Tensor, segment_ids: torch.Tensor | None) -> torch.Tensor:
+    """Finite, non-empty ``points`` and their segment ids as int64 on their device (all zeros when ``None``).
+
+    Raises:
+        InvalidInput: non-finite coordinates, or segment ids not of shape (N,) or negative.
+    """
+    n = points.shape[0]
+    if not torch.isfinite(points).all():
+        raise InvalidInput(f"{caller} expects finite coordinates; drop NaN/inf points first")
+    if segment_ids is None:
+        return torch.zeros(n, dtype=torch.long, device=points.device)
+    if segment_ids.shape != (n,):
+        raise InvalidInput(f"segment_ids must have shape ({n},), got {tuple(segment_ids.shape)}")
+    seg = segment_ids.to(device=points.device, dtype=torch.long)
+    if seg.min() < 0:
+        raise InvalidInput("segment_ids must be non-negative")
+    return seg
+
+
 def dbscan(
     points: Float[Tensor, "N 3"],
     eps: float,
@@ -70,8 +94,7 @@ def dbscan(
     Shapes:
         points: (N, 3); segment_ids: (N,); returns (N,) int64 on the device of ``points``.
     """
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise InvalidInput(f"dbscan expects points of shape (N, 3), got {tuple(points.shape)}")
+    _check_points("dbscan", points)
     if not eps > 0:
         raise InvalidInput(f"dbscan eps must be > 0, got {eps}")
     if min_points < 1:
@@ -80,15 +103,7 @@ def dbscan(
     device = points.device
     if n == 0:
         return torch.empty(0, dtype=torch.long, device=device)
-    if not torch.isfinite(points).all():
-        raise InvalidInput("dbscan expects finite coordinates; drop NaN/inf points first")
-    if segment_ids is None:
-        segment_ids = torch.zeros(n, dtype=torch.long, device=device)
-    elif segment_ids.shape != (n,):
-        raise InvalidInput(f"segment_ids must have shape ({n},), got {tuple(segment_ids.shape)}")
-    segment_ids = segment_ids.to(device=device, dtype=torch.long)
-    if segment_ids.min() < 0:
-        raise InvalidInput("segment_ids must be non-negative")
+    segment_ids = _checked_segment_ids("dbscan", points, segment_ids)
 
     if neighbours == "auto":
         neighbours = "kdtree" if device.type == "cpu" else "grid"
@@ -246,23 +261,14 @@ def cell_dbscan(
     Shapes:
         points: (N, 3); segment_ids: (N,); returns (N,) int64, -1 for noise.
     """
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise InvalidInput(f"cell_dbscan expects points of shape (N, 3), got {tuple(points.shape)}")
+    _check_points("cell_dbscan", points)
     if not cell > 0:
         raise InvalidInput(f"cell_dbscan cell must be > 0, got {cell}")
     n = points.shape[0]
     device = points.device
     if n == 0:
         return torch.empty(0, dtype=torch.long, device=device)
-    if not torch.isfinite(points).all():
-        raise InvalidInput("cell_dbscan expects finite coordinates; drop NaN/inf points first")
-    seg = (
-        torch.zeros(n, dtype=torch.long, device=device)
-        if segment_ids is None
-        else segment_ids.to(device=device, dtype=torch.long)
-    )
-    if seg.shape != (n,) or seg.min() < 0:
-        raise InvalidInput(f"segment_ids must be ({n},) non-negative integers")
+    seg = _checked_segment_ids("cell_dbscan", points, segment_ids)
     c = torch.floor(points / cell).to(torch.long)
     c = c - c.min(dim=0).values
     dims = c.max(dim=0).values + 1
