@@ -61,9 +61,9 @@ def demo(
         report = run_worker(f"sim:{seq}", map_id, preset, store=store)
         typer.echo("      " + report.summary())
         typer.echo("[3/4] scoring the map against the ground truth")
-        from service.cli.eval import _print_table, run_eval
+        from service.cli.eval import print_report, run_eval
 
-        _print_table(run_eval(driver, map_id, seq))
+        print_report(run_eval(driver, map_id, seq))
     finally:
         driver.close()
 

@@ -57,7 +57,8 @@ def run_eval(
     return evaluate_map(state.objects, state.predicates, gt, state.spec.voxel_size, label_fn)
 
 
-def _print_table(report: Any) -> None:
+def print_report(report: Any) -> None:
+    """Print an EvalReport grouped as instances, semantic, predicates (shared by `ssg eval` and `ssg demo`)."""
     d = report.as_dict()
     for group in ("instances", "semantic", "predicates"):
         values = d[group]
@@ -90,4 +91,4 @@ def eval_map(
     if as_json:
         typer.echo(json.dumps(report.as_dict()))
     else:
-        _print_table(report)
+        print_report(report)
