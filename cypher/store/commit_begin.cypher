@@ -1,3 +1,4 @@
+CYPHER replan=skip
 // First statement of a frame commit: write-locks the Map node (so commits and lease changes of one map
 // serialise) and reads what the commit must check: order, an earlier commit of this index, the lease.
 MATCH (m:Map {id: $map_id})

@@ -1,14 +1,20 @@
+CYPHER replan=skip
 // Second statement of a frame commit: the frame node (chained after the previous committed frame, or hung
 // under the map when first), the full new state of every object the frame wrote, then the frame's segments,
 // each linked to its frame and to the object it was assigned to. One statement: one round trip for the bulk.
+// commit_begin found no frame with this uid, so the frame, its segments (ids "{frame uid}:S{j}") and their
+// relationships are new: CREATE, not MERGE (the uniqueness constraints would refuse a duplicate anyway).
+// Every lookup is by a key alone, so its uniqueness index is the only index that applies (MapStore checked
+// that each segment's object id is "{map_id}:O{seq}" of this map; a map_id filter would let the planner pick
+// the map_id index), and replan=skip keeps a plan once made: no frame pays a replan.
 MATCH (m:Map {id: $map_id})
-MERGE (f:Frame {uid: $frame_uid})
+CREATE (f:Frame {uid: $frame_uid})
 SET f += $frame, f.committed_at = datetime()
 WITH m, f
 CALL (m, f) {
   OPTIONAL MATCH (p:Frame {uid: $prev_uid})
-  FOREACH (_ IN CASE WHEN p IS NULL THEN [1] ELSE [] END | MERGE (m)-[:FIRST_FRAME]->(f))
-  FOREACH (_ IN CASE WHEN p IS NULL THEN [] ELSE [1] END | MERGE (p)-[:NEXT]->(f))
+  FOREACH (_ IN CASE WHEN p IS NULL THEN [1] ELSE [] END | CREATE (m)-[:FIRST_FRAME]->(f))
+  FOREACH (_ IN CASE WHEN p IS NULL THEN [] ELSE [1] END | CREATE (p)-[:NEXT]->(f))
 }
 CALL () {
   UNWIND $objects AS row
@@ -19,11 +25,10 @@ CALL () {
 CALL (f) {
   UNWIND $segments AS row
   MATCH (o:Object {id: row.object_id})
-  WHERE o.map_id = $map_id
-  MERGE (s:Segment {id: row.id})
+  CREATE (s:Segment {id: row.id})
   SET s += row.props, s.centroid = point({x: row.cx, y: row.cy, z: row.cz})
-  MERGE (s)-[:OBSERVED_IN]->(f)
-  MERGE (s)-[:ASSIGNED_TO]->(o)
+  CREATE (s)-[:OBSERVED_IN]->(f)
+  CREATE (s)-[:ASSIGNED_TO]->(o)
   RETURN count(s) AS segments_written
 }
 RETURN objects_written, segments_written

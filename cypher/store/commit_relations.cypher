@@ -1,44 +1,54 @@
+CYPHER replan=skip
 // Third statement of a frame commit, in this order: merges (the absorbed object is retired, never deleted,
-// and its live predicates are retired with it); predicates predicted again (refresh the live relationship);
-// new predicates (a new relationship; a retired one stays as history); predicates no longer predicted
-// (retired_frame; a triple that is not live is ignored); last, the map's frame pointer and id sequence.
+// and its live predicates are retired with it); predicates predicted again (the live relationship is
+// refreshed); new predicates (a new relationship; a retired one stays as history); predicates no longer
+// predicted (retired_frame; a triple that is not live is ignored); last, the map's frame pointer and id
+// sequence. Plans must not depend on the statistics (one that did scanned every object of the map, or every
+// relationship of the database, per row): an object is found by its id alone, so the uniqueness index on
+// Object.id is the only index that applies (MapStore checked that every id is "{map_id}:O{seq}" of this map,
+// so no map_id filter is needed, and one would let the planner pick the map_id index instead), relationships
+// only by a non-optional MATCH between found objects (an OPTIONAL MATCH or a pattern subquery may be answered
+// with a scan of every relationship), and replan=skip keeps a plan once made, so no frame pays a replan.
 MATCH (m:Map {id: $map_id})
 CALL () {
   UNWIND $merges AS row
   MATCH (a:Object {id: row.absorbed})
   MATCH (b:Object {id: row.into})
-  WHERE a.map_id = $map_id AND b.map_id = $map_id
   MERGE (a)-[r:MERGED_INTO]->(b)
   SET r.frame = $frame_idx, a.retired_frame = $frame_idx
-  WITH a
-  CALL (a) {
-    OPTIONAL MATCH (a)-[p]-(:Object)
-    WHERE type(p) IN $predicate_types AND p.retired_frame IS NULL
-    SET p.retired_frame = $frame_idx
-  }
   RETURN count(a) AS merges_written
 }
 CALL () {
-  UNWIND $predicates AS row
-  MATCH (a:Object {id: row.subject})-[r:$(row.predicate)]->(b:Object {id: row.object})
-  WHERE a.map_id = $map_id AND b.map_id = $map_id AND r.retired_frame IS NULL
-  SET r.score = row.score, r.source = row.source, r.last_frame = $frame_idx
-  RETURN count(r) AS predicates_updated
+  UNWIND $merges AS row
+  MATCH (a:Object {id: row.absorbed})
+  MATCH (a)-[p]-(:Object)
+  WHERE type(p) IN $predicate_types AND p.retired_frame IS NULL
+  SET p.retired_frame = $frame_idx
 }
 CALL () {
   UNWIND $predicates AS row
   MATCH (a:Object {id: row.subject})
   MATCH (b:Object {id: row.object})
-  WHERE a.map_id = $map_id AND b.map_id = $map_id
-    AND NOT EXISTS { MATCH (a)-[x:$(row.predicate)]->(b) WHERE x.retired_frame IS NULL }
-  MERGE (a)-[r:$(row.predicate) {first_frame: $frame_idx}]->(b)
+  MATCH (a)-[r]->(b)
+  WHERE type(r) = row.predicate AND r.retired_frame IS NULL
+  SET r.score = row.score, r.source = row.source, r.last_frame = $frame_idx
+  RETURN count(r) AS predicates_updated, collect(row.k) AS refreshed
+}
+CALL (refreshed) {
+  UNWIND $predicates AS row
+  WITH row WHERE NOT row.k IN refreshed
+  MATCH (a:Object {id: row.subject})
+  MATCH (b:Object {id: row.object})
+  CREATE (a)-[r:$(row.predicate) {first_frame: $frame_idx}]->(b)
   SET r.score = row.score, r.source = row.source, r.last_frame = $frame_idx
   RETURN count(r) AS predicates_created
 }
 CALL () {
   UNWIND $predicates_removed AS row
-  MATCH (a:Object {id: row.subject})-[r:$(row.predicate)]->(b:Object {id: row.object})
-  WHERE a.map_id = $map_id AND b.map_id = $map_id AND r.retired_frame IS NULL
+  MATCH (a:Object {id: row.subject})
+  MATCH (b:Object {id: row.object})
+  MATCH (a)-[r]->(b)
+  WHERE type(r) = row.predicate AND r.retired_frame IS NULL
   SET r.retired_frame = $frame_idx
   RETURN count(r) AS predicates_retired
 }

@@ -660,6 +660,19 @@ def _plan_commit(map_id: str, spec: MapSpec, delta: FrameDelta) -> _CommitPlan:
             raise InvalidInput(
                 f"{where}: removed predicate {t!r} must be (subject, TYPE, object) with TYPE in {PREDICATES}"
             )
+    # Every object a row names must be an id of this map: the commit statements then find objects by id alone
+    # (the uniqueness index is the only one that applies, whatever the statistics), with no map_id filter.
+    referenced = [
+        *((f"segment {s.id}", s.object_id) for s in delta.segments),
+        *(("merge", oid) for m in delta.merges for oid in (m.absorbed, m.into)),
+        *((f"predicate {p.predicate}", oid) for p in delta.predicates for oid in (p.subject, p.object)),
+        *(("removed predicate", t[i]) for t in delta.predicates_removed for i in (0, -1)),
+    ]
+    for what, oid in referenced:
+        if not isinstance(oid, str) or object_seq(map_id, oid) is None:
+            raise InvalidInput(
+                f"{where}: {what} names object {oid!r}, not an id of the form '{map_id}:O<seq>'"
+            )
 
     created = set(delta.created)
     objects = []
@@ -742,13 +755,14 @@ def _plan_commit(map_id: str, spec: MapSpec, delta: FrameDelta) -> _CommitPlan:
         merges=[{"absorbed": m.absorbed, "into": m.into} for m in delta.merges],
         predicates=[
             {
+                "k": k,  # the row's position: commit_relations creates the rows it did not refresh
                 "subject": p.subject,
                 "predicate": p.predicate,
                 "object": p.object,
                 "score": float(p.score),
                 "source": p.source,
             }
-            for p in delta.predicates
+            for k, p in enumerate(delta.predicates)
         ],
         predicates_removed=[
             {"subject": a, "predicate": t, "object": b} for a, t, b in delta.predicates_removed
