@@ -19,7 +19,8 @@ On-disk layout (``generate`` writes it, ``SimSource`` reads it; every file is de
     DIR/gt/objects.json      [{"id", "class_name", "asset", "background", "bbox_min", "bbox_max",
                                "position", "orientation_xyzw", "n_points",
                                "frames_visible", "max_pixels"}, ...]  (visibility in the rendered frames)
-    DIR/gt/points.npz        "obj_<id>": (N, 3) float32 surface samples in the world frame, per object
+    DIR/gt/points.npz        "obj_<id>": (N, 3) float32 surface samples in the world frame, per object;
+                             "vis_<id>": (N,) bool, the sample is seen (unoccluded) in at least one frame
     DIR/gt/relations.json    [{"subject", "predicate", "object", "rule"}, ...]
     DIR/gt/poses.json        the true camera-to-world poses (``frames.json`` has the jittered ones)
     DIR/preview.png          with ``preview=True``: contact sheet of RGB, depth and instances
@@ -53,7 +54,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from jaxtyping import Float
+from jaxtyping import Bool, Float
 
 from service.errors import InvalidInput
 from service.records import PREDICATES, Frame
@@ -86,6 +87,14 @@ class GTObject:
     """Surface samples in the world frame (float32)."""
     frames_visible: int = -1
     """Frames of the sequence in which at least one pixel shows the object (-1: not recorded)."""
+    seen: Bool[np.ndarray, "N"] | None = None  # noqa: F821 (jaxtyping dimension name)
+    """Per point of ``points``: seen unoccluded in at least one frame (``None``: not recorded). A bottom
+    face resting on a support or the back of a picture is never seen, so no map can hold it."""
+
+    @property
+    def seen_points(self) -> Float[np.ndarray, "M 3"]:
+        """The surface samples some frame shows (all of them when visibility was not recorded)."""
+        return self.points if self.seen is None else self.points[self.seen]
 
 
 @dataclass(frozen=True)
@@ -131,7 +140,13 @@ def load_ground_truth(directory: str | Path) -> SceneGroundTruth:
     except json.JSONDecodeError as exc:
         raise InvalidInput(f"{objects_path.parent}: malformed JSON in the ground truth ({exc})") from exc
     with np.load(points_path) as npz:
-        points = {k: np.asarray(npz[k], dtype=np.float32) for k in npz.files}
+        points = {k: np.asarray(npz[k], dtype=np.float32) for k in npz.files if k.startswith("obj_")}
+        seen_flags = {
+            k: np.asarray(npz[k], dtype=bool).reshape(-1) for k in npz.files if k.startswith("vis_")
+        }
+    for k, v in seen_flags.items():
+        if f"obj_{k[4:]}" not in points or len(points[f"obj_{k[4:]}"]) != len(v):
+            raise InvalidInput(f"{points_path}: {k} does not match the points of object {k[4:]}")
     objects = []
     for r in rows:
         key = f"obj_{r['id']}"
@@ -147,6 +162,7 @@ def load_ground_truth(directory: str | Path) -> SceneGroundTruth:
                 bbox_max=np.asarray(r["bbox_max"], dtype=np.float64),
                 points=points[key].reshape(-1, 3),
                 frames_visible=int(r.get("frames_visible", -1)),
+                seen=seen_flags.get(f"vis_{r['id']}"),
             )
         )
     relations = []
@@ -782,6 +798,49 @@ def render(
     return np.ascontiguousarray(rgb), depth, seg
 
 
+def _seen_in(
+    pts: np.ndarray,
+    owner: np.ndarray,
+    T_world_cam: np.ndarray,
+    K: np.ndarray,
+    depth: np.ndarray,
+    inst: np.ndarray,
+) -> np.ndarray:
+    """Which surface samples the noise-free frame shows.
+
+    A sample is seen when the four pixels around its projection all show its own object and the depth
+    there, interpolated bilinearly in inverse depth (exact on a plane, so slanted walls do not blur it), is
+    within ``3 mm + 0.1 %`` of its own: not behind another face, not even the far face of a 2 cm wall.
+    """
+    R, t = T_world_cam[:3, :3], T_world_cam[:3, 3]
+    cam = (pts - t) @ R  # world -> camera: R^T (p - t)
+    z = cam[:, 2]
+    h, w = depth.shape
+    out = np.zeros(len(pts), bool)
+    idx = np.flatnonzero(z > 1e-3)
+    u = K[0, 0] * cam[idx, 0] / z[idx] + K[0, 2]
+    v = K[1, 1] * cam[idx, 1] / z[idx] + K[1, 2]
+    inside = (u >= 0) & (u < w - 1) & (v >= 0) & (v < h - 1)
+    idx, u, v = idx[inside], u[inside], v[inside]
+    u0, v0 = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+    fu, fv = u - u0, v - v0
+    inv = np.zeros(len(idx))
+    same = np.ones(len(idx), bool)
+    for du, dv, wgt in (
+        (0, 0, (1 - fu) * (1 - fv)),
+        (1, 0, fu * (1 - fv)),
+        (0, 1, (1 - fu) * fv),
+        (1, 1, fu * fv),
+    ):
+        d = depth[v0 + dv, u0 + du]
+        same &= (inst[v0 + dv, u0 + du] == owner[idx]) & (d > 0)
+        inv += wgt / np.maximum(d, 1e-6)
+    zi = z[idx]
+    good = same & (np.abs(1.0 / np.maximum(inv, 1e-12) - zi) <= 0.003 + 0.001 * zi)
+    out[idx[good]] = True
+    return out
+
+
 # ----------------------------------------------------------------------------------------------- noise
 
 
@@ -927,7 +986,6 @@ def generate(
                     "n_points": len(pts),
                 }
             )
-        _write_npz(out / "gt" / "points.npz", points)
         _dump(
             out / "gt" / "relations.json",
             [{"subject": s, "predicate": pr, "object": o, "rule": r} for s, pr, o, r in relations],
@@ -943,12 +1001,16 @@ def generate(
         n_ids = len(bodies) + 1
         frames_visible = np.zeros(n_ids, np.int64)
         max_pixels = np.zeros(n_ids, np.int64)
+        all_pts = np.concatenate([points[f"obj_{o['id']}"] for o in objects]).astype(np.float64)
+        all_own = np.concatenate([np.full(len(points[f"obj_{o['id']}"]), o["id"]) for o in objects])
+        seen = np.zeros(len(all_pts), bool)
         for i, T in enumerate(poses):
             rgb, depth, seg = render(p, T, K, width, height, shadows=shadows)
             inst = lut[np.clip(seg + 1, 0, lut_size - 1)]
             px = np.bincount(inst.ravel(), minlength=n_ids)[:n_ids]
             frames_visible += px > 0
             max_pixels = np.maximum(max_pixels, px)
+            seen |= _seen_in(all_pts, all_own, T, K, depth, inst)
             d_noisy = _noisy_depth(depth, noise, noise_rng)
             T_rec = _jitter(T, noise, noise_rng)
             depth_mm = np.clip(np.round(d_noisy * DEPTH_SCALE), 0, 65535).astype(np.uint16)
@@ -969,6 +1031,10 @@ def generate(
             if preview:
                 sheet.append((rgb, depth_mm, inst))
         _dump(out / "frames.json", rows)
+        offsets = np.cumsum([0] + [len(points[f"obj_{o['id']}"]) for o in objects])
+        for k, o in enumerate(objects):
+            points[f"vis_{o['id']}"] = seen[offsets[k] : offsets[k + 1]]
+        _write_npz(out / "gt" / "points.npz", points)
         for o in objects:
             o["frames_visible"] = int(frames_visible[o["id"]])
             o["max_pixels"] = int(max_pixels[o["id"]])

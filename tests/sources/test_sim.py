@@ -205,3 +205,23 @@ def test_orbit_is_smooth_and_sees_every_object_several_times(tmp_path: Path) -> 
     assert max(steps) < 1.2 and max(steps) / min(steps) < 2.0
     heights = [T[2, 3] for T in poses]
     assert max(heights) - min(heights) > 0.3  # several heights
+
+
+def test_visibility_marks_the_faces_no_frame_can_see() -> None:
+    gt = load_ground_truth(SAMPLE)
+    floor = next(o for o in gt.objects if o.class_name == "floor")
+    assert floor.seen is not None and floor.seen.shape == (len(floor.points),)
+    z = floor.points[:, 2]
+    # The floor's underside is never seen; its top is, where no furniture stands and the orbit looks.
+    assert not floor.seen[z < z.min() + 0.002].any()
+    assert floor.seen[z > z.max() - 0.002].mean() > 0.5
+    for wall in (o for o in gt.objects if o.class_name == "wall"):
+        axis = int(np.argmin(np.ptp(wall.points, axis=0)))
+        c = wall.points[:, axis]
+        # The room is centred on the origin: the face nearer to it is the inside one.
+        inner_lo = abs(c.min()) < abs(c.max())
+        inner = np.abs(c - (c.min() if inner_lo else c.max())) < 0.002
+        outer = np.abs(c - (c.max() if inner_lo else c.min())) < 0.002
+        assert not wall.seen[outer].any()
+        assert wall.seen[inner].any()
+    assert all(len(o.seen_points) == int(o.seen.sum()) for o in gt.objects if o.seen is not None)
