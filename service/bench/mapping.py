@@ -224,6 +224,7 @@ def quality(
                 "objects": len(objs) - rep.ignored_objects,
                 "f1@0.5": inst["f1@0.5"],
                 "f1@0.25": inst["f1@0.25"],
+                "voxel_f1@0.5": rep.voxel_instances.f1[list(rep.voxel_instances.thresholds).index(0.5)],
                 "precision@0.5": inst["precision@0.5"],
                 "recall@0.5": inst["recall@0.5"],
                 "over_segmented": inst["over_segmented"],

@@ -118,6 +118,7 @@ def bench_mapping(
                             r["mode"],
                             r["objects"],
                             r["f1@0.5"],
+                            r["voxel_f1@0.5"],
                             r["over_segmented"],
                             r["under_segmented"],
                             r["merges"],
@@ -128,13 +129,14 @@ def bench_mapping(
                     )
         print()
         print_table(
-            "association quality (instance F1 at voxel IoU 0.5) per refinement mode",
+            "association quality (instance F1 at IoU 0.5 on the seen surface; by voxels beside it) per refinement mode",
             [
                 "sequence",
                 "preset",
                 "mode",
                 "objects",
                 "F1@0.5",
+                "voxel F1",
                 "over",
                 "under",
                 "merges",

@@ -126,11 +126,29 @@ def match_instances(
     Shapes:
         pred: P arrays (Mi, 3) int; gt: G arrays (Mj, 3) int
     """
+    inter, n_p, n_g = intersection_matrix(pred, gt)
+    return match_counts(inter, n_p, n_g, thresholds=thresholds, cover=cover)
+
+
+def match_counts(
+    inter: Float[np.ndarray, "P G"],
+    n_p: Float[np.ndarray, "P"],  # noqa: F821 (jaxtyping dimension name)
+    n_g: Float[np.ndarray, "G"],  # noqa: F821
+    *,
+    thresholds: Sequence[float] = THRESHOLDS,
+    cover: float = 0.5,
+) -> InstanceMetrics:
+    """``match_instances`` from the element counts: shared elements per pair and the size of each set.
+
+    The elements are voxels (``match_instances``) or ground-truth surface points (``transfer_to_points``),
+    counted or weighted by the surface area they stand for.
+    """
     from scipy.optimize import linear_sum_assignment
 
-    inter, n_p, n_g = intersection_matrix(pred, gt)
+    inter = np.asarray(inter, np.float64).reshape(len(n_p), len(n_g))
+    n_p, n_g = np.asarray(n_p, np.float64), np.asarray(n_g, np.float64)
     union = n_p[:, None] + n_g[None, :] - inter
-    iou = np.where(union > 0, inter / np.maximum(union, 1), 0.0)
+    iou = np.where(union > 0, inter / np.maximum(union, 1e-300), 0.0)
     P, G = iou.shape
     if P and G:
         rows, cols = linear_sum_assignment(-iou)
@@ -146,8 +164,8 @@ def match_instances(
         rec.append(r)
         f1.append(2 * p * r / (p + r) if p + r > 0 else 0.0)
         tps.append(tp)
-    pred_inside = inter / np.maximum(n_p[:, None], 1) >= cover  # prediction mostly inside gt
-    gt_inside = inter / np.maximum(n_g[None, :], 1) >= cover  # gt mostly inside prediction
+    pred_inside = inter / np.maximum(n_p[:, None], 1e-300) >= cover  # prediction mostly inside gt
+    gt_inside = inter / np.maximum(n_g[None, :], 1e-300) >= cover  # gt mostly inside prediction
     return InstanceMetrics(
         thresholds=tuple(float(t) for t in thresholds),
         precision=tuple(prec),
@@ -160,3 +178,66 @@ def match_instances(
         under_segmented=int((gt_inside.sum(axis=1) >= 2).sum()) if G else 0,
         mean_iou=float(iou.max(axis=0).mean()) if P and G else 0.0,
     )
+
+
+def transfer_to_points(
+    obj_cells: Sequence[np.ndarray],
+    points: Float[np.ndarray, "N 3"],
+    voxel_size: float,
+    max_dist: float,
+) -> list[Int[np.ndarray, "K"]]:  # noqa: F821 (jaxtyping dimension name)
+    """The ground-truth points each map object claims: ScanNet's protocol of scoring on the reference surface.
+
+    Every point takes the object(s) owning the map voxel whose centre is nearest to it, if that centre is
+    within ``max_dist``; a voxel shared by two objects gives the point to both. Depth noise that thickens a
+    surface over several voxel layers then costs nothing, while a segment that bleeds into its support claims
+    the support's points and loses IoU, as it should.
+
+    Shapes:
+        obj_cells: P arrays (Mi, 3) int; points: (N, 3) -> P sorted arrays of point indices
+    """
+    from scipy.spatial import cKDTree
+
+    P = len(obj_cells)
+    if not P or not len(points):
+        return [np.zeros(0, np.int64) for _ in range(P)]
+    keys = [_keys(c) for c in obj_cells]
+    all_k = np.concatenate(keys)
+    owner = np.concatenate([np.full(len(k), i, np.int64) for i, k in enumerate(keys)])
+    order = np.argsort(all_k, kind="stable")
+    all_k, owner = all_k[order], owner[order]
+    cells, start = np.unique(all_k, return_index=True)
+    if not len(cells):
+        return [np.zeros(0, np.int64) for _ in range(P)]
+    stop = np.append(start[1:], len(all_k))
+    off = np.int64(1 << 20)
+    mask = np.int64((1 << 21) - 1)
+    xyz = np.stack([(cells >> 42) & mask, (cells >> 21) & mask, cells & mask], axis=1) - off
+    dist, near = cKDTree((xyz + 0.5) * voxel_size).query(np.asarray(points, np.float64), k=1)
+    hit = np.flatnonzero(dist <= max_dist)
+    cell = near[hit]
+    # Expand each hit point over the owners of its cell (CSR over the sorted owner list).
+    counts = (stop - start)[cell]
+    pt = np.repeat(hit, counts)
+    first = np.repeat(start[cell] - np.cumsum(counts) + counts, counts) + np.arange(int(counts.sum()))
+    own = owner[first]
+    order = np.lexsort((pt, own))
+    pt, own = pt[order], own[order]
+    bounds = np.searchsorted(own, np.arange(P + 1))
+    return [pt[bounds[i] : bounds[i + 1]] for i in range(P)]
+
+
+def area_per_point(points: Float[np.ndarray, "N 3"]) -> float:
+    """Surface area one sample of a uniformly sampled surface stands for: ``pi * mean(d^2)``.
+
+    ``d`` is each sample's distance to its nearest other sample; for a Poisson sampling of density ``rho``
+    ``E[d^2] = 1 / (pi * rho)``. Objects sampled at different densities (floor and walls hit the cap on
+    samples) then weigh by their area, not by their sample count.
+    """
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    if len(pts) < 2:
+        return 0.0
+    d, _ = cKDTree(pts).query(pts, k=2)
+    return float(np.pi * np.mean(np.square(d[:, 1])))

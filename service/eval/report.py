@@ -22,7 +22,15 @@ from typing import Protocol
 import numpy as np
 from jaxtyping import Bool, Float, Int
 
-from service.eval.instances import InstanceMetrics, intersection_matrix, match_instances, voxelize
+from service.eval.instances import (
+    InstanceMetrics,
+    area_per_point,
+    intersection_matrix,
+    match_counts,
+    match_instances,
+    transfer_to_points,
+    voxelize,
+)
 from service.eval.predicates import PredicateMetrics, predicate_recall
 from service.eval.semantic import SemanticMetrics, semantic_scores
 from service.sources.sim import SceneGroundTruth
@@ -56,6 +64,10 @@ class EvalReport:
     """All scores of one map; ``as_dict`` groups them as ``ssg eval --json`` prints them."""
 
     instances: InstanceMetrics
+    """On the ground-truth surface points (ScanNet's protocol, ``transfer_to_points``): the headline scores."""
+    voxel_instances: InstanceMetrics
+    """The same matching by IoU of occupied voxels: strict, since sensor noise that thickens a surface over
+    several voxel layers lowers it even for a perfect segmentation."""
     semantic: SemanticMetrics | None
     predicates: PredicateMetrics
     object_to_gt: tuple[tuple[str, int], ...]
@@ -72,6 +84,7 @@ class EvalReport:
         inst["unseen_gt_objects"] = self.unseen_gt
         return {
             "instances": inst,
+            "voxel_instances": self.voxel_instances.as_dict(),
             "semantic": self.semantic.as_dict() if self.semantic is not None else None,
             "predicates": self.predicates.as_dict(),
             "voxel_size": self.voxel_size,
@@ -141,11 +154,14 @@ def evaluate_map(
     cover: float = 0.5,
     min_visible_frames: int = 1,
     bg_margin: float | None = None,
+    point_tol: float | None = None,
 ) -> EvalReport:
     """Score a map's objects and predicates against ground truth.
 
-    Ground-truth objects are voxelized from their surface points at the map's voxel size; background
-    objects (floor, walls) are excluded from instance matching, and map objects that are background by
+    Instances are matched twice: on the ground-truth surface points each map object claims (the headline
+    ``instances``, ScanNet's protocol: ``transfer_to_points``) and by IoU of occupied voxels
+    (``voxel_instances``), ground-truth objects voxelized from their surface points at the map's voxel size.
+    Background objects (floor, walls) are excluded from instance matching, and map objects that are background by
     the geometric rule of the module docstring (``background_objects``) are left out of it too. Each remaining map object is
     assigned to the ground-truth object it lies mostly inside; predicates are scored through that
     assignment. With ``label_fn``, each object's embedding is labelled among the ground-truth class names
@@ -162,20 +178,52 @@ def evaluate_map(
             every score (with their relations and points): a map cannot hold what was never seen.
         bg_margin: distance (metres) from a background box within which a map voxel can be background
             (module docstring); default ``max(0.03, 1.5 * voxel_size)``.
+        point_tol: a ground-truth point is claimed by the map voxel whose centre is nearest within this
+            distance (metres; ``transfer_to_points``); default one voxel: a voxel centre lies within
+            0.87 voxel of the surface it samples, and a looser tolerance lets an object claim the surface of
+            a neighbour the map lacks (the table under a mug).
     """
-    gt_cells = [voxelize(o.points, voxel_size) for o in gt.objects]
+    # Instances are scored on the surface some frame shows (all of it when visibility was not recorded).
     unseen = {o.id for o in gt.objects if 0 <= o.frames_visible < min_visible_frames}
+    gt_pts = [o.seen_points if o.id not in unseen else o.points[:0] for o in gt.objects]
+    gt_cells = [voxelize(p, voxel_size) for p in gt_pts]
     fg_idx = [k for k, o in enumerate(gt.objects) if not o.background and o.id not in unseen]
     obj_cells = [np.asarray(o.voxels, np.int64).reshape(-1, 3) for o in objects]
-    inter, n_p, _ = intersection_matrix(obj_cells, gt_cells)
+    # Which ground-truth object a map object is (for predicates) is decided on whole objects.
+    whole_cells = [voxelize(o.points, voxel_size) for o in gt.objects]
+    inter, n_p, _ = intersection_matrix(obj_cells, whole_cells)
     share = inter / np.maximum(n_p[:, None], 1)
     margin = max(0.03, 1.5 * voxel_size) if bg_margin is None else float(bg_margin)
     on_bg = background_objects(obj_cells, gt, voxel_size, margin=margin, cover=cover)
     kept = [i for i in range(len(objects)) if not on_bg[i]]
-    inst = match_instances([obj_cells[i] for i in kept], [gt_cells[k] for k in fg_idx], cover=cover)
+    voxel_inst = match_instances([obj_cells[i] for i in kept], [gt_cells[k] for k in fg_idx], cover=cover)
+    # The headline protocol: IoU over the ground-truth surface points each object claims.
+    sizes = [len(p) for p in gt_pts]
+    pts = np.concatenate(gt_pts) if sum(sizes) else np.zeros((0, 3))
+    pt_owner = np.repeat(np.arange(len(gt.objects)), sizes)
+    tol = float(voxel_size) if point_tol is None else float(point_tol)
+    # Every map object competes for the points (background ones too); only the kept ones are scored.
+    every = transfer_to_points(obj_cells, pts, voxel_size, tol)
+    claimed = [every[i] for i in kept]
+    col = np.full(len(gt.objects), -1)
+    col[fg_idx] = np.arange(len(fg_idx))
+    # Each point weighs the area it stands for, so a segment bleeding into the sparsely sampled floor pays.
+    w_obj = np.array([area_per_point(o.points) for o in gt.objects], np.float64)
+    pt_w = np.repeat(w_obj, sizes)
+    p_inter = np.zeros((len(kept), len(fg_idx)), np.float64)
+    for r, idx in enumerate(claimed):
+        c = col[pt_owner[idx]]
+        ok = c >= 0
+        p_inter[r] = np.bincount(c[ok], weights=pt_w[idx][ok], minlength=len(fg_idx))
+    inst = match_counts(
+        p_inter,
+        np.array([pt_w[c].sum() for c in claimed], np.float64),
+        np.array([sizes[k] * w_obj[k] for k in fg_idx], np.float64),
+        cover=cover,
+    )
     # Each map object goes to a ground-truth object it lies mostly inside; where several qualify (small
     # objects share cells with what they stand on), the one it overlaps best by IoU.
-    union = n_p[:, None] + np.array([len(c) for c in gt_cells])[None, :] - inter
+    union = n_p[:, None] + np.array([len(c) for c in whole_cells])[None, :] - inter
     iou = inter / np.maximum(union, 1)
     mapping: dict[str, int] = {}
     for i, o in enumerate(objects):
@@ -215,6 +263,7 @@ def evaluate_map(
         sem = semantic_scores(gp, gl, pp, pl, class_names, background=gt.background_classes)
     return EvalReport(
         instances=inst,
+        voxel_instances=voxel_inst,
         semantic=sem,
         predicates=pr,
         object_to_gt=tuple(sorted(mapping.items())),

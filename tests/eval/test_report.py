@@ -64,8 +64,18 @@ def perfect_map(gt: SceneGroundTruth) -> tuple[list[ObjectState], list[Predicate
 
 
 @pytest.fixture(scope="module")
-def gt() -> SceneGroundTruth:
+def seen_gt() -> SceneGroundTruth:
     return load_ground_truth(SAMPLE)
+
+
+@pytest.fixture(scope="module")
+def gt(seen_gt: SceneGroundTruth) -> SceneGroundTruth:
+    """The sample's ground truth with every surface sample counted (no visibility): voxel arithmetic."""
+    import dataclasses
+
+    return dataclasses.replace(
+        seen_gt, objects=tuple(dataclasses.replace(o, seen=None) for o in seen_gt.objects)
+    )
 
 
 def test_perfect_map_scores_one(gt: SceneGroundTruth) -> None:
@@ -96,14 +106,19 @@ def test_missing_merged_and_split_objects(gt: SceneGroundTruth) -> None:
     upper = state("m:upper", split.voxels[z > np.median(z)], split.semantic)
     keep = [o for o in objs if o not in (*dropped, m1, m2, split)]
     rep = evaluate_map([*keep, merged, lower, upper], [], gt, VS)
-    inst = rep.instances.as_dict()
+    inst = rep.voxel_instances.as_dict()
     n_fg = len(fg)
     assert inst["n_gt"] == n_fg and inst["n_pred"] == n_fg - 2 - 1 + 1
-    # The merged object still matches one of its two parts (their IoUs sum to 1), a half still matches
-    # the split object: 3 objects are lost in all.
+    # By voxels the merged object still matches one of its two parts (their IoUs sum to 1), a half still
+    # matches the split object: 3 objects are lost in all.
     assert inst["recall@0.5"] == pytest.approx((n_fg - 3) / n_fg)
     assert inst["precision@0.5"] == pytest.approx((n_fg - 3) / (n_fg - 2))
     assert (inst["under_segmented"], inst["over_segmented"]) == (1, 1)
+    # On surface area the halves and parts need not split at 50 %: 3 or 4 objects are lost.
+    pts = rep.instances.as_dict()
+    assert (pts["n_gt"], pts["n_pred"]) == (inst["n_gt"], inst["n_pred"])
+    assert (n_fg - 4) / n_fg <= pts["recall@0.5"] <= (n_fg - 3) / n_fg
+    assert (pts["under_segmented"], pts["over_segmented"]) == (1, 1)
     assert rep.semantic is None
     assert rep.predicates.as_dict()["R@100"] == 0.0
 
@@ -141,3 +156,53 @@ def test_wrong_labels_lower_semantic_scores(gt: SceneGroundTruth) -> None:
         dict((c, a) for c, a, _, _ in sem.per_class)["mug"] / n_present, abs=1e-9
     )
     assert sem.macc < 1.0 / n_present + 1e-9
+
+
+def _thicken(cells: np.ndarray) -> np.ndarray:
+    """Cells plus their six face neighbours: a surface blurred over three layers by depth noise."""
+    steps = [np.zeros(3, int), *np.eye(3, dtype=int), *(-np.eye(3, dtype=int))]
+    return np.unique(np.concatenate([cells + d for d in steps]), axis=0)
+
+
+def test_noise_thickened_surfaces_cost_voxel_iou_but_not_point_iou(gt: SceneGroundTruth) -> None:
+    objs, _preds, _classes = perfect_map(gt)
+    thick = [state(o.id, _thicken(o.voxels), o.semantic) for o in objs]
+    rep = evaluate_map(thick, [], gt, VS)
+    # Nearly every surface sample still has its own object's voxel nearest: the headline scores hold...
+    assert rep.instances.f1[1] >= 0.9
+    # ...while three layers of cells where the truth has about one sink the voxel IoU under 0.5.
+    assert rep.voxel_instances.f1[1] < 0.5
+
+
+def test_a_segment_bleeding_into_its_support_loses_point_iou(gt: SceneGroundTruth) -> None:
+    objs, _preds, _classes = perfect_map(gt)
+    by_id = {o.id: o for o in objs}
+    rel = next(
+        r
+        for r in gt.relations
+        if r.predicate in ("STANDING_ON", "LYING_ON") and not gt.by_id(r.object_id).background
+    )
+    small, support = by_id[f"m:O{rel.subject_id}"], by_id[f"m:O{rel.object_id}"]
+    # The small object takes every support cell within 20 cm of its centre.
+    centre = small.voxels.mean(0)
+    near = support.voxels[np.linalg.norm(support.voxels - centre, axis=1) * VS < 0.2]
+    assert len(near) > len(small.voxels) // 2
+    bled = state(small.id, np.unique(np.concatenate([small.voxels, near]), axis=0), small.semantic)
+    rest = [o for o in objs if o.id != small.id]
+    iou = {
+        k: evaluate_map([*rest, o], [], gt, VS).instances.mean_iou
+        for k, o in (("clean", small), ("bled", bled))
+    }
+    # Its IoU falls by more than half (mean over the ground-truth objects).
+    assert iou["bled"] < iou["clean"] - 0.5 / len(objs)
+
+
+def test_seen_surface_is_what_instances_are_scored_on(seen_gt: SceneGroundTruth) -> None:
+    objs, _preds, _classes = perfect_map(seen_gt)
+    # A map of exactly the seen surface is perfect; one of the whole surfaces too (it holds the seen part).
+    seen_only = [
+        state(o.id, voxelize(seen_gt.by_id(int(o.id.split("O")[1])).seen_points, VS), o.semantic)
+        for o in objs
+    ]
+    assert evaluate_map(seen_only, [], seen_gt, VS).instances.f1 == (1.0, 1.0)
+    assert evaluate_map(objs, [], seen_gt, VS).instances.f1 == (1.0, 1.0)
