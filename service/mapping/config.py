@@ -24,14 +24,24 @@ class _Strict(BaseModel):
 class Stage1Config(_Strict):
     """Greedy association of each local segment with the best existing object."""
 
+    geometry: Literal["fit", "box_iou"] = "fit"
+    """The geometric term of the affinity. ``fit``: the share of the segment's voxels that lie within one
+    voxel of the object's (ConceptGraphs' point-overlap similarity; a partial view of an object fits it
+    fully, a neighbour that merely shares the bounding box does not). ``box_iou``: the 3D IoU of the
+    axis-aligned boxes (cheaper, but touching small objects' boxes overlap, so they merge under noise)."""
     min_iou: float = Field(default=0.05, ge=0.0, le=1.0)
     """Boxes must overlap at least this much (3D axis-aligned IoU) for a pair to be a candidate at all."""
+    min_fit: float = Field(default=0.3, ge=0.0, le=1.0)
+    """With ``geometry = "fit"``: the smallest fit for a pair to be matched at all."""
+    fit_sample: int = Field(default=256, ge=8)
+    """With ``geometry = "fit"``: the fit is measured on at most this many of the segment's voxels (an even,
+    deterministic sample), which bounds its cost per pair."""
     min_cosine: float = Field(default=0.3, ge=-1.0, le=1.0)
     """Dense-feature cosine below which a pair is never matched, whatever the overlap. Pooled CNN features of
     one object seen from two sides agree only moderately (median cosine 0.58 on generated scenes, 0.52
     between neighbouring distinct objects), so geometry carries most of the decision."""
     iou_weight: float = Field(default=0.5, ge=0.0, le=1.0)
-    """Affinity = iou_weight * IoU + (1 - iou_weight) * cosine."""
+    """Affinity = iou_weight * geometry + (1 - iou_weight) * cosine, geometry being the fit or the box IoU."""
     threshold: float = Field(default=0.35, ge=0.0, le=1.0)
     """The strict affinity threshold: a segment merges into its best object only above it; else a new object."""
     index_cell_m: float = Field(default=1.0, gt=0.0)

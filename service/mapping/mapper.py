@@ -136,6 +136,29 @@ class _Prepared:
     seg: LocalSegment
     keys: np.ndarray
     weight: float
+    sample: np.ndarray
+    """An even sample of ``keys`` (``Stage1Config.fit_sample`` at most) on which the fit is measured."""
+
+
+# The 27 packed-key offsets of a cell's 3x3x3 neighbourhood (itself included).
+_NEIGHBOURS = np.array(
+    [(dx << 42) + (dy << 21) + dz for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)],
+    dtype=np.int64,
+)
+
+
+def _fit(sample: np.ndarray, keys: np.ndarray) -> float:
+    """Share of the sampled segment cells with an object cell in their 3x3x3 neighbourhood.
+
+    One voxel of slack absorbs depth noise and pose jitter, and the thinned voxel sets of large objects
+    (``MappingConfig.max_voxels``) keep a cell near almost every cell of their surface.
+    """
+    if sample.size == 0 or keys.size == 0:
+        return 0.0
+    cand = (sample[:, None] + _NEIGHBOURS[None, :]).ravel()
+    pos = np.minimum(np.searchsorted(keys, cand), keys.size - 1)
+    hit = (keys[pos] == cand).reshape(sample.size, _NEIGHBOURS.size).any(axis=1)
+    return float(hit.mean())
 
 
 class Mapper:
@@ -311,17 +334,23 @@ class Mapper:
                 raise InvalidInput(
                     f"frame {local.frame_index} segment {j}: view_score is {vs}, expected a number in (0, 1]"
                 )
-            out.append(_Prepared(seg, geo.pack(seg.voxels), max(vs, _MIN_WEIGHT)))
+            keys = geo.pack(seg.voxels)
+            step = max(1, -(-keys.size // self.config.stage1.fit_sample))
+            out.append(_Prepared(seg, keys, max(vs, _MIN_WEIGHT), keys[::step]))
         return out
 
     def _stage1(self, prepared: list[_Prepared]) -> list[int | None]:
-        """Best existing object per segment, or None: the affinity matrix against the map before this frame."""
+        """Best existing object per segment, or None: the affinity matrix against the map before this frame.
+
+        Greedy one-to-one: pairs are taken in decreasing affinity, each object at most once per frame, since
+        two segments of one frame are two things (the segmenter separated them); a segment whose objects are
+        all taken by better pairs becomes a new object, and stage 2 merges it back if it is a duplicate.
+        """
         c = self.config.stage1
-        matches: list[int | None] = []
-        for p in prepared:
+        pairs: list[tuple[float, int, int]] = []
+        for j, p in enumerate(prepared):
             cands = sorted(self._grid.query(p.seg.bbox_min, p.seg.bbox_max))
             if not cands:
-                matches.append(None)
                 continue
             objs = [self._objs[s] for s in cands]
             omin = np.stack([o.bmin for o in objs])
@@ -331,13 +360,24 @@ class Mapper:
             )
             dense = geo.normalise(p.seg.dense)
             cos = np.stack([o.dense for o in objs]) @ dense
-            aff = c.iou_weight * iou + (1.0 - c.iou_weight) * cos
-            ok = (iou >= c.min_iou) & (iou > 0) & (cos >= c.min_cosine) & (aff >= c.threshold)
-            if not ok.any():
-                matches.append(None)
-                continue
-            aff = np.where(ok, aff, -np.inf)
-            matches.append(cands[int(np.argmax(aff))])  # argmax takes the first maximum: the oldest object
+            ok = (iou >= c.min_iou) & (iou > 0) & (cos >= c.min_cosine)
+            if c.geometry == "fit":
+                g = np.zeros(len(objs))
+                for k in np.flatnonzero(ok):
+                    g[k] = _fit(p.sample, objs[k].keys)
+                ok &= g >= c.min_fit
+            else:
+                g = iou
+            aff = c.iou_weight * g + (1.0 - c.iou_weight) * cos
+            ok &= aff >= c.threshold
+            pairs.extend((float(aff[k]), j, cands[k]) for k in np.flatnonzero(ok))
+        matches: list[int | None] = [None] * len(prepared)
+        taken: set[int] = set()
+        # Highest affinity first; ties go to the earlier segment, then to the oldest object.
+        for _, j, s in sorted(pairs, key=lambda t: (-t[0], t[1], t[2])):
+            if matches[j] is None and s not in taken:
+                matches[j] = s
+                taken.add(s)
         return matches
 
     def _new_object(self, p: _Prepared, frame: int) -> _Obj:

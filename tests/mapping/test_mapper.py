@@ -296,3 +296,61 @@ def test_state_refuses_another_maps_state() -> None:
     other = Mapper(_spec("other")).state()
     with pytest.raises(InvalidInput, match="state of map 'other'"):
         Mapper(_spec("m"), MappingConfig(), other)
+
+
+def test_two_segments_of_one_frame_never_join_the_same_object_in_stage_1() -> None:
+    f = syn.unit(D, 1)
+    m = Mapper(_spec(), MappingConfig(refinement="none"))
+    m.integrate(syn.local_graph(0, [_seg([0, 0, 0], [0.8, 0.4, 0.4], f)]))
+    # Two halves of the box in one frame, both fitting the object fully: the one with the better affinity
+    # (its feature is the object's own) takes it, the other becomes a new object.
+    d = m.integrate(
+        syn.local_graph(
+            1,
+            [
+                _seg([0.0, 0, 0], [0.3, 0.4, 0.4], syn.jitter(f, 0.05, 2)),
+                _seg([0.3, 0, 0], [0.8, 0.4, 0.4], f),
+            ],
+        )
+    )
+    assert [s.object_id for s in d.segments] == ["m:O1", "m:O0"]
+    assert d.created == ("m:O1",)
+    # With refinement the duplicate is merged back in the same frame.
+    m2 = Mapper(_spec())
+    m2.integrate(syn.local_graph(0, [_seg([0, 0, 0], [0.8, 0.4, 0.4], f)]))
+    d2 = m2.integrate(
+        syn.local_graph(
+            1,
+            [
+                _seg([0.0, 0, 0], [0.3, 0.4, 0.4], syn.jitter(f, 0.05, 2)),
+                _seg([0.3, 0, 0], [0.8, 0.4, 0.4], f),
+            ],
+        )
+    )
+    assert [(x.absorbed, x.into) for x in d2.merges] == [("m:O1", "m:O0")]
+    assert [o.id for o in m2.state().objects] == ["m:O0"]
+
+
+def test_voxel_fit_keeps_a_look_alike_neighbour_apart_where_box_iou_merges_it() -> None:
+    f = syn.unit(D, 1)
+    # An L-shaped object's bounding box swallows a small neighbour sitting in its corner: high box IoU,
+    # but the neighbour's cells lie two voxels away from the object's.
+    import dataclasses
+
+    upright = _seg([0.0, 0, 0], [0.1, 0.4, 0.6], f)
+    base = _seg([0.0, 0, 0], [0.6, 0.4, 0.1], f)
+    cells = np.unique(np.concatenate([upright.voxels, base.voxels]), axis=0)
+    el = dataclasses.replace(
+        _seg([0.0, 0, 0], [0.6, 0.4, 0.6], f),
+        voxels=cells,
+        points=((cells + 0.5) * VS).astype(np.float32),
+    )
+    cube = _seg([0.25, 0.1, 0.2], [0.55, 0.35, 0.55], syn.jitter(f, 0.02, 3))
+
+    def run(geometry: str) -> list[str]:
+        m = Mapper(_spec(), MappingConfig(refinement="none", stage1={"geometry": geometry}))
+        m.integrate(syn.local_graph(0, [el]))
+        return [s.object_id for s in m.integrate(syn.local_graph(1, [cube])).segments]
+
+    assert run("box_iou") == ["m:O0"]
+    assert run("fit") == ["m:O1"]
