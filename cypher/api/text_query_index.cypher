@@ -1,6 +1,7 @@
 // Nearest objects by cosine through the vector index (it spans all maps: over-fetch $fetch, then filter).
-// The index's scores are approximate (quantised HNSW), so the best 4 * top_k candidates of this map are
-// re-scored exactly and re-ranked: both paths report the same score for the same object. Scores are
+// The index's scores are approximate (quantised HNSW over embedding_indexed, a copy that may lag the exact
+// embedding by a cosine of up to 0.01), so the best 4 * top_k candidates of this map are re-scored with the
+// exact embedding and re-ranked: both paths report the same score for the same object. Scores are
 // (1 + cosine) / 2; the service reports the cosine.
 CALL db.index.vector.queryNodes('object_embedding', $fetch, $vector) YIELD node, score
 WITH node AS o, score

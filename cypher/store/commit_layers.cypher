@@ -20,7 +20,13 @@ CALL () {
   UNWIND $objects AS row
   MERGE (o:Object {id: row.id})
   SET o += row.props, o.centroid = point({x: row.cx, y: row.cy, z: row.cz})
-  RETURN count(o) AS objects_written
+  // The vector-indexed copy of the exact embedding is rewritten (an index update) only when it is new or the
+  // exact embedding has drifted from it: cosine below EMBEDDING_REFRESH_COSINE, $refresh_score = (1 + that) / 2.
+  WITH o, row, o.embedding_indexed IS NULL
+       OR NOT coalesce(vector.similarity.cosine(o.embedding_indexed, row.props.embedding) >= $refresh_score, false)
+       AS refresh
+  FOREACH (_ IN CASE WHEN refresh THEN [1] ELSE [] END | SET o.embedding_indexed = row.props.embedding)
+  RETURN count(o) AS objects_written, count(CASE WHEN refresh THEN 1 END) AS embeddings_indexed
 }
 CALL (f) {
   UNWIND $segments AS row
@@ -31,4 +37,4 @@ CALL (f) {
   CREATE (s)-[:ASSIGNED_TO]->(o)
   RETURN count(s) AS segments_written
 }
-RETURN objects_written, segments_written
+RETURN objects_written, embeddings_indexed, segments_written

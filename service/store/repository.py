@@ -31,10 +31,20 @@ from service.store.models import (
     SegmentRef,
 )
 
-SCHEMA_VERSION = 1
-"""Version of the graph model in ``cypher/README.md``; stored on the ``:SchemaVersion`` node and on each map."""
+SCHEMA_VERSION = 2
+"""Version of the graph model in ``cypher/README.md``; stored on the ``:SchemaVersion`` node and on each map.
+2: the vector index is on ``Object.embedding_indexed`` (a copy refreshed on drift), no longer on the exact
+``Object.embedding``; ``apply_schema`` migrates a version-1 database."""
 SCHEMA_NODE_ID = "ssg"
 VECTOR_INDEX = "object_embedding"
+VECTOR_PROPERTY = "embedding_indexed"
+EMBEDDING_REFRESH_COSINE = 0.99
+"""The vector index holds ``Object.embedding_indexed``, a copy of the exact running-mean ``Object.embedding``
+written when the object is created and again only when the cosine between the copy and the new exact
+embedding falls below this. An object's embedding changes with every observation, and every index write is
+an HNSW insert (about 1 ms of server CPU per 512-d vector, plus the background merges it causes), while an
+observation of a known object moves its mean by far less than that. Text queries take candidates from the
+index and re-score them with the exact embedding, so only the candidate order can lag, by at most this."""
 _MAX_EMBEDDING_DIM = 4096  # Neo4j 5.26's limit for vector indexes
 HNSW_M = 16
 HNSW_EF_CONSTRUCTION = 32
@@ -115,6 +125,12 @@ class MapStore:
                 )
             for statement in cypher.statements("schema/constraints"):
                 session.run(statement).consume()
+            if existing is None or list(existing["properties"]) != [VECTOR_PROPERTY]:
+                # Schema 1 indexed the exact embedding: drop that index and give every object its indexed
+                # copy before the index is made on it. Also when no index exists (a fresh database: nothing
+                # to fill; a migration cut short after the drop: the rest of it).
+                session.run(cypher.load("schema/drop_vector_index")).consume()
+                session.run(cypher.load("schema/backfill_embedding_indexed")).consume()
             session.run(
                 cypher.load("schema/vector_index"),
                 dim=embedding_dim,
@@ -286,6 +302,7 @@ class MapStore:
             prev_uid=prev_uid,
             objects=codec.Rows(plan.objects),
             segments=codec.Rows(plan.segments),
+            refresh_score=(1.0 + EMBEDDING_REFRESH_COSINE) / 2.0,
             **params,
         ).single()
         if layers["segments_written"] != len(plan.segments):

@@ -1,0 +1,128 @@
+"""The vector index holds a copy of each object's embedding that is refreshed only when it has drifted.
+
+``Object.embedding`` is the exact running mean (what ``load_state`` returns, bit-exact); ``embedding_indexed``
+is written on creation and whenever the cosine to the exact one would fall below
+``EMBEDDING_REFRESH_COSINE``. Text queries re-score the index's candidates with the exact embedding.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import cypher
+from service.records import FrameDelta
+from service.store.repository import EMBEDDING_REFRESH_COSINE, VECTOR_INDEX, VECTOR_PROPERTY
+from service.store.synthetic import SyntheticMap
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return (v / np.linalg.norm(v)).astype(np.float32)
+
+
+def _towards(a: np.ndarray, b: np.ndarray, cos: float) -> np.ndarray:
+    """A unit vector in the plane of unit vectors a and b (b not parallel to a) at cosine ``cos`` from a."""
+    ortho = _unit(b - float(a @ b) * a)
+    return _unit(cos * a + np.sqrt(1.0 - cos * cos) * ortho)
+
+
+def _update(delta: FrameDelta, frame: int, **semantics: np.ndarray) -> FrameDelta:
+    """A frame that rewrites only the given objects' state, with new exact embeddings."""
+    objs = {o.id: o for o in delta.objects}
+    return FrameDelta(
+        frame=replace(delta.frame, index=frame),
+        segments=(),
+        created=(),
+        objects=tuple(replace(objs[oid], semantic=v, last_frame=frame) for oid, v in semantics.items()),
+    )
+
+
+def _stored(driver, oid: str) -> tuple[np.ndarray, np.ndarray]:
+    with driver.session() as s:
+        r = s.run(
+            "MATCH (o:Object {id: $id}) RETURN o.embedding AS e, o.embedding_indexed AS i", id=oid
+        ).single()
+    return np.asarray(r["e"], np.float32), np.asarray(r["i"], np.float32)
+
+
+def _first_frame(spec) -> FrameDelta:
+    gen = SyntheticMap(spec, seed=5, segments_per_frame=3, new_per_frame=3, voxels_per_object=20)
+    return gen.next_delta()
+
+
+def test_small_drift_keeps_the_indexed_copy_and_a_large_one_rewrites_it(store, spec, driver) -> None:
+    d0 = _first_frame(spec)
+    store.commit_frame(spec.map_id, d0)
+    o = d0.objects[0]
+    exact, indexed = _stored(driver, o.id)
+    assert np.array_equal(exact, o.semantic) and np.array_equal(indexed, o.semantic)
+
+    other = d0.objects[1].semantic
+    small = _towards(o.semantic, other, 0.995)  # within the refresh cosine of the indexed copy
+    store.commit_frame(spec.map_id, _update(d0, 1, **{o.id: small}))
+    exact, indexed = _stored(driver, o.id)
+    assert np.array_equal(exact, small)
+    assert np.array_equal(indexed, o.semantic)
+
+    # Drifts add up against the indexed copy, not against the previous exact embedding.
+    further = _towards(o.semantic, other, EMBEDDING_REFRESH_COSINE - 0.005)
+    assert float(further @ small) > EMBEDDING_REFRESH_COSINE
+    store.commit_frame(spec.map_id, _update(d0, 2, **{o.id: further}))
+    exact, indexed = _stored(driver, o.id)
+    assert np.array_equal(exact, further) and np.array_equal(indexed, further)
+    assert np.array_equal(store.load_state(spec.map_id).objects[0].semantic, further)
+
+
+def test_text_queries_rank_by_the_exact_embedding(store, spec, driver) -> None:
+    d0 = _first_frame(spec)
+    store.commit_frame(spec.map_id, d0)
+    a, b = d0.objects[0], d0.objects[1]
+    rng = np.random.default_rng(0)
+    q = _unit(rng.standard_normal(spec.semantic_dim).astype(np.float32))
+    # a's indexed copy is nearer to q than b, its exact embedding (drifted by less than the refresh cosine)
+    # is farther: the index proposes a first, the exact re-score must put b first.
+    a_indexed = _towards(q, a.semantic, 0.905)
+    a_exact = _towards(q, a.semantic, 0.895)
+    b_exact = _towards(q, b.semantic, 0.9)
+    assert float(a_indexed @ a_exact) > EMBEDDING_REFRESH_COSINE
+    store.commit_frame(spec.map_id, _update(d0, 1, **{a.id: a_indexed, b.id: b_exact}))
+    store.commit_frame(spec.map_id, _update(d0, 2, **{a.id: a_exact}))
+    assert np.array_equal(_stored(driver, a.id)[1], a_indexed)
+    params = {"map_id": spec.map_id, "vector": q.astype(np.float64).tolist(), "top_k": 2, "as_of": None}
+    with driver.session() as s:
+        index = s.run(cypher.load("api/text_query_index"), fetch=500, **params).data()
+        scan = s.run(cypher.load("api/text_query_scan"), **params).data()
+    for rows in (index, scan):
+        assert [r["id"] for r in rows] == [b.id, a.id]
+        assert 2 * rows[0]["score"] - 1 == pytest.approx(0.9, abs=1e-5)
+        assert 2 * rows[1]["score"] - 1 == pytest.approx(0.895, abs=1e-5)
+
+
+def test_schema_1_vector_index_is_moved_to_the_indexed_copy(store, spec, driver) -> None:
+    d0 = _first_frame(spec)
+    store.commit_frame(spec.map_id, d0)
+    o = d0.objects[0]
+    # A schema-1 database: the index on the exact embedding, objects without an indexed copy.
+    with driver.session() as s:
+        s.run(cypher.load("schema/drop_vector_index")).consume()
+        s.run(
+            "CREATE VECTOR INDEX object_embedding FOR (o:Object) ON (o.embedding) OPTIONS {indexConfig: "
+            "{`vector.dimensions`: $dim, `vector.similarity_function`: 'cosine'}}",
+            dim=spec.semantic_dim,
+        ).consume()
+        s.run("MATCH (o:Object {map_id: $m}) REMOVE o.embedding_indexed", m=spec.map_id).consume()
+    store.apply_schema(spec.semantic_dim)
+    with driver.session() as s:
+        idx = s.run(cypher.load("schema/show_vector_index"), name=VECTOR_INDEX).single()
+        rows = s.run(
+            # Other maps of the shared database may hold equal vectors (same generator seed): ask for many.
+            "CALL db.index.vector.queryNodes('object_embedding', 500, $v) YIELD node, score "
+            "WHERE node.map_id = $m RETURN node.id AS id, score",
+            v=o.semantic.astype(np.float64).tolist(),
+            m=spec.map_id,
+        ).data()
+    assert list(idx["properties"]) == [VECTOR_PROPERTY] and int(idx["dim"]) == spec.semantic_dim
+    assert np.array_equal(_stored(driver, o.id)[1], o.semantic)
+    assert rows and rows[0]["id"] == o.id and rows[0]["score"] == pytest.approx(1.0, abs=1e-3)
