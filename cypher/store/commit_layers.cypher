@@ -2,10 +2,10 @@ CYPHER replan=skip
 // Second statement of a frame commit: the frame node (chained after the previous committed frame, or hung
 // under the map when first), the full new state of every object the frame wrote, then the frame's segments,
 // each linked to its frame and to the object it was assigned to. One statement: one round trip for the bulk.
-// commit_begin found no frame with this uid, so the frame, its segments (ids "{frame uid}:S{j}") and their
+// commit_begin found no frame with this uid, so the frame, its segments (ids "<frame uid>:S<j>") and their
 // relationships are new: CREATE, not MERGE (the uniqueness constraints would refuse a duplicate anyway).
 // Every lookup is by a key alone, so its uniqueness index is the only index that applies (MapStore checked
-// that each segment's object id is "{map_id}:O{seq}" of this map; a map_id filter would let the planner pick
+// that each segment's object id is "<map_id>:O<seq>" of this map; a map_id filter would let the planner pick
 // the map_id index), and replan=skip keeps a plan once made: no frame pays a replan.
 MATCH (m:Map {id: $map_id})
 CREATE (f:Frame {uid: $frame_uid})

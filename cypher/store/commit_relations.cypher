@@ -5,7 +5,7 @@ CYPHER replan=skip
 // predicted (retired_frame; a triple that is not live is ignored); last, the map's frame pointer and id
 // sequence. Plans must not depend on the statistics (one that did scanned every object of the map, or every
 // relationship of the database, per row): an object is found by its id alone, so the uniqueness index on
-// Object.id is the only index that applies (MapStore checked that every id is "{map_id}:O{seq}" of this map,
+// Object.id is the only index that applies (MapStore checked that every id is "<map_id>:O<seq>" of this map,
 // so no map_id filter is needed, and one would let the planner pick the map_id index instead), relationships
 // only by a non-optional MATCH between found objects (an OPTIONAL MATCH or a pattern subquery may be answered
 // with a scan of every relationship), and replan=skip keeps a plan once made, so no frame pays a replan.
