@@ -10,11 +10,12 @@ The InSeg / Voxblox++ family of depth segmentation (Tateno et al. 2015, Furrer e
    Convex folds (box edges, the rim of a table) stay connected, concave ones (an object standing on a table,
    the floor meeting a wall) separate, so objects come apart from their support and planar supports
    (floor, table tops, walls) become segments of their own;
-4. **colour edges**: Canny on the blurred grey image with high thresholds (flat things on flat supports:
-   pictures on walls, a tray on the floor), ignored on the large-gradient texture of nothing else;
-5. connected components of the non-edge pixels; components under ``min_pixels`` are dropped; edge pixels
-   are then given to a neighbouring component of similar depth by a few steps of region growing, so
-   that masks reach the true boundaries without crossing depth discontinuities.
+4. **colour edges**: Canny on each channel of the blurred CIELAB image (or on grey) with high thresholds
+   (flat things on flat supports: pictures on walls, a tray on the floor; touching objects of one
+   brightness and different hue), ignored on the large-gradient texture of nothing else;
+5. connected components of the non-edge pixels; components under ``min_pixels`` are dropped; optionally
+   (``grow_steps``, off by default) edge pixels are given to a neighbouring component of similar depth by
+   a few steps of region growing.
 
 Masks are returned at full resolution (nearest-neighbour up-sampling of the labels); the score of a mask is
 the fraction of its pixels with valid depth.
@@ -52,18 +53,26 @@ class GeometricConfig(BaseModel):
     """Minimum angle between the normals of a concave fold that cuts segments (degrees)."""
     fold_deg: float = Field(default=45.0, gt=0, lt=180)
     """Folds sharper than this (convex or concave) suppress colour edges: shading, not a boundary."""
-    normal_smooth: int = Field(default=5, ge=1)
-    """Box filter (pixels, odd) applied to the depth before normals are taken (noise)."""
+    normal_smooth: int = Field(default=3, ge=1)
+    """Box filter (pixels, odd) applied to the depth before normals are taken (noise). 3 rather than 5: a
+    10 cm object 2 m away is 10-15 working pixels wide, and a wider filter blurs its concave contact with
+    the support away."""
     normal_step: int = Field(default=2, ge=1)
     """Pixel step of the finite differences for normals (working resolution)."""
     colour_edges: bool = True
     """Cut at strong colour edges too."""
+    colour_space: Literal["grey", "lab"] = "lab"
+    """Where colour edges are found: ``grey`` (luminance only) or ``lab`` (Canny on each CIELAB channel,
+    OR-ed: two touching objects of equal brightness but different hue still separate)."""
     canny_low: float = Field(default=30.0, ge=0)
     canny_high: float = Field(default=60.0, ge=0)
     min_pixels: int = Field(default=40, ge=1)
     """Smallest component kept, in working-resolution pixels."""
-    grow_steps: int = Field(default=5, ge=0)
-    """Region-growing steps that give edge pixels back to a neighbouring component."""
+    grow_steps: int = Field(default=0, ge=0)
+    """Region-growing steps that give edge pixels back to a neighbouring component. Off by default: across
+    a concave contact the depth is continuous, so every step hands a band of the support to the object
+    standing on it (5 steps are 5 cm at 2 m, half of a small object) and the mapper then chains objects to
+    their supports; a mask that stops short of its boundary only loses what other views see."""
 
     def build(self) -> GeometricSegmenter:
         return GeometricSegmenter(self)
@@ -124,9 +133,17 @@ class GeometricSegmenter:
         _, folded = _fold_edges(pts, normals, valid, np.cos(np.deg2rad(cfg.fold_deg)), half)
         edges |= concave
         if cfg.colour_edges:
-            grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
-            grey = cv2.GaussianBlur(grey, (3, 3), 0)
-            colour = cv2.Canny(grey, cfg.canny_low, cfg.canny_high) > 0
+            if cfg.colour_space == "lab":
+                lab_img = cv2.GaussianBlur(cv2.cvtColor(rgb, cv2.COLOR_RGB2LAB), (3, 3), 0)
+                colour = np.zeros((h, w), bool)
+                for c in range(3):
+                    colour |= (
+                        cv2.Canny(np.ascontiguousarray(lab_img[:, :, c]), cfg.canny_low, cfg.canny_high) > 0
+                    )
+            else:
+                grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+                grey = cv2.GaussianBlur(grey, (3, 3), 0)
+                colour = cv2.Canny(grey, cfg.canny_low, cfg.canny_high) > 0
             # Shading changes at a convex fold (two faces of a box) are not object boundaries.
             folded = cv2.dilate(folded.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
             edges |= colour & ~folded
