@@ -32,6 +32,7 @@ from service.pipeline.segmenters.geometric import GeometricConfig
 from service.pipeline.segmenters.oracle import OracleConfig
 from service.pipeline.segmenters.sam import SamConfig
 from service.pipeline.static_map import StaticMapConfig
+from service.pipeline.support_split import SupportSplitConfig
 from service.pipeline.view_quality import ViewQualityConfig
 
 SegmenterConfig = Annotated[
@@ -91,6 +92,8 @@ class PipelineConfig(BaseModel):
     semantic: VisionLanguageConfig = Field(default_factory=ConSEConfig)
     filters: FilterConfig = Field(default_factory=FilterConfig)
     refine: RefineConfig = Field(default_factory=RefineConfig)
+    support_split: SupportSplitConfig = Field(default_factory=SupportSplitConfig)
+    """Objects left inside the mask of the support they stand on get masks of their own (after refine)."""
     view: ViewQualityConfig = Field(default_factory=ViewQualityConfig)
     dbscan: DbscanConfig = Field(default_factory=DbscanConfig)
     voxel_size: float = Field(default=0.02, gt=0)
@@ -154,7 +157,8 @@ def preset(name: str) -> PipelineConfig:
     if name == "offline":
         return PipelineConfig()
     if name == "oracle":
-        return PipelineConfig(segmenter=OracleConfig())
+        # Ground-truth masks never hold an object inside its support's mask: nothing to split.
+        return PipelineConfig(segmenter=OracleConfig(), support_split=SupportSplitConfig(enabled=False))
     if name == "paper":
         return PipelineConfig.parse(
             {

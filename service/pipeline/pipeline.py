@@ -2,7 +2,7 @@
 
 Stages, in order, each timed into ``LocalGraph.timings_ms``:
 
-``static_map`` (optional) -> ``segment`` -> ``filter`` -> ``refine`` -> ``view`` -> ``dense`` ->
+``static_map`` (optional) -> ``segment`` -> ``filter`` -> ``refine`` -> ``split`` -> ``view`` -> ``dense`` ->
 ``semantic`` -> ``backproject`` -> ``dbscan`` -> ``voxelize`` -> ``geometry`` (descriptors, boxes, touching).
 
 The dense and vision-language encoders are built together by ``service.pipeline.encoders.build_encoders``,
@@ -25,6 +25,7 @@ from service.pipeline.config import PipelineConfig
 from service.pipeline.filters import filter_bank, pixel_boxes
 from service.pipeline.protocols import DenseEncoder, Masks, Segmenter, TextEncoder, VisionLanguageEncoder
 from service.pipeline.refine import refine_masks
+from service.pipeline.support_split import split_supports
 from service.pipeline.view_quality import view_scores
 from service.records import Frame, LocalGraph, LocalSegment
 
@@ -142,6 +143,10 @@ class Pipeline:
             scores = np.asarray(proposed.scores, dtype=np.float32)[keep]
         with timer.stage("refine"):
             masks = refine_masks(masks, depth, cfg.refine)
+        if cfg.support_split.enabled and masks.shape[0]:
+            with timer.stage("split"):
+                masks, parent = split_supports(masks, depth, frame.K, frame.T_world_cam, cfg.support_split)
+                scores = scores[parent]  # a split-off object inherits its support's segmenter score
         if masks.shape[0] == 0:
             return self._graph(frame, (), np.zeros((0, 2), np.int64), timer, t_start)
         with timer.stage("view"):

@@ -23,6 +23,7 @@ STAGES = [
     "segment",
     "filter",
     "refine",
+    "split",
     "view",
     "dense",
     "semantic",
@@ -93,7 +94,8 @@ def test_oracle_segments_lie_on_their_ground_truth_surfaces() -> None:
             np.percentile(dist, [50, 95]),
         )
     assert len(g.touching) >= 1
-    assert [k for k, _ in g.timings_ms] == STAGES
+    # The oracle preset does not split supports: ground-truth masks never hold an object inside another.
+    assert [k for k, _ in g.timings_ms] == [n for n in STAGES if n != "split"]
 
 
 def test_geometric_pipeline_on_the_sample() -> None:

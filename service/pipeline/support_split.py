@@ -1,0 +1,152 @@
+"""Support splitting: things standing on a support that the segmenter left inside the support's mask.
+
+A weights-free segmenter cuts objects from their support at concave folds, but a small object (a few pixels
+wide at a few metres, or under depth noise) often keeps no closed fold around it and stays part of the table,
+shelf board, tray or floor it stands on; the mapper then grows the support over it. Gravity tells them apart:
+
+1. the pixels of a mask are lifted to the world frame and their height ``up . p`` is histogrammed (1 cm
+   bins); a mask whose most common height holds at least ``min_plane_fraction`` of its pixels (within
+   ``plane_tol``) contains a horizontal support at that height;
+2. the mask's pixels more than ``min_height`` above it form connected components in the image;
+3. a component becomes a mask of its own when it is large enough, not taller than ``max_height``, and
+   *surrounded* by the support: at least ``surround`` of the pixels in a ring around it are the support
+   itself (the mask's pixels at the support's height) or no mask's (the unassigned fold pixels between
+   object and support), and at least ``min_plane_ring`` are the support. The side panels and upper boards
+   of a shelf rise above its bottom board too, but they meet other masks, the image border or the mask's
+   non-horizontal parts, so they stay.
+
+World up is ``up`` (the generated sequences, ScanNet and Replica use +z; set it for other conventions).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import cv2
+import numpy as np
+from jaxtyping import Bool, Float, Int
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class SupportSplitConfig(BaseModel):
+    """Options of the support split (``PipelineConfig.support_split``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    enabled: bool = True
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    """World up direction (unit after normalisation)."""
+    min_support_pixels: int = Field(default=300, ge=1)
+    """Masks smaller than this are not searched for supports."""
+    min_plane_fraction: float = Field(default=0.3, gt=0, le=1)
+    """Share of a mask's pixels at its most common height that makes that height a horizontal support."""
+    plane_tol: float = Field(default=0.015, gt=0)
+    """Half-width (metres) of the support's height band."""
+    min_height: float = Field(default=0.02, gt=0)
+    """Pixels this far (metres) above the support can belong to an object standing on it."""
+    max_height: float = Field(default=0.5, gt=0)
+    """Components taller than this (metres) above the support are structure, not objects on it."""
+    min_pixels: int = Field(default=20, ge=1)
+    """Smallest component that becomes a mask."""
+    surround: float = Field(default=0.9, ge=0, le=1)
+    """Share of the ring around a component that must be the support's mask or unassigned pixels."""
+    surround_by: Literal["plane", "mask"] = "plane"
+    """What counts as the support in the ring: its horizontal pixels only, or any pixel of its mask (also the
+    back panel of a shelf behind an object in a compartment)."""
+    min_plane_ring: float = Field(default=0.1, ge=0, le=1)
+    """Share of that ring that must be the support itself (pixels at its height): the upper boards of a
+    shelf are surrounded by its side panels and fold pixels, an object on a table by the table top."""
+    ring: int = Field(default=3, ge=1)
+    """Width (pixels) of that ring."""
+
+
+def split_supports(
+    masks: Bool[np.ndarray, "N H W"],
+    depth: Float[np.ndarray, "H W"],
+    K: Float[np.ndarray, "3 3"],
+    T_world_cam: Float[np.ndarray, "4 4"],
+    config: SupportSplitConfig,
+) -> tuple[Bool[np.ndarray, "M H W"], Int[np.ndarray, "M"]]:  # noqa: F821 (jaxtyping name)
+    """The masks with every object found standing inside a support's mask moved to a mask of its own.
+
+    Returns the masks and, for each, the index of the input mask it comes from. New masks follow their
+    support's mask, in image order; a frame with nothing to split comes back as is.
+
+    Shapes:
+        masks: (N, H, W) bool; depth: (H, W) metres, 0 = no measurement -> (M, H, W) bool, (M,) int64; M >= N
+    """
+    same = np.arange(masks.shape[0], dtype=np.int64)
+    if not config.enabled or masks.shape[0] == 0:
+        return masks, same
+    h, w = depth.shape
+    up = np.asarray(config.up, np.float64)
+    up = up / max(float(np.linalg.norm(up)), 1e-12)
+    # Height of every pixel in the world: up . (R @ (z * K^-1 [u v 1]) + t).
+    R, t = T_world_cam[:3, :3].astype(np.float64), T_world_cam[:3, 3].astype(np.float64)
+    ray_up = np.linalg.inv(K.astype(np.float64)).T @ (R.T @ up)  # up . R K^-1 [u v 1] = [u v 1] . ray_up
+    u = np.arange(w, dtype=np.float64)[None, :]
+    v = np.arange(h, dtype=np.float64)[:, None]
+    height = depth * (u * ray_up[0] + v * ray_up[1] + ray_up[2]) + float(up @ t)
+    valid = depth > 0
+    assigned = masks.any(axis=0)
+    kernel = np.ones((2 * config.ring + 1, 2 * config.ring + 1), np.uint8)
+    out: list[np.ndarray] = []
+    parent: list[int] = []
+    for i, m in enumerate(masks):
+        pix = m & valid
+        n = int(pix.sum())
+        if n < config.min_support_pixels:
+            out.append(m)
+            parent.append(i)
+            continue
+        z = height[pix]
+        lo = float(z.min())
+        bins = np.floor((z - lo) / 0.01).astype(np.int64)
+        mode = int(np.argmax(np.bincount(bins)))
+        level = lo + (mode + 0.5) * 0.01
+        on_plane = np.abs(z - level) <= config.plane_tol
+        if on_plane.mean() < config.min_plane_fraction:
+            out.append(m)
+            parent.append(i)
+            continue
+        level = float(np.median(z[on_plane]))
+        above = pix & (height > level + config.min_height)
+        plane = pix & (np.abs(height - level) <= config.plane_tol)
+        if not above.any():
+            out.append(m)
+            parent.append(i)
+            continue
+        n_comp, comp, stats, _ = cv2.connectedComponentsWithStats(above.astype(np.uint8), connectivity=8)
+        support = m.copy()
+        found: list[np.ndarray] = []
+        for c in range(1, n_comp):
+            if stats[c, cv2.CC_STAT_AREA] < config.min_pixels:
+                continue
+            x0, y0 = stats[c, cv2.CC_STAT_LEFT], stats[c, cv2.CC_STAT_TOP]
+            x1, y1 = x0 + stats[c, cv2.CC_STAT_WIDTH], y0 + stats[c, cv2.CC_STAT_HEIGHT]
+            if x0 < config.ring or y0 < config.ring or x1 > w - config.ring or y1 > h - config.ring:
+                continue  # cut by the image border: what surrounds it is unknown
+            # Work in the component's bounding box plus the ring.
+            ys = slice(y0 - config.ring, y1 + config.ring)
+            xs = slice(x0 - config.ring, x1 + config.ring)
+            part = comp[ys, xs] == c
+            if float(height[ys, xs][part].max()) - level > config.max_height:
+                continue
+            ring = (cv2.dilate(part.astype(np.uint8), kernel) > 0) & ~part
+            flat = plane[ys, xs][ring]
+            around = m[ys, xs][ring] if config.surround_by == "mask" else flat
+            if (
+                flat.mean() < config.min_plane_ring
+                or (around | ~assigned[ys, xs][ring]).mean() < config.surround
+            ):
+                continue
+            obj = np.zeros_like(m)
+            obj[ys, xs] = part
+            support &= ~obj
+            found.append(obj)
+        out.append(support)
+        out.extend(found)
+        parent.extend([i] * (1 + len(found)))
+    if len(out) == masks.shape[0]:
+        return masks, same
+    return np.stack(out), np.asarray(parent, dtype=np.int64)
