@@ -10,7 +10,10 @@ import typer
 
 def bench_mapping(
     sizes: Annotated[
-        str, typer.Option("--sizes", help="Map sizes (objects) to time at, comma-separated.")
+        str,
+        typer.Option(
+            "--sizes", help="Map sizes (objects) to time at, comma-separated; empty: no latency run."
+        ),
     ] = "1000,10000",
     segments: Annotated[int, typer.Option("--segments", min=1, help="Segments per timed frame.")] = 30,
     frames: Annotated[int, typer.Option("--frames", min=5, help="Timed frames at each size.")] = 60,
@@ -42,65 +45,73 @@ def bench_mapping(
     from service.bench.report import print_table, write_json
 
     figures: dict[str, object] = {}
-    store = None
-    driver = None
-    map_id = f"bench-mapping-{uuid.uuid4().hex[:8]}"
-    if commit:
-        from service.config import get_settings
-        from service.store.driver import create_driver
-        from service.store.repository import MapStore
+    wanted = [int(s) for s in sizes.split(",") if s.strip()]
+    if wanted:  # an empty --sizes skips the latency part (quality only)
+        store = None
+        driver = None
+        map_id = f"bench-mapping-{uuid.uuid4().hex[:8]}"
+        if commit:
+            from service.config import get_settings
+            from service.store.driver import create_driver
+            from service.store.repository import MapStore
 
-        driver = create_driver(get_settings())
-        store = MapStore(driver, get_settings().neo4j.database)
-    try:
-        wanted = [int(s) for s in sizes.split(",") if s.strip()]
-        points, rss_per_k = latency(
-            wanted, segments=segments, timed_frames=frames, store=store, map_id=map_id, voxel_size=voxel_size
-        )
-    finally:
-        if store is not None:
-            store.delete_map(map_id)  # a benchmark leaves no map behind (it would skew the vector index)
-        if driver is not None:
-            driver.close()
-    rows = [
-        [
-            p.objects,
-            round(p.segments_per_frame, 1),
-            p.mapping_p50_ms,
-            p.mapping_p95_ms,
-            p.mapping_cpu_p50_ms,
-            p.mapping_cpu_p95_ms,
-            "-" if p.commit_p50_ms is None else p.commit_p50_ms,
-            "-" if p.commit_p95_ms is None else p.commit_p95_ms,
-            p.total_p50_ms,
-            p.total_p95_ms,
-            round(p.rss_mb),
+            driver = create_driver(get_settings())
+            store = MapStore(driver, get_settings().neo4j.database)
+        try:
+            points, rss_per_k = latency(
+                wanted,
+                segments=segments,
+                timed_frames=frames,
+                store=store,
+                map_id=map_id,
+                voxel_size=voxel_size,
+            )
+        finally:
+            if store is not None:
+                store.delete_map(map_id)  # a benchmark leaves no map behind (it would skew the vector index)
+            if driver is not None:
+                driver.close()
+        rows = [
+            [
+                p.objects,
+                round(p.segments_per_frame, 1),
+                p.mapping_p50_ms,
+                p.mapping_p95_ms,
+                p.mapping_cpu_p50_ms,
+                p.mapping_cpu_p95_ms,
+                "-" if p.commit_p50_ms is None else p.commit_p50_ms,
+                "-" if p.commit_p95_ms is None else p.commit_p95_ms,
+                p.total_p50_ms,
+                p.total_p95_ms,
+                round(p.rss_mb),
+            ]
+            for p in points
         ]
-        for p in points
-    ]
-    print_table(
-        f"backend latency per frame (ms), map {map_id if commit else '(no store)'}, voxel {voxel_size} m",
-        [
-            "objects",
-            "seg/frame",
-            "map p50",
-            "map p95",
-            "map cpu p50",
-            "map cpu p95",
-            "commit p50",
-            "commit p95",
-            "total p50",
-            "total p95",
-            "RSS MiB",
-        ],
-        rows,
-    )
-    import os
+        print_table(
+            f"backend latency per frame (ms), map {map_id if commit else '(no store)'}, voxel {voxel_size} m",
+            [
+                "objects",
+                "seg/frame",
+                "map p50",
+                "map p95",
+                "map cpu p50",
+                "map cpu p95",
+                "commit p50",
+                "commit p95",
+                "total p50",
+                "total p95",
+                "RSS MiB",
+            ],
+            rows,
+        )
+        import os
 
-    print(f"worker RSS growth: {rss_per_k:.1f} MiB per 1,000 objects; load average {os.getloadavg()[0]:.1f}")
-    figures["latency"] = [p.__dict__ for p in points]
-    figures["rss_mib_per_1000_objects"] = rss_per_k
-    figures["map_id"] = map_id if commit else None
+        print(
+            f"worker RSS growth: {rss_per_k:.1f} MiB per 1,000 objects; load average {os.getloadavg()[0]:.1f}"
+        )
+        figures["latency"] = [p.__dict__ for p in points]
+        figures["rss_mib_per_1000_objects"] = rss_per_k
+        figures["map_id"] = map_id if commit else None
 
     if quality:
         qrows, qfig, fps = [], [], {}
