@@ -48,6 +48,9 @@ class LatencyPoint:
     total_p95_ms: float
     rss_mb: float
     stage_p50_ms: dict[str, float] = field(default_factory=dict)
+    full_merge_ms: float | None = None
+    """One whole-map merge pass (``refinement = "full"``, the baseline) on a copy of the map at this size;
+    the baseline runs it every ``stage2.full_every`` frames, active refinement runs ``stage2`` every frame."""
 
 
 def latency(
@@ -112,6 +115,7 @@ def latency(
                 stages.setdefault(k, []).append(v)
             frame += 1
         total = np.asarray(maps) + np.asarray(commits)
+        full_ms = _full_merge_ms(spec, cfg, mapper, graph)
         gc.collect()
         points.append(
             LatencyPoint(
@@ -128,11 +132,31 @@ def latency(
                 total_p95_ms=float(np.percentile(total, 95)),
                 rss_mb=_rss_mb(),
                 stage_p50_ms={k: float(np.percentile(v, 50)) for k, v in stages.items()},
+                full_merge_ms=full_ms,
             )
         )
     n1 = mapper.n_objects
     per_k = (_rss_mb() - rss0) / max(n1 - n0, 1) * 1000.0
     return points, per_k
+
+
+def _full_merge_ms(spec: MapSpec, cfg: MappingConfig, mapper: Mapper, last: LocalGraph) -> float:
+    """Time of one whole-map merge pass on a rehydrated copy of ``mapper``'s map (the copy is dropped)."""
+    every = cfg.stage2.full_every
+    copy = Mapper(spec, cfg.model_copy(update={"refinement": "full"}), mapper.state())
+    empty = LocalGraph(
+        frame_index=(last.frame_index // every + 1) * every,
+        timestamp=last.timestamp,
+        T_world_cam=last.T_world_cam,
+        K=last.K,
+        width=last.width,
+        height=last.height,
+        segments=(),
+        touching=np.zeros((0, 2), np.int64),
+    )
+    t = time.perf_counter()
+    copy.integrate(empty)
+    return (time.perf_counter() - t) * 1e3
 
 
 # ---------------------------------------------------------------------------------------------- quality

@@ -84,6 +84,8 @@ def bench_mapping(
                 p.total_p50_ms,
                 p.total_p95_ms,
                 round(p.rss_mb),
+                p.stage_p50_ms.get("stage2", 0.0),
+                "-" if p.full_merge_ms is None else p.full_merge_ms,
             ]
             for p in points
         ]
@@ -101,6 +103,8 @@ def bench_mapping(
                 "total p50",
                 "total p95",
                 "RSS MiB",
+                "active refine p50",
+                "full merge pass",
             ],
             rows,
         )
