@@ -35,13 +35,19 @@ def pack_raw(voxels: Int[np.ndarray, "M 3"]) -> Int[np.ndarray, "M"]:
     Shapes:
         voxels: (M, 3) -> (M,) int64.
     """
-    v = np.asarray(voxels, dtype=np.int64).reshape(-1, 3) + _OFFSET
-    return (v[:, 0] << (2 * _BITS)) | (v[:, 1] << _BITS) | v[:, 2]
+    v = np.asarray(voxels).reshape(-1, 3)
+    out = v[:, 0].astype(np.int64) + _OFFSET
+    out <<= 2 * _BITS
+    out |= (v[:, 1].astype(np.int64) + _OFFSET) << _BITS
+    out |= v[:, 2].astype(np.int64) + _OFFSET
+    return out
 
 
 def unique_sorted(keys: np.ndarray) -> np.ndarray:
     """Sorted unique values of an int64 array (a sort and a mask: faster here than numpy's hashing unique)."""
     if keys.size <= 1:
+        return np.asarray(keys, dtype=np.int64).copy()
+    if bool(np.all(keys[1:] > keys[:-1])):  # already sorted and unique (voxelised cells usually are)
         return np.asarray(keys, dtype=np.int64).copy()
     a = np.sort(keys)
     keep = np.empty(a.shape[0], dtype=bool)
@@ -56,7 +62,12 @@ def union(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return b.copy()
     if b.size == 0:
         return a.copy()
-    return unique_sorted(np.concatenate([a, b]))
+    # Two sorted runs: a stable sort (timsort) merges them in one pass.
+    s = np.sort(np.concatenate([a, b]), kind="stable")
+    keep = np.empty(s.shape[0], dtype=bool)
+    keep[0] = True
+    np.not_equal(s[1:], s[:-1], out=keep[1:])
+    return s[keep]
 
 
 def unpack(keys: Int[np.ndarray, "M"]) -> Int[np.ndarray, "M 3"]:
@@ -65,9 +76,12 @@ def unpack(keys: Int[np.ndarray, "M"]) -> Int[np.ndarray, "M 3"]:
     Shapes:
         keys: (M,) int64 -> (M, 3) int32.
     """
-    k = np.asarray(keys, dtype=np.int64)
-    out = np.stack([(k >> (2 * _BITS)) & _MASK, (k >> _BITS) & _MASK, k & _MASK], axis=1) - _OFFSET
-    return out.astype(np.int32)
+    k = np.asarray(keys, dtype=np.int64).reshape(-1)
+    out = np.empty((k.shape[0], 3), dtype=np.int32)
+    out[:, 0] = ((k >> (2 * _BITS)) & _MASK) - _OFFSET
+    out[:, 1] = ((k >> _BITS) & _MASK) - _OFFSET
+    out[:, 2] = (k & _MASK) - _OFFSET
+    return out
 
 
 def _mix(keys: np.ndarray) -> np.ndarray:

@@ -85,6 +85,7 @@ class _Obj:
         "n_obs",
         "semantic",
         "seq",
+        "vox",
         "weight",
     )
 
@@ -106,10 +107,26 @@ class _Obj:
     bmin: np.ndarray
     bmax: np.ndarray
     descriptor: np.ndarray
+    vox: np.ndarray | None
+    """``geometry.unpack(keys)``, read-only, computed once per voxel set (None until asked for)."""
 
     def __init__(self, seq: int, oid: str) -> None:
         self.seq = seq
         self.id = oid
+        self.vox = None
+
+    def set_keys(self, keys: np.ndarray) -> None:
+        if keys is not getattr(self, "keys", None):
+            self.keys = keys
+            self.vox = None
+
+    def voxels(self) -> np.ndarray:
+        """The cells of ``keys`` (shared and read-only: a new voxel set gets a new array)."""
+        if self.vox is None:
+            v = geo.unpack(self.keys)
+            v.flags.writeable = False
+            self.vox = v
+        return self.vox
 
     def to_state(self, retired: int | None = None) -> ObjectState:
         return ObjectState(
@@ -124,7 +141,7 @@ class _Obj:
             descriptor=self.descriptor.copy(),
             dense=self.dense.copy(),
             semantic=self.semantic.copy(),
-            voxels=geo.unpack(self.keys),
+            voxels=self.voxels(),
             retired_frame=retired,
         )
 
@@ -140,9 +157,10 @@ class _Prepared:
     """An even sample of ``keys`` (``Stage1Config.fit_sample`` at most) on which the fit is measured."""
 
 
-# The 27 packed-key offsets of a cell's 3x3x3 neighbourhood (itself included).
-_NEIGHBOURS = np.array(
-    [(dx << 42) + (dy << 21) + dz for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)],
+# The packed-key offsets of the lowest cell (dz = -1) of each of the 9 columns of a cell's 3x3x3
+# neighbourhood: the column's three cells are that key and the next two.
+_COLUMNS = np.array(
+    [(dx << 42) + (dy << 21) - 1 for dx in (-1, 0, 1) for dy in (-1, 0, 1)],
     dtype=np.int64,
 )
 
@@ -155,9 +173,12 @@ def _fit(sample: np.ndarray, keys: np.ndarray) -> float:
     """
     if sample.size == 0 or keys.size == 0:
         return 0.0
-    cand = (sample[:, None] + _NEIGHBOURS[None, :]).ravel()
-    pos = np.minimum(np.searchsorted(keys, cand), keys.size - 1)
-    hit = (keys[pos] == cand).reshape(sample.size, _NEIGHBOURS.size).any(axis=1)
+    # A column holds an object cell iff the first key >= its lowest cell is at most its highest cell.
+    lo = (sample[:, None] + _COLUMNS[None, :]).ravel()
+    pos = np.searchsorted(keys, lo)
+    found = keys[np.minimum(pos, keys.size - 1)] <= lo + 2
+    found &= pos < keys.size
+    hit = found.reshape(sample.size, _COLUMNS.size).any(axis=1)
     return float(hit.mean())
 
 
@@ -214,9 +235,9 @@ class Mapper:
             )
             o.dense = np.asarray(st.dense, dtype=np.float32).copy()
             o.semantic = np.asarray(st.semantic, dtype=np.float32).copy()
-            o.keys = geo.pack(st.voxels)
+            o.set_keys(geo.pack(st.voxels))
             o.level = geo.level_of(o.keys, self.config.max_voxels)
-            o.blocks = geo.unique_sorted(geo.pack_raw(np.floor_divide(geo.unpack(o.keys), self._block)))
+            o.blocks = geo.unique_sorted(geo.pack_raw(np.floor_divide(o.voxels(), self._block)))
             o.centroid = np.asarray(st.centroid, dtype=np.float32).copy()
             o.bmin = np.asarray(st.bbox_min, dtype=np.float32).copy()
             o.bmax = np.asarray(st.bbox_max, dtype=np.float32).copy()
@@ -259,32 +280,28 @@ class Mapper:
         dominate the frame time otherwise. Every value is a function of the object's voxel set alone.
         """
         vs, cap = self._vs, self.config.max_voxels
-        live = [o for o in objs if o.keys.size]
         for o in objs:
             if not o.keys.size:
                 zero = np.zeros(3, dtype=np.float32)
                 o.centroid, o.bmin, o.bmax = zero, zero.copy(), zero.copy()
                 o.descriptor = np.zeros(11, dtype=np.float32)
                 o.level, o.blocks = 0, np.zeros(0, dtype=np.int64)
-        if not live:
-            return
-        sizes = np.array([o.keys.size for o in live])
-        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        cells = geo.unpack(np.concatenate([o.keys for o in live]))
-        mins = np.minimum.reduceat(cells, starts, axis=0).astype(np.float64)
-        maxs = np.maximum.reduceat(cells, starts, axis=0).astype(np.float64)
-        sums = np.add.reduceat(cells.astype(np.float64), starts, axis=0)
-        blocks = geo.pack_raw(np.floor_divide(cells, self._block))
-        for k, o in enumerate(live):
+                continue
+            cells = o.voxels()
+            cols = [cells[:, i] for i in range(3)]
+            # Integer extremes and sums are exact, so these equal the float64 reductions they replace.
+            mins = np.array([c.min() for c in cols], dtype=np.float64)
+            maxs = np.array([c.max() for c in cols], dtype=np.float64)
+            sums = np.array([int(c.sum(dtype=np.int64)) for c in cols], dtype=np.float64)
             o.level = geo.level_of(o.keys, cap)
-            o.blocks = geo.unique_sorted(blocks[starts[k] : starts[k] + sizes[k]])
-            o.bmin = (mins[k] * vs).astype(np.float32)
-            o.bmax = ((maxs[k] + 1.0) * vs).astype(np.float32)
-            o.centroid = ((sums[k] / sizes[k] + 0.5) * vs).astype(np.float32)
+            o.blocks = geo.unique_sorted(geo.pack_raw(np.floor_divide(cells, self._block)))
+            o.bmin = (mins * vs).astype(np.float32)
+            o.bmax = ((maxs + 1.0) * vs).astype(np.float32)
+            o.centroid = ((sums / o.keys.size + 0.5) * vs).astype(np.float32)
             # The descriptor from an evenly spaced sample of the (sorted) cells: a deterministic function of
             # the voxel set, at a fraction of the cost for large objects.
-            sample = o.keys[:: max(1, o.keys.size // _GEOMETRY_SAMPLE)]
-            d = geo.descriptor((geo.unpack(sample).astype(np.float64) + 0.5) * vs).astype(np.float64)
+            step = max(1, o.keys.size // _GEOMETRY_SAMPLE)
+            d = geo.descriptor((cells[::step].astype(np.float64) + 0.5) * vs).astype(np.float64)
             # Voxel centres span one cell less than the surfaces they sample.
             d[6:9] += vs
             d[9] = d[6:9].max()
@@ -310,7 +327,7 @@ class Mapper:
         mine = geo.thin(o.keys, lv) if lv > o.level else o.keys
         theirs = geo.thin(keys, lv) if lv > level else keys
         merged, level = geo.cap_keys(geo.union(mine, theirs), lv, self.config.max_voxels)
-        o.keys = merged
+        o.set_keys(merged)
         # Provisional until _refresh_geometry derives it from the set itself (what a resumed map would see).
         o.level = level
 
@@ -389,7 +406,7 @@ class Mapper:
         o.weight = p.weight
         o.dense = geo.normalise(p.seg.dense)
         o.semantic = geo.normalise(p.seg.semantic)
-        o.keys, _ = geo.cap_keys(p.keys, 0, self.config.max_voxels)
+        o.set_keys(geo.cap_keys(p.keys, 0, self.config.max_voxels)[0])
         o.level = geo.level_of(o.keys, self.config.max_voxels)
         self._objs[seq] = o
         return o

@@ -59,6 +59,29 @@ def _axis_overlap(s: ObjectState, o: ObjectState, axis: int) -> float:
     return max(hi - lo, 0.0) / max(float(s.bbox_max[axis] - s.bbox_min[axis]), 1e-9)
 
 
+def _near_box(voxels: np.ndarray, lo: np.ndarray, hi: np.ndarray, voxel: float) -> np.ndarray:
+    """Centres ``(v + 0.5) * voxel`` of the cells inside the box [lo, hi], in row order.
+
+    A cheap integer test on the cells first keeps every cell whose centre can be in the box (one cell of
+    slack for rounding); the exact test on the centres then decides, so the result is the same as the exact
+    test on all cells.
+    """
+    v = np.asarray(voxels).reshape(-1, 3)
+    lo64, hi64 = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    clo = np.floor(lo64 / voxel - 0.5) - 1.0
+    chi = np.ceil(hi64 / voxel - 0.5) + 1.0
+    ok = np.ones(v.shape[0], dtype=bool)
+    for i in range(3):
+        c = v[:, i]
+        # Bounds outside the int32 range keep everything on that side.
+        if clo[i] > np.iinfo(np.int32).min:
+            ok &= c >= int(clo[i])
+        if chi[i] < np.iinfo(np.int32).max:
+            ok &= c <= int(chi[i])
+    p = (v[ok].astype(np.float64) + 0.5) * voxel
+    return p[np.all((p >= lo) & (p <= hi), axis=1)]
+
+
 class RulesPredicateModel:
     """Geometric rules (see the module docstring)."""
 
@@ -78,10 +101,8 @@ class RulesPredicateModel:
         gap = float(np.max(np.maximum(s.bbox_min - o.bbox_max, o.bbox_min - s.bbox_max)))
         if gap > reach:
             return gap
-        ps = (s.voxels.astype(np.float64) + 0.5) * voxel
-        po = (o.voxels.astype(np.float64) + 0.5) * voxel
-        ps = ps[np.all((ps >= o.bbox_min - reach) & (ps <= o.bbox_max + reach), axis=1)]
-        po = po[np.all((po >= s.bbox_min - reach) & (po <= s.bbox_max + reach), axis=1)]
+        ps = _near_box(s.voxels, o.bbox_min - reach, o.bbox_max + reach, voxel)
+        po = _near_box(o.voxels, s.bbox_min - reach, s.bbox_max + reach, voxel)
         if ps.shape[0] == 0 or po.shape[0] == 0:
             return float("inf")
         # A regular sub-sample bounds the cost for large contact zones (rows are in a fixed cell order).
