@@ -27,7 +27,8 @@ class RefineConfig(BaseModel):
     """Quadratic part (metres per square metre of depth): noise of depth sensors grows with depth squared."""
     flying: bool = False
     """Drop flying pixels (module docstring) from every mask before back-projection. Off by default: on
-    generated noise-1 sequences (oracle preset, 40 frames, 320x240) it raises the perfect-association
+    generated noise-1 sequences (oracle preset, 40 frames, 320x240; voxel-IoU scores, measured before
+    ``ssg eval`` scored the seen surface) it raises the perfect-association
     ceiling on seed 13 (F1@0.5 0.557 -> 0.590; seed 11 unchanged, 0.462) but lowers the mapped F1 on seed 13
     (active 0.475 -> 0.379, full 0.483 -> 0.448; seed 11 unchanged): surface thickening by depth noise and
     pose jitter, not the curtains, limits those maps."""
