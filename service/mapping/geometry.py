@@ -70,6 +70,31 @@ def union(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return s[keep]
 
 
+def union_added(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(union(a, b), the keys of b not in a)`` of two sorted unique key arrays."""
+    if a.size == 0:
+        return b.copy(), b
+    if b.size == 0:
+        return a.copy(), b
+    s = np.sort(np.concatenate([a, b]), kind="stable")
+    keep = np.empty(s.shape[0], dtype=bool)
+    keep[0] = True
+    np.not_equal(s[1:], s[:-1], out=keep[1:])
+    merged = s[keep]
+    if merged.size == s.size:
+        return merged, b
+    if merged.size == a.size:
+        return merged, b[:0]
+    # Each repeated key is one of a and one of b: b without them is what b adds.
+    dup = s[1:][~keep[1:]]
+    t = np.sort(np.concatenate([b, dup]), kind="stable")
+    single = np.ones(t.shape[0], dtype=bool)
+    same = t[1:] == t[:-1]
+    single[1:] &= ~same
+    single[:-1] &= ~same
+    return merged, t[single]
+
+
 def unpack(keys: Int[np.ndarray, "M"]) -> Int[np.ndarray, "M 3"]:
     """Voxel cells (int32) of packed keys, in key order.
 

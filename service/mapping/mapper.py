@@ -75,6 +75,9 @@ class _Obj:
         "bmax",
         "bmin",
         "centroid",
+        "cmax",
+        "cmin",
+        "csum",
         "dense",
         "descriptor",
         "first",
@@ -83,6 +86,7 @@ class _Obj:
         "last",
         "level",
         "n_obs",
+        "pending",
         "semantic",
         "seq",
         "vox",
@@ -109,16 +113,29 @@ class _Obj:
     descriptor: np.ndarray
     vox: np.ndarray | None
     """``geometry.unpack(keys)``, read-only, computed once per voxel set (None until asked for)."""
+    cmin: np.ndarray
+    """Per-axis smallest cell (int64) of ``keys`` as of the last geometry refresh; with ``cmax``, ``csum``."""
+    cmax: np.ndarray
+    csum: np.ndarray
+    """Per-axis sum of the cells (int64, exact)."""
+    pending: list[np.ndarray] | None
+    """Keys added since the last geometry refresh when the set only grew since (so the refresh can update
+    the box, sums and blocks from them alone); None when it must recompute them from the whole set."""
 
     def __init__(self, seq: int, oid: str) -> None:
         self.seq = seq
         self.id = oid
         self.vox = None
+        self.pending = None
 
-    def set_keys(self, keys: np.ndarray) -> None:
-        if keys is not getattr(self, "keys", None):
-            self.keys = keys
-            self.vox = None
+    def set_keys(self, keys: np.ndarray, added: np.ndarray | None = None) -> None:
+        """A new voxel set; ``added``: its keys beyond the current set, when it contains the current set."""
+        self.keys = keys
+        self.vox = None
+        if added is None or self.pending is None:
+            self.pending = None
+        else:
+            self.pending.append(added)
 
     def voxels(self) -> np.ndarray:
         """The cells of ``keys`` (shared and read-only: a new voxel set gets a new array)."""
@@ -158,11 +175,19 @@ class _Prepared:
 
 
 # The packed-key offsets of the lowest cell (dz = -1) of each of the 9 columns of a cell's 3x3x3
-# neighbourhood: the column's three cells are that key and the next two.
+# neighbourhood (the cell's own column first): the column's three cells are that key and the next two.
 _COLUMNS = np.array(
-    [(dx << 42) + (dy << 21) - 1 for dx in (-1, 0, 1) for dy in (-1, 0, 1)],
+    [-1] + [(dx << 42) + (dy << 21) - 1 for dx in (-1, 0, 1) for dy in (-1, 0, 1) if dx or dy],
     dtype=np.int64,
 )
+
+
+def _in_columns(keys: np.ndarray, lo: np.ndarray) -> np.ndarray:
+    """Whether ``keys`` (sorted) holds a key in [lo, lo + 2], elementwise."""
+    pos = np.searchsorted(keys, lo)
+    found = keys[np.minimum(pos, keys.size - 1)] <= lo + 2
+    found &= pos < keys.size
+    return found
 
 
 def _fit(sample: np.ndarray, keys: np.ndarray) -> float:
@@ -173,12 +198,13 @@ def _fit(sample: np.ndarray, keys: np.ndarray) -> float:
     """
     if sample.size == 0 or keys.size == 0:
         return 0.0
-    # A column holds an object cell iff the first key >= its lowest cell is at most its highest cell.
-    lo = (sample[:, None] + _COLUMNS[None, :]).ravel()
-    pos = np.searchsorted(keys, lo)
-    found = keys[np.minimum(pos, keys.size - 1)] <= lo + 2
-    found &= pos < keys.size
-    hit = found.reshape(sample.size, _COLUMNS.size).any(axis=1)
+    # A column holds an object cell iff the first key >= its lowest cell is at most its highest cell. The
+    # cell's own column first: only the cells without a hit there need the other eight.
+    hit = _in_columns(keys, sample + _COLUMNS[0])
+    rest = sample[~hit]
+    if rest.size:
+        found = _in_columns(keys, (_COLUMNS[1:, None] + rest[None, :]).ravel())
+        hit[~hit] = np.logical_or.reduce(found.reshape(_COLUMNS.size - 1, rest.size), axis=0)
     return float(hit.mean())
 
 
@@ -286,22 +312,38 @@ class Mapper:
                 o.centroid, o.bmin, o.bmax = zero, zero.copy(), zero.copy()
                 o.descriptor = np.zeros(11, dtype=np.float32)
                 o.level, o.blocks = 0, np.zeros(0, dtype=np.int64)
+                o.pending = None
                 continue
-            cells = o.voxels()
+            if o.pending is not None and not o.pending:
+                continue  # the voxel set has not changed since its last refresh
+            if o.pending is None:
+                cells = o.voxels()
+                blocks = None
+            else:
+                cells = geo.unpack(o.pending[0] if len(o.pending) == 1 else np.concatenate(o.pending))
+                blocks = o.blocks
+            # Integer extremes and sums are exact, so these equal float64 reductions over all the cells.
             cols = [cells[:, i] for i in range(3)]
-            # Integer extremes and sums are exact, so these equal the float64 reductions they replace.
-            mins = np.array([c.min() for c in cols], dtype=np.float64)
-            maxs = np.array([c.max() for c in cols], dtype=np.float64)
-            sums = np.array([int(c.sum(dtype=np.int64)) for c in cols], dtype=np.float64)
+            cmin = np.array([c.min() for c in cols], dtype=np.int64)
+            cmax = np.array([c.max() for c in cols], dtype=np.int64)
+            csum = np.array([c.sum(dtype=np.int64) for c in cols], dtype=np.int64)
+            cell_blocks = geo.unique_sorted(geo.pack_raw(np.floor_divide(cells, self._block)))
+            if blocks is None:
+                o.cmin, o.cmax, o.csum, o.blocks = cmin, cmax, csum, cell_blocks
+            else:  # the set only grew: fold the added cells in
+                o.cmin = np.minimum(o.cmin, cmin)
+                o.cmax = np.maximum(o.cmax, cmax)
+                o.csum = o.csum + csum
+                o.blocks = geo.union(blocks, cell_blocks)
+            o.pending = []
             o.level = geo.level_of(o.keys, cap)
-            o.blocks = geo.unique_sorted(geo.pack_raw(np.floor_divide(cells, self._block)))
-            o.bmin = (mins * vs).astype(np.float32)
-            o.bmax = ((maxs + 1.0) * vs).astype(np.float32)
-            o.centroid = ((sums / o.keys.size + 0.5) * vs).astype(np.float32)
+            o.bmin = (o.cmin.astype(np.float64) * vs).astype(np.float32)
+            o.bmax = ((o.cmax.astype(np.float64) + 1.0) * vs).astype(np.float32)
+            o.centroid = ((o.csum.astype(np.float64) / o.keys.size + 0.5) * vs).astype(np.float32)
             # The descriptor from an evenly spaced sample of the (sorted) cells: a deterministic function of
             # the voxel set, at a fraction of the cost for large objects.
-            step = max(1, o.keys.size // _GEOMETRY_SAMPLE)
-            d = geo.descriptor((cells[::step].astype(np.float64) + 0.5) * vs).astype(np.float64)
+            sample = geo.unpack(o.keys[:: max(1, o.keys.size // _GEOMETRY_SAMPLE)])
+            d = geo.descriptor((sample.astype(np.float64) + 0.5) * vs).astype(np.float64)
             # Voxel centres span one cell less than the surfaces they sample.
             d[6:9] += vs
             d[9] = d[6:9].max()
@@ -326,8 +368,13 @@ class Mapper:
         lv = max(o.level, level)
         mine = geo.thin(o.keys, lv) if lv > o.level else o.keys
         theirs = geo.thin(keys, lv) if lv > level else keys
-        merged, level = geo.cap_keys(geo.union(mine, theirs), lv, self.config.max_voxels)
-        o.set_keys(merged)
+        union, added = geo.union_added(mine, theirs)
+        merged, level = geo.cap_keys(union, lv, self.config.max_voxels)
+        if merged is not union or mine is not o.keys:
+            o.set_keys(merged)  # thinned: recomputed from the whole set
+        elif added.size:
+            o.set_keys(merged, added)
+        # else: the same set as before (kept as it is)
         # Provisional until _refresh_geometry derives it from the set itself (what a resumed map would see).
         o.level = level
 

@@ -19,6 +19,8 @@ predicate is not emitted.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -59,27 +61,51 @@ def _axis_overlap(s: ObjectState, o: ObjectState, axis: int) -> float:
     return max(hi - lo, 0.0) / max(float(s.bbox_max[axis] - s.bbox_min[axis]), 1e-9)
 
 
-def _near_box(voxels: np.ndarray, lo: np.ndarray, hi: np.ndarray, voxel: float) -> np.ndarray:
-    """Centres ``(v + 0.5) * voxel`` of the cells inside the box [lo, hi], in row order.
+_I32 = np.iinfo(np.int32)
 
-    A cheap integer test on the cells first keeps every cell whose centre can be in the box (one cell of
-    slack for rounding); the exact test on the centres then decides, so the result is the same as the exact
-    test on all cells.
+
+def _first_cell(bound: float, voxel: float) -> int:
+    """The smallest integer c with (c + 0.5) * voxel >= bound (the centre test, exactly as numpy does it)."""
+    c = math.floor(bound / voxel - 0.5)
+    while (c + 0.5) * voxel >= bound:
+        c -= 1
+    while (c + 0.5) * voxel < bound:
+        c += 1
+    return c
+
+
+def _last_cell(bound: float, voxel: float) -> int:
+    """The largest integer c with (c + 0.5) * voxel <= bound."""
+    c = math.ceil(bound / voxel - 0.5)
+    while (c + 0.5) * voxel <= bound:
+        c += 1
+    while (c + 0.5) * voxel > bound:
+        c -= 1
+    return c
+
+
+def _near_box(voxels: np.ndarray, lo: np.ndarray, hi: np.ndarray, voxel: float) -> np.ndarray:
+    """Centres ``(v + 0.5) * voxel`` (float64) of the cells whose centre lies in the box [lo, hi], in row order.
+
+    The centre is monotone in the cell index, so the float test per axis is an integer range of cells,
+    found once per bound: the same rows as testing every centre, without converting the cells first.
     """
     v = np.asarray(voxels).reshape(-1, 3)
-    lo64, hi64 = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
-    clo = np.floor(lo64 / voxel - 0.5) - 1.0
-    chi = np.ceil(hi64 / voxel - 0.5) + 1.0
     ok = np.ones(v.shape[0], dtype=bool)
     for i in range(3):
+        a, b = float(lo[i]), float(hi[i])
+        if math.isnan(a) or math.isnan(b) or a == math.inf or b == -math.inf:
+            return np.zeros((0, 3), dtype=np.float64)
+        first = _I32.min if a == -math.inf else max(_first_cell(a, voxel), _I32.min)
+        last = _I32.max if b == math.inf else min(_last_cell(b, voxel), _I32.max)
+        if first > last:
+            return np.zeros((0, 3), dtype=np.float64)
         c = v[:, i]
-        # Bounds outside the int32 range keep everything on that side.
-        if clo[i] > np.iinfo(np.int32).min:
-            ok &= c >= int(clo[i])
-        if chi[i] < np.iinfo(np.int32).max:
-            ok &= c <= int(chi[i])
-    p = (v[ok].astype(np.float64) + 0.5) * voxel
-    return p[np.all((p >= lo) & (p <= hi), axis=1)]
+        if first > _I32.min:
+            ok &= c >= first
+        if last < _I32.max:
+            ok &= c <= last
+    return (np.compress(ok, v, axis=0).astype(np.float64) + 0.5) * voxel
 
 
 class RulesPredicateModel:
