@@ -92,14 +92,24 @@ def split_supports(
     kernel = np.ones((2 * config.ring + 1, 2 * config.ring + 1), np.uint8)
     out: list[np.ndarray] = []
     parent: list[int] = []
+    r = config.ring
     for i, m in enumerate(masks):
-        pix = m & valid
+        rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
+        if not rows.size:
+            out.append(m)
+            parent.append(i)
+            continue
+        # Everything below works in the mask's bounding box plus the ring (masks are small next to a frame).
+        Y0, Y1 = max(int(rows[0]) - r, 0), min(int(rows[-1]) + r + 1, h)
+        X0, X1 = max(int(cols[0]) - r, 0), min(int(cols[-1]) + r + 1, w)
+        mc, hc, ac = m[Y0:Y1, X0:X1], height[Y0:Y1, X0:X1], assigned[Y0:Y1, X0:X1]
+        pix = mc & valid[Y0:Y1, X0:X1]
         n = int(pix.sum())
         if n < config.min_support_pixels:
             out.append(m)
             parent.append(i)
             continue
-        z = height[pix]
+        z = hc[pix]
         lo = float(z.min())
         bins = np.floor((z - lo) / 0.01).astype(np.int64)
         mode = int(np.argmax(np.bincount(bins)))
@@ -110,8 +120,8 @@ def split_supports(
             parent.append(i)
             continue
         level = float(np.median(z[on_plane]))
-        above = pix & (height > level + config.min_height)
-        plane = pix & (np.abs(height - level) <= config.plane_tol)
+        above = pix & (hc > level + config.min_height)
+        plane = pix & (np.abs(hc - level) <= config.plane_tol)
         if not above.any():
             out.append(m)
             parent.append(i)
@@ -122,26 +132,22 @@ def split_supports(
         for c in range(1, n_comp):
             if stats[c, cv2.CC_STAT_AREA] < config.min_pixels:
                 continue
-            x0, y0 = stats[c, cv2.CC_STAT_LEFT], stats[c, cv2.CC_STAT_TOP]
-            x1, y1 = x0 + stats[c, cv2.CC_STAT_WIDTH], y0 + stats[c, cv2.CC_STAT_HEIGHT]
-            if x0 < config.ring or y0 < config.ring or x1 > w - config.ring or y1 > h - config.ring:
+            x0, y0 = int(stats[c, cv2.CC_STAT_LEFT]), int(stats[c, cv2.CC_STAT_TOP])
+            x1, y1 = x0 + int(stats[c, cv2.CC_STAT_WIDTH]), y0 + int(stats[c, cv2.CC_STAT_HEIGHT])
+            if X0 + x0 < r or Y0 + y0 < r or X0 + x1 > w - r or Y0 + y1 > h - r:
                 continue  # cut by the image border: what surrounds it is unknown
-            # Work in the component's bounding box plus the ring.
-            ys = slice(y0 - config.ring, y1 + config.ring)
-            xs = slice(x0 - config.ring, x1 + config.ring)
+            # The component's bounding box plus the ring (inside the crop: the crop has the ring too).
+            ys, xs = slice(max(y0 - r, 0), y1 + r), slice(max(x0 - r, 0), x1 + r)
             part = comp[ys, xs] == c
-            if float(height[ys, xs][part].max()) - level > config.max_height:
+            if float(hc[ys, xs][part].max()) - level > config.max_height:
                 continue
             ring = (cv2.dilate(part.astype(np.uint8), kernel) > 0) & ~part
             flat = plane[ys, xs][ring]
-            around = m[ys, xs][ring] if config.surround_by == "mask" else flat
-            if (
-                flat.mean() < config.min_plane_ring
-                or (around | ~assigned[ys, xs][ring]).mean() < config.surround
-            ):
+            around = mc[ys, xs][ring] if config.surround_by == "mask" else flat
+            if flat.mean() < config.min_plane_ring or (around | ~ac[ys, xs][ring]).mean() < config.surround:
                 continue
             obj = np.zeros_like(m)
-            obj[ys, xs] = part
+            obj[Y0:Y1, X0:X1][ys, xs] = part
             support &= ~obj
             found.append(obj)
         out.append(support)
