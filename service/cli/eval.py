@@ -58,9 +58,12 @@ def run_eval(
 
 
 def print_report(report: Any) -> None:
-    """Print an EvalReport grouped as instances, semantic, predicates (shared by `ssg eval` and `ssg demo`)."""
+    """Print an EvalReport grouped as instances (seen surface), voxel instances, semantic, predicates.
+
+    Shared by `ssg eval` and `ssg demo`.
+    """
     d = report.as_dict()
-    for group in ("instances", "semantic", "predicates"):
+    for group in ("instances", "voxel_instances", "semantic", "predicates"):
         values = d[group]
         typer.echo(f"{group}:")
         if values is None:
