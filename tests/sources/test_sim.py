@@ -225,3 +225,21 @@ def test_visibility_marks_the_faces_no_frame_can_see() -> None:
         assert not wall.seen[outer].any()
         assert wall.seen[inner].any()
     assert all(len(o.seen_points) == int(o.seen.sum()) for o in gt.objects if o.seen is not None)
+
+
+def test_visibility_flags_that_do_not_match_the_points_are_refused(tmp_path: Path) -> None:
+    import shutil
+
+    bad = tmp_path / "gt"
+    shutil.copytree(SAMPLE / "gt", bad)
+    with np.load(bad / "points.npz") as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    key = next(k for k in arrays if k.startswith("vis_"))
+    arrays[key] = arrays[key][:-1]
+    np.savez(bad / "points.npz", **arrays)
+    with pytest.raises(InvalidInput, match=key):
+        load_ground_truth(tmp_path)
+    # Without any visibility flags (sequences written before they existed) every sample counts as seen.
+    np.savez(bad / "points.npz", **{k: v for k, v in arrays.items() if k.startswith("obj_")})
+    gt = load_ground_truth(tmp_path)
+    assert all(o.seen is None and len(o.seen_points) == len(o.points) for o in gt.objects)
