@@ -204,7 +204,11 @@ def descriptor(points: Float[np.ndarray, "N 3"]) -> Float[np.ndarray, "11"]:
     p = np.asarray(points, dtype=np.float64)
     if p.shape[0] == 0:
         return np.zeros(11, dtype=np.float32)
-    xy = p[:, :2] - p[:, :2].mean(axis=0)
+    n = p.shape[0]
+    # The reductions below are numpy's mean and std spelled out (the same ufunc calls in the same order, so
+    # the same bits) without their per-call overhead: this runs for every changed object of every frame.
+    p2 = p[:, :2]
+    xy = p2 - np.add.reduce(p2, axis=0) / n
     # Principal horizontal axis in closed form (2x2 covariance), cheaper than an eigen-solver per object.
     cxx, cyy, cxy = float(xy[:, 0] @ xy[:, 0]), float(xy[:, 1] @ xy[:, 1]), float(xy[:, 0] @ xy[:, 1])
     theta = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
@@ -213,15 +217,20 @@ def descriptor(points: Float[np.ndarray, "N 3"]) -> Float[np.ndarray, "11"]:
     if major[0] < 0 or (major[0] == 0 and major[1] < 0):
         major = -major
     minor = np.array([-major[1], major[0]])
-    u = p[:, :2] @ major
-    w = p[:, :2] @ minor
+    u = p2 @ major
+    w = p2 @ minor
     z = p[:, 2]
-    lo = np.array([u.min(), w.min(), z.min()])
-    hi = np.array([u.max(), w.max(), z.max()])
+    lo = np.array([np.minimum.reduce(u), np.minimum.reduce(w), np.minimum.reduce(z)])
+    hi = np.array([np.maximum.reduce(u), np.maximum.reduce(w), np.maximum.reduce(z)])
     mid = (lo + hi) / 2.0
     centre = np.array([mid[0] * major[0] + mid[1] * minor[0], mid[0] * major[1] + mid[1] * minor[1], mid[2]])
-    local = np.stack([u - mid[0], w - mid[1], z - mid[2]], axis=1)
-    std = local.std(axis=0)
+    local = np.empty((n, 3), dtype=np.float64)
+    np.subtract(u, mid[0], out=local[:, 0])
+    np.subtract(w, mid[1], out=local[:, 1])
+    np.subtract(z, mid[2], out=local[:, 2])
+    dev = local - np.add.reduce(local, axis=0, keepdims=True) / n
+    np.square(dev, out=dev)
+    std = np.sqrt(np.add.reduce(dev, axis=0) / n)
     sides = hi - lo
     ln, wd, h = float(sides[0]), float(sides[1]), float(sides[2])
     return np.array([*centre, *std, ln, wd, h, max(ln, wd, h), ln * wd * h], dtype=np.float32)

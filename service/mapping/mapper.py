@@ -112,7 +112,8 @@ class _Obj:
     bmax: np.ndarray
     descriptor: np.ndarray
     vox: np.ndarray | None
-    """``geometry.unpack(keys)``, read-only, computed once per voxel set (None until asked for)."""
+    """``geometry.unpack(keys)`` kept for the rest of a frame once computed (None otherwise: the map does not
+    hold every object's cells twice)."""
     cmin: np.ndarray
     """Per-axis smallest cell (int64) of ``keys`` as of the last geometry refresh; with ``cmax``, ``csum``."""
     cmax: np.ndarray
@@ -138,12 +139,8 @@ class _Obj:
             self.pending.append(added)
 
     def voxels(self) -> np.ndarray:
-        """The cells of ``keys`` (shared and read-only: a new voxel set gets a new array)."""
-        if self.vox is None:
-            v = geo.unpack(self.keys)
-            v.flags.writeable = False
-            self.vox = v
-        return self.vox
+        """The cells of ``keys``."""
+        return geo.unpack(self.keys) if self.vox is None else self.vox
 
     def to_state(self, retired: int | None = None) -> ObjectState:
         return ObjectState(
@@ -233,6 +230,7 @@ class Mapper:
         self._pred_of: dict[str, set[tuple[str, str, str]]] = {}
         self._next_seq = 0
         self._last_frame: int | None = None
+        self._frame_vox: list[_Obj] = []
         self._model = (
             predicate_model if predicate_model is not None else build_predicate_model(self.config.predicates)
         )
@@ -317,7 +315,8 @@ class Mapper:
             if o.pending is not None and not o.pending:
                 continue  # the voxel set has not changed since its last refresh
             if o.pending is None:
-                cells = o.voxels()
+                cells = o.vox = geo.unpack(o.keys)  # for its state at the end of the frame
+                self._frame_vox.append(o)
                 blocks = None
             else:
                 cells = geo.unpack(o.pending[0] if len(o.pending) == 1 else np.concatenate(o.pending))
@@ -616,6 +615,9 @@ class Mapper:
             for j, p in enumerate(prepared)
         )
         self._last_frame = frame
+        for o in self._frame_vox:
+            o.vox = None
+        self._frame_vox.clear()
         return FrameDelta(
             frame=FrameInfo(
                 index=frame,
