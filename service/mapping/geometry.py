@@ -76,23 +76,17 @@ def union_added(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return b.copy(), b
     if b.size == 0:
         return a.copy(), b
-    s = np.sort(np.concatenate([a, b]), kind="stable")
+    # A stable sort of the two runs merges them with a's copy of a shared key first, so a kept (first) key
+    # that comes from b is one that a lacks.
+    c = np.concatenate([a, b])
+    order = np.argsort(c, kind="stable")
+    s = c[order]
     keep = np.empty(s.shape[0], dtype=bool)
     keep[0] = True
     np.not_equal(s[1:], s[:-1], out=keep[1:])
     merged = s[keep]
-    if merged.size == s.size:
-        return merged, b
-    if merged.size == a.size:
-        return merged, b[:0]
-    # Each repeated key is one of a and one of b: b without them is what b adds.
-    dup = s[1:][~keep[1:]]
-    t = np.sort(np.concatenate([b, dup]), kind="stable")
-    single = np.ones(t.shape[0], dtype=bool)
-    same = t[1:] == t[:-1]
-    single[1:] &= ~same
-    single[:-1] &= ~same
-    return merged, t[single]
+    keep &= order >= a.size
+    return merged, s[keep]
 
 
 def unpack(keys: Int[np.ndarray, "M"]) -> Int[np.ndarray, "M 3"]:
@@ -188,6 +182,26 @@ def box_iou(
     inter = np.prod(np.clip(hi - lo, 0.0, None), axis=1)
     va = float(np.prod(np.clip(bmax - bmin, 0.0, None)))
     vb = np.prod(np.clip(omax - omin, 0.0, None), axis=1)
+    union = va + vb - inter
+    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+
+
+def box_iou_pairs(
+    amin: Float[np.ndarray, "K 3"],
+    amax: Float[np.ndarray, "K 3"],
+    bmin: Float[np.ndarray, "K 3"],
+    bmax: Float[np.ndarray, "K 3"],
+) -> Float[np.ndarray, "K"]:
+    """3D IoU of K pairs of axis-aligned boxes, row by row (``box_iou``'s arithmetic, per pair).
+
+    Shapes:
+        amin, amax, bmin, bmax: (K, 3) -> (K,).
+    """
+    lo = np.maximum(amin, bmin)
+    hi = np.minimum(amax, bmax)
+    inter = np.prod(np.clip(hi - lo, 0.0, None), axis=1)
+    va = np.prod(np.clip(amax - amin, 0.0, None), axis=1)
+    vb = np.prod(np.clip(bmax - bmin, 0.0, None), axis=1)
     union = va + vb - inter
     return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
 

@@ -169,6 +169,8 @@ class _Prepared:
     weight: float
     sample: np.ndarray
     """An even sample of ``keys`` (``Stage1Config.fit_sample`` at most) on which the fit is measured."""
+    dense: np.ndarray
+    """The normalised dense feature (computed once per segment)."""
 
 
 # The packed-key offsets of the lowest cell (dz = -1) of each of the 9 columns of a cell's 3x3x3
@@ -399,7 +401,7 @@ class Mapper:
                 )
             keys = geo.pack(seg.voxels)
             step = max(1, -(-keys.size // self.config.stage1.fit_sample))
-            out.append(_Prepared(seg, keys, max(vs, _MIN_WEIGHT), keys[::step]))
+            out.append(_Prepared(seg, keys, max(vs, _MIN_WEIGHT), keys[::step], geo.normalise(seg.dense)))
         return out
 
     def _stage1(self, prepared: list[_Prepared]) -> list[int | None]:
@@ -411,29 +413,38 @@ class Mapper:
         """
         c = self.config.stage1
         pairs: list[tuple[float, int, int]] = []
+        cands = [sorted(self._grid.query(p.seg.bbox_min, p.seg.bbox_max)) for p in prepared]
+        counts = [len(x) for x in cands]
+        objs = [self._objs[s] for x in cands for s in x]
+        if not objs:
+            return [None] * len(prepared)
+        # Box IoU of every (segment, candidate) pair in one pass (elementwise, so the same values per pair).
+        at = np.repeat(np.arange(len(prepared)), counts)
+        iou_all = geo.box_iou_pairs(
+            np.stack([p.seg.bbox_min.astype(np.float32) for p in prepared])[at],
+            np.stack([p.seg.bbox_max.astype(np.float32) for p in prepared])[at],
+            np.stack([o.bmin for o in objs]),
+            np.stack([o.bmax for o in objs]),
+        )
+        start = 0
         for j, p in enumerate(prepared):
-            cands = sorted(self._grid.query(p.seg.bbox_min, p.seg.bbox_max))
-            if not cands:
+            n = counts[j]
+            if not n:
                 continue
-            objs = [self._objs[s] for s in cands]
-            omin = np.stack([o.bmin for o in objs])
-            omax = np.stack([o.bmax for o in objs])
-            iou = geo.box_iou(
-                p.seg.bbox_min.astype(np.float32), p.seg.bbox_max.astype(np.float32), omin, omax
-            )
-            dense = geo.normalise(p.seg.dense)
-            cos = np.stack([o.dense for o in objs]) @ dense
+            mine, iou = objs[start : start + n], iou_all[start : start + n]
+            start += n
+            cos = np.stack([o.dense for o in mine]) @ p.dense
             ok = (iou >= c.min_iou) & (iou > 0) & (cos >= c.min_cosine)
             if c.geometry == "fit":
-                g = np.zeros(len(objs))
+                g = np.zeros(n)
                 for k in np.flatnonzero(ok):
-                    g[k] = _fit(p.sample, objs[k].keys)
+                    g[k] = _fit(p.sample, mine[k].keys)
                 ok &= g >= c.min_fit
             else:
                 g = iou
             aff = c.iou_weight * g + (1.0 - c.iou_weight) * cos
             ok &= aff >= c.threshold
-            pairs.extend((float(aff[k]), j, cands[k]) for k in np.flatnonzero(ok))
+            pairs.extend((float(aff[k]), j, cands[j][k]) for k in np.flatnonzero(ok))
         matches: list[int | None] = [None] * len(prepared)
         taken: set[int] = set()
         # Highest affinity first; ties go to the earlier segment, then to the oldest object.
@@ -450,7 +461,7 @@ class Mapper:
         o.first = o.last = frame
         o.n_obs = 1
         o.weight = p.weight
-        o.dense = geo.normalise(p.seg.dense)
+        o.dense = p.dense.copy()
         o.semantic = geo.normalise(p.seg.semantic)
         o.set_keys(geo.cap_keys(p.keys, 0, self.config.max_voxels)[0])
         o.level = geo.level_of(o.keys, self.config.max_voxels)
@@ -459,7 +470,7 @@ class Mapper:
 
     def _observe(self, o: _Obj, p: _Prepared, frame: int) -> None:
         w = p.weight
-        o.dense = geo.normalise(o.dense * np.float32(o.weight) + np.float32(w) * geo.normalise(p.seg.dense))
+        o.dense = geo.normalise(o.dense * np.float32(o.weight) + np.float32(w) * p.dense)
         o.semantic = geo.normalise(
             o.semantic * np.float32(o.weight) + np.float32(w) * geo.normalise(p.seg.semantic)
         )

@@ -125,3 +125,16 @@ def test_incremental_geometry_equals_a_full_recompute() -> None:
         assert np.array_equal(o.bmin, bmin) and np.array_equal(o.bmax, bmax)
         assert np.array_equal(o.centroid, centroid) and np.array_equal(o.descriptor, desc)
         assert np.array_equal(o.blocks, blocks) and o.level == level
+
+
+def test_pairwise_box_iou_equals_the_one_against_many_iou() -> None:
+    rng = np.random.default_rng(6)
+    for _ in range(200):
+        k = int(rng.integers(1, 20))
+        bmin = rng.uniform(-2, 2, 3).astype(np.float32)
+        bmax = (bmin + rng.uniform(-0.1, 1.5, 3)).astype(np.float32)
+        omin = rng.uniform(-2, 2, (k, 3)).astype(np.float32)
+        omax = (omin + rng.uniform(-0.1, 1.5, (k, 3))).astype(np.float32)
+        one = geo.box_iou(bmin, bmax, omin, omax)
+        pairs = geo.box_iou_pairs(np.tile(bmin, (k, 1)), np.tile(bmax, (k, 1)), omin, omax)
+        assert one.dtype == pairs.dtype and np.array_equal(one, pairs)
