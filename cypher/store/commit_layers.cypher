@@ -7,29 +7,32 @@ CYPHER replan=skip
 // Every lookup is by a key alone, so its uniqueness index is the only index that applies (MapStore checked
 // that each segment's object id is "<map_id>:O<seq>" of this map; a map_id filter would let the planner pick
 // the map_id index), and replan=skip keeps a plan once made: no frame pays a replan.
-MATCH (m:Map {id: $map_id})
-CREATE (f:Frame {uid: $frame_uid})
-SET f += $frame, f.committed_at = datetime()
+// Every value is in the one map parameter $commit: the plan cache keys a plan by the types of the
+// parameters (an empty list, a list of maps and null are different types: frames compiled new plans),
+// and a map's entries do not count, so each statement is compiled once and never again per frame.
+MATCH (m:Map {id: $commit.map_id})
+CREATE (f:Frame {uid: $commit.frame_uid})
+SET f += $commit.frame, f.committed_at = datetime()
 WITH m, f
 CALL (m, f) {
-  OPTIONAL MATCH (p:Frame {uid: $prev_uid})
+  OPTIONAL MATCH (p:Frame {uid: $commit.prev_uid})
   FOREACH (_ IN CASE WHEN p IS NULL THEN [1] ELSE [] END | CREATE (m)-[:FIRST_FRAME]->(f))
   FOREACH (_ IN CASE WHEN p IS NULL THEN [] ELSE [1] END | CREATE (p)-[:NEXT]->(f))
 }
 CALL () {
-  UNWIND $objects AS row
+  UNWIND $commit.objects AS row
   MERGE (o:Object {id: row.id})
   SET o += row.props, o.centroid = point({x: row.cx, y: row.cy, z: row.cz})
   // The vector-indexed copy of the exact embedding is rewritten (an index update) only when it is new or the
-  // exact embedding has drifted from it: cosine below EMBEDDING_REFRESH_COSINE, $refresh_score = (1 + that) / 2.
+  // exact embedding has drifted from it: cosine below EMBEDDING_REFRESH_COSINE, $commit.refresh_score = (1 + that) / 2.
   WITH o, row, o.embedding_indexed IS NULL
-       OR NOT coalesce(vector.similarity.cosine(o.embedding_indexed, row.props.embedding) >= $refresh_score, false)
+       OR NOT coalesce(vector.similarity.cosine(o.embedding_indexed, row.props.embedding) >= $commit.refresh_score, false)
        AS refresh
   FOREACH (_ IN CASE WHEN refresh THEN [1] ELSE [] END | SET o.embedding_indexed = row.props.embedding)
   RETURN count(o) AS objects_written, count(CASE WHEN refresh THEN 1 END) AS embeddings_indexed
 }
 CALL (f) {
-  UNWIND $segments AS row
+  UNWIND $commit.segments AS row
   MATCH (o:Object {id: row.object_id})
   CREATE (s:Segment {id: row.id})
   SET s += row.props, s.centroid = point({x: row.cx, y: row.cy, z: row.cz})

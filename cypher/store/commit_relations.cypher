@@ -9,50 +9,53 @@ CYPHER replan=skip
 // so no map_id filter is needed, and one would let the planner pick the map_id index instead), relationships
 // only by a non-optional MATCH between found objects (an OPTIONAL MATCH or a pattern subquery may be answered
 // with a scan of every relationship), and replan=skip keeps a plan once made, so no frame pays a replan.
-MATCH (m:Map {id: $map_id})
+// Every value is in the one map parameter $commit: the plan cache keys a plan by the types of the
+// parameters (an empty list, a list of maps and null are different types: frames compiled new plans),
+// and a map's entries do not count, so each statement is compiled once and never again per frame.
+MATCH (m:Map {id: $commit.map_id})
 CALL () {
-  UNWIND $merges AS row
+  UNWIND $commit.merges AS row
   MATCH (a:Object {id: row.absorbed})
   MATCH (b:Object {id: row.into})
   MERGE (a)-[r:MERGED_INTO]->(b)
-  SET r.frame = $frame_idx, a.retired_frame = $frame_idx
+  SET r.frame = $commit.frame_idx, a.retired_frame = $commit.frame_idx
   RETURN count(a) AS merges_written
 }
 CALL () {
-  UNWIND $merges AS row
+  UNWIND $commit.merges AS row
   MATCH (a:Object {id: row.absorbed})
   MATCH (a)-[p]-(:Object)
-  WHERE type(p) IN $predicate_types AND p.retired_frame IS NULL
-  SET p.retired_frame = $frame_idx
+  WHERE type(p) IN $commit.predicate_types AND p.retired_frame IS NULL
+  SET p.retired_frame = $commit.frame_idx
 }
 CALL () {
-  UNWIND $predicates AS row
+  UNWIND $commit.predicates AS row
   MATCH (a:Object {id: row.subject})
   MATCH (b:Object {id: row.object})
   MATCH (a)-[r]->(b)
   WHERE type(r) = row.predicate AND r.retired_frame IS NULL
-  SET r.score = row.score, r.source = row.source, r.last_frame = $frame_idx
+  SET r.score = row.score, r.source = row.source, r.last_frame = $commit.frame_idx
   RETURN count(r) AS predicates_updated, collect(row.k) AS refreshed
 }
 CALL (refreshed) {
-  UNWIND $predicates AS row
+  UNWIND $commit.predicates AS row
   WITH row WHERE NOT row.k IN refreshed
   MATCH (a:Object {id: row.subject})
   MATCH (b:Object {id: row.object})
-  CREATE (a)-[r:$(row.predicate) {first_frame: $frame_idx}]->(b)
-  SET r.score = row.score, r.source = row.source, r.last_frame = $frame_idx
+  CREATE (a)-[r:$(row.predicate) {first_frame: $commit.frame_idx}]->(b)
+  SET r.score = row.score, r.source = row.source, r.last_frame = $commit.frame_idx
   RETURN count(r) AS predicates_created
 }
 CALL () {
-  UNWIND $predicates_removed AS row
+  UNWIND $commit.predicates_removed AS row
   MATCH (a:Object {id: row.subject})
   MATCH (b:Object {id: row.object})
   MATCH (a)-[r]->(b)
   WHERE type(r) = row.predicate AND r.retired_frame IS NULL
-  SET r.retired_frame = $frame_idx
+  SET r.retired_frame = $commit.frame_idx
   RETURN count(r) AS predicates_retired
 }
-SET m.last_frame = $frame_idx,
-    m.next_object_seq = CASE WHEN $next_object_seq > m.next_object_seq THEN $next_object_seq ELSE m.next_object_seq END,
+SET m.last_frame = $commit.frame_idx,
+    m.next_object_seq = CASE WHEN $commit.next_object_seq > m.next_object_seq THEN $commit.next_object_seq ELSE m.next_object_seq END,
     m.updated_at = datetime()
 RETURN merges_written, predicates_updated, predicates_created, predicates_retired

@@ -98,6 +98,8 @@ class MapStore:
         self._fault_hook: Callable[[str], None] | None = None
         # A map's spec never changes once stored (ensure_map refuses a different one), so commits cache it.
         self._specs: dict[str, MapSpec] = {}
+        # Whether warm_up ran: the server's plan cache is shared, so once per store is enough.
+        self._warmed = False
 
     # ------------------------------------------------------------------ schema
 
@@ -194,7 +196,46 @@ class MapStore:
         ]
         if diffs:
             raise Conflict(f"map {spec.map_id} exists with another spec: " + "; ".join(diffs))
+        if not self._warmed:
+            self.warm_up(spec.map_id)
         return stored
+
+    def warm_up(self, map_id: str) -> None:
+        """Have the server compile the three commit statements now, in a transaction that is rolled back.
+
+        The first commit after a server start (or after its plan cache dropped the statements) otherwise pays
+        the compilation, 150-400 ms; ``ensure_map`` calls this once per store. Nothing is written: the dry run
+        takes the map's write lock for a moment and creates a frame node that the rollback discards.
+
+        Raises:
+            NotFound: no such map.
+        """
+        rows: list[dict[str, Any]] = []
+        plan = _CommitPlan(
+            frame_idx=0,
+            delta_hash="",
+            frame_props={},
+            objects=rows,
+            segments=rows,
+            merges=rows,
+            predicates=rows,
+            predicates_removed=rows,
+            next_object_seq=0,
+        )
+        layers, relations = _statement_params(map_id, plan, None)
+        # A uid no frame can have (frame ids end in a number), so the dry run never meets a committed frame.
+        layers["frame_uid"] = relations["frame_uid"] = f"{map_id}:warm-up"
+        with self._session() as session:
+            tx = session.begin_transaction()
+            try:
+                rec = tx.run(cypher.load("store/commit_begin"), commit=layers).single()
+                if rec is None:
+                    raise NotFound(f"no map with id {map_id!r}")
+                tx.run(cypher.load("store/commit_layers"), commit=layers).consume()
+                tx.run(cypher.load("store/commit_relations"), commit=relations).consume()
+            finally:
+                tx.rollback()
+        self._warmed = True
 
     def get_map(self, map_id: str) -> MapSpec:
         """The stored spec of a map. Raises NotFound."""
@@ -265,7 +306,9 @@ class MapStore:
     def _commit_tx(self, tx: Any, map_id: str, plan: _CommitPlan, lease_owner: str | None) -> CommitResult:
         idx = plan.frame_idx
         uid = frame_uid(map_id, idx)
-        rec = tx.run(cypher.load("store/commit_begin"), map_id=map_id, frame_idx=idx, frame_uid=uid).single()
+        rec = tx.run(
+            cypher.load("store/commit_begin"), commit={"map_id": map_id, "frame_idx": idx, "frame_uid": uid}
+        ).single()
         if rec is None:
             raise NotFound(f"no map with id {map_id!r}")
         begin = _Begin(
@@ -293,18 +336,8 @@ class MapStore:
                 f"map {map_id}: frame out of order: last committed is {begin.last_frame}, got {idx}; "
                 f"frames must be committed in increasing index"
             )
-        prev_uid = frame_uid(map_id, begin.last_frame) if begin.last_frame is not None else None
-        params = {"map_id": map_id, "frame_idx": idx, "frame_uid": uid}
-
-        layers = tx.run(
-            cypher.load("store/commit_layers"),
-            frame=plan.frame_props,
-            prev_uid=prev_uid,
-            objects=codec.Rows(plan.objects),
-            segments=codec.Rows(plan.segments),
-            refresh_score=(1.0 + EMBEDDING_REFRESH_COSINE) / 2.0,
-            **params,
-        ).single()
+        layers_params, relations_params = _statement_params(map_id, plan, begin.last_frame)
+        layers = tx.run(cypher.load("store/commit_layers"), commit=layers_params).single()
         if layers["segments_written"] != len(plan.segments):
             missing = self._missing_objects(tx, map_id, {r["object_id"] for r in plan.segments})
             raise InvalidInput(
@@ -312,15 +345,7 @@ class MapStore:
                 f"map holds: {sorted(missing)}; put each new object's state in delta.objects"
             )
         self._step("segments")
-        rel = tx.run(
-            cypher.load("store/commit_relations"),
-            merges=plan.merges,
-            predicates=plan.predicates,
-            predicates_removed=plan.predicates_removed,
-            predicate_types=list(PREDICATES),
-            next_object_seq=plan.next_object_seq,
-            **params,
-        ).single()
+        rel = tx.run(cypher.load("store/commit_relations"), commit=relations_params).single()
         if rel["merges_written"] != len(plan.merges):
             ids = {r["absorbed"] for r in plan.merges} | {r["into"] for r in plan.merges}
             raise InvalidInput(
@@ -587,6 +612,36 @@ class _CommitPlan:
     predicates: list[dict[str, Any]]
     predicates_removed: list[dict[str, Any]]
     next_object_seq: int
+
+
+def _statement_params(
+    map_id: str, plan: _CommitPlan, last_frame: int | None
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The one map parameter ``$commit`` of ``store/commit_layers`` and of ``store/commit_relations``.
+
+    Everything goes in one map because the server's plan cache keys a plan by the query text and the types of
+    its parameters, where an empty list, a list of maps and null are different types: as separate parameters,
+    frames without merges, with merges, the first frame (no previous uid) and so on each compiled their own
+    plan (150-400 ms each, about 17 compilations over the first 40 frames of a real map). A map parameter's
+    entries are not part of the key, so each statement is compiled once.
+    """
+    idx = plan.frame_idx
+    common = {"map_id": map_id, "frame_idx": idx, "frame_uid": frame_uid(map_id, idx)}
+    layers = common | {
+        "frame": plan.frame_props,
+        "prev_uid": frame_uid(map_id, last_frame) if last_frame is not None else None,
+        "objects": codec.Rows(plan.objects),
+        "segments": codec.Rows(plan.segments),
+        "refresh_score": (1.0 + EMBEDDING_REFRESH_COSINE) / 2.0,
+    }
+    relations = common | {
+        "merges": plan.merges,
+        "predicates": plan.predicates,
+        "predicates_removed": plan.predicates_removed,
+        "predicate_types": list(PREDICATES),
+        "next_object_seq": plan.next_object_seq,
+    }
+    return layers, relations
 
 
 def _ttl_ms(owner: str, ttl_s: float) -> int:

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
+import cypher
 from service.errors import Conflict, InvalidInput, NotFound
 from service.records import MapSpec, Predicate
 from service.store.synthetic import SyntheticMap
@@ -196,3 +198,26 @@ def test_store_rejects_a_map_of_another_embedding_dimension(store, map_id) -> No
         store.ensure_map(
             MapSpec(map_id=map_id, encoder="clip", semantic_dim=512, dense_dim=16, voxel_size=0.05)
         )
+
+
+@pytest.mark.parametrize("name", ["store/commit_begin", "store/commit_layers", "store/commit_relations"])
+def test_commit_statements_take_one_map_parameter(name) -> None:
+    # The plan cache keys plans by the parameters' types ([] and a list of maps, null and a string differ), so
+    # with separate parameters a real map's frames compiled a new plan whenever their mix changed; a map
+    # parameter's entries are not part of the key.
+    assert set(re.findall(r"\$(\w+)", cypher.load(name))) == {"commit"}
+
+
+def test_warm_up_writes_nothing_and_commits_follow(store, spec, fingerprint) -> None:
+    gen = _gen(spec)
+    store.commit_frame(spec.map_id, gen.next_delta())
+    before = fingerprint(spec.map_id)
+    store.warm_up(spec.map_id)
+    assert fingerprint(spec.map_id) == before
+    assert store.commit_frame(spec.map_id, gen.next_delta(merge=True)).applied
+    assert store.last_frame(spec.map_id) == 1
+
+
+def test_warm_up_of_unknown_map_is_not_found(store, map_id) -> None:
+    with pytest.raises(NotFound):
+        store.warm_up(map_id)

@@ -12,9 +12,7 @@ from typing import Any
 import pytest
 
 import cypher
-from service.records import PREDICATES
-from service.store import codec
-from service.store.repository import _plan_commit, frame_uid
+from service.store.repository import _plan_commit, _statement_params, frame_uid
 from service.store.synthetic import SyntheticMap
 
 _LEAVES_OK = {"NodeUniqueIndexSeek", "NodeUniqueIndexSeek(Locking)", "Argument", "Unwind"}
@@ -46,25 +44,16 @@ def test_commit_statements_seek_by_unique_keys_only(store, spec, driver, name) -
     assert delta.merges and delta.predicates
     plan = _plan_commit(spec.map_id, spec, delta)
     mid, idx = spec.map_id, plan.frame_idx
-    params: dict[str, Any] = {"map_id": mid, "frame_idx": idx, "frame_uid": frame_uid(mid, idx)}
-    if name == "store/commit_layers":
-        params |= {
-            "frame": plan.frame_props,
-            "prev_uid": frame_uid(mid, idx - 1),
-            "objects": codec.Rows(plan.objects),
-            "segments": codec.Rows(plan.segments),
-        }
-    elif name == "store/commit_relations":
-        params |= {
-            "merges": plan.merges,
-            "predicates": plan.predicates,
-            "predicates_removed": [
-                {"subject": delta.created[0], "predicate": "CLOSE_BY", "object": delta.created[1]}
-            ],
-            "predicate_types": list(PREDICATES),
-            "next_object_seq": plan.next_object_seq,
-        }
-    ops = _explain(driver, name, **params)
+    layers, relations = _statement_params(mid, plan, idx - 1)
+    relations["predicates_removed"] = [
+        {"subject": delta.created[0], "predicate": "CLOSE_BY", "object": delta.created[1]}
+    ]
+    params = {
+        "store/commit_begin": {"map_id": mid, "frame_idx": idx, "frame_uid": frame_uid(mid, idx)},
+        "store/commit_layers": layers,
+        "store/commit_relations": relations,
+    }[name]
+    ops = _explain(driver, name, commit=params)
     assert not [op for op, _ in ops if "Scan" in op], ops
     assert not [op for op, _ in ops if op.startswith("NodeIndexSeek")], ops
     assert {op for op, leaf in ops if leaf} <= _LEAVES_OK, sorted({op for op, leaf in ops if leaf})
