@@ -47,11 +47,11 @@ def _volume(s: ObjectState) -> float:
     return float(np.prod(np.clip(s.bbox_max - s.bbox_min, 0.0, None)))
 
 
-def _inside_share(s: ObjectState, o: ObjectState) -> float:
+def _inside_share(s: ObjectState, o: ObjectState, volume_s: float | None = None) -> float:
     lo = np.maximum(s.bbox_min, o.bbox_min)
     hi = np.minimum(s.bbox_max, o.bbox_max)
     inter = float(np.prod(np.clip(hi - lo, 0.0, None)))
-    return inter / max(_volume(s), 1e-12)
+    return inter / max(_volume(s) if volume_s is None else volume_s, 1e-12)
 
 
 def _axis_overlap(s: ObjectState, o: ObjectState, axis: int) -> float:
@@ -137,8 +137,16 @@ class RulesPredicateModel:
         d, _ = cKDTree(po).query(ps, k=1)
         return float(np.min(d))
 
-    def _directed(self, s: ObjectState, o: ObjectState, voxel: float, source: str) -> list[Predicate]:
+    def _directed(
+        self,
+        s: ObjectState,
+        o: ObjectState,
+        voxel: float,
+        source: str,
+        volumes: tuple[float, float] | None = None,
+    ) -> list[Predicate]:
         c = self.config
+        vol_s, vol_o = (_volume(s), _volume(o)) if volumes is None else volumes
         out: list[Predicate] = []
         gap_z = float(s.bbox_min[2] - o.bbox_max[2])
         above = float(s.centroid[2]) > float(o.centroid[2])
@@ -158,14 +166,10 @@ class RulesPredicateModel:
                         s.id, "STANDING_ON" if upright else "LYING_ON", o.id, round(vclose * fp, 6), source
                     )
                 )
-        inside = _inside_share(s, o)
-        if inside >= c.inside_fraction and _volume(s) < 0.5 * _volume(o):
+        inside = _inside_share(s, o, vol_s)
+        if inside >= c.inside_fraction and vol_s < 0.5 * vol_o:
             out.append(Predicate(s.id, "INSIDE", o.id, round(inside, 6), source))
-        if (
-            not out
-            and _volume(s) < _volume(o)
-            and float(s.bbox_min[2]) > float(o.bbox_min[2]) + c.contact_tol_m
-        ):
+        if not out and vol_s < vol_o and float(s.bbox_min[2]) > float(o.bbox_min[2]) + c.contact_tol_m:
             best = 0.0
             for axis, other in ((0, 1), (1, 0)):
                 gap = max(
@@ -185,8 +189,9 @@ class RulesPredicateModel:
             a, b = ctx.object(a_id), ctx.object(b_id)
             if _seq(a_id) > _seq(b_id):
                 a, b = b, a
-            directed = self._directed(a, b, ctx.voxel_size, self.source) + self._directed(
-                b, a, ctx.voxel_size, self.source
+            va, vb = _volume(a), _volume(b)
+            directed = self._directed(a, b, ctx.voxel_size, self.source, (va, vb)) + self._directed(
+                b, a, ctx.voxel_size, self.source, (vb, va)
             )
             out.extend(directed)
             d = self._min_distance(a, b, ctx.voxel_size)
