@@ -14,7 +14,11 @@ import numpy as np
 
 def percentile_ms(samples_s: Sequence[float], q: float) -> float:
     """The q-th percentile of durations given in seconds, in milliseconds."""
-    return float(np.percentile(np.asarray(samples_s, dtype=np.float64) * 1000.0, q)) if samples_s else float("nan")
+    return (
+        float(np.percentile(np.asarray(samples_s, dtype=np.float64) * 1000.0, q))
+        if samples_s
+        else float("nan")
+    )
 
 
 def print_table(title: str, headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:

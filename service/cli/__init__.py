@@ -25,7 +25,9 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 app.add_typer(neo4j_cli.app, name="neo4j")
-bench_app = typer.Typer(help="Benchmarks: each prints a table and, with --json PATH, writes its figures.", no_args_is_help=True)
+bench_app = typer.Typer(
+    help="Benchmarks: each prints a table and, with --json PATH, writes its figures.", no_args_is_help=True
+)
 app.add_typer(bench_app, name="bench")
 bench_app.command("store")(bench_store)
 bench_app.command("mapping")(bench_mapping)

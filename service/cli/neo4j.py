@@ -9,7 +9,9 @@ import typer
 
 from service.config import get_settings
 
-app = typer.Typer(help="Run the local Neo4j 5.26 engine on 127.0.0.1 (no container engine needed).", no_args_is_help=True)
+app = typer.Typer(
+    help="Run the local Neo4j 5.26 engine on 127.0.0.1 (no container engine needed).", no_args_is_help=True
+)
 
 DataOpt = Annotated[Path | None, typer.Option("--data", help="Data directory (default: ./var/neo4j).")]
 
@@ -17,7 +19,9 @@ DataOpt = Annotated[Path | None, typer.Option("--data", help="Data directory (de
 @app.command()
 def start(
     data: DataOpt = None,
-    bolt_port: Annotated[int | None, typer.Option("--bolt-port", help="Bolt port on 127.0.0.1 (default 7687).")] = None,
+    bolt_port: Annotated[
+        int | None, typer.Option("--bolt-port", help="Bolt port on 127.0.0.1 (default 7687).")
+    ] = None,
     heap: Annotated[str | None, typer.Option(help="JVM heap, e.g. 2g.")] = None,
     pagecache: Annotated[str | None, typer.Option(help="Page cache size, e.g. 2g.")] = None,
 ) -> None:

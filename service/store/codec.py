@@ -60,7 +60,9 @@ def voxels_from_bytes(data: bytes | None) -> Int[np.ndarray, "M 3"]:
     if len(data) % 12 == 0:
         return np.frombuffer(data, dtype="<i4").reshape(-1, 3).astype(np.int32)
     if data[:1] != _VOXEL_TAG:
-        raise InvalidInput(f"voxel bytes of length {len(data)} are neither int32 triples nor tagged compressed")
+        raise InvalidInput(
+            f"voxel bytes of length {len(data)} are neither int32 triples nor tagged compressed"
+        )
     raw = zlib.decompressobj().decompress(data[1:])  # a trailing pad byte is left as unused data
     deltas = np.frombuffer(raw, dtype="<i4").reshape(-1, 3).astype(np.int32)
     return np.cumsum(deltas, axis=0, dtype=np.int32)

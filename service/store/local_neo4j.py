@@ -73,9 +73,13 @@ def build_launcher(*, quiet: bool = True) -> Path:
         return cp
     mvn = shutil.which("mvn")
     if mvn is None:
-        raise LocalNeo4jError("Maven (mvn) is not installed: install it (apt-get install maven) to fetch the Neo4j jars")
+        raise LocalNeo4jError(
+            "Maven (mvn) is not installed: install it (apt-get install maven) to fetch the Neo4j jars"
+        )
     if shutil.which("java") is None:
-        raise LocalNeo4jError("Java 17 is not installed: install it (apt-get install openjdk-17-jre-headless)")
+        raise LocalNeo4jError(
+            "Java 17 is not installed: install it (apt-get install openjdk-17-jre-headless)"
+        )
     cmd = [mvn, "-B", "compile", "dependency:build-classpath", f"-Dmdep.outputFile={cp}"]
     if quiet:
         cmd.insert(1, "-q")
@@ -198,8 +202,20 @@ def start(
     conf = _write_conf(data_dir, bolt_port, pagecache, auth=bool(password), tx_timeout=tx_timeout)
     java = shutil.which("java")
     if java is None:
-        raise LocalNeo4jError("Java 17 is not installed: install it (apt-get install openjdk-17-jre-headless)")
-    cmd = [java, f"-Xms{heap}", f"-Xmx{heap}", *_JVM_OPENS, "-cp", classpath, _MAIN_CLASS, str(data_dir), str(conf)]
+        raise LocalNeo4jError(
+            "Java 17 is not installed: install it (apt-get install openjdk-17-jre-headless)"
+        )
+    cmd = [
+        java,
+        f"-Xms{heap}",
+        f"-Xmx{heap}",
+        *_JVM_OPENS,
+        "-cp",
+        classpath,
+        _MAIN_CLASS,
+        str(data_dir),
+        str(conf),
+    ]
     env = dict(os.environ)
     env.pop("SSG_LOCAL_NEO4J_PASSWORD", None)
     if password:
@@ -209,7 +225,12 @@ def start(
         log.replace(data_dir / "neo4j.out.prev")
     with open(log, "wb") as out:
         proc = subprocess.Popen(
-            cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env, start_new_session=True
+            cmd,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=env,
+            start_new_session=True,
         )
     _pid_file(data_dir).write_text(str(proc.pid))
     _port_file(data_dir).write_text(str(bolt_port))
@@ -218,18 +239,24 @@ def start(
     return inst
 
 
-def _wait_for_bolt(inst: Instance, timeout_s: float, *, log: Path, proc: subprocess.Popen[bytes] | None = None) -> None:
+def _wait_for_bolt(
+    inst: Instance, timeout_s: float, *, log: Path, proc: subprocess.Popen[bytes] | None = None
+) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if proc is not None and proc.poll() is not None:
             _pid_file(inst.data_dir).unlink(missing_ok=True)
-            raise LocalNeo4jError(f"the local Neo4j exited with code {proc.returncode} while starting:\n{_tail(log)}")
+            raise LocalNeo4jError(
+                f"the local Neo4j exited with code {proc.returncode} while starting:\n{_tail(log)}"
+            )
         if inst.pid is not None and not _alive(inst.pid):
             raise LocalNeo4jError(f"the local Neo4j (pid {inst.pid}) died while starting:\n{_tail(log)}")
         if _port_open(inst.bolt_port) and _ready(log):
             return
         time.sleep(0.25)
-    raise LocalNeo4jError(f"the local Neo4j did not answer on {inst.uri} within {timeout_s:.0f} s:\n{_tail(log)}")
+    raise LocalNeo4jError(
+        f"the local Neo4j did not answer on {inst.uri} within {timeout_s:.0f} s:\n{_tail(log)}"
+    )
 
 
 def _ready(log: Path) -> bool:
