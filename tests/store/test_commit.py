@@ -11,6 +11,7 @@ import pytest
 import cypher
 from service.errors import Conflict, InvalidInput, NotFound
 from service.records import MapSpec, Predicate
+from service.store import codec
 from service.store.synthetic import SyntheticMap
 
 
@@ -221,3 +222,24 @@ def test_warm_up_writes_nothing_and_commits_follow(store, spec, fingerprint) -> 
 def test_warm_up_of_unknown_map_is_not_found(store, map_id) -> None:
     with pytest.raises(NotFound):
         store.warm_up(map_id)
+
+
+def test_load_state_decodes_blobs_of_the_old_int32_layout_bit_exactly(store, spec, driver) -> None:
+    d0 = _gen(spec, voxels_per_object=300).next_delta()
+    store.commit_frame(spec.map_id, d0)
+    with driver.session() as s:
+        blobs = dict(
+            s.run("MATCH (o:Object {map_id: $m}) RETURN o.id AS id, o.voxels AS v", m=spec.map_id).values()
+        )
+        assert {b[:1] for b in blobs.values()} == {b"H"}  # written now: the int16 layout
+        for o in d0.objects:  # rewrite them as a map committed before it holds them
+            old = codec._voxels_to_bytes_i32(np.ascontiguousarray(o.voxels, dtype="<i4"))
+            old = old + b"\0" if len(old) % 12 == 0 else old
+            s.run("MATCH (o:Object {id: $id}) SET o.voxels = $v", id=o.id, v=old).consume()
+    state = store.load_state(spec.map_id)
+    by_id = {o.id: o for o in state.objects}
+    assert set(by_id) == {o.id for o in d0.objects}
+    for o in d0.objects:
+        got = by_id[o.id].voxels
+        assert got.dtype == np.int32
+        np.testing.assert_array_equal(got, o.voxels)
