@@ -13,6 +13,10 @@ arrays travel and rest as byte arrays with a fixed layout (documented in ``cyphe
 - a segment's dense and semantic features: little-endian float16 (history, half the size; lossy).
 
 The object's semantic embedding is a list of floats instead, because the vector index reads only lists.
+
+The content hash of a frame delta (:func:`delta_hash`) is SHA-256 of a canonical uncompressed form, stored as
+``"sha256:<hex>"``; frames committed before it hold an unprefixed BLAKE2b-256 hex digest of the same form, which
+:func:`same_delta` still recognises.
 """
 
 # ruff: noqa: F821  (jaxtyping shape strings are not forward references)
@@ -21,6 +25,7 @@ from __future__ import annotations
 import hashlib
 import struct
 import zlib
+from typing import Any
 
 import numpy as np
 from jaxtyping import Float, Int
@@ -132,9 +137,13 @@ def floats(vec: Float[np.ndarray, "D"]) -> list[float]:
     return np.asarray(vec, dtype=np.float32).reshape(-1).astype(np.float64).tolist()
 
 
+HASH_PREFIX = "sha256:"
+"""Prefix of a stored delta hash of the current kind; an unprefixed one is a BLAKE2b-256 hex digest (older maps)."""
+
+
 class _Hasher:
-    def __init__(self) -> None:
-        self._h = hashlib.blake2b(digest_size=32)
+    def __init__(self, h: Any) -> None:
+        self._h = h
 
     def tag(self, name: str) -> None:
         self.text(name)
@@ -159,10 +168,33 @@ class _Hasher:
 def delta_hash(delta: FrameDelta) -> str:
     """A content hash of everything a delta writes (timings excluded): equal deltas, equal hashes.
 
-    Arrays are hashed at the precision the store keeps them in, so a re-sent delta that decodes to the same
-    stored graph hashes the same.
+    ``"sha256:"`` + the SHA-256 hex digest of the delta's canonical uncompressed form (never of the compressed
+    blobs, whose bytes may differ between zlib builds). Arrays are hashed at the precision the store keeps them
+    in, so a re-sent delta that decodes to the same stored graph hashes the same.
     """
-    h = _Hasher()
+    return HASH_PREFIX + _digest(delta, hashlib.sha256())
+
+
+def _legacy_delta_hash(delta: FrameDelta) -> str:
+    """The hash that frames committed before ``sha256:`` hold: BLAKE2b-256 hex of the same canonical form."""
+    return _digest(delta, hashlib.blake2b(digest_size=32))
+
+
+def same_delta(stored_hash: str, delta: FrameDelta, digest: str) -> bool:
+    """Whether ``delta`` (whose :func:`delta_hash` is ``digest``) is the one a frame was committed with.
+
+    ``stored_hash`` is the frame's ``delta_hash``: a ``sha256:`` one is compared with ``digest``; an unprefixed
+    one (a frame committed before SHA-256) with the delta's BLAKE2b digest, computed only in that case.
+    """
+    if stored_hash.startswith(HASH_PREFIX):
+        return stored_hash == digest
+    if ":" in stored_hash:
+        return False  # an unknown kind of hash: cannot be shown equal
+    return stored_hash == _legacy_delta_hash(delta)
+
+
+def _digest(delta: FrameDelta, hasher: Any) -> str:
+    h = _Hasher(hasher)
     fr = delta.frame
     h.tag("frame")
     for fv in (fr.index, fr.timestamp, fr.width, fr.height):

@@ -325,7 +325,7 @@ class MapStore:
                 why = f"the live lease is held by {begin.lease_owner!r} for {(begin.lease_expires - begin.now) / 1000:.1f} s more"
             raise LeaseHeld(f"map {map_id}: writer {lease_owner!r} may not commit frame {idx}: {why}")
         if begin.frame_hash is not None:
-            if begin.frame_hash == plan.delta_hash:
+            if plan.delta is not None and codec.same_delta(begin.frame_hash, plan.delta, plan.delta_hash):
                 return CommitResult(frame_index=idx, applied=False)
             raise Conflict(
                 f"map {map_id}: frame {idx} is already committed with different content; "
@@ -612,6 +612,8 @@ class _CommitPlan:
     predicates: list[dict[str, Any]]
     predicates_removed: list[dict[str, Any]]
     next_object_seq: int
+    delta: FrameDelta | None = None
+    """The delta itself, for comparing it with a frame committed under an older hash (``codec.same_delta``)."""
 
 
 def _statement_params(
@@ -840,6 +842,7 @@ def _plan_commit(map_id: str, spec: MapSpec, delta: FrameDelta) -> _CommitPlan:
             {"subject": a, "predicate": t, "object": b} for a, t, b in delta.predicates_removed
         ],
         next_object_seq=max(seqs) + 1 if seqs else 0,
+        delta=delta,
     )
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import zlib
 from dataclasses import replace
 
@@ -154,3 +155,19 @@ def test_corrupt_int16_blob_is_invalid_input() -> None:
     bad = b"H" + zlib.compress(bytes(12 + 5), 1)
     with pytest.raises(InvalidInput, match="not 12 \\+ 6"):
         codec.voxels_from_bytes(bad if len(bad) % 12 else bad + b"\0")
+
+
+def test_delta_hash_is_sha256_with_a_prefix_and_old_hashes_are_still_recognised() -> None:
+    spec = MapSpec("m", "e", 8, 4, 0.05)
+    gen = SyntheticMap(spec, seed=2, segments_per_frame=3, new_per_frame=2, voxels_per_object=100)
+    d0, d1 = gen.next_delta(), gen.next_delta()
+    h0 = codec.delta_hash(d0)
+    assert re.fullmatch(r"sha256:[0-9a-f]{64}", h0)
+    legacy = codec._legacy_delta_hash(d0)
+    assert re.fullmatch(r"[0-9a-f]{64}", legacy) and legacy != h0[len("sha256:") :]
+    # The canonical form is the one hashed before (so the old digests still match): BLAKE2b of it.
+    assert codec.same_delta(h0, d0, h0)
+    assert codec.same_delta(legacy, d0, h0)
+    assert not codec.same_delta(codec.delta_hash(d1), d0, h0)
+    assert not codec.same_delta(codec._legacy_delta_hash(d1), d0, h0)
+    assert not codec.same_delta("md5:" + "0" * 32, d0, h0)
