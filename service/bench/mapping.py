@@ -115,8 +115,8 @@ def latency(
                 stages.setdefault(k, []).append(v)
             frame += 1
         total = np.asarray(maps) + np.asarray(commits)
-        full_ms = _full_merge_ms(spec, cfg, mapper, graph)
         gc.collect()
+        rss = _rss_mb()  # before the full-merge copy below, which would count as the worker's memory
         points.append(
             LatencyPoint(
                 objects=mapper.n_objects,
@@ -130,13 +130,14 @@ def latency(
                 commit_p95_ms=float(np.percentile(commits, 95)) if store is not None else None,
                 total_p50_ms=float(np.percentile(total, 50)),
                 total_p95_ms=float(np.percentile(total, 95)),
-                rss_mb=_rss_mb(),
+                rss_mb=rss,
                 stage_p50_ms={k: float(np.percentile(v, 50)) for k, v in stages.items()},
-                full_merge_ms=full_ms,
             )
         )
-    n1 = mapper.n_objects
-    per_k = (_rss_mb() - rss0) / max(n1 - n0, 1) * 1000.0
+        points[-1].full_merge_ms = _full_merge_ms(spec, cfg, mapper, graph)
+    n1 = points[-1].objects if points else mapper.n_objects
+    # From the RSS read before the last size's full-merge copy (the copy at the previous size is freed).
+    per_k = ((points[-1].rss_mb if points else _rss_mb()) - rss0) / max(n1 - n0, 1) * 1000.0
     return points, per_k
 
 
