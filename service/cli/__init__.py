@@ -2,6 +2,13 @@
 
 from __future__ import annotations
 
+import os
+
+# Before numpy loads: OpenBLAS would run the mapper's small matrix products on every core and spin between
+# calls (the mapper's CPU time doubled for the same wall time, measured on 2 cores), taking the core Neo4j
+# needs. One thread unless the environment says otherwise.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import typer
 
 from service.cli import api as api_cli
