@@ -143,11 +143,9 @@ def latency(
     return points, per_k
 
 
-def _full_merge_ms(spec: MapSpec, cfg: MappingConfig, mapper: Mapper, last: LocalGraph) -> float:
-    """Time of one whole-map merge pass on a rehydrated copy of ``mapper``'s map (the copy is dropped)."""
-    every = cfg.stage2.full_every
-    copy = Mapper(spec, cfg.model_copy(update={"refinement": "full"}), mapper.state())
-    empty = LocalGraph(
+def _empty_frame_at_next_full_merge(last: LocalGraph, every: int) -> LocalGraph:
+    """A frame without segments at the first index after ``last`` where the full-map merge runs."""
+    return LocalGraph(
         frame_index=(last.frame_index // every + 1) * every,
         timestamp=last.timestamp,
         T_world_cam=last.T_world_cam,
@@ -157,6 +155,12 @@ def _full_merge_ms(spec: MapSpec, cfg: MappingConfig, mapper: Mapper, last: Loca
         segments=(),
         touching=np.zeros((0, 2), np.int64),
     )
+
+
+def _full_merge_ms(spec: MapSpec, cfg: MappingConfig, mapper: Mapper, last: LocalGraph) -> float:
+    """Time of one whole-map merge pass on a rehydrated copy of ``mapper``'s map (the copy is dropped)."""
+    copy = Mapper(spec, cfg.model_copy(update={"refinement": "full"}), mapper.state())
+    empty = _empty_frame_at_next_full_merge(last, cfg.stage2.full_every)
     t = time.perf_counter()
     copy.integrate(empty)
     return (time.perf_counter() - t) * 1e3
@@ -221,20 +225,7 @@ def quality(
         seq = list(graphs)
         if mode == "full" and seq:
             # ConceptGraphs merges once more when the sequence ends: an empty frame at the next period does it.
-            every = cfg.stage2.full_every
-            last = seq[-1]
-            seq.append(
-                LocalGraph(
-                    frame_index=(last.frame_index // every + 1) * every,
-                    timestamp=last.timestamp,
-                    T_world_cam=last.T_world_cam,
-                    K=last.K,
-                    width=last.width,
-                    height=last.height,
-                    segments=(),
-                    touching=np.zeros((0, 2), np.int64),
-                )
-            )
+            seq.append(_empty_frame_at_next_full_merge(seq[-1], cfg.stage2.full_every))
         for g in seq:
             t = time.perf_counter()
             deltas.append(mapper.integrate(g))
