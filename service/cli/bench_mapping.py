@@ -38,84 +38,14 @@ def bench_mapping(
     ] = None,
 ) -> None:
     """Latency of association + refinement + predicates (+ commit) at ~30 segments/frame, RSS, quality."""
-    import uuid
-
-    from service.bench.mapping import latency, perceive
+    from service.bench.mapping import perceive
     from service.bench.mapping import quality as quality_of
     from service.bench.report import print_table, write_json
 
     figures: dict[str, object] = {}
     wanted = [int(s) for s in sizes.split(",") if s.strip()]
     if wanted:  # an empty --sizes skips the latency part (quality only)
-        store = None
-        driver = None
-        map_id = f"bench-mapping-{uuid.uuid4().hex[:8]}"
-        if commit:
-            from service.config import get_settings
-            from service.store.driver import create_driver
-            from service.store.repository import MapStore
-
-            driver = create_driver(get_settings())
-            store = MapStore(driver, get_settings().neo4j.database)
-        try:
-            points, rss_per_k = latency(
-                wanted,
-                segments=segments,
-                timed_frames=frames,
-                store=store,
-                map_id=map_id,
-                voxel_size=voxel_size,
-            )
-        finally:
-            if store is not None:
-                store.delete_map(map_id)  # a benchmark leaves no map behind (it would skew the vector index)
-            if driver is not None:
-                driver.close()
-        rows = [
-            [
-                p.objects,
-                round(p.segments_per_frame, 1),
-                p.mapping_p50_ms,
-                p.mapping_p95_ms,
-                p.mapping_cpu_p50_ms,
-                p.mapping_cpu_p95_ms,
-                "-" if p.commit_p50_ms is None else p.commit_p50_ms,
-                "-" if p.commit_p95_ms is None else p.commit_p95_ms,
-                p.total_p50_ms,
-                p.total_p95_ms,
-                round(p.rss_mb),
-                p.stage_p50_ms.get("stage2", 0.0),
-                "-" if p.full_merge_ms is None else p.full_merge_ms,
-            ]
-            for p in points
-        ]
-        print_table(
-            f"backend latency per frame (ms), map {map_id if commit else '(no store)'}, voxel {voxel_size} m",
-            [
-                "objects",
-                "seg/frame",
-                "map p50",
-                "map p95",
-                "map cpu p50",
-                "map cpu p95",
-                "commit p50",
-                "commit p95",
-                "total p50",
-                "total p95",
-                "RSS MiB",
-                "active refine p50",
-                "full merge pass",
-            ],
-            rows,
-        )
-        import os
-
-        print(
-            f"worker RSS growth: {rss_per_k:.1f} MiB per 1,000 objects; load average {os.getloadavg()[0]:.1f}"
-        )
-        figures["latency"] = [p.__dict__ for p in points]
-        figures["rss_mib_per_1000_objects"] = rss_per_k
-        figures["map_id"] = map_id if commit else None
+        figures.update(_latency_figures(wanted, segments, frames, commit, voxel_size))
 
     if quality:
         qrows, qfig, fps = [], [], {}
@@ -165,3 +95,83 @@ def bench_mapping(
         figures["quality"] = qfig
         figures["perception_fps"] = fps
     write_json(json_path, "mapping", figures)
+
+
+def _latency_figures(
+    wanted: list[int], segments: int, frames: int, commit: bool, voxel_size: float
+) -> dict[str, object]:
+    """Run the latency part of ``ssg bench mapping``, print its table, return its figures."""
+    import os
+    import uuid
+
+    from service.bench.mapping import latency
+    from service.bench.report import print_table
+
+    store = None
+    driver = None
+    map_id = f"bench-mapping-{uuid.uuid4().hex[:8]}"
+    if commit:
+        from service.config import get_settings
+        from service.store.driver import create_driver
+        from service.store.repository import MapStore
+
+        driver = create_driver(get_settings())
+        store = MapStore(driver, get_settings().neo4j.database)
+    try:
+        points, rss_per_k = latency(
+            wanted,
+            segments=segments,
+            timed_frames=frames,
+            store=store,
+            map_id=map_id,
+            voxel_size=voxel_size,
+        )
+    finally:
+        if store is not None:
+            store.delete_map(map_id)  # a benchmark leaves no map behind (it would skew the vector index)
+        if driver is not None:
+            driver.close()
+    rows = [
+        [
+            p.objects,
+            round(p.segments_per_frame, 1),
+            p.mapping_p50_ms,
+            p.mapping_p95_ms,
+            p.mapping_cpu_p50_ms,
+            p.mapping_cpu_p95_ms,
+            "-" if p.commit_p50_ms is None else p.commit_p50_ms,
+            "-" if p.commit_p95_ms is None else p.commit_p95_ms,
+            p.total_p50_ms,
+            p.total_p95_ms,
+            round(p.rss_mb),
+            p.stage_p50_ms.get("stage2", 0.0),
+            "-" if p.full_merge_ms is None else p.full_merge_ms,
+        ]
+        for p in points
+    ]
+    print_table(
+        f"backend latency per frame (ms), map {map_id if commit else '(no store)'}, voxel {voxel_size} m",
+        [
+            "objects",
+            "seg/frame",
+            "map p50",
+            "map p95",
+            "map cpu p50",
+            "map cpu p95",
+            "commit p50",
+            "commit p95",
+            "total p50",
+            "total p95",
+            "RSS MiB",
+            "active refine p50",
+            "full merge pass",
+        ],
+        rows,
+    )
+
+    print(f"worker RSS growth: {rss_per_k:.1f} MiB per 1,000 objects; load average {os.getloadavg()[0]:.1f}")
+    return {
+        "latency": [p.__dict__ for p in points],
+        "rss_mib_per_1000_objects": rss_per_k,
+        "map_id": map_id if commit else None,
+    }
