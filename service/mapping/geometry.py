@@ -172,18 +172,13 @@ def box_iou(
     omin: Float[np.ndarray, "K 3"],
     omax: Float[np.ndarray, "K 3"],
 ) -> Float[np.ndarray, "K"]:
-    """3D IoU of one axis-aligned box against K boxes.
+    """3D IoU of one axis-aligned box against K boxes (``box_iou_pairs`` with the one box repeated).
 
     Shapes:
         bmin, bmax: (3,); omin, omax: (K, 3) -> (K,).
     """
-    lo = np.maximum(bmin[None, :], omin)
-    hi = np.minimum(bmax[None, :], omax)
-    inter = np.prod(np.clip(hi - lo, 0.0, None), axis=1)
-    va = float(np.prod(np.clip(bmax - bmin, 0.0, None)))
-    vb = np.prod(np.clip(omax - omin, 0.0, None), axis=1)
-    union = va + vb - inter
-    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+    k = np.shape(omin)[0]
+    return box_iou_pairs(np.broadcast_to(bmin, (k, 3)), np.broadcast_to(bmax, (k, 3)), omin, omax)
 
 
 def box_iou_pairs(
@@ -192,7 +187,7 @@ def box_iou_pairs(
     bmin: Float[np.ndarray, "K 3"],
     bmax: Float[np.ndarray, "K 3"],
 ) -> Float[np.ndarray, "K"]:
-    """3D IoU of K pairs of axis-aligned boxes, row by row (``box_iou``'s arithmetic, per pair).
+    """3D IoU of K pairs of axis-aligned boxes, row by row.
 
     Shapes:
         amin, amax, bmin, bmax: (K, 3) -> (K,).
