@@ -29,6 +29,12 @@ def _keys(cells: np.ndarray) -> np.ndarray:
     return np.unique((c[:, 0] << 42) | (c[:, 1] << 21) | c[:, 2])
 
 
+def _cells(keys: np.ndarray) -> np.ndarray:
+    """The cells of ``_keys`` values, (M, 3) int64."""
+    mask = np.int64((1 << 21) - 1)
+    return np.stack([(keys >> 42) & mask, (keys >> 21) & mask, keys & mask], axis=1) - np.int64(1 << 20)
+
+
 def intersection_matrix(
     pred: Sequence[np.ndarray], gt: Sequence[np.ndarray]
 ) -> tuple[Int[np.ndarray, "P G"], Int[np.ndarray, "P"], Int[np.ndarray, "G"]]:  # noqa: F821 (jaxtyping dimension names)
@@ -210,10 +216,7 @@ def transfer_to_points(
     if not len(cells):
         return [np.zeros(0, np.int64) for _ in range(P)]
     stop = np.append(start[1:], len(all_k))
-    off = np.int64(1 << 20)
-    mask = np.int64((1 << 21) - 1)
-    xyz = np.stack([(cells >> 42) & mask, (cells >> 21) & mask, cells & mask], axis=1) - off
-    dist, near = cKDTree((xyz + 0.5) * voxel_size).query(np.asarray(points, np.float64), k=1)
+    dist, near = cKDTree((_cells(cells) + 0.5) * voxel_size).query(np.asarray(points, np.float64), k=1)
     hit = np.flatnonzero(dist <= max_dist)
     cell = near[hit]
     # Expand each hit point over the owners of its cell (CSR over the sorted owner list).
