@@ -88,7 +88,7 @@ def split_supports(
     v = np.arange(h, dtype=np.float64)[:, None]
     height = depth * (u * ray_up[0] + v * ray_up[1] + ray_up[2]) + float(up @ t)
     valid = depth > 0
-    assigned = masks.any(axis=0)
+    assigned: np.ndarray = np.asarray(masks.any(axis=0))
     kernel = np.ones((2 * config.ring + 1, 2 * config.ring + 1), np.uint8)
     out: list[np.ndarray] = []
     parent: list[int] = []
