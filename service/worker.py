@@ -28,7 +28,6 @@ from service.errors import Conflict, InvalidInput, LeaseHeld, StoreUnavailable
 from service.mapping.config import MappingConfig, load_mapping_config
 from service.mapping.mapper import Mapper
 from service.records import Frame, LocalGraph, MapSpec
-from service.runtime import latency_gc
 
 T = TypeVar("T")
 
@@ -296,7 +295,6 @@ def run_worker(
         driver = with_retry(lambda: create_driver(settings), "connect", policy, report)
         store = MapStore(driver, settings.neo4j.database)
     t_start = time.monotonic()
-    gc_settings = contextlib.ExitStack()
     try:
         with_retry(lambda: store.apply_schema(int(pipe.semantic_dim)), "schema", policy, report)
         spec = MapSpec(
@@ -313,7 +311,6 @@ def run_worker(
         try:
             state = with_retry(lambda: store.load_state(map_id), "load_state", policy, report)
             mapper = Mapper(spec, cfg, state)
-            gc_settings.enter_context(latency_gc())
             committed = state.last_frame
             total = len(frames_iter) if hasattr(frames_iter, "__len__") else None  # type: ignore[arg-type]
             if frames is not None:
@@ -359,7 +356,6 @@ def run_worker(
         finally:
             lease.release()
     finally:
-        gc_settings.close()
         report.elapsed_s = time.monotonic() - t_start
         if driver is not None:
             driver.close()

@@ -22,7 +22,6 @@ from service.mapping.config import MappingConfig
 from service.mapping.mapper import Mapper
 from service.mapping.synthetic import SyntheticScene
 from service.records import FrameDelta, LocalGraph, MapSpec
-from service.runtime import latency_gc
 
 
 def _rss_mb() -> float:
@@ -102,20 +101,19 @@ def latency(
             frame += 1
         maps, cpus, commits, nseg = [], [], [], []
         stages: dict[str, list[float]] = {}
-        with latency_gc():  # the worker's garbage-collector settings (service.runtime)
-            for _ in range(timed_frames):
-                seen = scene.neighbourhood(segments * 2 // 3, rng)
-                new = scene.add_objects(segments - len(seen) - 3)
-                graph: LocalGraph = scene.observe(frame, seen + new, split_prob=0.15, rng=rng)
-                t0, c0 = time.perf_counter(), time.process_time()
-                delta = mapper.integrate(graph)
-                maps.append((time.perf_counter() - t0) * 1e3)
-                cpus.append((time.process_time() - c0) * 1e3)
-                commits.append(commit(delta))
-                nseg.append(len(graph.segments))
-                for k, v in delta.timings_ms:
-                    stages.setdefault(k, []).append(v)
-                frame += 1
+        for _ in range(timed_frames):
+            seen = scene.neighbourhood(segments * 2 // 3, rng)
+            new = scene.add_objects(segments - len(seen) - 3)
+            graph: LocalGraph = scene.observe(frame, seen + new, split_prob=0.15, rng=rng)
+            t0, c0 = time.perf_counter(), time.process_time()
+            delta = mapper.integrate(graph)
+            maps.append((time.perf_counter() - t0) * 1e3)
+            cpus.append((time.process_time() - c0) * 1e3)
+            commits.append(commit(delta))
+            nseg.append(len(graph.segments))
+            for k, v in delta.timings_ms:
+                stages.setdefault(k, []).append(v)
+            frame += 1
         total = np.asarray(maps) + np.asarray(commits)
         gc.collect()
         rss = _rss_mb()  # before the full-merge copy below, which would count as the worker's memory
