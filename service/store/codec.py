@@ -134,34 +134,66 @@ def f16_from_bytes(data: bytes | None) -> Float[np.ndarray, "D"]:
 
 def floats(vec: Float[np.ndarray, "D"]) -> list[float]:
     """A small vector as a list of Python floats (float32 -> float64 is exact, so it round-trips)."""
-    return np.asarray(vec, dtype=np.float32).reshape(-1).astype(np.float64).tolist()
+    a = np.asarray(vec, dtype=np.float32).reshape(-1)
+    # float32 -> float is exact either way; through float64 is faster for long vectors, directly for short ones
+    return (a if a.size <= 64 else a.astype(np.float64)).tolist()
 
 
 HASH_PREFIX = "sha256:"
 """Prefix of a stored delta hash of the current kind; an unprefixed one is a BLAKE2b-256 hex digest (older maps)."""
 
 
-class _Hasher:
+_LEN = struct.Struct("<Q").pack
+_INLINE_MAX = 2048
+"""Array bytes up to this size are joined with the small fields around them; larger ones go to the hash alone."""
+_HEADERS: dict[tuple[str, tuple[int, ...]], bytes] = {}
+"""The length-prefixed ``f"{dtype}{shape}"`` text of an array, by (dtype, shape); cleared when it grows large."""
+
+
+def _text(s: str) -> bytes:
+    b = s.encode("utf-8")
+    return _LEN(len(b)) + b
+
+
+def _num(x: float | int | None) -> bytes:
+    return _text("None" if x is None else (str(x) if isinstance(x, int) else float(x).hex()))
+
+
+class _Canonical:
+    """Writes the canonical form of a delta into a hash with few ``update`` calls.
+
+    Every field is a length-prefixed UTF-8 text (``<Q`` byte count, then the bytes) and an array is the text
+    ``f"{dtype}{shape}"`` followed by its raw bytes in that dtype. Hashing a sequence of ``update`` calls equals
+    hashing their concatenation, so the small pieces are collected in a list and fed joined, and an array larger
+    than ``_INLINE_MAX`` bytes is fed on its own from its buffer (no copy): the bytes hashed are exactly those of
+    one ``update`` per piece.
+    """
+
+    __slots__ = ("_h", "parts")
+
     def __init__(self, h: Any) -> None:
         self._h = h
+        self.parts: list[Any] = []
 
-    def tag(self, name: str) -> None:
-        self.text(name)
-
-    def text(self, s: str) -> None:
-        b = s.encode("utf-8")
-        self._h.update(struct.pack("<Q", len(b)))
-        self._h.update(b)
-
-    def num(self, x: float | int | None) -> None:
-        self.text("None" if x is None else (str(x) if isinstance(x, int) else float(x).hex()))
-
-    def array(self, a: np.ndarray, dtype: str) -> None:
-        arr = np.ascontiguousarray(np.asarray(a), dtype=dtype)
-        self.text(f"{dtype}{arr.shape}")
-        self._h.update(arr.tobytes())
+    def array(self, a: Any, dtype: str) -> None:
+        arr = np.ascontiguousarray(a if type(a) is np.ndarray else np.asarray(a), dtype=dtype)
+        key = (dtype, arr.shape)
+        head = _HEADERS.get(key)
+        if head is None:
+            if len(_HEADERS) >= 4096:
+                _HEADERS.clear()
+            head = _HEADERS[key] = _text(f"{dtype}{arr.shape}")
+        if arr.nbytes <= _INLINE_MAX:
+            self.parts += (head, arr)
+        else:
+            self.parts.append(head)
+            self._h.update(b"".join(self.parts))
+            self.parts.clear()
+            self._h.update(arr)
 
     def hexdigest(self) -> str:
+        self._h.update(b"".join(self.parts))
+        self.parts.clear()
         return self._h.hexdigest()
 
 
@@ -193,52 +225,60 @@ def same_delta(stored_hash: str, delta: FrameDelta, digest: str) -> bool:
     return stored_hash == _legacy_delta_hash(delta)
 
 
+_TAGS = {
+    t: _text(t)
+    for t in ("frame", "segments", "created", "objects", "merges", "predicates", "predicates_removed")
+}
+"""The section names of the canonical form, as length-prefixed texts."""
+
+
 def _digest(delta: FrameDelta, hasher: Any) -> str:
-    h = _Hasher(hasher)
+    h = _Canonical(hasher)
+    put, array, text, num = h.parts.append, h.array, _text, _num
     fr = delta.frame
-    h.tag("frame")
+    put(_TAGS["frame"])
     for fv in (fr.index, fr.timestamp, fr.width, fr.height):
-        h.num(fv)
-    h.array(fr.T_world_cam, "<f8")
-    h.array(fr.K, "<f8")
-    h.tag("segments")
+        put(num(fv))
+    array(fr.T_world_cam, "<f8")
+    array(fr.K, "<f8")
+    put(_TAGS["segments"])
     for s in delta.segments:
-        h.text(s.id)
-        h.text(s.object_id)
+        put(text(s.id))
+        put(text(s.object_id))
         for a in (s.centroid, s.bbox_min, s.bbox_max, s.descriptor):
-            h.array(a, "<f4")
-        h.num(s.n_points)
-        h.num(s.view_score)
-        h.text(repr(tuple(int(v) for v in s.pixel_box)))
-        h.array(s.dense, "<f2")
-        h.array(s.semantic, "<f2")
-        h.array(np.asarray(s.voxels).reshape(-1, 3), "<i4")
-    h.tag("created")
+            array(a, "<f4")
+        put(num(s.n_points))
+        put(num(s.view_score))
+        put(text(repr(tuple(int(v) for v in s.pixel_box))))
+        array(s.dense, "<f2")
+        array(s.semantic, "<f2")
+        array(np.asarray(s.voxels).reshape(-1, 3), "<i4")
+    put(_TAGS["created"])
     for c in delta.created:
-        h.text(c)
-    h.tag("objects")
+        put(text(c))
+    put(_TAGS["objects"])
     for o in delta.objects:
-        h.text(o.id)
+        put(text(o.id))
         for v in (o.first_frame, o.last_frame, o.n_obs, o.weight, o.retired_frame):
-            h.num(v)
+            put(num(v))
         for a in (o.centroid, o.bbox_min, o.bbox_max, o.descriptor, o.dense, o.semantic):
-            h.array(a, "<f4")
-        h.array(np.asarray(o.voxels).reshape(-1, 3), "<i4")
-    h.tag("merges")
+            array(a, "<f4")
+        array(np.asarray(o.voxels).reshape(-1, 3), "<i4")
+    put(_TAGS["merges"])
     for m in delta.merges:
-        h.text(m.absorbed)
-        h.text(m.into)
-    h.tag("predicates")
+        put(text(m.absorbed))
+        put(text(m.into))
+    put(_TAGS["predicates"])
     for p in delta.predicates:
-        h.text(p.subject)
-        h.text(p.predicate)
-        h.text(p.object)
-        h.num(p.score)
-        h.text(p.source)
-    h.tag("predicates_removed")
+        put(text(p.subject))
+        put(text(p.predicate))
+        put(text(p.object))
+        put(num(p.score))
+        put(text(p.source))
+    put(_TAGS["predicates_removed"])
     for t in delta.predicates_removed:
         for part in t:
-            h.text(part)
+            put(text(part))
     return h.hexdigest()
 
 

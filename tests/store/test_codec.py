@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import hashlib
 import re
+import struct
 import zlib
 from dataclasses import replace
 
@@ -10,7 +12,7 @@ import numpy as np
 import pytest
 
 from service.errors import InvalidInput
-from service.records import MapSpec
+from service.records import FrameDelta, FrameInfo, MapSpec, Merge, ObjectState, Predicate, SegmentRecord
 from service.store import codec
 from service.store.synthetic import SyntheticMap
 
@@ -171,3 +173,153 @@ def test_delta_hash_is_sha256_with_a_prefix_and_old_hashes_are_still_recognised(
     assert not codec.same_delta(codec.delta_hash(d1), d0, h0)
     assert not codec.same_delta(codec._legacy_delta_hash(d1), d0, h0)
     assert not codec.same_delta("md5:" + "0" * 32, d0, h0)
+
+
+class _ReferenceHasher:
+    """The canonical form as first written: one ``update`` per piece (kept here as the reference)."""
+
+    def __init__(self, h: object) -> None:
+        self._h = h
+
+    def text(self, s: str) -> None:
+        b = s.encode("utf-8")
+        self._h.update(struct.pack("<Q", len(b)))  # type: ignore[attr-defined]
+        self._h.update(b)  # type: ignore[attr-defined]
+
+    def num(self, x: float | int | None) -> None:
+        self.text("None" if x is None else (str(x) if isinstance(x, int) else float(x).hex()))
+
+    def array(self, a: np.ndarray, dtype: str) -> None:
+        arr = np.ascontiguousarray(np.asarray(a), dtype=dtype)
+        self.text(f"{dtype}{arr.shape}")
+        self._h.update(arr.tobytes())  # type: ignore[attr-defined]
+
+
+def _reference_digest(delta: FrameDelta, hasher: object) -> str:
+    h = _ReferenceHasher(hasher)
+    fr = delta.frame
+    h.text("frame")
+    for fv in (fr.index, fr.timestamp, fr.width, fr.height):
+        h.num(fv)
+    h.array(fr.T_world_cam, "<f8")
+    h.array(fr.K, "<f8")
+    h.text("segments")
+    for s in delta.segments:
+        h.text(s.id)
+        h.text(s.object_id)
+        for a in (s.centroid, s.bbox_min, s.bbox_max, s.descriptor):
+            h.array(a, "<f4")
+        h.num(s.n_points)
+        h.num(s.view_score)
+        h.text(repr(tuple(int(v) for v in s.pixel_box)))
+        h.array(s.dense, "<f2")
+        h.array(s.semantic, "<f2")
+        h.array(np.asarray(s.voxels).reshape(-1, 3), "<i4")
+    h.text("created")
+    for c in delta.created:
+        h.text(c)
+    h.text("objects")
+    for o in delta.objects:
+        h.text(o.id)
+        for v in (o.first_frame, o.last_frame, o.n_obs, o.weight, o.retired_frame):
+            h.num(v)
+        for a in (o.centroid, o.bbox_min, o.bbox_max, o.descriptor, o.dense, o.semantic):
+            h.array(a, "<f4")
+        h.array(np.asarray(o.voxels).reshape(-1, 3), "<i4")
+    h.text("merges")
+    for m in delta.merges:
+        h.text(m.absorbed)
+        h.text(m.into)
+    h.text("predicates")
+    for p in delta.predicates:
+        h.text(p.subject)
+        h.text(p.predicate)
+        h.text(p.object)
+        h.num(p.score)
+        h.text(p.source)
+    h.text("predicates_removed")
+    for t in delta.predicates_removed:
+        for part in t:
+            h.text(part)
+    return hasher.hexdigest()  # type: ignore[attr-defined]
+
+
+def _odd_delta() -> FrameDelta:
+    """A small hand-made delta whose fields take the unusual forms the canonical form must still treat alike:
+    lists and tuples for arrays, float64 and strided views, numpy scalars, a 0-d array, voxel arrays on either side
+    of the size at which the hash is fed them separately, empty arrays, non-ASCII ids."""
+    cells = np.arange(3 * 700, dtype=np.int64).reshape(700, 3) * 7 - 1000
+    T = np.eye(4)
+    T[:3, 3] = (0.25, -1.0 / 3.0, 1.5)
+    fr = FrameInfo(
+        index=7, timestamp=np.float32(0.2), T_world_cam=T.T, K=np.eye(3).tolist(), width=640, height=True
+    )
+    seg = SegmentRecord(
+        id="m:F7:S0",
+        object_id="m:O1",
+        centroid=[0.1, 0.2, 0.3],
+        bbox_min=np.zeros(3),
+        bbox_max=np.arange(6, dtype=np.float32)[::2],
+        descriptor=np.linspace(0, 1, 11),
+        n_points=np.int64(42),
+        view_score=0.5,
+        pixel_box=(np.int32(1), 2, 3.0, 4),
+        dense=np.full(8, 1 / 3, dtype=np.float64),
+        semantic=np.float32(2.5),
+        voxels=cells[:100],
+    )
+    obj = ObjectState(
+        id="m:O1é",
+        first_frame=3,
+        last_frame=np.int64(7),
+        n_obs=2,
+        weight=1.25,
+        centroid=np.array([1.0, 2.0, 3.0], dtype=np.float32),
+        bbox_min=(0, 0, 0),
+        bbox_max=np.ones((1, 3), dtype=np.float16),
+        descriptor=np.zeros(11, dtype=np.float32),
+        dense=np.zeros(0, dtype=np.float32),
+        semantic=np.ones(600, dtype=np.float32),  # 2,400 bytes: fed on its own
+        voxels=cells[::-1],
+        retired_frame=None,
+    )
+    small = replace(obj, id="m:O2", voxels=cells[:2].tolist(), semantic=np.ones(500), retired_frame=7)
+    return FrameDelta(
+        frame=fr,
+        segments=(seg, replace(seg, id="m:F7:S1", voxels=np.zeros((0, 3), dtype=np.int32))),
+        created=("m:O2",),
+        objects=(obj, small),
+        merges=(Merge("m:O2", "m:O1"),),
+        predicates=(Predicate("m:O1", "CLOSE_BY", "m:O2", np.float32(0.75)),),
+        predicates_removed=(("m:O1", "INSIDE", "m:O2"),),
+    )
+
+
+def test_delta_hash_feeds_the_same_bytes_as_one_update_per_piece() -> None:
+    spec = MapSpec("m", "e", 8, 4, 0.05)
+    gen = SyntheticMap(spec, seed=4, segments_per_frame=5, new_per_frame=2, voxels_per_object=300)
+    deltas = [gen.next_delta(), gen.next_delta(merge=True), gen.next_delta(), _odd_delta()]
+    for d in deltas:
+        assert codec.delta_hash(d) == "sha256:" + _reference_digest(d, hashlib.sha256())
+        assert codec._legacy_delta_hash(d) == _reference_digest(d, hashlib.blake2b(digest_size=32))
+
+
+def test_delta_hash_of_a_fixed_delta_is_pinned() -> None:
+    # Values computed with the one-update-per-piece implementation: frames committed with it hold these.
+    d = _odd_delta()
+    assert codec.delta_hash(d) == "sha256:" + _PINNED_SHA256
+    assert codec._legacy_delta_hash(d) == _PINNED_BLAKE2B
+
+
+def test_floats_are_the_float32_values_as_python_floats() -> None:
+    rng = np.random.default_rng(9)
+    for n in (0, 1, 3, 11, 64, 65, 384):
+        x = rng.standard_normal(n)
+        out = codec.floats(x)
+        assert all(type(v) is float for v in out)
+        assert out == x.astype(np.float32).astype(np.float64).tolist()
+    assert codec.floats(np.float32(1.5)) == [1.5]
+
+
+_PINNED_SHA256 = "6b80fa209180212951cf110f886eb2ab2a852308bf54eb0819c52a7234410ae5"
+_PINNED_BLAKE2B = "b146ace4e7c9bfbb2612e58f1b90d91dddf9dc46bd493e6a805b31ca1b94aaa1"
