@@ -197,3 +197,124 @@ def test_missing_or_foreign_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
     save_file({"w": torch.zeros(2)}, str(other), metadata={"format": "something-else"})
     with pytest.raises(ModelUnavailable, match="is not a ssg-ipp-gnn"):
         build_predicate_model(GnnPredicateConfig(checkpoint=other))
+
+
+# ------------------------------------------------------------------------------------ pinned rules output
+
+
+def _seeded_layout() -> list[ObjectState]:
+    """Fourteen boxes, most placed on, beside or into an earlier one (seeded): every rule fires somewhere."""
+    rng = np.random.default_rng(7)
+    objs: list[ObjectState] = []
+    for i in range(14):
+        size = rng.uniform(0.1, 0.6, 3)
+        if objs and rng.random() < 0.7:
+            r = objs[int(rng.integers(len(objs)))]
+            lo = r.bbox_min + rng.uniform(-0.2, 0.5, 3)
+            axis = int(rng.integers(3))
+            lo[axis] = r.bbox_max[axis] + rng.choice([-0.05, 0.0, 0.05, 0.1, 0.12])
+        else:
+            lo = rng.uniform(0, 2, 3)
+        objs.append(_obj(i, np.round(lo, 3), np.round(lo + size, 3)))
+    return objs
+
+
+# Computed with the k-d tree implementation of RulesPredicateModel (before the occupancy-grid search): the
+# map must stay deterministic, so a faster implementation gives these exact scores and distances.
+_PINNED_PREDICATES = [
+    ("m:O0", "CLOSE_BY", "m:O1", 1.0),
+    ("m:O0", "CLOSE_BY", "m:O3", 1.0),
+    ("m:O0", "TOUCHING", "m:O8", 1.0),
+    ("m:O1", "STANDING_ON", "m:O0", 0.916667),
+    ("m:O1", "SUPPORTED_BY", "m:O0", 1.0),
+    ("m:O10", "ATTACHED_TO", "m:O0", 0.615385),
+    ("m:O2", "CLOSE_BY", "m:O7", 0.5547),
+    ("m:O2", "TOUCHING", "m:O4", 1.0),
+    ("m:O3", "ATTACHED_TO", "m:O0", 0.999999),
+    ("m:O3", "TOUCHING", "m:O8", 1.0),
+    ("m:O6", "TOUCHING", "m:O13", 1.0),
+    ("m:O7", "CLOSE_BY", "m:O12", 0.666667),
+    ("m:O7", "SUPPORTED_BY", "m:O4", 0.666666),
+    ("m:O8", "CLOSE_BY", "m:O10", 0.707107),
+]
+_PINNED_DISTANCES = {
+    ("m:O0", "m:O1"): 0.10000000000000009,  # just over the contact distance (0.1): CLOSE_BY, not TOUCHING
+    ("m:O0", "m:O3"): 0.10000000000000009,
+    ("m:O0", "m:O8"): 0.0,
+    ("m:O0", "m:O10"): 0.0,
+    ("m:O2", "m:O4"): 0.0,
+    ("m:O2", "m:O7"): 0.1802775637731997,
+    ("m:O3", "m:O8"): 0.0,
+    ("m:O4", "m:O7"): 0.04999999999999993,
+    ("m:O6", "m:O13"): 0.0,
+    ("m:O7", "m:O12"): 0.1499999999999999,
+    ("m:O8", "m:O10"): 0.1414213562373094,
+}
+
+
+def test_rules_output_is_pinned_bit_for_bit_on_a_seeded_layout() -> None:
+    objs = _seeded_layout()
+    pad = 0.05
+    pairs = tuple(
+        (a.id, b.id)
+        for i, a in enumerate(objs)
+        for b in objs[i + 1 :]
+        if np.all(a.bbox_min - pad <= b.bbox_max + pad) and np.all(b.bbox_min - pad <= a.bbox_max + pad)
+    )
+    assert set(pairs) == set(_PINNED_DISTANCES)
+    ctx = PredicateContext(
+        frame_index=0,
+        local=syn.local_graph(0, []),
+        segment_objects=(),
+        pairs=pairs,
+        objects=tuple(objs),
+        live=(),
+        voxel_size=VS,
+    )
+    model = RulesPredicateModel()
+    got = model.predict(ctx)
+    assert [(p.subject, p.predicate, p.object, p.score) for p in got] == _PINNED_PREDICATES
+    assert all(p.source == "rules" for p in got)
+    # The order of the pair and of the objects in the context changes nothing.
+    flipped = PredicateContext(
+        frame_index=0,
+        local=syn.local_graph(0, []),
+        segment_objects=(),
+        pairs=tuple((b, a) for a, b in reversed(pairs)),
+        objects=tuple(reversed(objs)),
+        live=(),
+        voxel_size=VS,
+    )
+    assert model.predict(flipped) == got
+    by_id = {o.id: o for o in objs}
+    for (a, b), d in _PINNED_DISTANCES.items():
+        assert model._min_distance(by_id[a], by_id[b], VS) == d
+        assert model._min_distance(by_id[b], by_id[a], VS) == d
+
+
+def test_grid_contact_distance_equals_a_kd_tree_query_exactly() -> None:
+    from scipy.spatial import cKDTree
+
+    from service.mapping.predicates.rules import _centres, _grid_min_distance
+
+    rng = np.random.default_rng(11)
+    used = 0
+    for k in range(400):
+        voxel = float(rng.choice([0.02, 0.05, 0.013, 0.0371]))
+        base = rng.integers(-(2**30), 2**30, 3) if k % 5 == 0 else rng.integers(-3000, 3000, 3)
+        a = base + rng.integers(0, 12, (int(rng.integers(1, 300)), 3))
+        b = (
+            base
+            + rng.integers(0, 12, 3) * rng.integers(0, 2, 3)
+            + rng.integers(0, 12, (int(rng.integers(1, 300)), 3))
+        )
+        cs = np.ascontiguousarray(a.astype(np.int32).T)
+        co = np.ascontiguousarray(b.astype(np.int32).T)
+        expected = float(np.min(cKDTree(_centres(co, voxel)).query(_centres(cs, voxel), k=1)[0]))
+        got = _grid_min_distance(cs, co, voxel)
+        if got is not None:
+            used += 1
+            assert got == expected
+        else:  # the grid answers up to sqrt(3) cells; beyond that the caller queries the k-d tree
+            assert expected > 1.7 * voxel
+    assert used > 300
