@@ -48,6 +48,9 @@ class LatencyPoint:
     total_p95_ms: float
     rss_mb: float
     stage_p50_ms: dict[str, float] = field(default_factory=dict)
+    commit_stage_p50_ms: dict[str, float] = field(default_factory=dict)
+    """The commit's parts (``CommitResult.timings_ms``): plan (client), statements, commit (server)."""
+    commit_stage_p95_ms: dict[str, float] = field(default_factory=dict)
     full_merge_ms: float | None = None
     """One whole-map merge pass (``refinement = "full"``, the baseline) on a copy of the map at this size;
     the baseline runs it every ``stage2.full_every`` frames, active refinement runs ``stage2`` every frame."""
@@ -87,12 +90,17 @@ def latency(
     rss0, n0 = _rss_mb(), 0
     points: list[LatencyPoint] = []
 
+    commit_parts: dict[str, list[float]] = {}
+
     def commit(delta: FrameDelta) -> float:
         if store is None:
             return 0.0
         t = time.perf_counter()
-        store.commit_frame(map_id, delta)
-        return (time.perf_counter() - t) * 1e3
+        result = store.commit_frame(map_id, delta)
+        ms = (time.perf_counter() - t) * 1e3
+        for k, v in getattr(result, "timings_ms", ()):
+            commit_parts.setdefault(k, []).append(v)
+        return ms
 
     for target in sorted(sizes):
         while mapper.n_objects < target - 10 * timed_frames // 2:
@@ -101,6 +109,7 @@ def latency(
             frame += 1
         maps, cpus, commits, nseg = [], [], [], []
         stages: dict[str, list[float]] = {}
+        commit_parts.clear()
         for _ in range(timed_frames):
             seen = scene.neighbourhood(segments * 2 // 3, rng)
             new = scene.add_objects(segments - len(seen) - 3)
@@ -132,6 +141,8 @@ def latency(
                 total_p95_ms=float(np.percentile(total, 95)),
                 rss_mb=rss,
                 stage_p50_ms={k: float(np.percentile(v, 50)) for k, v in stages.items()},
+                commit_stage_p50_ms={k: float(np.percentile(v, 50)) for k, v in commit_parts.items()},
+                commit_stage_p95_ms={k: float(np.percentile(v, 95)) for k, v in commit_parts.items()},
             )
         )
         points[-1].full_merge_ms = _full_merge_ms(spec, cfg, mapper, graph)

@@ -169,6 +169,12 @@ def _latency_figures(
         rows,
     )
 
+    for p in points:
+        if p.commit_stage_p50_ms:
+            parts = ", ".join(
+                f"{k} {v:.1f} / {p.commit_stage_p95_ms[k]:.1f}" for k, v in p.commit_stage_p50_ms.items()
+            )
+            print(f"commit at {p.objects} objects, p50 / p95 ms: {parts}")
     print(f"worker RSS growth: {rss_per_k:.1f} MiB per 1,000 objects; load average {os.getloadavg()[0]:.1f}")
     return {
         "latency": [p.__dict__ for p in points],

@@ -21,6 +21,11 @@ class CommitResult:
 
     frame_index: int
     applied: bool
+    timings_ms: tuple[tuple[str, float], ...] = ()
+    """Where the commit's time went: ``plan`` (validating and encoding the delta, client side),
+    ``statements`` (the commit's Cypher statements, round trips included) and ``commit`` (the rest: the
+    session, BEGIN, and COMMIT, in which the server writes its log and applies the change to the store and
+    its indexes)."""
 
 
 @dataclass(frozen=True)

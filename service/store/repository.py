@@ -8,7 +8,9 @@ to retry because everything ``MERGE``s on deterministic ids), reads through ``se
 
 from __future__ import annotations
 
+import dataclasses
 import re
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -293,11 +295,31 @@ class MapStore:
             Conflict: a different delta for a committed index, or an index not after the last committed one.
             LeaseHeld: ``lease_owner`` is given and does not hold the map's live lease.
         """
+        t0 = time.perf_counter()
         spec = self._specs.get(map_id) or self.get_map(map_id)
         self._specs[map_id] = spec
         plan = _plan_commit(map_id, spec, delta)
+        t1 = time.perf_counter()
         with self._session() as session:
-            return session.execute_write(self._commit_tx, map_id, plan, lease_owner)
+            result, statements_ms = session.execute_write(self._timed_commit_tx, map_id, plan, lease_owner)
+        total_ms = (time.perf_counter() - t0) * 1e3
+        plan_ms = (t1 - t0) * 1e3
+        return dataclasses.replace(
+            result,
+            timings_ms=(
+                ("plan", plan_ms),
+                ("statements", statements_ms),
+                ("commit", max(total_ms - plan_ms - statements_ms, 0.0)),
+            ),
+        )
+
+    def _timed_commit_tx(
+        self, tx: Any, map_id: str, plan: _CommitPlan, lease_owner: str | None
+    ) -> tuple[CommitResult, float]:
+        """``_commit_tx`` and the time its statements took (of the attempt that committed)."""
+        t = time.perf_counter()
+        result = self._commit_tx(tx, map_id, plan, lease_owner)
+        return result, (time.perf_counter() - t) * 1e3
 
     def _step(self, name: str) -> None:
         if self._fault_hook is not None:

@@ -75,7 +75,8 @@ def test_commit_twice_changes_nothing(store, spec, fingerprint) -> None:
     r1 = store.commit_frame(spec.map_id, d1)
     assert (r1.frame_index, r1.applied) == (1, True)
     graph = fingerprint(spec.map_id)
-    assert store.commit_frame(spec.map_id, d1) == type(r1)(frame_index=1, applied=False)
+    again = store.commit_frame(spec.map_id, d1)
+    assert (again.frame_index, again.applied) == (1, False)
     assert store.commit_frame(spec.map_id, d0).applied is False  # an earlier frame re-sent: still a no-op
     assert fingerprint(spec.map_id) == graph
     n_nodes = sum(1 for row in graph if row[0] == "node")
@@ -84,6 +85,21 @@ def test_commit_twice_changes_nothing(store, spec, fingerprint) -> None:
     n_segments = len(d0.segments) + len(d1.segments)
     assert n_nodes == 1 + 2 + n_segments + gen.next_seq
     assert n_rels == 2 + 2 * n_segments + len(d1.merges) + len(d0.predicates) + len(d1.predicates)
+
+
+def test_commit_reports_where_its_time_went(store, spec) -> None:
+    import time
+
+    d0 = _gen(spec).next_delta()
+    t = time.perf_counter()
+    result = store.commit_frame(spec.map_id, d0)
+    wall_ms = (time.perf_counter() - t) * 1e3
+    names = [k for k, _ in result.timings_ms]
+    assert names == ["plan", "statements", "commit"]
+    parts = dict(result.timings_ms)
+    assert all(v >= 0.0 for v in parts.values())
+    assert parts["statements"] > 0.0  # three statements ran against the server
+    assert sum(parts.values()) <= wall_ms + 1e-6
 
 
 def test_different_delta_for_committed_frame_is_a_conflict(store, spec) -> None:
