@@ -9,7 +9,7 @@ from service.mapping import geometry as geo
 from service.mapping import synthetic as syn
 from service.mapping.config import MappingConfig
 from service.mapping.mapper import Mapper, _fit
-from service.mapping.predicates.rules import _near_box
+from service.mapping.predicates.rules import _cells_near_box, _centres
 from service.records import MapSpec
 
 
@@ -104,7 +104,7 @@ def test_contact_zone_equals_the_float_test_on_every_cell(voxel: float) -> None:
             hi = (lo + rng.uniform(-1, 6, 3)).astype(np.float32)
         centres = (cells.astype(np.float64) + 0.5) * voxel
         expected = centres[np.all((centres >= lo) & (centres <= hi), axis=1)]
-        got = _near_box(cells, lo, hi, voxel)
+        got = _centres(_cells_near_box(np.ascontiguousarray(cells.T), lo, hi, voxel), voxel)
         assert got.shape == expected.shape and np.array_equal(got, expected)
 
 

@@ -35,24 +35,9 @@ def _seq(oid: str) -> int:
     return int(oid.rpartition(":O")[2])
 
 
-def _footprint_share(s: ObjectState, o: ObjectState) -> float:
-    lo = np.maximum(s.bbox_min[:2], o.bbox_min[:2])
-    hi = np.minimum(s.bbox_max[:2], o.bbox_max[:2])
-    inter = float(np.prod(np.clip(hi - lo, 0.0, None)))
-    area = float(np.prod(np.clip(s.bbox_max[:2] - s.bbox_min[:2], 1e-9, None)))
-    return inter / area
-
-
 def _volume(s: ObjectState) -> float:
     # np.prod(np.clip(x, 0.0, None)) without the wrappers: the same ufuncs.
     return float(np.multiply.reduce(np.maximum(s.bbox_max - s.bbox_min, 0.0)))
-
-
-def _inside_share(s: ObjectState, o: ObjectState, volume_s: float | None = None) -> float:
-    lo = np.maximum(s.bbox_min, o.bbox_min)
-    hi = np.minimum(s.bbox_max, o.bbox_max)
-    inter = float(np.prod(np.clip(hi - lo, 0.0, None)))
-    return inter / max(_volume(s) if volume_s is None else volume_s, 1e-12)
 
 
 def _axis_overlap(s: ObjectState, o: ObjectState, axis: int) -> float:
@@ -65,18 +50,17 @@ def _axis_overlap(s: ObjectState, o: ObjectState, axis: int) -> float:
 class _Box:
     """What the rules read of one object, computed once per ``predict`` call (the same numpy operations)."""
 
-    __slots__ = ("area", "bmax", "bmin", "columns", "cz", "id", "state", "upright", "volume", "zmax", "zmin")
+    __slots__ = ("area", "bmax", "bmin", "columns", "cz", "state", "upright", "volume", "zmax", "zmin")
 
     def __init__(self, s: ObjectState) -> None:
         self.state = s
-        self.id = s.id
         self.bmin = s.bbox_min
         self.bmax = s.bbox_max
         self.zmin = s.bbox_min[2]
         self.zmax = s.bbox_max[2]
         self.cz = float(s.centroid[2])
         self.volume = _volume(s)
-        # _footprint_share's denominator and the standing/lying test depend on the subject alone.
+        # The footprint share's denominator and the standing/lying test depend on the subject alone.
         self.area = float(np.multiply.reduce(np.maximum(s.bbox_max[:2] - s.bbox_min[:2], 1e-9)))
         sides = s.bbox_max - s.bbox_min
         self.upright = float(sides[2]) >= 0.5 * float(max(sides[0], sides[1]))
@@ -130,7 +114,8 @@ def _cells_near_box(columns: np.ndarray, lo: np.ndarray, hi: np.ndarray, voxel: 
     """The cells (as a ``(3, K)`` array of columns, row order kept) whose centre lies in the box [lo, hi].
 
     ``columns`` is the ``(3, M)`` transposed cell array (contiguous rows: the per-axis tests run on
-    contiguous memory). The same cells as :func:`_near_box`.
+    contiguous memory). The centre is monotone in the cell index, so the float test per axis is an integer
+    range of cells, found once per bound: the same cells as testing every centre, without converting them.
     """
     ranges = _cell_range(lo, hi, voxel)
     if ranges is None:
@@ -154,16 +139,6 @@ def _columns(s: ObjectState) -> np.ndarray:
 def _centres(columns: np.ndarray, voxel: float) -> np.ndarray:
     """Centres ``(v + 0.5) * voxel`` (float64, one row per cell) of a ``(3, K)`` column array."""
     return (columns.T.astype(np.float64) + 0.5) * voxel
-
-
-def _near_box(voxels: np.ndarray, lo: np.ndarray, hi: np.ndarray, voxel: float) -> np.ndarray:
-    """Centres ``(v + 0.5) * voxel`` (float64) of the cells whose centre lies in the box [lo, hi], in row order.
-
-    The centre is monotone in the cell index, so the float test per axis is an integer range of cells,
-    found once per bound: the same rows as testing every centre, without converting the cells first.
-    """
-    v = np.asarray(voxels).reshape(-1, 3)
-    return _centres(_cells_near_box(np.ascontiguousarray(v.T), lo, hi, voxel), voxel)
 
 
 # Cell offsets by squared length k = 0..3 (every offset of squared length <= 3 lies in the 3x3x3 cube).
@@ -257,7 +232,7 @@ class RulesPredicateModel:
         gap_z = float(sb.zmin - ob.zmax)
         above = sb.cz > ob.cz
         # The overlap of the two boxes per axis: its first two sides give the footprint, all three the volume
-        # (the elementwise operations and the products in the order of _footprint_share and _inside_share).
+        # (the footprint share over the subject's area, the inside share over its volume).
         sides = np.maximum(np.minimum(sb.bmax, ob.bmax) - np.maximum(sb.bmin, ob.bmin), 0.0)
         x, y, z = sides[0], sides[1], sides[2]
         xy = x * y
