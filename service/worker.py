@@ -28,6 +28,7 @@ from service.errors import Conflict, InvalidInput, LeaseHeld, StoreUnavailable
 from service.mapping.config import MappingConfig, load_mapping_config
 from service.mapping.mapper import Mapper
 from service.records import Frame, LocalGraph, MapSpec
+from service.store.indexer import EmbeddingIndexer
 
 T = TypeVar("T")
 
@@ -82,6 +83,8 @@ class WorkerReport:
     backend_ms: list[float] = field(default_factory=list)
     """Association + refinement + predicates + commit, per committed frame."""
     stage_ms: dict[str, list[float]] = field(default_factory=dict)
+    embeddings_indexed: int = 0
+    """Vector-index copies the run's ``EmbeddingIndexer`` wrote (off the commit path)."""
 
     def frames_per_s(self) -> float:
         return self.frames_committed / self.elapsed_s if self.elapsed_s > 0 else 0.0
@@ -309,6 +312,7 @@ def run_worker(
         lease = _Lease(store, map_id, owner or default_owner(), lease_ttl_s, policy, report)
         lease.acquire(lease_ttl_s + 5.0 if lease_wait_s is None else lease_wait_s)
         try:
+            indexer = EmbeddingIndexer(store, map_id)
             state = with_retry(lambda: store.load_state(map_id), "load_state", policy, report)
             mapper = Mapper(spec, cfg, state)
             committed = state.last_frame
@@ -331,7 +335,9 @@ def run_worker(
                     lease.keep()
                     result = _commit(store, map_id, delta, lease, committed, policy, report)
                     t2 = time.perf_counter()
-                    if not result.applied:
+                    if result.applied:
+                        indexer.queued(result.embeddings_queued)
+                    else:
                         report.commits_already_applied += 1
                     committed = frame.index
                     _ack(frames_iter, frame.index)
@@ -351,6 +357,8 @@ def run_worker(
                         on_commit(frame.index)
             finally:
                 bar.close()
+                indexer.close()
+                report.embeddings_indexed = indexer.indexed
             report.objects = mapper.n_objects
             report.last_frame = committed
         finally:

@@ -1,8 +1,10 @@
 // Nearest objects by cosine through the vector index (it spans all maps: over-fetch $fetch, then filter).
 // The index's scores are approximate (quantised HNSW over embedding_indexed, a copy that may lag the exact
 // embedding by a cosine of up to 0.01), so the best 4 * top_k candidates of this map are re-scored with the
-// exact embedding and re-ranked: both paths report the same score for the same object. Scores are
-// (1 + cosine) / 2; the service reports the cosine.
+// exact embedding and re-ranked: both paths report the same score for the same object. Objects whose copy is
+// not yet written (label :IndexPending: new, or drifted, since the last store/index_embeddings) are not in the
+// index or are there with a stale copy; they are few, and all of them are scored exactly too.
+// Scores are (1 + cosine) / 2; the service reports the cosine.
 CALL db.index.vector.queryNodes('object_embedding', $fetch, $vector) YIELD node, score
 WITH node AS o, score
 WHERE o.map_id = $map_id
@@ -11,6 +13,16 @@ WHERE o.map_id = $map_id
 WITH o, score
 ORDER BY score DESC
 LIMIT 4 * $top_k
+WITH collect(o) AS indexed
+CALL () {
+  MATCH (p:IndexPending)
+  WHERE p.map_id = $map_id AND p.embedding IS NOT NULL
+    AND ($as_of IS NULL OR (p.first_frame <= $as_of AND (p.retired_frame IS NULL OR p.retired_frame > $as_of)))
+    AND ($as_of IS NOT NULL OR p.retired_frame IS NULL)
+  RETURN collect(p) AS pending
+}
+UNWIND indexed + pending AS o
+WITH DISTINCT o
 WITH o, vector.similarity.cosine(o.embedding, $vector) AS score
 RETURN o.id AS id, score
 ORDER BY score DESC, id

@@ -23,13 +23,15 @@ CALL () {
   UNWIND $commit.objects AS row
   MERGE (o:Object {id: row.id})
   SET o += row.props, o.centroid = point({x: row.cx, y: row.cy, z: row.cz})
-  // The vector-indexed copy of the exact embedding is rewritten (an index update) only when it is new or the
-  // exact embedding has drifted from it: cosine below EMBEDDING_REFRESH_COSINE, $commit.refresh_score = (1 + that) / 2.
+  // The vector-indexed copy of the exact embedding needs rewriting only when the object is new or the exact
+  // embedding has drifted from it: cosine below EMBEDDING_REFRESH_COSINE, $commit.refresh_score = (1 + that) / 2.
+  // The commit does not write it (an HNSW insert at commit time was the largest part of a commit): it queues
+  // the object with the label :IndexPending, and store/index_embeddings writes the copies of a batch later.
   WITH o, row, o.embedding_indexed IS NULL
        OR NOT coalesce(vector.similarity.cosine(o.embedding_indexed, row.props.embedding) >= $commit.refresh_score, false)
        AS refresh
-  FOREACH (_ IN CASE WHEN refresh THEN [1] ELSE [] END | SET o.embedding_indexed = row.props.embedding)
-  RETURN count(o) AS objects_written, count(CASE WHEN refresh THEN 1 END) AS embeddings_indexed
+  FOREACH (_ IN CASE WHEN refresh THEN [1] ELSE [] END | SET o:IndexPending)
+  RETURN count(o) AS objects_written, count(CASE WHEN refresh THEN 1 END) AS embeddings_queued
 }
 CALL (f) {
   UNWIND $commit.segments AS row
@@ -40,4 +42,4 @@ CALL (f) {
   CREATE (s)-[:ASSIGNED_TO]->(o)
   RETURN count(s) AS segments_written
 }
-RETURN objects_written, embeddings_indexed, segments_written
+RETURN objects_written, embeddings_queued, segments_written

@@ -175,6 +175,12 @@ def _latency_figures(
                 f"{k} {v:.1f} / {p.commit_stage_p95_ms[k]:.1f}" for k, v in p.commit_stage_p50_ms.items()
             )
             print(f"commit at {p.objects} objects, p50 / p95 ms: {parts}")
+        if p.index_passes:
+            print(
+                f"vector-index copies at {p.objects} objects, off the commit path: {p.index_passes} background "
+                f"transactions over {p.frames} frames, p50 {p.index_pass_p50_ms:.1f} ms, "
+                f"{p.index_objects_per_pass:.1f} objects each"
+            )
     print(f"worker RSS growth: {rss_per_k:.1f} MiB per 1,000 objects; load average {os.getloadavg()[0]:.1f}")
     return {
         "latency": [p.__dict__ for p in points],

@@ -21,6 +21,9 @@ class CommitResult:
 
     frame_index: int
     applied: bool
+    embeddings_queued: int = 0
+    """Objects this commit queued for the vector index (new, or drifted from their indexed copy): their copy is
+    written by ``MapStore.index_embeddings`` (the worker's ``EmbeddingIndexer``), not by the commit."""
     timings_ms: tuple[tuple[str, float], ...] = ()
     """Where the commit's time went: ``plan`` (validating and encoding the delta, client side),
     ``statements`` (the commit's Cypher statements, round trips included) and ``commit`` (the rest: the

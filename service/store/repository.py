@@ -273,6 +273,24 @@ class MapStore:
         self._specs.pop(map_id, None)
         return bool(rec and rec["existed"])
 
+    def index_embeddings(self, map_id: str, limit: int = 1000) -> int:
+        """Write the vector index's copy for up to ``limit`` of the map's queued objects; returns how many.
+
+        A commit does not write ``embedding_indexed`` itself: it queues each object whose copy is missing or has
+        drifted (label ``:IndexPending``) and this copies the exact embedding of a batch in one transaction, off
+        the commit path (``service.store.indexer.EmbeddingIndexer`` calls it from the worker). Until then text
+        queries score the queued objects exactly (``api/text_query_index``). Idempotent; writes no map content.
+
+        Raises:
+            InvalidInput: ``limit`` is not a positive integer.
+        """
+        if not isinstance(limit, int) or limit < 1:
+            raise InvalidInput(f"limit must be a positive integer, got {limit!r}")
+        rec = self._write(
+            lambda tx: tx.run(cypher.load("store/index_embeddings"), map_id=map_id, limit=limit).single()
+        )
+        return int(rec["indexed"]) if rec is not None else 0
+
     def last_frame(self, map_id: str) -> int | None:
         """Index of the last committed frame (None before the first). Raises NotFound."""
         rec = self._read(lambda tx: tx.run(cypher.load("store/last_frame"), map_id=map_id).single())
@@ -380,7 +398,7 @@ class MapStore:
                 f"{sorted(self._missing_objects(tx, map_id, ids))}"
             )
         self._step("relations")
-        return CommitResult(frame_index=idx, applied=True)
+        return CommitResult(frame_index=idx, applied=True, embeddings_queued=int(layers["embeddings_queued"]))
 
     @staticmethod
     def _missing_objects(tx: Any, map_id: str, ids: set[str]) -> set[str]:

@@ -174,21 +174,31 @@ def test_commit_to_unknown_map_is_not_found(store, map_id) -> None:
         store.commit_frame(map_id, _gen(spec).next_delta())
 
 
-def test_vector_query_right_after_commit_finds_new_objects(store, spec, driver) -> None:
+def test_new_objects_are_queued_for_the_vector_index_and_found_once_indexed(store, spec, driver) -> None:
     gen = _gen(spec)
     d0 = gen.next_delta()
-    store.commit_frame(spec.map_id, d0)
+    result = store.commit_frame(spec.map_id, d0)
+    assert result.embeddings_queued == len(d0.created)
     target = next(o for o in d0.objects if o.id == d0.created[1])
+    query = (
+        "CALL db.index.vector.queryNodes('object_embedding', 20, $v) YIELD node, score "
+        "WHERE node.map_id = $m RETURN node.id AS id, score"
+    )
+    v = [float(x) for x in target.semantic]
     with driver.session() as s:
-        rows = s.run(
-            "CALL db.index.vector.queryNodes('object_embedding', 20, $v) YIELD node, score "
-            "WHERE node.map_id = $m RETURN node.id AS id, score",
-            v=[float(x) for x in target.semantic],
-            m=spec.map_id,
-        ).data()
+        assert s.run(query, v=v, m=spec.map_id).data() == []  # the commit wrote no index entry
+        queued = s.run("MATCH (o:IndexPending {map_id: $m}) RETURN o.id AS id", m=spec.map_id).value()
+    assert sorted(queued) == sorted(d0.created)
+    assert store.index_embeddings(spec.map_id) == len(d0.created)
+    assert store.index_embeddings(spec.map_id) == 0
+    with driver.session() as s:
+        rows = s.run(query, v=v, m=spec.map_id).data()
+        assert s.run("MATCH (o:IndexPending {map_id: $m}) RETURN count(o)", m=spec.map_id).single()[0] == 0
     assert rows and rows[0]["id"] == target.id
     # The index scores on its scalar-quantized copy (quantization is on), so an exact match scores ~1, not 1.
     assert rows[0]["score"] == pytest.approx(1.0, abs=1e-3)
+    with pytest.raises(InvalidInput, match="limit must be a positive integer"):
+        store.index_embeddings(spec.map_id, 0)
 
 
 def test_map_spec_conflicts_name_the_difference(store, spec) -> None:

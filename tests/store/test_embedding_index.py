@@ -1,8 +1,9 @@
 """The vector index holds a copy of each object's embedding that is refreshed only when it has drifted.
 
-``Object.embedding`` is the exact running mean (what ``load_state`` returns, bit-exact); ``embedding_indexed``
-is written on creation and whenever the cosine to the exact one would fall below
-``EMBEDDING_REFRESH_COSINE``. Text queries re-score the index's candidates with the exact embedding.
+``Object.embedding`` is the exact running mean (what ``load_state`` returns, bit-exact). A commit queues an
+object (``:IndexPending``) when it is new or the cosine of its exact embedding to ``embedding_indexed`` would
+fall below ``EMBEDDING_REFRESH_COSINE``; ``index_embeddings`` then writes the copies. Text queries re-score the
+index's candidates, and score every queued object, with the exact embedding.
 """
 
 from __future__ import annotations
@@ -40,12 +41,15 @@ def _update(delta: FrameDelta, frame: int, **semantics: np.ndarray) -> FrameDelt
     )
 
 
-def _stored(driver, oid: str) -> tuple[np.ndarray, np.ndarray]:
+def _stored(driver, oid: str) -> tuple[np.ndarray, np.ndarray | None, bool]:
+    """The exact embedding, the indexed copy (None: not written) and whether the object is queued."""
     with driver.session() as s:
         r = s.run(
-            "MATCH (o:Object {id: $id}) RETURN o.embedding AS e, o.embedding_indexed AS i", id=oid
+            "MATCH (o:Object {id: $id}) RETURN o.embedding AS e, o.embedding_indexed AS i, o:IndexPending AS q",
+            id=oid,
         ).single()
-    return np.asarray(r["e"], np.float32), np.asarray(r["i"], np.float32)
+    indexed = None if r["i"] is None else np.asarray(r["i"], np.float32)
+    return np.asarray(r["e"], np.float32), indexed, bool(r["q"])
 
 
 def _first_frame(spec) -> FrameDelta:
@@ -60,23 +64,38 @@ def test_small_drift_keeps_the_indexed_copy_and_a_large_one_rewrites_it(store, s
     d0 = _first_frame(spec)
     store.commit_frame(spec.map_id, d0)
     o = d0.objects[0]
-    exact, indexed = _stored(driver, o.id)
-    assert np.array_equal(exact, o.semantic) and np.array_equal(indexed, o.semantic)
+    exact, indexed, queued = _stored(driver, o.id)
+    assert np.array_equal(exact, o.semantic) and indexed is None and queued
+    assert store.index_embeddings(spec.map_id) == len(d0.objects)
+    exact, indexed, queued = _stored(driver, o.id)
+    assert np.array_equal(indexed, o.semantic) and not queued
 
     other = d0.objects[1].semantic
     small = _towards(o.semantic, other, 0.995)  # within the refresh cosine of the indexed copy
-    store.commit_frame(spec.map_id, _update(d0, 1, **{o.id: small}))
-    exact, indexed = _stored(driver, o.id)
+    assert store.commit_frame(spec.map_id, _update(d0, 1, **{o.id: small})).embeddings_queued == 0
+    exact, indexed, queued = _stored(driver, o.id)
     assert np.array_equal(exact, small)
-    assert np.array_equal(indexed, o.semantic)
+    assert np.array_equal(indexed, o.semantic) and not queued
 
     # Drifts add up against the indexed copy, not against the previous exact embedding.
     further = _towards(o.semantic, other, EMBEDDING_REFRESH_COSINE - 0.005)
     assert float(further @ small) > EMBEDDING_REFRESH_COSINE
-    store.commit_frame(spec.map_id, _update(d0, 2, **{o.id: further}))
-    exact, indexed = _stored(driver, o.id)
-    assert np.array_equal(exact, further) and np.array_equal(indexed, further)
+    assert store.commit_frame(spec.map_id, _update(d0, 2, **{o.id: further})).embeddings_queued == 1
+    exact, indexed, queued = _stored(driver, o.id)
+    assert np.array_equal(exact, further) and np.array_equal(indexed, o.semantic) and queued
+    assert store.index_embeddings(spec.map_id) == 1
+    exact, indexed, queued = _stored(driver, o.id)
+    assert np.array_equal(exact, further) and np.array_equal(indexed, further) and not queued
     assert np.array_equal(store.load_state(spec.map_id).objects[0].semantic, further)
+
+
+def _ranked(driver, spec, q: np.ndarray, top_k: int, as_of: int | None = None) -> tuple[list, list]:
+    """(index path rows, exact scan rows) of the text query for the unit vector ``q``."""
+    params = {"map_id": spec.map_id, "vector": q.astype(np.float64).tolist(), "top_k": top_k, "as_of": as_of}
+    with driver.session() as s:
+        index = s.run(cypher.load("api/text_query_index"), fetch=500, **params).data()
+        scan = s.run(cypher.load("api/text_query_scan"), **params).data()
+    return index, scan
 
 
 def test_text_queries_rank_by_the_exact_embedding(store, spec, driver) -> None:
@@ -92,16 +111,44 @@ def test_text_queries_rank_by_the_exact_embedding(store, spec, driver) -> None:
     b_exact = _towards(q, b.semantic, 0.9)
     assert float(a_indexed @ a_exact) > EMBEDDING_REFRESH_COSINE
     store.commit_frame(spec.map_id, _update(d0, 1, **{a.id: a_indexed, b.id: b_exact}))
+    store.index_embeddings(spec.map_id)
     store.commit_frame(spec.map_id, _update(d0, 2, **{a.id: a_exact}))
     assert np.array_equal(_stored(driver, a.id)[1], a_indexed)
-    params = {"map_id": spec.map_id, "vector": q.astype(np.float64).tolist(), "top_k": 2, "as_of": None}
-    with driver.session() as s:
-        index = s.run(cypher.load("api/text_query_index"), fetch=500, **params).data()
-        scan = s.run(cypher.load("api/text_query_scan"), **params).data()
-    for rows in (index, scan):
+    for rows in _ranked(driver, spec, q, 2):
         assert [r["id"] for r in rows] == [b.id, a.id]
         assert 2 * rows[0]["score"] - 1 == pytest.approx(0.9, abs=1e-5)
         assert 2 * rows[1]["score"] - 1 == pytest.approx(0.895, abs=1e-5)
+
+
+def test_queued_objects_are_found_before_their_copy_is_written(store, spec, driver) -> None:
+    d0 = _first_frame(spec)
+    store.commit_frame(spec.map_id, d0)
+    store.index_embeddings(spec.map_id)
+    b = d0.objects[1]
+    q = _unit(np.random.default_rng(1).standard_normal(spec.semantic_dim).astype(np.float32))
+    # b moves close to q: queued (drifted), its indexed copy still the old, far one; a new object c is nearer
+    # still and has no copy at all. Both must come first, with exact scores, before any index_embeddings.
+    b_exact = _towards(q, b.semantic, 0.8)
+    c = d0.objects[2]
+    c = replace(
+        c, id=f"{spec.map_id}:O3", first_frame=1, last_frame=1, semantic=_towards(q, c.semantic, 0.85)
+    )
+    d1 = FrameDelta(
+        frame=replace(d0.frame, index=1),
+        segments=(),
+        created=(c.id,),
+        objects=(replace(b, semantic=b_exact, last_frame=1), c),
+    )
+    assert store.commit_frame(spec.map_id, d1).embeddings_queued == 2
+    assert _stored(driver, c.id)[1:] == (None, True)
+    for rows in _ranked(driver, spec, q, 2):
+        assert [r["id"] for r in rows] == [c.id, b.id]
+        assert 2 * rows[0]["score"] - 1 == pytest.approx(0.85, abs=1e-5)
+        assert 2 * rows[1]["score"] - 1 == pytest.approx(0.8, abs=1e-5)
+    # The alive-at filter applies to the queued objects too: as of frame 0, c did not exist yet.
+    assert [r["id"] for r in _ranked(driver, spec, q, 5, as_of=0)[0]][:1] == [b.id]
+    store.index_embeddings(spec.map_id)
+    assert [r["id"] for r in _ranked(driver, spec, q, 2)[0]] == [c.id, b.id]
 
 
 def test_schema_1_vector_index_is_moved_to_the_indexed_copy(store, spec, driver) -> None:

@@ -106,6 +106,15 @@ def test_worker_commits_each_frame_and_the_stored_state_is_the_mappers(driver: A
     assert merges > 0
     assert state_diffs(store.load_state(map_id), mapper.state()) == []
     assert rep.objects == mapper.n_objects
+    # The run wrote every vector-index copy its commits queued: none is left queued, each is the exact embedding.
+    with driver.session() as s:
+        row = s.run(
+            "MATCH (o:Object {map_id: $m}) RETURN count(CASE WHEN o:IndexPending THEN 1 END) AS queued, "
+            "count(CASE WHEN o.embedding_indexed IS NOT NULL THEN 1 END) AS copies, count(o) AS n",
+            m=map_id,
+        ).single()
+    assert row["queued"] == 0 and row["copies"] == row["n"] > rep.objects  # retired objects included
+    assert rep.embeddings_indexed >= row["n"]
     # A second run finds everything committed and changes nothing.
     again = _run(store, map_id)
     assert (again.frames_committed, again.frames_skipped) == (0, N_FRAMES)
