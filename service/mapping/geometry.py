@@ -205,44 +205,75 @@ def descriptor(points: Float[np.ndarray, "N 3"]) -> Float[np.ndarray, "11"]:
     """The paper's descriptor [c, std, l, w, h, L, V] of a gravity-aligned oriented box around ``points``.
 
     The box is rotated about z by the principal axis of the horizontal spread (objects rest on the floor, so
-    yaw is the only free angle); l >= w are its horizontal sides, h its height.
+    yaw is the only free angle); l >= w are its horizontal sides, h its height. One cloud of
+    :func:`descriptors` (the same values, bit for bit).
 
     Shapes:
         points: (N, 3) -> (11,) float32.
     """
-    p = np.asarray(points, dtype=np.float64)
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if p.shape[0] == 0:
         return np.zeros(11, dtype=np.float32)
-    n = p.shape[0]
-    # The reductions below are numpy's mean and std spelled out (the same ufunc calls in the same order, so
-    # the same bits) without their per-call overhead: this runs for every changed object of every frame.
-    p2 = p[:, :2]
-    xy = p2 - np.add.reduce(p2, axis=0) / n
+    return descriptors(p, np.zeros(1, dtype=np.int64))[0]
+
+
+def descriptors(points: Float[np.ndarray, "N 3"], starts: Int[np.ndarray, "K"]) -> Float[np.ndarray, "K 11"]:
+    """:func:`descriptor` of K clouds stored one after the other, in one vectorised pass.
+
+    Cloud k is ``points[starts[k]:starts[k + 1]]`` (the last one runs to the end); every cloud must hold at
+    least one point. Each cloud's row depends on its own points alone (per-cloud reductions in point order), so
+    it is the same whichever clouds share the call: the mapper refreshes all the objects a frame changed at once.
+
+    Shapes:
+        points: (N, 3) float64, starts: (K,) increasing, starts[0] == 0 -> (K, 11) float32.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    st = np.asarray(starts, dtype=np.int64).reshape(-1)
+    k = st.shape[0]
+    n = np.diff(np.append(st, p.shape[0]))
+    if k == 0:
+        return np.zeros((0, 11), dtype=np.float32)
+    if st[0] != 0 or np.any(n < 1):
+        raise ValueError(
+            f"every cloud needs a point and starts must begin at 0, got starts {st.tolist()[:8]}"
+        )
+    seg = np.repeat(np.arange(k), n)
+    nf = n.astype(np.float64)
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
     # Principal horizontal axis in closed form (2x2 covariance), cheaper than an eigen-solver per object.
-    cxx, cyy, cxy = float(xy[:, 0] @ xy[:, 0]), float(xy[:, 1] @ xy[:, 1]), float(xy[:, 0] @ xy[:, 1])
-    theta = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
-    major = np.array([np.cos(theta), np.sin(theta)])
+    dx = x - (np.add.reduceat(x, st) / nf)[seg]
+    dy = y - (np.add.reduceat(y, st) / nf)[seg]
+    cxx = np.add.reduceat(dx * dx, st)
+    cyy = np.add.reduceat(dy * dy, st)
+    cxy = np.add.reduceat(dx * dy, st)
+    # A footprint without a principal axis (a square, a disc) has no yaw: its covariance is isotropic up to
+    # round-off, which would otherwise pick the angle. Such clouds get yaw 0, whatever the summation order.
+    aniso = np.hypot(cxx - cyy, 2.0 * cxy)
+    theta = np.where(aniso > 1e-9 * (cxx + cyy), 0.5 * np.arctan2(2.0 * cxy, cxx - cyy), 0.0)
+    m0, m1 = np.cos(theta), np.sin(theta)
     # Sign convention so that the same cloud always gives the same frame.
-    if major[0] < 0 or (major[0] == 0 and major[1] < 0):
-        major = -major
-    minor = np.array([-major[1], major[0]])
-    u = p2 @ major
-    w = p2 @ minor
-    z = p[:, 2]
-    lo = np.array([np.minimum.reduce(u), np.minimum.reduce(w), np.minimum.reduce(z)])
-    hi = np.array([np.maximum.reduce(u), np.maximum.reduce(w), np.maximum.reduce(z)])
+    flip = (m0 < 0) | ((m0 == 0) & (m1 < 0))
+    m0, m1 = np.where(flip, -m0, m0), np.where(flip, -m1, m1)
+    n0, n1 = -m1, m0  # the minor axis
+    local = np.empty((p.shape[0], 3), dtype=np.float64)
+    local[:, 0] = x * m0[seg] + y * m1[seg]
+    local[:, 1] = x * n0[seg] + y * n1[seg]
+    local[:, 2] = z
+    lo = np.minimum.reduceat(local, st, axis=0)
+    hi = np.maximum.reduceat(local, st, axis=0)
     mid = (lo + hi) / 2.0
-    centre = np.array([mid[0] * major[0] + mid[1] * minor[0], mid[0] * major[1] + mid[1] * minor[1], mid[2]])
-    local = np.empty((n, 3), dtype=np.float64)
-    np.subtract(u, mid[0], out=local[:, 0])
-    np.subtract(w, mid[1], out=local[:, 1])
-    np.subtract(z, mid[2], out=local[:, 2])
-    dev = local - np.add.reduce(local, axis=0, keepdims=True) / n
-    np.square(dev, out=dev)
-    std = np.sqrt(np.add.reduce(dev, axis=0) / n)
-    sides = hi - lo
-    ln, wd, h = float(sides[0]), float(sides[1]), float(sides[2])
-    return np.array([*centre, *std, ln, wd, h, max(ln, wd, h), ln * wd * h], dtype=np.float32)
+    out = np.empty((k, 11), dtype=np.float64)
+    out[:, 0] = mid[:, 0] * m0 + mid[:, 1] * n0
+    out[:, 1] = mid[:, 0] * m1 + mid[:, 1] * n1
+    out[:, 2] = mid[:, 2]
+    local -= mid[seg]
+    local -= (np.add.reduceat(local, st, axis=0) / nf[:, None])[seg]
+    np.square(local, out=local)
+    out[:, 3:6] = np.sqrt(np.add.reduceat(local, st, axis=0) / nf[:, None])
+    out[:, 6:9] = hi - lo
+    out[:, 9] = out[:, 6:9].max(axis=1)
+    out[:, 10] = out[:, 6] * out[:, 7] * out[:, 8]
+    return out.astype(np.float32)
 
 
 def normalise(v: np.ndarray) -> np.ndarray:

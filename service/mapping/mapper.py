@@ -302,10 +302,14 @@ class Mapper:
     def _refresh_many(self, objs: list[_Obj]) -> None:
         """Box, centroid, descriptor, thinning level and hash blocks of objects whose voxels changed.
 
-        One vectorised pass over all their cells (segment-wise reductions), because per-object numpy calls
-        dominate the frame time otherwise. Every value is a function of the object's voxel set alone.
+        One vectorised pass over all their cells (per-object reductions over the concatenation), because
+        per-object numpy calls dominate the frame time otherwise. Every value is a function of the object's
+        voxel set alone (and of the cells it gained since its last refresh, which fold in exactly).
         """
         vs, cap = self._vs, self.config.max_voxels
+        todo: list[_Obj] = []
+        cells: list[np.ndarray] = []
+        grown: list[bool] = []
         for o in objs:
             if not o.keys.size:
                 zero = np.zeros(3, dtype=np.float32)
@@ -317,39 +321,55 @@ class Mapper:
             if o.pending is not None and not o.pending:
                 continue  # the voxel set has not changed since its last refresh
             if o.pending is None:
-                cells = o.vox = geo.unpack(o.keys)  # for its state at the end of the frame
+                o.vox = geo.unpack(o.keys)  # for its state at the end of the frame
                 self._frame_vox.append(o)
-                blocks = None
+                cells.append(o.vox)
             else:
-                cells = geo.unpack(o.pending[0] if len(o.pending) == 1 else np.concatenate(o.pending))
-                blocks = o.blocks
-            # Integer extremes and sums are exact, so these equal float64 reductions over all the cells.
-            cols = [cells[:, i] for i in range(3)]
-            cmin = np.array([c.min() for c in cols], dtype=np.int64)
-            cmax = np.array([c.max() for c in cols], dtype=np.int64)
-            csum = np.array([c.sum(dtype=np.int64) for c in cols], dtype=np.int64)
-            cell_blocks = geo.unique_sorted(geo.pack_raw(np.floor_divide(cells, self._block)))
-            if blocks is None:
-                o.cmin, o.cmax, o.csum, o.blocks = cmin, cmax, csum, cell_blocks
-            else:  # the set only grew: fold the added cells in
-                o.cmin = np.minimum(o.cmin, cmin)
-                o.cmax = np.maximum(o.cmax, cmax)
-                o.csum = o.csum + csum
-                o.blocks = geo.union(blocks, cell_blocks)
+                cells.append(geo.unpack(o.pending[0] if len(o.pending) == 1 else np.concatenate(o.pending)))
+            todo.append(o)
+            grown.append(o.pending is not None)
+        if not todo:
+            return
+        counts = np.array([c.shape[0] for c in cells], dtype=np.int64)
+        starts = np.concatenate([[0], np.cumsum(counts[:-1])])
+        allc = np.concatenate(cells)
+        # Integer extremes and sums are exact, so these equal float64 reductions over all the cells.
+        cmin = np.minimum.reduceat(allc, starts, axis=0).astype(np.int64)
+        cmax = np.maximum.reduceat(allc, starts, axis=0).astype(np.int64)
+        csum = np.add.reduceat(allc.astype(np.int64), starts, axis=0)
+        block_keys = geo.pack_raw(np.floor_divide(allc, self._block))
+        ends = starts + counts
+        for i, o in enumerate(todo):
+            cell_blocks = geo.unique_sorted(block_keys[starts[i] : ends[i]])
+            if grown[i]:  # the set only grew: fold the added cells in
+                o.cmin = np.minimum(o.cmin, cmin[i])
+                o.cmax = np.maximum(o.cmax, cmax[i])
+                o.csum = o.csum + csum[i]
+                o.blocks = geo.union(o.blocks, cell_blocks)
+            else:
+                o.cmin, o.cmax, o.csum, o.blocks = cmin[i], cmax[i], csum[i], cell_blocks
             o.pending = []
             o.level = geo.level_of(o.keys, cap)
-            o.bmin = (o.cmin.astype(np.float64) * vs).astype(np.float32)
-            o.bmax = ((o.cmax.astype(np.float64) + 1.0) * vs).astype(np.float32)
-            o.centroid = ((o.csum.astype(np.float64) / o.keys.size + 0.5) * vs).astype(np.float32)
-            # The descriptor from an evenly spaced sample of the (sorted) cells: a deterministic function of
-            # the voxel set, at a fraction of the cost for large objects.
-            sample = geo.unpack(o.keys[:: max(1, o.keys.size // _GEOMETRY_SAMPLE)])
-            d = geo.descriptor((sample.astype(np.float64) + 0.5) * vs).astype(np.float64)
-            # Voxel centres span one cell less than the surfaces they sample.
-            d[6:9] += vs
-            d[9] = d[6:9].max()
-            d[10] = d[6] * d[7] * d[8]
-            o.descriptor = d.astype(np.float32)
+        omin = np.stack([o.cmin for o in todo]).astype(np.float64)
+        omax = np.stack([o.cmax for o in todo]).astype(np.float64)
+        osum = np.stack([o.csum for o in todo]).astype(np.float64)
+        size = np.array([o.keys.size for o in todo], dtype=np.float64)
+        bmin = (omin * vs).astype(np.float32)
+        bmax = ((omax + 1.0) * vs).astype(np.float32)
+        centroid = ((osum / size[:, None] + 0.5) * vs).astype(np.float32)
+        # The descriptor from an evenly spaced sample of the (sorted) cells: a deterministic function of the
+        # voxel set, at a fraction of the cost for large objects.
+        samples = [o.keys[:: max(1, o.keys.size // _GEOMETRY_SAMPLE)] for o in todo]
+        sample_starts = np.concatenate([[0], np.cumsum([x.size for x in samples[:-1]])])
+        centres = (geo.unpack(np.concatenate(samples)).astype(np.float64) + 0.5) * vs
+        d = geo.descriptors(centres, sample_starts).astype(np.float64)
+        # Voxel centres span one cell less than the surfaces they sample.
+        d[:, 6:9] += vs
+        d[:, 9] = d[:, 6:9].max(axis=1)
+        d[:, 10] = d[:, 6] * d[:, 7] * d[:, 8]
+        desc = d.astype(np.float32)
+        for i, o in enumerate(todo):
+            o.bmin, o.bmax, o.centroid, o.descriptor = bmin[i], bmax[i], centroid[i], desc[i]
 
     def _index(self, o: _Obj) -> None:
         self._grid.insert(o.seq, o.bmin, o.bmax)

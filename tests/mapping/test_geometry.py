@@ -41,11 +41,13 @@ def test_union_and_added_keys_match_numpy_set_operations() -> None:
 
 
 def _descriptor_reference(points: np.ndarray) -> np.ndarray:
-    # The descriptor as first written (numpy's mean and std), which the fast version must equal bit for bit.
+    # The descriptor as first written (numpy's mean and std, one cloud at a time), with yaw 0 for a footprint
+    # whose covariance is isotropic (no principal axis).
     p = np.asarray(points, dtype=np.float64)
     xy = p[:, :2] - p[:, :2].mean(axis=0)
     cxx, cyy, cxy = float(xy[:, 0] @ xy[:, 0]), float(xy[:, 1] @ xy[:, 1]), float(xy[:, 0] @ xy[:, 1])
-    theta = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
+    isotropic = np.hypot(cxx - cyy, 2.0 * cxy) <= 1e-9 * (cxx + cyy)
+    theta = 0.0 if isotropic else 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
     major = np.array([np.cos(theta), np.sin(theta)])
     if major[0] < 0 or (major[0] == 0 and major[1] < 0):
         major = -major
@@ -60,15 +62,48 @@ def _descriptor_reference(points: np.ndarray) -> np.ndarray:
     return np.array([*centre, *std, ln, wd, h, max(ln, wd, h), ln * wd * h], dtype=np.float32)
 
 
-def test_descriptor_equals_numpy_mean_and_std_to_the_bit() -> None:
-    rng = np.random.default_rng(2)
-    for k in range(500):
+def _clouds(n_clouds: int, seed: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(n_clouds):
         n = int(rng.integers(1, 600))
-        if k % 2:
-            p = (rng.integers(-500, 500, (n, 3)) + 0.5) * 0.02
+        if k % 2:  # voxel centres
+            out.append((rng.integers(-500, 500, (n, 3)) + 0.5) * 0.02)
         else:
-            p = rng.standard_normal((n, 3)) * rng.uniform(0.01, 5.0) + rng.uniform(-20, 20, 3)
-        assert geo.descriptor(p).tobytes() == _descriptor_reference(p).tobytes()
+            out.append(rng.standard_normal((n, 3)) * rng.uniform(0.01, 5.0) + rng.uniform(-20, 20, 3))
+    return out
+
+
+def test_descriptor_equals_numpy_mean_and_std() -> None:
+    # Summation orders differ (per-cloud reductions against BLAS dot products): equal up to round-off, which
+    # is below float32's resolution for all but degenerate spreads (two points: a minor std of ~1e-16).
+    for p in _clouds(500, 2):
+        got, ref = geo.descriptor(p), _descriptor_reference(p)
+        scale = float(np.abs(p).max()) + 1.0
+        assert np.allclose(got, ref, rtol=1e-6, atol=1e-12 * scale**3), (got, ref)
+
+
+def test_descriptors_of_many_clouds_equal_each_cloud_alone_to_the_bit() -> None:
+    clouds = _clouds(300, 7)
+    starts = np.cumsum([0] + [c.shape[0] for c in clouds[:-1]])
+    batch = geo.descriptors(np.concatenate(clouds), starts)
+    assert batch.shape == (300, 11) and batch.dtype == np.float32
+    for row, c in zip(batch, clouds, strict=True):
+        assert row.tobytes() == geo.descriptor(c).tobytes()
+    with pytest.raises(ValueError, match="every cloud needs a point"):
+        geo.descriptors(np.zeros((4, 3)), np.array([0, 2, 2]))
+
+
+def test_a_square_footprint_has_no_yaw_in_any_point_order() -> None:
+    # A 7 x 7 x 3 block of voxel centres: isotropic in x-y, so the box is the axis-aligned one, whatever the
+    # order of the points (which changes the round-off of the covariance, and with it any angle).
+    g = np.stack(np.meshgrid(np.arange(7), np.arange(7), np.arange(3), indexing="ij"), -1).reshape(-1, 3)
+    p = (g + 0.5) * 0.02 + np.array([1.0, -2.0, 0.3])
+    rng = np.random.default_rng(8)
+    for _ in range(20):
+        d = geo.descriptor(p[rng.permutation(p.shape[0])])
+        assert np.array_equal(d[6:9], np.float32([0.12, 0.12, 0.04]))
+        assert np.allclose(d[:3], [1.07, -1.93, 0.33], atol=1e-6)
 
 
 _NEIGHBOURS = np.array(
