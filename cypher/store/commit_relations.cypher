@@ -1,5 +1,5 @@
 CYPHER replan=skip
-// Third statement of a frame commit, in this order: merges (the absorbed object is retired, never deleted,
+// Third statement of a frame commit, in this order: the frame's delta_hash; merges (the absorbed object is retired, never deleted,
 // and its live predicates are retired with it); predicates predicted again (the live relationship is
 // refreshed); new predicates (a new relationship; a retired one stays as history); predicates no longer
 // predicted (retired_frame; a triple that is not live is ignored); last, the map's frame pointer and id
@@ -13,6 +13,10 @@ CYPHER replan=skip
 // parameters (an empty list, a list of maps and null are different types: frames compiled new plans),
 // and a map's entries do not count, so each statement is compiled once and never again per frame.
 MATCH (m:Map {id: $commit.map_id})
+// The frame's content hash is stored last: the client computes it while the first statements run.
+MATCH (f:Frame {uid: $commit.frame_uid})
+SET f.delta_hash = $commit.delta_hash
+WITH m
 CALL () {
   UNWIND $commit.merges AS row
   MATCH (a:Object {id: row.absorbed})

@@ -9,9 +9,11 @@ to retry because everything ``MERGE``s on deterministic ids), reads through ``se
 from __future__ import annotations
 
 import dataclasses
+import functools
 import re
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -215,7 +217,7 @@ class MapStore:
         rows: list[dict[str, Any]] = []
         plan = _CommitPlan(
             frame_idx=0,
-            delta_hash="",
+            delta_hash=_done(""),
             frame_props={},
             objects=rows,
             segments=rows,
@@ -225,6 +227,7 @@ class MapStore:
             next_object_seq=0,
         )
         layers, relations = _statement_params(map_id, plan, None)
+        relations["delta_hash"] = ""
         # A uid no frame can have (frame ids end in a number), so the dry run never meets a committed frame.
         layers["frame_uid"] = relations["frame_uid"] = f"{map_id}:warm-up"
         with self._session() as session:
@@ -365,7 +368,9 @@ class MapStore:
                 why = f"the live lease is held by {begin.lease_owner!r} for {(begin.lease_expires - begin.now) / 1000:.1f} s more"
             raise LeaseHeld(f"map {map_id}: writer {lease_owner!r} may not commit frame {idx}: {why}")
         if begin.frame_hash is not None:
-            if plan.delta is not None and codec.same_delta(begin.frame_hash, plan.delta, plan.delta_hash):
+            if plan.delta is not None and codec.same_delta(
+                begin.frame_hash, plan.delta, plan.delta_hash.result()
+            ):
                 return CommitResult(frame_index=idx, applied=False)
             raise Conflict(
                 f"map {map_id}: frame {idx} is already committed with different content; "
@@ -385,6 +390,7 @@ class MapStore:
                 f"map holds: {sorted(missing)}; put each new object's state in delta.objects"
             )
         self._step("segments")
+        relations_params["delta_hash"] = plan.delta_hash.result()
         rel = tx.run(cypher.load("store/commit_relations"), commit=relations_params).single()
         if rel["merges_written"] != len(plan.merges):
             ids = {r["absorbed"] for r in plan.merges} | {r["into"] for r in plan.merges}
@@ -644,7 +650,9 @@ class _CommitPlan:
     """The delta validated and turned into query parameters (built before the transaction, so retries are cheap)."""
 
     frame_idx: int
-    delta_hash: str
+    delta_hash: Future[str]
+    """``codec.delta_hash`` of the delta, computed on a thread while the first statements run; read where it is
+    needed: the already-committed check and the last statement, which stores it."""
     frame_props: dict[str, Any]
     objects: list[dict[str, Any]]
     segments: list[dict[str, Any]]
@@ -654,6 +662,18 @@ class _CommitPlan:
     next_object_seq: int
     delta: FrameDelta | None = None
     """The delta itself, for comparing it with a frame committed under an older hash (``codec.same_delta``)."""
+
+
+@functools.cache
+def _hasher() -> ThreadPoolExecutor:
+    """The thread that hashes deltas beside the commit (one for the process: commits are sequential per map)."""
+    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="ssg-delta-hash")
+
+
+def _done(value: str) -> Future[str]:
+    f: Future[str] = Future()
+    f.set_result(value)
+    return f
 
 
 def _statement_params(
@@ -676,13 +696,17 @@ def _statement_params(
         "segments": codec.Rows(plan.segments),
         "refresh_score": (1.0 + EMBEDDING_REFRESH_COSINE) / 2.0,
     }
-    relations = common | {
-        "merges": plan.merges,
-        "predicates": plan.predicates,
-        "predicates_removed": plan.predicates_removed,
-        "predicate_types": list(PREDICATES),
-        "next_object_seq": plan.next_object_seq,
-    }
+    relations = (
+        common
+        | {
+            "merges": plan.merges,
+            "predicates": plan.predicates,
+            "predicates_removed": plan.predicates_removed,
+            "predicate_types": list(PREDICATES),
+            "next_object_seq": plan.next_object_seq,
+            "delta_hash": None,  # set right before the statement runs (_commit_tx): the hash has the longest to run
+        }
+    )
     return layers, relations
 
 
@@ -846,7 +870,6 @@ def _plan_commit(map_id: str, spec: MapSpec, delta: FrameDelta) -> _CommitPlan:
                 },
             }
         )
-    digest = codec.delta_hash(delta)
     frame_props = {
         "map_id": map_id,
         "idx": idx,
@@ -856,13 +879,15 @@ def _plan_commit(map_id: str, spec: MapSpec, delta: FrameDelta) -> _CommitPlan:
         "width": int(fr.width),
         "height": int(fr.height),
         "n_segments": len(delta.segments),
-        "delta_hash": digest,
         "created": list(delta.created),
         "updated": [oid for oid in object_ids if oid not in created],
     }
     return _CommitPlan(
         frame_idx=idx,
-        delta_hash=digest,
+        # Hashed on a thread from here on: while the transaction begins and its first statements run, this
+        # thread waits on the socket without the GIL. (Started before the encoding above, it made both slower:
+        # the two threads' Python parts took turns at the GIL.)
+        delta_hash=_hasher().submit(codec.delta_hash, delta),
         frame_props=frame_props,
         objects=objects,
         segments=segments,

@@ -45,6 +45,7 @@ def test_commit_statements_seek_by_unique_keys_only(store, spec, driver, name) -
     plan = _plan_commit(spec.map_id, spec, delta)
     mid, idx = spec.map_id, plan.frame_idx
     layers, relations = _statement_params(mid, plan, idx - 1)
+    relations["delta_hash"] = plan.delta_hash.result()
     relations["predicates_removed"] = [
         {"subject": delta.created[0], "predicate": "CLOSE_BY", "object": delta.created[1]}
     ]
