@@ -131,6 +131,8 @@ def ensure_bench_map(driver: Any, encoder: Any, n_objects: int, seed: int = 0) -
             map_id,
             FrameDelta(frame=info, segments=(), created=tuple(o.id for o in objs), objects=tuple(objs)),
         )
+    while store.index_embeddings(map_id, 1000) == 1000:  # the worker's indexer would have written them
+        pass
     return BenchMap(map_id, n_objects, planted_ids)
 
 

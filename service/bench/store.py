@@ -20,6 +20,7 @@ from service.bench.report import percentile_ms, print_table, write_json
 from service.errors import Conflict
 from service.records import FrameDelta, MapSpec
 from service.store import codec
+from service.store.indexer import EmbeddingIndexer
 from service.store.repository import MapStore
 from service.store.synthetic import SyntheticMap
 
@@ -194,6 +195,8 @@ def run_store_bench(
         frame = 0
         server = _server_process(uri)
         client_cpu, server_cpu0 = 0.0, _cpu_s(server) if server else 0.0
+        # The vector index's copies are written beside the commits, as the worker does (its server CPU counts).
+        indexer = EmbeddingIndexer(store, batched_id)
         while gen.next_seq < cfg.objects:
             delta = gen.next_delta(merge=frame % 10 == 9)
             sizes.append(gen.next_seq)
@@ -204,9 +207,11 @@ def run_store_bench(
             client_cpu += time.process_time() - c0
             cpu_marks.append((client_cpu, _cpu_s(server) if server else 0.0))
             assert res.applied
+            indexer.queued(res.embeddings_queued)
             frame += 1
             if progress and frame % 50 == 0:
                 print(f"  {gen.next_seq} objects, last commit {lat[-1] * 1000:.1f} ms", flush=True)
+        indexer.close()
         client_cpu_ms = 1000 * client_cpu / len(lat)
         server_cpu_ms = 1000 * (_cpu_s(server) - server_cpu0) / len(lat) if server else None
         rows = []
