@@ -66,6 +66,14 @@ class BoxGrid:
         return out
 
 
+def _in_sorted(values: np.ndarray, sorted_keys: np.ndarray) -> np.ndarray:
+    """Whether each of ``values`` is in the sorted array ``sorted_keys`` (a binary search each)."""
+    if sorted_keys.size == 0:
+        return np.zeros(values.shape, dtype=bool)
+    pos = np.searchsorted(sorted_keys, values)
+    return sorted_keys[np.minimum(pos, sorted_keys.size - 1)] == values
+
+
 class VoxelHash:
     """Voxel blocks (cells of ``block`` voxels per side) -> the objects with a voxel in them."""
 
@@ -79,8 +87,8 @@ class VoxelHash:
         if old is not None:
             if old.shape == blocks.shape and np.array_equal(old, blocks):
                 return
-            gone = np.setdiff1d(old, blocks, assume_unique=True)
-            new = np.setdiff1d(blocks, old, assume_unique=True)
+            gone = old[~_in_sorted(old, blocks)] if old.size else old
+            new = blocks[~_in_sorted(blocks, old)] if blocks.size else blocks
         else:
             gone = np.empty(0, dtype=np.int64)
             new = blocks

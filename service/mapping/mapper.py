@@ -403,6 +403,10 @@ class Mapper:
 
     def _prepare(self, local: LocalGraph) -> list[_Prepared]:
         out = []
+        # The cells of all segments packed in one pass; each segment's keys are then a sorted slice.
+        cells = [np.asarray(seg.voxels).reshape(-1, 3) for seg in local.segments]
+        ends = np.cumsum([c.shape[0] for c in cells], dtype=np.int64)
+        packed = geo.pack_raw(np.concatenate(cells)) if cells else np.zeros(0, dtype=np.int64)
         for j, seg in enumerate(local.segments):
             if seg.dense.shape != (self.spec.dense_dim,):
                 raise InvalidInput(
@@ -419,7 +423,7 @@ class Mapper:
                 raise InvalidInput(
                     f"frame {local.frame_index} segment {j}: view_score is {vs}, expected a number in (0, 1]"
                 )
-            keys = geo.pack(seg.voxels)
+            keys = geo.unique_sorted(packed[ends[j] - cells[j].shape[0] : ends[j]])
             step = max(1, -(-keys.size // self.config.stage1.fit_sample))
             out.append(_Prepared(seg, keys, max(vs, _MIN_WEIGHT), keys[::step], geo.normalise(seg.dense)))
         return out

@@ -173,3 +173,22 @@ def test_pairwise_box_iou_equals_the_one_against_many_iou() -> None:
         one = geo.box_iou(bmin, bmax, omin, omax)
         pairs = geo.box_iou_pairs(np.tile(bmin, (k, 1)), np.tile(bmax, (k, 1)), omin, omax)
         assert one.dtype == pairs.dtype and np.array_equal(one, pairs)
+
+
+def test_voxel_hash_neighbours_follow_inserts_updates_and_removals() -> None:
+    from service.mapping.index import VoxelHash
+
+    rng = np.random.default_rng(9)
+    h, truth = VoxelHash(), {}
+    for _ in range(400):
+        seq = int(rng.integers(0, 12))
+        if rng.random() < 0.15:
+            h.remove(seq)
+            truth.pop(seq, None)
+        else:
+            blocks = np.unique(rng.integers(0, 40, int(rng.integers(0, 8)))).astype(np.int64)
+            h.insert(seq, blocks)
+            truth[seq] = set(blocks.tolist())
+        for s in range(12):
+            want = {t for t, b in truth.items() if t != s and b & truth.get(s, set())}
+            assert h.neighbours(s) == want
