@@ -696,17 +696,15 @@ def _statement_params(
         "segments": codec.Rows(plan.segments),
         "refresh_score": (1.0 + EMBEDDING_REFRESH_COSINE) / 2.0,
     }
-    relations = (
-        common
-        | {
-            "merges": plan.merges,
-            "predicates": plan.predicates,
-            "predicates_removed": plan.predicates_removed,
-            "predicate_types": list(PREDICATES),
-            "next_object_seq": plan.next_object_seq,
-            "delta_hash": None,  # set right before the statement runs (_commit_tx): the hash has the longest to run
-        }
-    )
+    # "delta_hash" is set right before the statement runs (_commit_tx): the hash then has the longest to run.
+    relations = common | {
+        "merges": plan.merges,
+        "predicates": plan.predicates,
+        "predicates_removed": plan.predicates_removed,
+        "predicate_types": list(PREDICATES),
+        "next_object_seq": plan.next_object_seq,
+        "delta_hash": None,
+    }
     return layers, relations
 
 
