@@ -21,6 +21,27 @@ def percentile_ms(samples_s: Sequence[float], q: float) -> float:
     )
 
 
+def speed_probe_s(steps: int = 10**7, sort_n: int = 2_000_000) -> dict[str, float]:
+    """How fast this machine runs at the moment: seconds of a pure-Python loop and of a numpy sort.
+
+    A shared machine's speed drifts (by up to 2x within minutes on the development machine), and not evenly:
+    the loop stays in the core's caches, the sort of ``sort_n`` int64 needs memory bandwidth, as the mapper's
+    array work does. A benchmark records both beside its figures: runs are comparable at similar probes only.
+    """
+
+    def loop() -> None:
+        for _ in range(steps):
+            pass
+
+    keys = np.random.default_rng(0).integers(0, 1 << 62, sort_n)
+    out = {}
+    for name, work in (("python_loop_s", loop), ("numpy_sort_s", lambda: np.sort(keys))):
+        t = time.perf_counter()
+        work()
+        out[name] = time.perf_counter() - t
+    return out
+
+
 def print_table(title: str, headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
     """Print an aligned text table."""
     cells = [[_fmt(c) for c in row] for row in rows]

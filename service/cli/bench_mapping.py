@@ -105,11 +105,12 @@ def _latency_figures(
     import uuid
 
     from service.bench.mapping import latency
-    from service.bench.report import print_table
+    from service.bench.report import print_table, speed_probe_s
 
     store = None
     driver = None
     map_id = f"bench-mapping-{uuid.uuid4().hex[:8]}"
+    probe_before = speed_probe_s()
     if commit:
         from service.config import get_settings
         from service.store.driver import create_driver
@@ -182,8 +183,18 @@ def _latency_figures(
                 f"{p.index_objects_per_pass:.1f} objects each"
             )
     print(f"worker RSS growth: {rss_per_k:.1f} MiB per 1,000 objects; load average {os.getloadavg()[0]:.1f}")
+    probe_after = speed_probe_s()
+    print(
+        "machine speed probe (s; a pure-Python loop of 10^7 steps, a numpy sort of 2M int64; lower is faster): "
+        + ", ".join(
+            f"{when} {p['python_loop_s']:.2f} / {p['numpy_sort_s']:.3f}"
+            for when, p in (("before", probe_before), ("after", probe_after))
+        )
+        + "; compare runs only at similar probes"
+    )
     return {
         "latency": [p.__dict__ for p in points],
         "rss_mib_per_1000_objects": rss_per_k,
         "map_id": map_id if commit else None,
+        "speed_probe_s": {"before": probe_before, "after": probe_after},
     }

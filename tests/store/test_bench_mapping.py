@@ -1,0 +1,35 @@
+"""``ssg bench mapping``'s latency run on a tiny size, against the real store (figures are not asserted)."""
+
+from __future__ import annotations
+
+from service.bench.mapping import latency
+from service.bench.report import speed_probe_s
+
+
+def test_latency_run_commits_every_frame_and_writes_the_queued_index_copies(store, driver, map_id) -> None:
+    try:
+        points, rss_per_k = latency([120], segments=12, timed_frames=6, store=store, map_id=map_id)
+        (p,) = points
+        assert p.frames == 6 and p.objects >= 80  # grown to about 120 minus spurious and merged ones
+        assert p.commit_p50_ms is not None and p.total_p95_ms >= p.mapping_p95_ms
+        assert set(p.commit_stage_p50_ms) == {"plan", "statements", "commit"}
+        assert set(p.stage_p50_ms) == {"stage1", "stage2", "predicates"}
+        assert p.full_merge_ms is not None and rss_per_k >= 0
+        assert store.last_frame(map_id) is not None
+        with driver.session() as s:
+            row = s.run(
+                "MATCH (o:Object {map_id: $m}) RETURN count(CASE WHEN o:IndexPending THEN 1 END) AS queued, "
+                "count(o.embedding_indexed) AS copies, count(o) AS n",
+                m=map_id,
+            ).single()
+        # The bench's indexer ran as the worker's does and drained the queue when the run ended.
+        assert row["queued"] == 0 and row["copies"] == row["n"] > 0
+    finally:
+        store.delete_map(map_id)
+
+
+def test_speed_probe_times_a_loop_and_a_sort() -> None:
+    small, large = speed_probe_s(1000, 1000), speed_probe_s(10**6, 10**6)
+    assert set(small) == {"python_loop_s", "numpy_sort_s"}
+    assert 0.0 < small["python_loop_s"] < large["python_loop_s"] < 60.0
+    assert 0.0 < small["numpy_sort_s"] < large["numpy_sort_s"] < 60.0
