@@ -312,7 +312,6 @@ def run_worker(
         lease = _Lease(store, map_id, owner or default_owner(), lease_ttl_s, policy, report)
         lease.acquire(lease_ttl_s + 5.0 if lease_wait_s is None else lease_wait_s)
         try:
-            indexer = EmbeddingIndexer(store, map_id)
             state = with_retry(lambda: store.load_state(map_id), "load_state", policy, report)
             mapper = Mapper(spec, cfg, state)
             committed = state.last_frame
@@ -320,6 +319,8 @@ def run_worker(
             if frames is not None:
                 total = min(total, frames) if total is not None else frames
             bar = _progress(progress, total)
+            # Writes the vector index's copies of what the commits queue, beside them (stopped in the finally).
+            indexer = EmbeddingIndexer(store, map_id)
             try:
                 for frame in _take(frames_iter, frames):
                     report.frames_seen += 1
