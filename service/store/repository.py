@@ -44,17 +44,19 @@ VECTOR_INDEX = "object_embedding"
 VECTOR_PROPERTY = "embedding_indexed"
 EMBEDDING_REFRESH_COSINE = 0.99
 """The vector index holds ``Object.embedding_indexed``, a copy of the exact running-mean ``Object.embedding``
-written when the object is created and again only when the cosine between the copy and the new exact
+written after the object is created and again only when the cosine between the copy and the new exact
 embedding falls below this. An object's embedding changes with every observation, and every index write is
 an HNSW insert (about 1 ms of server CPU per 512-d vector, plus the background merges it causes), while an
-observation of a known object moves its mean by far less than that. Text queries take candidates from the
-index and re-score them with the exact embedding, so only the candidate order can lag, by at most this."""
+observation of a known object moves its mean by far less than that. The commit only queues such objects
+(``:IndexPending``); ``index_embeddings`` writes the copies. Text queries take candidates from the index plus
+the queued objects and re-score them with the exact embedding, so only the candidate order can lag, by at
+most this."""
 _MAX_EMBEDDING_DIM = 4096  # Neo4j 5.26's limit for vector indexes
 HNSW_M = 16
 HNSW_EF_CONSTRUCTION = 32
-"""HNSW build beam of the vector index. Every frame upserts ~30 embeddings inside its commit, and Lucene's
-default (100) made that the largest cost of a commit (about 1 ms of server CPU per 512-d vector on a 10k-vector
-index). Measured on 9,000 clustered 512-d vectors: 100 -> 27 ms CPU per 30-vector commit, recall@10 0.940;
+"""HNSW build beam of the vector index. Every frame used to upsert ~30 embeddings inside its commit (now in the
+indexer's batches beside it), and Lucene's default (100) made that the largest cost of a commit (about 1 ms of
+server CPU per 512-d vector on a 10k-vector index). Measured on 9,000 clustered 512-d vectors: 100 -> 27 ms CPU per 30-vector commit, recall@10 0.940;
 32 -> 18 ms, recall@10 0.943; 16 -> 14 ms, recall@10 0.907."""
 
 
