@@ -15,8 +15,9 @@ import shutil
 import socket
 import subprocess
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -72,6 +73,24 @@ def driver(neo4j_server: tuple[str, tuple[str, str] | None]) -> Iterator[object]
     drv.verify_connectivity()
     yield drv
     drv.close()
+
+
+@pytest.fixture
+def index_state(driver: Any) -> Callable[[str], dict[str, int]]:
+    """How a map's objects stand with the vector index: ``queued`` (``:IndexPending``), ``copies`` (with an
+    ``embedding_indexed``) and ``n`` (all, retired ones included)."""
+
+    def state(map_id: str) -> dict[str, int]:
+        with driver.session() as s:
+            return dict(
+                s.run(
+                    "MATCH (o:Object {map_id: $m}) RETURN count(CASE WHEN o:IndexPending THEN 1 END) AS queued, "
+                    "count(o.embedding_indexed) AS copies, count(o) AS n",
+                    m=map_id,
+                ).single()
+            )
+
+    return state
 
 
 @pytest.fixture

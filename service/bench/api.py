@@ -84,6 +84,7 @@ def _unit_rows(x: np.ndarray) -> np.ndarray:
 
 def ensure_bench_map(driver: Any, encoder: Any, n_objects: int, seed: int = 0) -> BenchMap:
     """Create (or reuse) the map ``bench-api-<n>`` with ``n_objects`` alive objects."""
+    from service.store.indexer import index_queued
     from service.store.repository import MapStore
 
     store = MapStore(driver)
@@ -131,8 +132,7 @@ def ensure_bench_map(driver: Any, encoder: Any, n_objects: int, seed: int = 0) -
             map_id,
             FrameDelta(frame=info, segments=(), created=tuple(o.id for o in objs), objects=tuple(objs)),
         )
-    while store.index_embeddings(map_id, 1000) == 1000:  # the worker's indexer would have written them
-        pass
+    index_queued(store, map_id)  # the worker's indexer would have written them
     return BenchMap(map_id, n_objects, planted_ids)
 
 

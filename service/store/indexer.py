@@ -19,6 +19,24 @@ from typing import Any
 log = logging.getLogger(__name__)
 
 
+def index_queued(
+    store: Any, map_id: str, limit: int = 1000, passes: list[tuple[float, int]] | None = None
+) -> int:
+    """Write all of a map's queued vector-index copies, ``limit`` objects per transaction; returns how many.
+
+    ``passes`` gets (milliseconds, objects written) of each transaction.
+    """
+    written = 0
+    while True:
+        t = time.perf_counter()
+        n = store.index_embeddings(map_id, limit)
+        if passes is not None:
+            passes.append(((time.perf_counter() - t) * 1e3, n))
+        written += n
+        if n < limit:
+            return written
+
+
 class EmbeddingIndexer:
     """A background writer of one map's queued vector-index copies (``MapStore.index_embeddings``).
 
@@ -102,15 +120,9 @@ class EmbeddingIndexer:
             if self._queued == 0:
                 return 0
             self._queued = 0
-        written = 0
+        n_passes = len(self.passes)
         try:
-            while True:
-                t = time.perf_counter()
-                n = self._store.index_embeddings(self.map_id, self.limit)
-                self.passes.append(((time.perf_counter() - t) * 1e3, n))
-                written += n
-                if n < self.limit:
-                    return written
+            return index_queued(self._store, self.map_id, self.limit, self.passes)
         except Exception as exc:  # any failure leaves the queue in the graph, for the next pass
             self.errors += 1
             with self._lock:
@@ -118,4 +130,4 @@ class EmbeddingIndexer:
             log.warning(
                 "map %s: writing queued vector-index copies failed, retrying later: %s", self.map_id, exc
             )
-            return written
+            return sum(n for _, n in self.passes[n_passes:])

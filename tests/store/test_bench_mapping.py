@@ -6,7 +6,9 @@ from service.bench.mapping import latency
 from service.bench.report import speed_probe_s
 
 
-def test_latency_run_commits_every_frame_and_writes_the_queued_index_copies(store, driver, map_id) -> None:
+def test_latency_run_commits_every_frame_and_writes_the_queued_index_copies(
+    store, index_state, map_id
+) -> None:
     try:
         points, rss_per_k = latency([120], segments=12, timed_frames=6, store=store, map_id=map_id)
         (p,) = points
@@ -16,12 +18,7 @@ def test_latency_run_commits_every_frame_and_writes_the_queued_index_copies(stor
         assert set(p.stage_p50_ms) == {"stage1", "stage2", "predicates"}
         assert p.full_merge_ms is not None and rss_per_k >= 0
         assert store.last_frame(map_id) is not None
-        with driver.session() as s:
-            row = s.run(
-                "MATCH (o:Object {map_id: $m}) RETURN count(CASE WHEN o:IndexPending THEN 1 END) AS queued, "
-                "count(o.embedding_indexed) AS copies, count(o) AS n",
-                m=map_id,
-            ).single()
+        row = index_state(map_id)
         # The bench's indexer ran as the worker's does and drained the queue when the run ended.
         assert row["queued"] == 0 and row["copies"] == row["n"] > 0
     finally:

@@ -93,7 +93,9 @@ def _run(store: Any, map_id: str, frames: int = N_FRAMES, **kw: Any) -> Any:
 
 
 @pytest.mark.neo4j
-def test_worker_commits_each_frame_and_the_stored_state_is_the_mappers(driver: Any, map_id: str) -> None:
+def test_worker_commits_each_frame_and_the_stored_state_is_the_mappers(
+    driver: Any, map_id: str, index_state: Any
+) -> None:
     store = _store(driver)
     rep = _run(store, map_id)
     assert (rep.frames_committed, rep.frames_skipped, rep.last_frame) == (N_FRAMES, 0, N_FRAMES - 1)
@@ -106,13 +108,8 @@ def test_worker_commits_each_frame_and_the_stored_state_is_the_mappers(driver: A
     assert merges > 0
     assert state_diffs(store.load_state(map_id), mapper.state()) == []
     assert rep.objects == mapper.n_objects
-    # The run wrote every vector-index copy its commits queued: none is left queued, each is the exact embedding.
-    with driver.session() as s:
-        row = s.run(
-            "MATCH (o:Object {map_id: $m}) RETURN count(CASE WHEN o:IndexPending THEN 1 END) AS queued, "
-            "count(CASE WHEN o.embedding_indexed IS NOT NULL THEN 1 END) AS copies, count(o) AS n",
-            m=map_id,
-        ).single()
+    # The run wrote every vector-index copy its commits queued: none is left queued, every object has one.
+    row = index_state(map_id)
     assert row["queued"] == 0 and row["copies"] == row["n"] > rep.objects  # retired objects included
     assert rep.embeddings_indexed >= row["n"]
     # A second run finds everything committed and changes nothing.
