@@ -112,7 +112,7 @@ def latency(
             t = time.perf_counter()
             result = store.commit_frame(map_id, delta)
             ms = (time.perf_counter() - t) * 1e3
-            for k, v in getattr(result, "timings_ms", ()):
+            for k, v in result.timings_ms:
                 commit_parts.setdefault(k, []).append(v)
             if indexer is not None:
                 indexer.queued(result.embeddings_queued)

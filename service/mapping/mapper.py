@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -181,6 +182,14 @@ _COLUMNS = np.array(
 )
 
 
+def _starts(sizes: Sequence[int] | np.ndarray) -> np.ndarray:
+    """Where each of consecutive chunks of these sizes starts in their concatenation (int64)."""
+    sizes = np.asarray(sizes, dtype=np.int64)
+    out = np.zeros(sizes.shape[0], dtype=np.int64)
+    np.cumsum(sizes[:-1], out=out[1:])
+    return out
+
+
 def _in_columns(keys: np.ndarray, lo: np.ndarray) -> np.ndarray:
     """Whether ``keys`` (sorted) holds a key in [lo, lo + 2], elementwise."""
     pos = np.searchsorted(keys, lo)
@@ -331,7 +340,7 @@ class Mapper:
         if not todo:
             return
         counts = np.array([c.shape[0] for c in cells], dtype=np.int64)
-        starts = np.concatenate([[0], np.cumsum(counts[:-1])])
+        starts = _starts(counts)
         allc = np.concatenate(cells)
         # Integer extremes and sums are exact, so these equal float64 reductions over all the cells.
         cmin = np.minimum.reduceat(allc, starts, axis=0).astype(np.int64)
@@ -360,9 +369,8 @@ class Mapper:
         # The descriptor from an evenly spaced sample of the (sorted) cells: a deterministic function of the
         # voxel set, at a fraction of the cost for large objects.
         samples = [o.keys[:: max(1, o.keys.size // _GEOMETRY_SAMPLE)] for o in todo]
-        sample_starts = np.concatenate([[0], np.cumsum([x.size for x in samples[:-1]])])
         centres = (geo.unpack(np.concatenate(samples)).astype(np.float64) + 0.5) * vs
-        d = geo.descriptors(centres, sample_starts).astype(np.float64)
+        d = geo.descriptors(centres, _starts([x.size for x in samples])).astype(np.float64)
         # Voxel centres span one cell less than the surfaces they sample.
         d[:, 6:9] += vs
         d[:, 9] = d[:, 6:9].max(axis=1)
@@ -405,7 +413,7 @@ class Mapper:
         out = []
         # The cells of all segments packed in one pass; each segment's keys are then a sorted slice.
         cells = [np.asarray(seg.voxels).reshape(-1, 3) for seg in local.segments]
-        ends = np.cumsum([c.shape[0] for c in cells], dtype=np.int64)
+        starts = _starts([c.shape[0] for c in cells])
         packed = geo.pack_raw(np.concatenate(cells)) if cells else np.zeros(0, dtype=np.int64)
         for j, seg in enumerate(local.segments):
             if seg.dense.shape != (self.spec.dense_dim,):
@@ -423,7 +431,7 @@ class Mapper:
                 raise InvalidInput(
                     f"frame {local.frame_index} segment {j}: view_score is {vs}, expected a number in (0, 1]"
                 )
-            keys = geo.unique_sorted(packed[ends[j] - cells[j].shape[0] : ends[j]])
+            keys = geo.unique_sorted(packed[starts[j] : starts[j] + cells[j].shape[0]])
             step = max(1, -(-keys.size // self.config.stage1.fit_sample))
             out.append(_Prepared(seg, keys, max(vs, _MIN_WEIGHT), keys[::step], geo.normalise(seg.dense)))
         return out

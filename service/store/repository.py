@@ -56,8 +56,8 @@ HNSW_M = 16
 HNSW_EF_CONSTRUCTION = 32
 """HNSW build beam of the vector index. Every frame used to upsert ~30 embeddings inside its commit (now in the
 indexer's batches beside it), and Lucene's default (100) made that the largest cost of a commit (about 1 ms of
-server CPU per 512-d vector on a 10k-vector index). Measured on 9,000 clustered 512-d vectors: 100 -> 27 ms CPU per 30-vector commit, recall@10 0.940;
-32 -> 18 ms, recall@10 0.943; 16 -> 14 ms, recall@10 0.907."""
+server CPU per 512-d vector on a 10k-vector index). Measured on 9,000 clustered 512-d vectors: 100 -> 27 ms CPU
+per 30-vector commit, recall@10 0.940; 32 -> 18 ms, recall@10 0.943; 16 -> 14 ms, recall@10 0.907."""
 
 
 def frame_uid(map_id: str, frame_idx: int) -> str:
