@@ -55,6 +55,15 @@ class Stage2Config(_Strict):
     """Voxel overlap |A ∩ B| / min(|A|, |B|) needed to merge two objects."""
     min_cosine: float = Field(default=0.3, ge=-1.0, le=1.0)
     """Feature stability: dense-feature cosine of the two running means needed to merge them."""
+    bridge_min_obs: int | None = Field(default=3, ge=1)
+    """Objects observed at least this many times are *established*: two groups of merge edges that each hold
+    one join only through an edge between two established members, never through a fragment that overlaps
+    both (it joins the one it overlaps most). Chains of fragments still collapse in the frame they appear;
+    what this stops is a segment that straddles two neighbours (a tray's rim over the next tray, a shelf board
+    under two toys) chaining them into one object. ``None``: plain transitive merging. Measured on the
+    offline preset at noise 1 (``ssg bench mapping --quality``, seeds 11, 13, 17, 19, 23, active refinement):
+    F1@0.5 0.857 / 0.596 / 0.714 / 0.612 / 0.491 -> 0.857 / 0.586 / 0.714 / 0.612 / 0.586; at noise 0 the
+    mean moved from 0.542 to 0.543, and the oracle preset did not change at either noise (2 to 5: the same)."""
     hash_cell_m: float = Field(default=0.2, gt=0.0)
     """Side of the spatial-hash cell (a block of voxels) through which neighbours are found."""
     full_every: int = Field(default=10, ge=1)

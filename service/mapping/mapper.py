@@ -7,8 +7,10 @@
    threshold, otherwise it becomes a new object. No segment is ever dropped.
 2. **Stage 2, active refinement**: the objects created or modified in this frame are compared with the
    objects sharing a voxel block with them (spatial hash), by voxel overlap and feature stability; all merge
-   edges go into one union-find, so a chain A-B-C collapses in the frame it appears. The oldest object of each
-   group survives; the others are retired (``retired_frame``, a ``Merge``), never deleted.
+   edges go into one union-find, so a chain A-B-C collapses in the frame it appears, except that two
+   established objects (``Stage2Config.bridge_min_obs``) are never joined by a fragment overlapping both. The
+   oldest object of each group survives; the others are retired (``retired_frame``, a ``Merge``), never
+   deleted.
 3. **Spurious objects** (seen once, tiny, not seen again within a grace period) are retired without a merge;
    their observations stay in history (see ``SpuriousConfig``).
 4. **Predicates** for touching pairs from the configured model; changes become upserts and removals.
@@ -521,8 +523,8 @@ class Mapper:
         into.last = max(into.last, o.last)
         self._add_keys(into, o.keys, o.level)
 
-    def _merge_edges(self, active: list[int]) -> list[tuple[int, int]]:
-        """Pairs (a, b), a < b, of alive objects that stage 2 wants merged; each pair tested once."""
+    def _merge_edges(self, active: list[int]) -> list[tuple[int, int, float]]:
+        """Triples (a, b, overlap), a < b, of alive objects that stage 2 wants merged; each pair tested once."""
         c = self.config.stage2
         seen: set[tuple[int, int]] = set()
         edges = []
@@ -536,9 +538,40 @@ class Mapper:
                 ob = self._objs[b]
                 if float(oa.dense @ ob.dense) < c.min_cosine:
                     continue
-                if geo.overlap(oa.keys, oa.level, ob.keys, ob.level) >= c.min_overlap:
-                    edges.append(pair)
+                ov = geo.overlap(oa.keys, oa.level, ob.keys, ob.level)
+                if ov >= c.min_overlap:
+                    edges.append((*pair, ov))
         return edges
+
+    def _merge_groups(self, edges: list[tuple[int, int, float]]) -> dict[int, list[int]]:
+        """The groups to merge (root -> sorted members): union-find over the edges, so chains collapse at once.
+
+        One guard (``Stage2Config.bridge_min_obs``): two groups that each hold an established object join only
+        through an edge between two established members, never through a fragment that overlaps both. Edges
+        are taken strongest overlap first, so a bridging fragment joins the group it overlaps most.
+        """
+        k = self.config.stage2.bridge_min_obs
+        uf = UnionFind()
+        direct = {(a, b) for a, b, _ in edges}
+        established: dict[int, frozenset[int]] = {}
+
+        def est(root: int) -> frozenset[int]:
+            # A root never joined is a group of its own.
+            if root not in established:
+                mature = k is not None and self._objs[root].n_obs >= k
+                established[root] = frozenset((root,) if mature else ())
+            return established[root]
+
+        for a, b, _ in sorted(edges, key=lambda e: (-e[2], e[0], e[1])):
+            ra, rb = uf.find(a), uf.find(b)
+            if ra == rb:
+                continue
+            ea, eb = est(ra), est(rb)
+            if ea and eb and not any((min(x, y), max(x, y)) in direct for x in ea for y in eb):
+                continue  # two established objects with no direct evidence: a bridge, not a duplicate
+            uf.union(a, b)
+            established[min(ra, rb)] = ea | eb
+        return uf.groups()
 
     def integrate(self, local: LocalGraph) -> FrameDelta:
         """Associate one frame's local graph with the map and return the change to commit.
@@ -591,10 +624,7 @@ class Mapper:
                 active = sorted(self._objs)
         survivor: dict[int, int] = {}
         if active:
-            uf = UnionFind()
-            for a, b in self._merge_edges(active):
-                uf.union(a, b)
-            for root, members in uf.groups().items():
+            for root, members in self._merge_groups(self._merge_edges(active)).items():
                 if len(members) < 2:
                     continue
                 into = self._objs[root]

@@ -47,3 +47,16 @@ def test_bad_files_are_clear_errors(tmp_path: Path) -> None:
     mode.write_text('{"refinement": "sometimes"}')
     with pytest.raises(InvalidInput, match="refinement"):
         load_mapping_config(mode)
+
+
+def test_bridge_guard_is_a_count_or_off(tmp_path: Path) -> None:
+    off = tmp_path / "off.toml"
+    off.write_text("[stage2]\nbridge_min_obs = 5\n")
+    assert load_mapping_config(off).stage2.bridge_min_obs == 5
+    off.write_text('{"stage2": {"bridge_min_obs": null}}')
+    off = off.rename(tmp_path / "off.json")
+    assert load_mapping_config(off).stage2.bridge_min_obs is None
+    zero = tmp_path / "zero.json"
+    zero.write_text('{"stage2": {"bridge_min_obs": 0}}')
+    with pytest.raises(InvalidInput, match="bridge_min_obs"):
+        load_mapping_config(zero)

@@ -11,7 +11,7 @@ from service.mapping import synthetic as syn
 from service.mapping.compare import delta_diffs, state_diffs
 from service.mapping.config import MappingConfig, SpuriousConfig, Stage2Config
 from service.mapping.mapper import Mapper
-from service.records import MapSpec, MapState, ObjectState, Predicate
+from service.records import MapSpec, MapState, Merge, ObjectState, Predicate
 
 VS = 0.05
 D, E = 32, 16
@@ -103,6 +103,46 @@ def test_chain_a_b_c_collapses_within_one_frame() -> None:
     (alive,) = m.state().objects
     assert alive.id == "m:O0" and alive.n_obs == 3
     assert alive.bbox_min[0] == pytest.approx(0.0) and alive.bbox_max[0] == pytest.approx(0.9)
+
+
+def _bridge(config: MappingConfig) -> tuple[Mapper, object]:
+    """A and C, seen three times each and never overlapping, then one segment B over 2/3 of A and all of C."""
+    f = syn.unit(D, 1)
+    m = Mapper(_spec(), config)
+    for frame in range(3):
+        m.integrate(
+            syn.local_graph(
+                frame,
+                [
+                    _seg([0.0, 0, 0], [0.3, 0.3, 0.3], syn.jitter(f, 0.1, 10 + frame)),
+                    _seg([0.6, 0, 0], [0.9, 0.3, 0.3], syn.jitter(f, 0.1, 20 + frame)),
+                ],
+            )
+        )
+    b = _seg([0.1, 0, 0], [0.9, 0.6, 0.3], syn.jitter(f, 0.1, 30))
+    a_keys, c_keys, b_keys = (geo.pack(o.voxels) for o in (*m.state().objects, b))
+    assert geo.overlap(a_keys, 0, c_keys, 0) == 0.0
+    assert geo.overlap(a_keys, 0, b_keys, 0) == pytest.approx(2 / 3)
+    assert geo.overlap(c_keys, 0, b_keys, 0) == 1.0
+    return m, m.integrate(syn.local_graph(3, [b]))
+
+
+def test_a_fragment_over_two_established_objects_joins_one_of_them() -> None:
+    m, d = _bridge(MappingConfig())
+    # B is a new object (it fits neither well enough for stage 1), and stage 2 has edges A-B and B-C but
+    # none A-C: both A and C are established (3 observations), so B joins C, which it overlaps most.
+    assert d.created == ("m:O2",)
+    assert d.merges == (Merge(absorbed="m:O2", into="m:O1"),)
+    assert [(o.id, o.n_obs) for o in m.state().objects] == [("m:O0", 3), ("m:O1", 4)]
+
+
+def test_without_the_guard_a_fragment_chains_established_objects() -> None:
+    m, d = _bridge(MappingConfig(stage2=Stage2Config(bridge_min_obs=None)))
+    assert {(x.absorbed, x.into) for x in d.merges} == {("m:O1", "m:O0"), ("m:O2", "m:O0")}
+    assert [(o.id, o.n_obs) for o in m.state().objects] == [("m:O0", 7)]
+    # Objects seen fewer times than bridge_min_obs are not established: the chain collapses as before.
+    m, d = _bridge(MappingConfig(stage2=Stage2Config(bridge_min_obs=4)))
+    assert [(o.id, o.n_obs) for o in m.state().objects] == [("m:O0", 7)]
 
 
 def test_greedy_only_keeps_the_chain_fragments() -> None:
