@@ -14,9 +14,9 @@ $SSG bench mapping --json "$OUT/mapping.json"
 $SSG bench pipeline --json "$OUT/pipeline.json"
 $SSG bench encoders --json "$OUT/encoders.json"
 $SSG bench api --json "$OUT/api.json"
-# Association quality: three seeds at noise 0 and 1 (40 frames, 320x240), both presets, three refinement modes.
+# Association quality: five seeds at noise 0 and 1 (40 frames, 320x240), both presets, three refinement modes.
 seqs=()
-for seed in 11 13 17; do
+for seed in 11 13 17 19 23; do
   for noise in 0 1; do
     d=var/bench-seq/s${seed}n${noise}
     [ -f "$d/meta.json" ] || $SSG sim --out "$d" --seed $seed --frames 40 --width 320 --height 240 --noise $noise >/dev/null
