@@ -63,7 +63,8 @@ class Stage2Config(_Strict):
     under two toys) chaining them into one object. ``None``: plain transitive merging. Measured on the
     offline preset at noise 1 (``ssg bench mapping --quality``, seeds 11, 13, 17, 19, 23, active refinement):
     F1@0.5 0.857 / 0.596 / 0.714 / 0.612 / 0.491 -> 0.857 / 0.586 / 0.714 / 0.612 / 0.586; at noise 0 the
-    mean moved from 0.542 to 0.543, and the oracle preset did not change at either noise (2 to 5: the same)."""
+    mean moved from 0.542 to 0.543, and the oracle preset did not change at either noise; every value from 2 to 5
+    gave these same figures."""
     hash_cell_m: float = Field(default=0.2, gt=0.0)
     """Side of the spatial-hash cell (a block of voxels) through which neighbours are found."""
     full_every: int = Field(default=10, ge=1)

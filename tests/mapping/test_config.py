@@ -50,11 +50,11 @@ def test_bad_files_are_clear_errors(tmp_path: Path) -> None:
 
 
 def test_bridge_guard_is_a_count_or_off(tmp_path: Path) -> None:
-    off = tmp_path / "off.toml"
-    off.write_text("[stage2]\nbridge_min_obs = 5\n")
-    assert load_mapping_config(off).stage2.bridge_min_obs == 5
+    five = tmp_path / "five.toml"
+    five.write_text("[stage2]\nbridge_min_obs = 5\n")
+    assert load_mapping_config(five).stage2.bridge_min_obs == 5
+    off = tmp_path / "off.json"
     off.write_text('{"stage2": {"bridge_min_obs": null}}')
-    off = off.rename(tmp_path / "off.json")
     assert load_mapping_config(off).stage2.bridge_min_obs is None
     zero = tmp_path / "zero.json"
     zero.write_text('{"stage2": {"bridge_min_obs": 0}}')
