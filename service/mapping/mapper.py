@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from service.errors import Conflict, InvalidInput
+from service.ids import object_id, object_seq, segment_id
 from service.mapping import geometry as geo
 from service.mapping.config import MappingConfig
 from service.mapping.index import BoxGrid, UnionFind, VoxelHash
@@ -50,24 +51,6 @@ from service.records import (
 
 _MIN_WEIGHT = 1e-3
 _GEOMETRY_SAMPLE = 256
-
-
-def object_id(map_id: str, seq: int) -> str:
-    """The deterministic id of the ``seq``-th object of a map."""
-    return f"{map_id}:O{seq}"
-
-
-def object_seq(oid: str) -> int:
-    """The sequence number inside an object id ``{map_id}:O{seq}``."""
-    _, sep, tail = oid.rpartition(":O")
-    if not sep or not tail.isdigit():
-        raise InvalidInput(f"object id {oid!r} is not of the form '<map_id>:O<seq>'")
-    return int(tail)
-
-
-def segment_id(map_id: str, frame: int, j: int) -> str:
-    """The deterministic id of the ``j``-th segment of a frame."""
-    return f"{map_id}:F{frame}:S{j}"
 
 
 class _Obj:

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from service import ids
 from service.records import (
     DESCRIPTOR_DIM,
     FrameDelta,
@@ -66,7 +67,7 @@ def segment(
     vox = state.voxels[: min(n_voxels, len(state.voxels))]
     jitter = rng.normal(0, 0.005, 3).astype(np.float32)
     return SegmentRecord(
-        id=f"{map_id}:F{frame_idx}:S{j}",
+        id=ids.segment_id(map_id, frame_idx, j),
         object_id=object_id,
         centroid=(state.centroid + jitter).astype(np.float32),
         bbox_min=(state.bbox_min + jitter).astype(np.float32),
@@ -118,7 +119,7 @@ class SyntheticMap:
 
     def new_object(self, frame_idx: int) -> ObjectState:
         rng = self._rng
-        oid = f"{self.spec.map_id}:O{self.next_seq}"
+        oid = ids.object_id(self.spec.map_id, self.next_seq)
         self.next_seq += 1
         origin = rng.integers(-400, 400, 3)
         vox = voxel_block(rng, self.voxels_per_object, origin)
