@@ -40,6 +40,9 @@ class Neo4jSettings(BaseSettings):
         default="neo4j", validation_alias=AliasChoices("NEO4J_DATABASE", "SSG_NEO4J__DATABASE")
     )
     """Database name inside the DBMS."""
+    read_retry_s: float = Field(default=2.0, gt=0)
+    """How long a READ transaction (an API request, an MCP tool call) retries a transient store failure before
+    it fails (503): the driver's default, 30 s, would hold every request of an outage for half a minute."""
 
 
 class LocalNeo4jSettings(BaseModel):

@@ -1,85 +1,60 @@
 """MCP server for LLM agents (stdio): ``get_schema``, ``read_cypher``, ``text_query``, ``get_object``.
 
-The tools use the same code as the HTTP API (``QueryRepository``, the Cypher guard, the text-query route's
-logic), over one process-wide Neo4j driver and one READ session per tool call. Start with ``ssg mcp``.
+The tools use the same code as the HTTP API (``MapReader``, the Cypher guard, ``service.api.queries``), over
+the process's ``Runtime`` (its driver, READ-session options and text encoders from the model settings) and one
+READ session per tool call. Start with ``ssg mcp``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+import inspect
+from collections.abc import Callable
 from typing import Any
 
-from neo4j import READ_ACCESS
-
-from service.api import models
-from service.api.deps import READ_RETRY_S, EncoderCache, ReadOnlyDriver
-from service.api.repository import QueryRepository, SizeCache
-from service.api.routes.query import run_text_query
+from service.api import models, queries, views
 from service.api.schema import build_schema
-from service.config import Settings
 from service.errors import SSGError
-from service.pipeline.protocols import TextEncoder
-from service.store.repository import MapStore
+from service.runtime import Runtime
 
 
 class AgentTools:
-    """The tool implementations, callable directly (tests) or through the MCP server."""
+    """The tool implementations, callable directly (tests) or through the MCP server.
 
-    def __init__(
-        self,
-        driver: Any,
-        settings: Settings,
-        text_encoder_factory: Callable[[str], TextEncoder] | None = None,
-    ) -> None:
-        self.driver = driver
-        self.settings = settings
-        self.store = MapStore(ReadOnlyDriver(driver), database=settings.neo4j.database)
-        self.encoders = EncoderCache(text_encoder_factory)
-        self.sizes = SizeCache()
+    Args:
+        runtime: the process's runtime: its driver, database, READ-session options and text encoders.
+    """
 
-    @contextmanager
-    def _repo(self) -> Iterator[QueryRepository]:
-        with self.driver.session(
-            database=self.settings.neo4j.database,
-            default_access_mode=READ_ACCESS,
-            max_transaction_retry_time=READ_RETRY_S,
-        ) as s:
-            yield QueryRepository(
-                s,
-                self.store,
-                cypher_timeout_s=self.settings.api.cypher_timeout_s,
-                cypher_row_limit=self.settings.api.cypher_row_limit,
-                sizes=self.sizes,
-            )
+    def __init__(self, runtime: Runtime) -> None:
+        self.runtime = runtime
 
     def get_schema(self) -> dict[str, Any]:
         """The graph model: labels, relationship types, properties with units and meaning, example queries."""
-        with self._repo() as repo:
-            limits = {
-                "cypher_timeout_s": self.settings.api.cypher_timeout_s,
-                "cypher_row_limit": float(self.settings.api.cypher_row_limit),
-            }
-            return build_schema(repo.introspect(), limits).model_dump()
+        api = self.runtime.settings.api
+        limits = {"cypher_timeout_s": api.cypher_timeout_s, "cypher_row_limit": float(api.cypher_row_limit)}
+        with self.runtime.reader() as reader:
+            return build_schema(reader.introspect(), limits).model_dump()
 
     def read_cypher(self, query: str, params: dict[str, Any] | None = None) -> dict[str, Any]:
         """Run one read-only Cypher query (guarded, READ transaction, timeout, row limit)."""
-        with self._repo() as repo:
-            r = repo.cypher(query, params or {})
+        with self.runtime.reader() as reader:
+            r = reader.cypher(query, params or {})
             return models.CypherResponse(
-                columns=r.columns, rows=r.rows, truncated=r.truncated, row_limit=repo.cypher_row_limit
+                columns=r.columns,
+                rows=r.rows,
+                truncated=r.truncated,
+                row_limit=reader.limits.cypher_row_limit,
             ).model_dump()
 
     def text_query(self, map_id: str, text: str, top_k: int = 5, as_of: int | None = None) -> dict[str, Any]:
         """Objects of a map ranked by cosine similarity to a text (open-vocabulary query)."""
         q = models.TextQuery(text=text, top_k=top_k, as_of=as_of)
-        with self._repo() as repo:
-            return run_text_query(repo, self.encoders, map_id, q).model_dump()
+        with self.runtime.reader() as reader:
+            return queries.text_query(reader, self.runtime.text_encoders, map_id, q).model_dump()
 
     def get_object(self, object_id: str) -> dict[str, Any]:
         """One object: geometry summary, features, relations, merges, observations."""
-        with self._repo() as repo:
-            return repo.get_object(object_id).model_dump()
+        with self.runtime.reader() as reader:
+            return views.object_detail(reader.object_detail(object_id)).model_dump()
 
 
 def build_server(tools: AgentTools) -> Any:
@@ -105,8 +80,6 @@ def build_server(tools: AgentTools) -> Any:
         call.__name__ = fn.__name__
         call.__doc__ = fn.__doc__
         call.__annotations__ = fn.__annotations__
-        import inspect
-
         call.__signature__ = inspect.signature(fn)  # type: ignore[attr-defined]
         return call
 
@@ -115,12 +88,6 @@ def build_server(tools: AgentTools) -> Any:
     return server
 
 
-def serve_stdio(settings: Settings) -> None:
+def serve_stdio(runtime: Runtime) -> None:
     """Run the MCP server on stdio until the client disconnects."""
-    from service.store.driver import create_driver
-
-    driver = create_driver(settings)
-    try:
-        build_server(AgentTools(driver, settings)).run("stdio")
-    finally:
-        driver.close()
+    build_server(AgentTools(runtime)).run("stdio")

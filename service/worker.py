@@ -269,7 +269,7 @@ def run_worker(
         preset: perception preset; ignored when ``pipeline`` is given.
         config_file: TOML/JSON with a ``[mapping]`` section (and the pipeline's sections).
         frames: stop after this many frames of the source (counting skipped ones), ``None``: all.
-        store: a ``MapStore``; default: one on the process's driver from the settings.
+        store: a ``MapStore``; default: the one of a ``Runtime`` opened from the settings.
         lease_ttl_s: lease lifetime; renewed every third of it.
         lease_wait_s: how long to wait for another writer's live lease (default: one ttl plus 5 s, enough for the
             lease of a killed worker to expire).
@@ -288,15 +288,12 @@ def run_worker(
     frames_iter = (
         source if source is not None else open_frames(source_spec or "", spool_dir=spool_dir, follow=follow)
     )
-    driver = None
+    runtime = None
     if store is None:
-        from service.config import get_settings
-        from service.store.driver import create_driver
-        from service.store.repository import MapStore
+        from service.runtime import Runtime
 
-        settings = get_settings()
-        driver = with_retry(lambda: create_driver(settings), "connect", policy, report)
-        store = MapStore(driver, settings.neo4j.database)
+        runtime = with_retry(Runtime.open, "connect", policy, report)
+        store = runtime.store()
     t_start = time.monotonic()
     try:
         with_retry(lambda: store.apply_schema(int(pipe.semantic_dim)), "schema", policy, report)
@@ -366,8 +363,8 @@ def run_worker(
             lease.release()
     finally:
         report.elapsed_s = time.monotonic() - t_start
-        if driver is not None:
-            driver.close()
+        if runtime is not None:
+            runtime.close()
     return report
 
 

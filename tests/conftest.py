@@ -102,3 +102,19 @@ def map_id() -> str:
 @pytest.fixture(scope="session")
 def repo_root() -> Path:
     return Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def runtime(driver: Any) -> Any:
+    """The service's composition root on the session's driver (default settings, database ``neo4j``)."""
+    from service.config import Settings
+    from service.runtime import Runtime
+
+    return Runtime(Settings(), driver)
+
+
+@pytest.fixture
+def reader(runtime: Any) -> Iterator[Any]:
+    """The read side (``MapReader``) over one READ session, as a request gets it."""
+    with runtime.reader() as r:
+        yield r

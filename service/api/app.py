@@ -1,7 +1,7 @@
 """The FastAPI application: ``create_app(settings)``; ``ssg api`` serves it with uvicorn.
 
-One Neo4j driver per process, created in the lifespan (or passed in by tests); one READ session per request
-through ``deps.get_repository``. Domain errors (``service.errors``) map to HTTP statuses in ``ERROR_STATUS``,
+One ``service.runtime.Runtime`` per app, opened in the lifespan (or built on a driver that tests pass in); one
+READ session per request through ``deps.get_reader``. Domain errors (``service.errors``) map to HTTP statuses in ``ERROR_STATUS``,
 the one place that does it; every error body is ``{"error": <class>, "detail": <what was wrong, what was
 expected>}``.
 """
@@ -17,16 +17,16 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
+from neo4j import Driver
 from neo4j.exceptions import ServiceUnavailable, SessionExpired
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from service import errors
-from service.api.deps import AuthError, EncoderCache, ReadOnlyDriver
+from service.api.deps import AuthError
 from service.api.metrics import Metrics
-from service.api.repository import SizeCache
 from service.api.security import KeyStore, KeyVerifier, check_startup, keys_file, reads_open
 from service.config import Settings, check_production, get_settings
-from service.pipeline.protocols import TextEncoder
+from service.runtime import Runtime, TextEncoderFactory
 from service.spool import Spool
 
 ERROR_STATUS: tuple[tuple[type[errors.SSGError], int], ...] = (
@@ -110,8 +110,8 @@ class _BodyTooLarge(Exception):
 def create_app(
     settings: Settings | None = None,
     *,
-    driver: Any | None = None,
-    text_encoder_factory: Callable[[str], TextEncoder] | None = None,
+    driver: Driver | None = None,
+    text_encoder_factory: TextEncoderFactory | None = None,
 ) -> FastAPI:
     """Build the app.
 
@@ -130,21 +130,16 @@ def create_app(
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        from service.store.repository import MapStore
-
         owned = None
-        if app.state.driver is None:
-            from service.store.driver import create_driver
-
-            owned = create_driver(settings)
-            app.state.driver = owned
-        app.state.store = MapStore(ReadOnlyDriver(app.state.driver), database=settings.neo4j.database)
+        if app.state.runtime is None:
+            owned = Runtime.open(settings, text_encoder_factory=text_encoder_factory)
+            app.state.runtime = owned
         try:
             yield
         finally:
             if owned is not None:
                 owned.close()
-                app.state.driver = None
+                app.state.runtime = None
 
     app = FastAPI(
         title="Scene-graph semantic mapping API",
@@ -156,18 +151,13 @@ def create_app(
         lifespan=lifespan,
     )
     app.state.settings = settings
-    app.state.driver = driver
-    app.state.store = None
+    app.state.runtime = (
+        None if driver is None else Runtime(settings, driver, text_encoder_factory=text_encoder_factory)
+    )
     app.state.verifier = verifier
     app.state.open_reads = reads_open(settings)
-    app.state.encoders = EncoderCache(text_encoder_factory, settings.models)
-    app.state.sizes = SizeCache()
     app.state.spool = Spool(settings.api.spool_dir, max_frames=settings.api.spool_max_frames)
     app.state.metrics = Metrics(app)
-    if driver is not None:
-        from service.store.repository import MapStore
-
-        app.state.store = MapStore(ReadOnlyDriver(driver), database=settings.neo4j.database)
 
     @app.exception_handler(errors.SSGError)
     async def _domain(_: Request, exc: errors.SSGError) -> JSONResponse:

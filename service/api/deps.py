@@ -1,39 +1,19 @@
-"""Typed FastAPI dependencies: settings, the repository (one READ session per request), auth, encoders, spool."""
+"""Typed FastAPI dependencies: settings, the reader (one READ session per request), auth, encoders, spool."""
 
 from __future__ import annotations
 
-import threading
+import math
 from collections.abc import Callable, Iterator
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import Depends, Request
-from neo4j import READ_ACCESS
 
-from service.api.repository import QueryRepository
 from service.api.security import KeyVerifier, Role
-from service.config import ModelSettings, Settings
+from service.config import Settings
 from service.errors import InvalidInput, StoreUnavailable
-from service.pipeline.protocols import TextEncoder
+from service.runtime import Runtime, TextEncoders
 from service.spool import Spool
-
-READ_RETRY_S = 2.0
-"""How long a request's read retries a transient store failure before answering 503 (the driver's default, 30 s,
-would hold every request of an outage for half a minute)."""
-
-
-class ReadOnlyDriver:
-    """The process's driver as the API hands it to ``MapStore``: READ sessions with the short retry budget."""
-
-    def __init__(self, driver: Any) -> None:
-        self._driver = driver
-
-    def session(self, **config: Any) -> Any:
-        config.setdefault("default_access_mode", READ_ACCESS)
-        config.setdefault("max_transaction_retry_time", READ_RETRY_S)
-        return self._driver.session(**config)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._driver, name)
+from service.store.reader import MapReader
 
 
 class AuthError(Exception):
@@ -44,32 +24,13 @@ class AuthError(Exception):
         self.status = status
 
 
-class EncoderCache:
-    """Text encoders loaded lazily, once per encoder name, shared by all requests of the process."""
-
-    def __init__(
-        self, factory: Callable[[str], TextEncoder] | None = None, models: ModelSettings | None = None
-    ) -> None:
-        self._factory = factory
-        self._models = models or ModelSettings()
-        self._encoders: dict[str, TextEncoder] = {}
-        self._lock = threading.Lock()
-
-    def get(self, name: str) -> TextEncoder:
-        with self._lock:
-            enc = self._encoders.get(name)
-            if enc is None:
-                enc = self._default(name) if self._factory is None else self._factory(name)
-                self._encoders[name] = enc
-            return enc
-
-    def _default(self, name: str) -> TextEncoder:
-        from service.pipeline.encoders import text_encoder_for
-
-        options: dict[str, object] = {"device": self._models.device}
-        if name.startswith("maskclip-") and self._models.clip_path is not None:
-            options["model_path"] = str(self._models.clip_path)
-        return text_encoder_for(name, **options)
+def get_runtime(request: Request) -> Runtime:
+    runtime: Runtime | None = request.app.state.runtime
+    if runtime is None:
+        raise StoreUnavailable(
+            "the API has no connection to Neo4j; expected the store to be reachable at start-up"
+        )
+    return runtime
 
 
 def get_settings(request: Request) -> Settings:
@@ -79,39 +40,20 @@ def get_settings(request: Request) -> Settings:
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 
 
-def get_repository(request: Request) -> Iterator[QueryRepository]:
-    """One READ session per request, closed when the response is sent."""
-    driver = getattr(request.app.state, "driver", None)
-    if driver is None:
-        raise StoreUnavailable(
-            "the API has no connection to Neo4j; expected the store to be reachable at start-up"
-        )
-    settings: Settings = request.app.state.settings
-    session = driver.session(
-        database=settings.neo4j.database,
-        default_access_mode=READ_ACCESS,
-        max_transaction_retry_time=READ_RETRY_S,
-    )
-    try:
-        yield QueryRepository(
-            session,
-            request.app.state.store,
-            cypher_timeout_s=settings.api.cypher_timeout_s,
-            cypher_row_limit=settings.api.cypher_row_limit,
-            sizes=request.app.state.sizes,
-        )
-    finally:
-        session.close()
+def get_reader(request: Request) -> Iterator[MapReader]:
+    """One READ session per request (``Runtime.reader``), closed when the response is sent."""
+    with get_runtime(request).reader() as reader:
+        yield reader
 
 
-RepoDep = Annotated[QueryRepository, Depends(get_repository)]
+ReaderDep = Annotated[MapReader, Depends(get_reader)]
 
 
-def get_encoders(request: Request) -> EncoderCache:
-    return request.app.state.encoders
+def get_encoders(request: Request) -> TextEncoders:
+    return get_runtime(request).text_encoders
 
 
-EncodersDep = Annotated[EncoderCache, Depends(get_encoders)]
+EncodersDep = Annotated[TextEncoders, Depends(get_encoders)]
 
 
 def get_spool(request: Request) -> Spool:
@@ -160,7 +102,7 @@ WriteAuth = Depends(require(Role.write))
 AdminAuth = Depends(require(Role.admin))
 
 
-def parse_vec3(text: str | None, what: str) -> list[float] | None:
+def parse_vec3(text: str | None, what: str) -> tuple[float, float, float] | None:
     """Parse ``"x,y,z"`` (metres).
 
     Raises:
@@ -168,8 +110,6 @@ def parse_vec3(text: str | None, what: str) -> list[float] | None:
     """
     if text is None:
         return None
-    import math
-
     parts = text.split(",")
     try:
         vals = [float(p) for p in parts]
@@ -177,4 +117,4 @@ def parse_vec3(text: str | None, what: str) -> list[float] | None:
         vals = []
     if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
         raise InvalidInput(f"{what} must be three finite numbers 'x,y,z' in metres, got {text!r}")
-    return vals
+    return (vals[0], vals[1], vals[2])

@@ -31,26 +31,12 @@ class _StateCollector(Collector):
         committed = GaugeMetricFamily(
             "ssg_frames_committed", "Frames committed to the graph", labels=["map_id"]
         )
-        driver = getattr(self.app.state, "driver", None)
-        if driver is not None:
-            from neo4j import READ_ACCESS
-
-            import cypher
-
+        runtime = getattr(self.app.state, "runtime", None)
+        if runtime is not None:
             # A scrape must not fail because the store is down; /ready reports that.
-            with contextlib.suppress(Exception):
-                settings = self.app.state.settings
-                with driver.session(
-                    database=settings.neo4j.database,
-                    default_access_mode=READ_ACCESS,
-                    max_transaction_retry_time=1.0,
-                ) as s:
-                    rows = s.execute_read(
-                        lambda tx: [r.data() for r in tx.run(cypher.load("api/frames_committed"))]
-                    )
-                for r in rows:
-                    if r["map_id"]:
-                        committed.add_metric([r["map_id"]], r["frames"])
+            with contextlib.suppress(Exception), runtime.reader() as reader:
+                for map_id, n in reader.frames_committed():
+                    committed.add_metric([map_id], n)
         yield committed
 
 

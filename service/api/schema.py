@@ -8,8 +8,8 @@ from importlib.resources import files
 from typing import Any
 
 from service.api import models
-from service.api.cypher_guard import ALLOWED_FUNCTION_NAMESPACES, ALLOWED_PROCEDURES
 from service.records import PREDICATES
+from service.store.cypher_guard import ALLOWED_FUNCTION_NAMESPACES, ALLOWED_PROCEDURES
 
 _PREDICATE_PROPS = {
     "score": "confidence in 0..1",

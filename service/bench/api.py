@@ -20,6 +20,7 @@ import numpy as np
 
 from service.bench.report import percentile_ms, print_table, write_json
 from service.config import Settings
+from service.ids import object_id
 from service.records import FrameDelta, FrameInfo, MapSpec, ObjectState
 
 PHRASES = (
@@ -82,16 +83,16 @@ def _unit_rows(x: np.ndarray) -> np.ndarray:
     return (x / np.linalg.norm(x, axis=1, keepdims=True)).astype(np.float32)
 
 
-def ensure_bench_map(driver: Any, encoder: Any, n_objects: int, seed: int = 0) -> BenchMap:
-    """Create (or reuse) the map ``bench-api-<n>`` with ``n_objects`` alive objects."""
+def ensure_bench_map(runtime: Any, encoder: Any, n_objects: int, seed: int = 0) -> BenchMap:
+    """Create (or reuse) the map ``bench-api-<n>`` with ``n_objects`` alive objects (``runtime``: a Runtime)."""
     from service.store.indexer import index_queued
-    from service.store.repository import MapStore
 
-    store = MapStore(driver)
+    store = runtime.store()
     store.apply_schema(DIM)
     map_id = f"bench-api-{n_objects}"
-    planted_ids = {q: f"{map_id}:O{i}" for i, q in enumerate(QUERIES)}
-    summary = next((m for m in store.list_maps() if m.map_id == map_id), None)
+    planted_ids = {q: object_id(map_id, i) for i, q in enumerate(QUERIES)}
+    with runtime.reader() as reader:
+        summary = next((m for m in reader.list_maps() if m.map_id == map_id), None)
     if summary is not None and summary.n_objects == n_objects:
         return BenchMap(map_id, n_objects, planted_ids)
     if summary is not None:
@@ -113,7 +114,7 @@ def ensure_bench_map(driver: Any, encoder: Any, n_objects: int, seed: int = 0) -
             cell = np.floor(c / 0.05).astype(np.int32)
             objs.append(
                 ObjectState(
-                    id=f"{map_id}:O{i}",
+                    id=object_id(map_id, i),
                     first_frame=f,
                     last_frame=f,
                     n_obs=1,
@@ -197,11 +198,11 @@ async def _load(base: str, maps: list[BenchMap], clients: int, duration_s: float
                         "/cypher",
                         json={
                             "query": "MATCH (o:Object {id: $id}) RETURN o.id, o.n_obs",
-                            "params": {"id": f"{m.map_id}:O{i % m.n_objects}"},
+                            "params": {"id": object_id(m.map_id, i % m.n_objects)},
                         },
                     )
                 elif kind == "object":
-                    r = await client.get(f"/objects/{m.map_id}:O{(i * 7) % m.n_objects}")
+                    r = await client.get(f"/objects/{object_id(m.map_id, (i * 7) % m.n_objects)}")
                 else:
                     r = await client.get(
                         f"/maps/{m.map_id}/objects", params={"near": "0,0,0", "radius": 3.0, "limit": 20}
@@ -253,7 +254,7 @@ def run(
     import httpx
 
     from service.pipeline.encoders import CONSE_NAME, text_encoder_for
-    from service.store.driver import create_driver
+    from service.runtime import Runtime
 
     if not 1 <= clients <= 256 or not 0 < duration_s <= 600:
         from service.errors import InvalidInput
@@ -262,14 +263,11 @@ def run(
     import torch
 
     torch.set_num_threads(1)  # as in the server process: the figure is one request's encoding cost
-    driver = create_driver(settings)
     encoder = text_encoder_for(CONSE_NAME)
-    try:
+    with Runtime.open(settings) as runtime:
         t0 = time.perf_counter()
-        maps = [ensure_bench_map(driver, encoder, n) for n in sizes]
+        maps = [ensure_bench_map(runtime, encoder, n) for n in sizes]
         setup_s = time.perf_counter() - t0
-    finally:
-        driver.close()
     enc_samples = []
     for i in range(50):
         t = time.perf_counter()
@@ -338,11 +336,11 @@ def run(
                     "/cypher",
                     json={
                         "query": "MATCH (o:Object {id: $id}) RETURN o.id AS id, o.n_obs AS n_obs",
-                        "params": {"id": f"{m.map_id}:O{(i * 37) % m.n_objects}"},
+                        "params": {"id": object_id(m.map_id, (i * 37) % m.n_objects)},
                     },
                 )
-                return (
-                    r.status_code == 200 and r.json()["rows"][0][0] == f"{m.map_id}:O{(i * 37) % m.n_objects}"
+                return r.status_code == 200 and r.json()["rows"][0][0] == object_id(
+                    m.map_id, (i * 37) % m.n_objects
                 )
 
             _latencies(client, 20, lookup)
@@ -370,14 +368,9 @@ def run(
         if server.is_alive():
             server.kill()
         if not keep:
-            from service.store.repository import MapStore
-
-            cleanup = create_driver(settings)
-            try:
+            with Runtime.open(settings) as cleanup:
                 for m in maps:
-                    MapStore(cleanup).delete_map(m.map_id)
-            finally:
-                cleanup.close()
+                    cleanup.store().delete_map(m.map_id)
     print_table(
         "ssg bench api (HTTP on 127.0.0.1, uvicorn 1 worker; latencies in ms)",
         ["measure", "p50", "p95", "target p95", "errors"],

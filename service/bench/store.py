@@ -9,20 +9,22 @@ the way a first implementation would.
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 from dataclasses import dataclass
+from importlib.resources import files
 from typing import Any
 from urllib.parse import urlparse
 
-import cypher
 from service.bench.report import percentile_ms, print_table, write_json
 from service.errors import Conflict
+from service.ids import frame_uid
 from service.records import FrameDelta, MapSpec
 from service.store import codec
 from service.store.indexer import EmbeddingIndexer
-from service.store.repository import MapStore
 from service.store.synthetic import SyntheticMap
+from service.store.writer import MapStore
 
 
 @dataclass(frozen=True)
@@ -50,21 +52,27 @@ class StoreBenchConfig:
     seed: int = 0
 
 
+@functools.cache
+def _naive(name: str) -> str:
+    """A statement of the naive baseline (``service/bench/naive/<name>.cypher``: benchmark, not product)."""
+    return files("service.bench").joinpath(f"naive/{name}.cypher").read_text(encoding="utf-8")
+
+
 def _naive_commit(session: Any, map_id: str, delta: FrameDelta, prev_idx: int | None) -> None:
     """The same graph as ``commit_frame`` writes, one auto-commit query per node and per relationship."""
     idx = delta.frame.index
     session.run(
-        cypher.load("store/naive_frame"),
+        _naive("frame"),
         map_id=map_id,
-        uid=f"{map_id}:F{idx}",
+        uid=frame_uid(map_id, idx),
         idx=idx,
         t=float(delta.frame.timestamp),
-        prev_uid=None if prev_idx is None else f"{map_id}:F{prev_idx}",
+        prev_uid=None if prev_idx is None else frame_uid(map_id, prev_idx),
     ).consume()
     for o in delta.objects:
         c = o.centroid
         session.run(
-            cypher.load("store/naive_object"),
+            _naive("object"),
             id=o.id,
             map_id=map_id,
             first_frame=o.first_frame,
@@ -83,10 +91,10 @@ def _naive_commit(session: Any, map_id: str, delta: FrameDelta, prev_idx: int | 
     for s in delta.segments:
         c = s.centroid
         session.run(
-            cypher.load("store/naive_segment"),
+            _naive("segment"),
             id=s.id,
             map_id=map_id,
-            frame_uid=f"{map_id}:F{idx}",
+            frame_uid=frame_uid(map_id, idx),
             frame_idx=idx,
             object_id=s.object_id,
             cx=float(c[0]),
@@ -99,19 +107,17 @@ def _naive_commit(session: Any, map_id: str, delta: FrameDelta, prev_idx: int | 
             voxels=codec.voxels_to_bytes(s.voxels),
         ).consume()
     for m in delta.merges:
-        session.run(
-            cypher.load("store/naive_merge"), absorbed=m.absorbed, into=m.into, frame_idx=idx
-        ).consume()
+        session.run(_naive("merge"), absorbed=m.absorbed, into=m.into, frame_idx=idx).consume()
     for p in delta.predicates:
         session.run(
-            cypher.load("store/naive_predicate"),
+            _naive("predicate"),
             subject=p.subject,
             predicate=p.predicate,
             object=p.object,
             score=p.score,
             frame_idx=idx,
         ).consume()
-    session.run(cypher.load("store/naive_map"), map_id=map_id, frame_idx=idx).consume()
+    session.run(_naive("map"), map_id=map_id, frame_idx=idx).consume()
 
 
 def _server_process(uri: str | None) -> Any:
@@ -309,7 +315,8 @@ def main(
     objects: int, json_path: Any, dim: int, new_per_frame: int = 20, revisit_window: int | None = None
 ) -> None:
     """Entry of the CLI command: the process's driver from the settings, the benchmark, the JSON."""
-    from service.store.driver import create_driver, resolve_uri
+    from service.runtime import Runtime
+    from service.store.driver import resolve_uri
 
     cfg = StoreBenchConfig(
         objects=objects,
@@ -319,9 +326,6 @@ def main(
         revisit_window=revisit_window,
     )
     uri = resolve_uri()
-    driver = create_driver()
-    try:
-        figures = run_store_bench(driver, cfg, uri=uri)
-    finally:
-        driver.close()
+    with Runtime.open() as runtime:
+        figures = run_store_bench(runtime.driver, cfg, database=runtime.database, uri=uri)
     write_json(json_path, "store", figures)

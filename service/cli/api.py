@@ -41,8 +41,10 @@ def api_command(
 def mcp_command() -> None:
     """Serve the MCP tools get_schema, read_cypher, text_query, get_object on stdio (for LLM agents)."""
     from service.mcp_server import serve_stdio
+    from service.runtime import Runtime
 
-    serve_stdio(get_settings())
+    with Runtime.open(get_settings()) as runtime:
+        serve_stdio(runtime)
 
 
 @keys_app.command("add")

@@ -108,16 +108,14 @@ def _latency_figures(
     from service.bench.report import print_table, speed_probe_s
 
     store = None
-    driver = None
+    runtime = None
     map_id = f"bench-mapping-{uuid.uuid4().hex[:8]}"
     probe_before = speed_probe_s()
     if commit:
-        from service.config import get_settings
-        from service.store.driver import create_driver
-        from service.store.repository import MapStore
+        from service.runtime import Runtime
 
-        driver = create_driver(get_settings())
-        store = MapStore(driver, get_settings().neo4j.database)
+        runtime = Runtime.open()
+        store = runtime.store()
     try:
         points, rss_per_k = latency(
             wanted,
@@ -130,8 +128,8 @@ def _latency_figures(
     finally:
         if store is not None:
             store.delete_map(map_id)  # a benchmark leaves no map behind (it would skew the vector index)
-        if driver is not None:
-            driver.close()
+        if runtime is not None:
+            runtime.close()
     rows = [
         [
             p.objects,

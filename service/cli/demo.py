@@ -35,9 +35,8 @@ def demo(
 ) -> None:
     """Generate a sequence, map it into Neo4j, evaluate it, and query it through the API."""
     from service.config import get_settings
+    from service.runtime import Runtime
     from service.sources import sim
-    from service.store.driver import create_driver
-    from service.store.repository import MapStore
     from service.worker import run_worker
 
     settings = get_settings()
@@ -50,9 +49,8 @@ def demo(
     else:
         typer.echo(f"[1/4] reusing the generated sequence {seq}")
 
-    driver = create_driver(settings)
-    try:
-        store = MapStore(driver, settings.neo4j.database)
+    with Runtime.open(settings) as runtime:
+        store = runtime.store()
         if fresh:
             store.delete_map(map_id)
         typer.echo(
@@ -63,9 +61,7 @@ def demo(
         typer.echo("[3/4] scoring the map against the ground truth")
         from service.cli.eval import print_report, run_eval
 
-        print_report(run_eval(driver, map_id, seq))
-    finally:
-        driver.close()
+        print_report(run_eval(runtime, map_id, seq))
 
     typer.echo(f"[4/4] starting the API on http://127.0.0.1:{port} and asking it a few questions")
     api = _start_api(port)

@@ -34,25 +34,26 @@ def text_label_fn(encoder: Any):
 
 
 def run_eval(
-    driver: Any, map_id: str, gt_dir: Path, *, text_encoder: Any | None = None, semantic: bool = True
+    runtime: Any, map_id: str, gt_dir: Path, *, text_encoder: Any | None = None, semantic: bool = True
 ):
-    """Load the map from the store and score it; ``text_encoder`` defaults to the map's own encoder's.
+    """Load the map from the runtime's database and score it.
+
+    Args:
+        runtime: a ``service.runtime.Runtime`` (its database and text encoders are the configured ones).
+        text_encoder: default: the runtime's text encoder of the map's encoder.
 
     Returns:
         ``service.eval.EvalReport``.
     """
     from service.eval import evaluate_map
     from service.sources.sim import load_ground_truth
-    from service.store.repository import MapStore
 
     gt = load_ground_truth(gt_dir)
-    state = MapStore(driver).load_state(map_id)
+    state = runtime.store().load_state(map_id)
     label_fn = None
     if semantic:
         if text_encoder is None:
-            from service.pipeline.encoders import text_encoder_for
-
-            text_encoder = text_encoder_for(state.spec.encoder)
+            text_encoder = runtime.text_encoders.get(state.spec.encoder)
         label_fn = text_label_fn(text_encoder)
     return evaluate_map(state.objects, state.predicates, gt, state.spec.voxel_size, label_fn)
 
@@ -84,13 +85,10 @@ def eval_map(
     ] = True,
 ) -> None:
     """Instance P/R/F1 at IoU 0.25 and 0.5, mAcc and F-mIoU, predicate recall@k of a stored map."""
-    from service.store.driver import create_driver
+    from service.runtime import Runtime
 
-    driver = create_driver()
-    try:
-        report = run_eval(driver, map_id, gt, semantic=semantic)
-    finally:
-        driver.close()
+    with Runtime.open() as runtime:
+        report = run_eval(runtime, map_id, gt, semantic=semantic)
     if as_json:
         typer.echo(json.dumps(report.as_dict()))
     else:

@@ -15,8 +15,7 @@ arrays travel and rest as byte arrays with a fixed layout (documented in ``cyphe
 The object's semantic embedding is a list of floats instead, because the vector index reads only lists.
 
 The content hash of a frame delta (:func:`delta_hash`) is SHA-256 of a canonical uncompressed form, stored as
-``"sha256:<hex>"``; frames committed before it hold an unprefixed BLAKE2b-256 hex digest of the same form, which
-:func:`same_delta` still recognises.
+``"sha256:<hex>"``.
 """
 
 # ruff: noqa: F821  (jaxtyping shape strings are not forward references)
@@ -140,7 +139,7 @@ def floats(vec: Float[np.ndarray, "D"]) -> list[float]:
 
 
 HASH_PREFIX = "sha256:"
-"""Prefix of a stored delta hash of the current kind; an unprefixed one is a BLAKE2b-256 hex digest (older maps)."""
+"""Prefix of a stored delta hash: the kind of hash it is."""
 
 
 _LEN = struct.Struct("<Q").pack
@@ -205,24 +204,6 @@ def delta_hash(delta: FrameDelta) -> str:
     in, so a re-sent delta that decodes to the same stored graph hashes the same.
     """
     return HASH_PREFIX + _digest(delta, hashlib.sha256())
-
-
-def _legacy_delta_hash(delta: FrameDelta) -> str:
-    """The hash that frames committed before ``sha256:`` hold: BLAKE2b-256 hex of the same canonical form."""
-    return _digest(delta, hashlib.blake2b(digest_size=32))
-
-
-def same_delta(stored_hash: str, delta: FrameDelta, digest: str) -> bool:
-    """Whether ``delta`` (whose :func:`delta_hash` is ``digest``) is the one a frame was committed with.
-
-    ``stored_hash`` is the frame's ``delta_hash``: a ``sha256:`` one is compared with ``digest``; an unprefixed
-    one (a frame committed before SHA-256) with the delta's BLAKE2b digest, computed only in that case.
-    """
-    if stored_hash.startswith(HASH_PREFIX):
-        return stored_hash == digest
-    if ":" in stored_hash:
-        return False  # an unknown kind of hash: cannot be shown equal
-    return stored_hash == _legacy_delta_hash(delta)
 
 
 _TAGS = {

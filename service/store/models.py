@@ -7,12 +7,14 @@ Frozen dataclasses, numpy arrays for geometry and features (float32, int32 voxel
 # ruff: noqa: F821  (jaxtyping shape strings are not forward references)
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Literal
 
 import numpy as np
 from jaxtyping import Float, Int
 
-from service.records import Merge, Predicate
+from service.records import MapSpec, Merge, Predicate
 
 
 @dataclass(frozen=True)
@@ -140,3 +142,157 @@ class Lease:
     expires_at_ms: int
     taken_over_from: str | None = None
     """The previous owner whose lease had expired, when this lease replaced it."""
+
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class MapInfo:
+    """A map's spec with its progress: what ``GET /maps/{id}`` shows."""
+
+    spec: MapSpec
+    last_frame: int | None
+    n_objects: int
+    """Objects alive now."""
+
+
+@dataclass(frozen=True)
+class ObjectSummary:
+    """The listing view of an object, derived from its stored state (now) or from a snapshot (as of a frame)."""
+
+    id: str
+    first_frame: int
+    last_frame: int
+    n_obs: int
+    centroid: tuple[float, ...] | None
+    bbox_min: tuple[float, ...] | None
+    bbox_max: tuple[float, ...] | None
+    n_voxels: int | None
+    retired_frame: int | None = None
+    distance: float | None = None
+    """Metres from the query point (queries around a point only)."""
+
+    @classmethod
+    def of(cls, s: ObjectSnapshot, distance: float | None = None) -> ObjectSummary:
+        return cls(
+            id=s.id,
+            first_frame=s.first_frame,
+            last_frame=s.last_frame,
+            n_obs=s.n_obs,
+            centroid=tuple(float(v) for v in s.centroid),
+            bbox_min=tuple(float(v) for v in s.bbox_min),
+            bbox_max=tuple(float(v) for v in s.bbox_max),
+            n_voxels=len(s.voxels),
+            distance=distance,
+        )
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned box on object centroids (metres)."""
+
+    lo: Vec3
+    hi: Vec3
+
+    def contains(self, p: tuple[float, ...] | None) -> bool:
+        c = p if p is not None else (float("nan"),) * 3
+        return all(a <= v <= b for v, a, b in zip(c, self.lo, self.hi, strict=True))
+
+
+@dataclass(frozen=True)
+class Sphere:
+    """Centroids within ``radius`` metres of ``center``."""
+
+    center: Vec3
+    radius: float
+
+
+@dataclass(frozen=True)
+class ObjectQuery:
+    """Which objects a listing wants: now or as of a frame, inside a box or a sphere, one page."""
+
+    as_of: int | None = None
+    box: Box | None = None
+    near: Sphere | None = None
+    include_retired: bool = False
+    skip: int = 0
+    limit: int = 100
+
+
+@dataclass(frozen=True)
+class Scored:
+    object_id: str
+    score: float
+    """Cosine similarity in [-1, 1]."""
+
+
+@dataclass(frozen=True)
+class TextHits:
+    """Objects ranked by cosine to a query vector, best first, with their summaries."""
+
+    hits: tuple[tuple[ObjectSummary, float], ...]
+    method: Literal["vector_index", "exact_scan"]
+
+
+@dataclass(frozen=True)
+class ObjectEmbeddings:
+    """Ids and normalised embeddings (rows) of a map's objects, now or as of a frame."""
+
+    ids: tuple[str, ...]
+    embeddings: Float[np.ndarray, "N E"]
+
+
+@dataclass(frozen=True)
+class ExportedObject:
+    """An alive object as an export lists it (voxels decoded)."""
+
+    id: str
+    first_frame: int
+    last_frame: int
+    n_obs: int
+    centroid: tuple[float, ...]
+    bbox_min: tuple[float, ...]
+    bbox_max: tuple[float, ...]
+    descriptor: tuple[float, ...]
+    voxels: Int[np.ndarray, "M 3"]
+    embedding: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class MapExport:
+    """A map now: its info, alive objects and live predicates."""
+
+    info: MapInfo
+    objects: tuple[ExportedObject, ...]
+    predicates: tuple[Predicate, ...]
+
+
+@dataclass(frozen=True)
+class ObjectDetail:
+    """One object with its map's encoder, its relations both ways, merges and observations.
+
+    ``relations``, ``merged_from``, ``merged_into`` and ``observations`` are the maps ``api/object_detail``
+    returns (keys as in ``cypher/README.md``).
+    """
+
+    id: str
+    map_id: str
+    first_frame: int
+    last_frame: int
+    retired_frame: int | None
+    n_obs: int
+    weight: float
+    centroid: tuple[float, ...]
+    bbox_min: tuple[float, ...]
+    bbox_max: tuple[float, ...]
+    descriptor: tuple[float, ...]
+    n_voxels: int
+    voxel_size: float | None
+    encoder: str | None
+    embedding_dim: int | None
+    dense_dim: int | None
+    relations: tuple[Mapping[str, Any], ...] = ()
+    merged_into: Mapping[str, Any] | None = None
+    merged_from: tuple[Mapping[str, Any], ...] = ()
+    observations: tuple[Mapping[str, Any], ...] = field(default=())

@@ -125,7 +125,7 @@ def seed_map(
     replaces the orthonormal concept vectors.
     """
     from service.records import MapSpec
-    from service.store.repository import MapStore
+    from service.store.writer import MapStore
 
     store = MapStore(driver)
     store.apply_schema(E)

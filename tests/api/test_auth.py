@@ -144,11 +144,12 @@ def test_cors_is_configurable(driver, tmp_path: Path) -> None:
 def test_store_down_is_503_and_health_stays_up(tmp_path: Path, monkeypatch) -> None:
     from neo4j import GraphDatabase
 
-    monkeypatch.setattr("service.api.deps.READ_RETRY_S", 0.2)
     from tests.api.conftest import _free_port  # type: ignore[attr-defined]
 
     dead = GraphDatabase.driver(f"bolt://127.0.0.1:{_free_port()}", connection_timeout=1.0)
-    app = create_app(make_settings(tmp_path), driver=dead)
+    settings = make_settings(tmp_path)
+    settings = settings.model_copy(update={"neo4j": settings.neo4j.model_copy(update={"read_retry_s": 0.2})})
+    app = create_app(settings, driver=dead)
     with TestClient(app) as c:
         assert c.get("/health").status_code == 200
         for path in ("/ready", "/maps", "/maps/x/objects"):

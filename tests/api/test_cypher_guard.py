@@ -8,8 +8,8 @@ import uuid
 import pytest
 from neo4j import READ_ACCESS
 
-from service.api.cypher_guard import check_lexical, check_plan, explain, run_read, strip_literals
 from service.errors import QueryRefused, QueryTimeout
+from service.store.cypher_guard import check_lexical, check_plan, explain, run_read, strip_literals
 from tests.api.hostile import HOSTILE_QUERIES, RUNAWAY_QUERY
 
 
@@ -161,7 +161,7 @@ def test_run_read_timeout_raises_query_timeout(driver) -> None:
 
 
 def test_explain_verdict_is_remembered_per_query_text(driver, monkeypatch) -> None:
-    from service.api import cypher_guard
+    from service.store import cypher_guard
 
     calls: list[str] = []
     real = cypher_guard.explain

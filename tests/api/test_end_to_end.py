@@ -13,7 +13,7 @@ from fastapi.testclient import TestClient
 from service.api.app import create_app
 from service.mapping.synthetic import SyntheticPipeline
 from service.spool import SpoolSource
-from service.store.repository import MapStore
+from service.store.writer import MapStore
 from service.worker import RetryPolicy, run_worker
 from tests.api.conftest import FakeTextEncoder, make_settings
 
@@ -41,7 +41,7 @@ def _post_frame(c: TestClient, map_id: str, k: int, headers: dict[str, str]) -> 
     return r.json()["frame_index"]
 
 
-def test_ingest_worker_query(driver, tmp_path: Path, map_id: str, auth) -> None:
+def test_ingest_worker_query(driver, reader, tmp_path: Path, map_id: str, auth) -> None:
     settings = make_settings(tmp_path)
     pipeline = SyntheticPipeline(seed=3, n_objects=12, per_frame=5)
     encoder = FakeTextEncoder(name=SyntheticPipeline.encoder_name)
@@ -63,7 +63,7 @@ def test_ingest_worker_query(driver, tmp_path: Path, map_id: str, auth) -> None:
         assert f'ssg_frames_committed{{map_id="{map_id}"}} 4.0' in text
         assert f'ssg_worker_lag_frames{{map_id="{map_id}"}} 0.0' in text
         objects = c.get(f"/maps/{map_id}/objects").json()["objects"]
-        alive = {s.id for s in store.objects_as_of(map_id)}
+        alive = {s.id for s in reader.objects_as_of(map_id)}
         assert {o["id"] for o in objects} == alive and alive
         changes = c.get(f"/maps/{map_id}/frames/3/changes").json()
         assert changes["frame_index"] == 3 and changes["segments"]
@@ -78,7 +78,7 @@ def test_ingest_worker_query(driver, tmp_path: Path, map_id: str, auth) -> None:
         # The next ingested frame continues after the committed ones.
         assert _post_frame(c, map_id, 9, auth["write"]) == 4
         # A text query ranks the object whose embedding is nearest to the query's.
-        snaps = store.objects_as_of(map_id)
+        snaps = reader.objects_as_of(map_id)
         q = encoder.encode_text(["mug"])[0]
         best = max(snaps, key=lambda s: float(s.embedding @ q) / float(np.linalg.norm(s.embedding)))
         hits = c.post(f"/maps/{map_id}/query/text", json={"text": "mug", "top_k": 3}).json()["hits"]

@@ -9,12 +9,13 @@ from mcp.server.mcpserver.exceptions import ToolError
 
 from service.config import Settings
 from service.mcp_server import AgentTools, build_server
+from service.runtime import Runtime
 from tests.api.conftest import FakeTextEncoder
 
 
 @pytest.fixture
 def tools(driver) -> AgentTools:
-    return AgentTools(driver, Settings(), text_encoder_factory=lambda n: FakeTextEncoder())
+    return AgentTools(Runtime(Settings(), driver, text_encoder_factory=lambda n: FakeTextEncoder()))
 
 
 def test_tools_answer_like_the_api(tools, seeded) -> None:
@@ -45,3 +46,28 @@ def test_server_registers_tools_and_reports_refusals(tools, seeded) -> None:
     assert listed == ["get_object", "get_schema", "read_cypher", "text_query"]
     assert seeded.table in str(ok)
     assert "QueryRefused: DETACH is refused" in str(refused)
+
+
+def test_text_query_loads_the_encoder_with_the_configured_model_settings(driver, map_id, monkeypatch) -> None:
+    """A MaskCLIP map needs the CLIP checkpoint of the settings; the MCP tools get it from the runtime."""
+    from service.config import ModelSettings
+    from service.pipeline import encoders
+    from tests.api.conftest import seed_map
+
+    seeded = seed_map(driver, map_id, encoder="maskclip-vitb16")
+    real = encoders.text_encoder_for
+    seen: list[dict[str, object]] = []
+
+    def loader(name: str, **options: object) -> object:
+        seen.append(options)
+        if "model_path" not in options:
+            return real(name, **options)  # the real loader refuses: no checkpoint configured
+        return FakeTextEncoder(name=name)
+
+    monkeypatch.setattr(encoders, "text_encoder_for", loader)
+    with pytest.raises(Exception, match="model_path"):
+        AgentTools(Runtime(Settings(), driver)).text_query(map_id, "a mug", top_k=1)
+    settings = Settings(models=ModelSettings(clip_path="/models/clip", device="cpu"))
+    hits = AgentTools(Runtime(settings, driver)).text_query(map_id, "a mug", top_k=1)["hits"]
+    assert [h["object"]["id"] for h in hits] == [seeded.mug]
+    assert seen[-1] == {"model_path": "/models/clip", "device": "cpu"}

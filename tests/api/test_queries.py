@@ -21,13 +21,13 @@ def test_text_query_ranks_the_expected_object_first(client, seeded, monkeypatch)
     assert [h["object"]["id"] for h in body["hits"]] == [seeded.mug]
     assert body["hits"][0]["score"] == pytest.approx(1.0, abs=1e-4)
     # Through the vector index (what maps above EXACT_SCAN_MAX objects use).
-    monkeypatch.setattr("service.api.repository.EXACT_SCAN_MAX", 0)
+    monkeypatch.setattr("service.store.reader.EXACT_SCAN_MAX", 0)
     body = client.post(f"/maps/{seeded.map_id}/query/text", json={"text": "a red mug", "top_k": 1}).json()
     assert body["method"] == "vector_index"
     assert [h["object"]["id"] for h in body["hits"]] == [seeded.mug]
     assert body["hits"][0]["score"] == pytest.approx(1.0, abs=1e-4)  # candidates are re-scored exactly
     # top_k larger than what the over-fetched index keeps for this map: the exact scan answers, same order.
-    monkeypatch.setattr("service.api.repository.EXACT_SCAN_MAX", 0)
+    monkeypatch.setattr("service.store.reader.EXACT_SCAN_MAX", 0)
     r = client.post(f"/maps/{seeded.map_id}/query/text", json={"text": "chair", "top_k": 4})
     hits = r.json()["hits"]
     assert hits[0]["object"]["id"] == seeded.chair and hits[0]["score"] == pytest.approx(1.0, abs=1e-4)

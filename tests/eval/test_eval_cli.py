@@ -13,7 +13,7 @@ from service.cli import app
 from service.cli.eval import run_eval
 from service.records import FrameDelta, FrameInfo, MapSpec
 from service.sources.sim import load_ground_truth
-from service.store.repository import MapStore
+from service.store.writer import MapStore
 
 from .test_report import DIM, VS, OneHotText, perfect_map
 
@@ -62,10 +62,10 @@ def cli_env(neo4j_server, monkeypatch: pytest.MonkeyPatch):
     get_settings.cache_clear()
 
 
-def test_run_eval_reads_the_stored_map(driver, map_id: str) -> None:
+def test_run_eval_reads_the_stored_map(driver, runtime, map_id: str) -> None:
     classes = _commit_perfect_map(driver, map_id, encoder="one-hot")
     try:
-        rep = run_eval(driver, map_id, SAMPLE, text_encoder=OneHotText(classes))
+        rep = run_eval(runtime, map_id, SAMPLE, text_encoder=OneHotText(classes))
         d = rep.as_dict()
         assert d["instances"]["f1@0.5"] == 1.0
         assert d["predicates"]["R@100"] == 1.0

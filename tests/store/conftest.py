@@ -7,7 +7,7 @@ from collections.abc import Callable, Iterator
 import pytest
 
 from service.records import MapSpec
-from service.store.repository import MapStore
+from service.store.writer import MapStore
 
 # The database's vector index has one dimension for all maps; 384 is the offline preset's (all-MiniLM-L6-v2),
 # so these tests share a database with the rest of the suite without a conflict.

@@ -5,7 +5,7 @@ from __future__ import annotations
 from service.bench.store import StoreBenchConfig, run_store_bench
 
 
-def test_bench_runs_and_cleans_up(store, driver) -> None:
+def test_bench_runs_and_cleans_up(store, driver, reader) -> None:
     cfg = StoreBenchConfig(
         objects=40,
         checkpoints=(20, 40),
@@ -23,4 +23,4 @@ def test_bench_runs_and_cleans_up(store, driver) -> None:
     assert figures["frames"] == 10
     assert figures["naive"]["frames"] == 2 and figures["naive"]["ratio_p50"] > 0
     assert len(figures["map_ids"]) == 3
-    assert not set(figures["map_ids"]) & {m.map_id for m in store.list_maps()}
+    assert not set(figures["map_ids"]) & {m.map_id for m in reader.list_maps()}

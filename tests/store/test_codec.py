@@ -159,20 +159,13 @@ def test_corrupt_int16_blob_is_invalid_input() -> None:
         codec.voxels_from_bytes(bad if len(bad) % 12 else bad + b"\0")
 
 
-def test_delta_hash_is_sha256_with_a_prefix_and_old_hashes_are_still_recognised() -> None:
+def test_delta_hash_is_sha256_with_a_prefix() -> None:
     spec = MapSpec("m", "e", 8, 4, 0.05)
     gen = SyntheticMap(spec, seed=2, segments_per_frame=3, new_per_frame=2, voxels_per_object=100)
     d0, d1 = gen.next_delta(), gen.next_delta()
     h0 = codec.delta_hash(d0)
     assert re.fullmatch(r"sha256:[0-9a-f]{64}", h0)
-    legacy = codec._legacy_delta_hash(d0)
-    assert re.fullmatch(r"[0-9a-f]{64}", legacy) and legacy != h0[len("sha256:") :]
-    # The canonical form is the one hashed before (so the old digests still match): BLAKE2b of it.
-    assert codec.same_delta(h0, d0, h0)
-    assert codec.same_delta(legacy, d0, h0)
-    assert not codec.same_delta(codec.delta_hash(d1), d0, h0)
-    assert not codec.same_delta(codec._legacy_delta_hash(d1), d0, h0)
-    assert not codec.same_delta("md5:" + "0" * 32, d0, h0)
+    assert codec.delta_hash(d1) != h0
 
 
 class _ReferenceHasher:
@@ -301,14 +294,12 @@ def test_delta_hash_feeds_the_same_bytes_as_one_update_per_piece() -> None:
     deltas = [gen.next_delta(), gen.next_delta(merge=True), gen.next_delta(), _odd_delta()]
     for d in deltas:
         assert codec.delta_hash(d) == "sha256:" + _reference_digest(d, hashlib.sha256())
-        assert codec._legacy_delta_hash(d) == _reference_digest(d, hashlib.blake2b(digest_size=32))
 
 
 def test_delta_hash_of_a_fixed_delta_is_pinned() -> None:
     # Values computed with the one-update-per-piece implementation: frames committed with it hold these.
     d = _odd_delta()
     assert codec.delta_hash(d) == "sha256:" + _PINNED_SHA256
-    assert codec._legacy_delta_hash(d) == _PINNED_BLAKE2B
 
 
 def test_floats_are_the_float32_values_as_python_floats() -> None:
@@ -322,4 +313,3 @@ def test_floats_are_the_float32_values_as_python_floats() -> None:
 
 
 _PINNED_SHA256 = "6b80fa209180212951cf110f886eb2ab2a852308bf54eb0819c52a7234410ae5"
-_PINNED_BLAKE2B = "b146ace4e7c9bfbb2612e58f1b90d91dddf9dc46bd493e6a805b31ca1b94aaa1"

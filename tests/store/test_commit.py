@@ -212,11 +212,11 @@ def test_map_spec_conflicts_name_the_difference(store, spec) -> None:
         store.get_map(spec.map_id + "-nope")
 
 
-def test_list_maps_counts_alive_objects(store, spec) -> None:
+def test_list_maps_counts_alive_objects(store, spec, reader) -> None:
     gen = _gen(spec)
     store.commit_frame(spec.map_id, gen.next_delta())
     store.commit_frame(spec.map_id, gen.next_delta(merge=True))
-    row = next(m for m in store.list_maps() if m.map_id == spec.map_id)
+    row = next(m for m in reader.list_maps() if m.map_id == spec.map_id)
     assert (row.encoder, row.last_frame, row.n_objects) == ("conse-minilm", 1, gen.next_seq - 1)
 
 
@@ -248,29 +248,6 @@ def test_warm_up_writes_nothing_and_commits_follow(store, spec, fingerprint) -> 
 def test_warm_up_of_unknown_map_is_not_found(store, map_id) -> None:
     with pytest.raises(NotFound):
         store.warm_up(map_id)
-
-
-def test_frame_committed_under_the_old_hash_still_recognises_its_delta(
-    store, spec, driver, fingerprint
-) -> None:
-    gen = _gen(spec)
-    d0 = gen.next_delta()
-    store.commit_frame(spec.map_id, d0)
-    uid = f"{spec.map_id}:F0"
-    with driver.session() as s:
-        stored = s.run("MATCH (f:Frame {uid: $u}) RETURN f.delta_hash AS h", u=uid).single()["h"]
-        assert stored == codec.delta_hash(d0) and stored.startswith("sha256:")
-        # What a map committed before SHA-256 holds: the unprefixed BLAKE2b digest of the same canonical form.
-        s.run(
-            "MATCH (f:Frame {uid: $u}) SET f.delta_hash = $h", u=uid, h=codec._legacy_delta_hash(d0)
-        ).consume()
-    graph = fingerprint(spec.map_id)
-    assert store.commit_frame(spec.map_id, d0).applied is False
-    assert fingerprint(spec.map_id) == graph
-    changed = replace(d0, predicates=(*d0.predicates[:-1], replace(d0.predicates[-1], score=0.1)))
-    with pytest.raises(Conflict, match="frame 0 is already committed with different content"):
-        store.commit_frame(spec.map_id, changed)
-    assert fingerprint(spec.map_id) == graph
 
 
 def test_load_state_decodes_blobs_of_the_old_int32_layout_bit_exactly(store, spec, driver) -> None:

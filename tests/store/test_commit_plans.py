@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 import cypher
-from service.store.repository import _plan_commit, _statement_params, frame_uid
+from service.store.commit import begin_params, layers_params, plan_commit, relations_params
 from service.store.synthetic import SyntheticMap
 
 _LEAVES_OK = {"NodeUniqueIndexSeek", "NodeUniqueIndexSeek(Locking)", "Argument", "Unwind"}
@@ -42,15 +42,15 @@ def test_commit_statements_seek_by_unique_keys_only(store, spec, driver, name) -
     store.commit_frame(spec.map_id, gen.next_delta())
     delta = gen.next_delta(merge=True)
     assert delta.merges and delta.predicates
-    plan = _plan_commit(spec.map_id, spec, delta)
-    mid, idx = spec.map_id, plan.frame_idx
-    layers, relations = _statement_params(mid, plan, idx - 1)
-    relations["delta_hash"] = plan.delta_hash.result()
+    plan = plan_commit(spec.map_id, spec, delta)
+    idx = plan.frame_idx
+    layers = layers_params(plan, idx - 1)
+    relations = relations_params(plan, plan.delta_hash.result())
     relations["predicates_removed"] = [
         {"subject": delta.created[0], "predicate": "CLOSE_BY", "object": delta.created[1]}
     ]
     params = {
-        "store/commit_begin": {"map_id": mid, "frame_idx": idx, "frame_uid": frame_uid(mid, idx)},
+        "store/commit_begin": begin_params(plan),
         "store/commit_layers": layers,
         "store/commit_relations": relations,
     }[name]

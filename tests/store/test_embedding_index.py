@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 import cypher
+from service.errors import Conflict
 from service.records import FrameDelta
-from service.store.repository import EMBEDDING_REFRESH_COSINE, VECTOR_INDEX, VECTOR_PROPERTY
+from service.store.schema import EMBEDDING_REFRESH_COSINE, VECTOR_INDEX, VECTOR_PROPERTY
 from service.store.synthetic import SyntheticMap
 
 
@@ -151,32 +152,22 @@ def test_queued_objects_are_found_before_their_copy_is_written(store, spec, driv
     assert [r["id"] for r in _ranked(driver, spec, q, 2)[0]] == [c.id, b.id]
 
 
-def test_schema_1_vector_index_is_moved_to_the_indexed_copy(store, spec, driver) -> None:
-    d0 = _first_frame(spec)
-    store.commit_frame(spec.map_id, d0)
-    o = d0.objects[0]
-    # A schema-1 database: the index on the exact embedding, objects without an indexed copy.
+def test_a_vector_index_of_an_older_schema_is_refused(store, spec, driver) -> None:
+    # A database made before schema 2 indexed the exact embedding: its maps must be rebuilt, not migrated.
     with driver.session() as s:
-        s.run(cypher.load("schema/drop_vector_index")).consume()
+        s.run("DROP INDEX object_embedding IF EXISTS").consume()
         s.run(
             "CREATE VECTOR INDEX object_embedding FOR (o:Object) ON (o.embedding) OPTIONS {indexConfig: "
             "{`vector.dimensions`: $dim, `vector.similarity_function`: 'cosine'}}",
             dim=spec.semantic_dim,
         ).consume()
-        s.run("MATCH (o:Object {map_id: $m}) REMOVE o.embedding_indexed", m=spec.map_id).consume()
-    store.apply_schema(spec.semantic_dim)
+    try:
+        with pytest.raises(Conflict, match="older schema; rebuild its maps"):
+            store.apply_schema(spec.semantic_dim)
+    finally:
+        with driver.session() as s:
+            s.run("DROP INDEX object_embedding IF EXISTS").consume()
+        store.apply_schema(spec.semantic_dim)
     with driver.session() as s:
         idx = s.run(cypher.load("schema/show_vector_index"), name=VECTOR_INDEX).single()
-        state = s.run(
-            "SHOW INDEXES YIELD name, state WHERE name = $name RETURN state", name=VECTOR_INDEX
-        ).single()["state"]
-        copies = s.run(
-            "MATCH (o:Object {map_id: $m}) RETURN o.embedding = o.embedding_indexed AS same", m=spec.map_id
-        ).value()
     assert list(idx["properties"]) == [VECTOR_PROPERTY] and int(idx["dim"]) == spec.semantic_dim
-    assert state == "ONLINE"
-    # Every object got its indexed copy. (Asking the approximate index for this object's own vector is no
-    # test here: the shared test database holds thousands of exact duplicates of other vectors, a known
-    # trap for HNSW's greedy search.)
-    assert copies and all(copies)
-    assert np.array_equal(_stored(driver, o.id)[1], o.semantic)

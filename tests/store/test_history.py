@@ -108,9 +108,9 @@ def history(store, spec):
 
 
 @pytest.mark.parametrize("n", sorted(EXPECTED))
-def test_objects_as_of_each_frame(store, history, n: int) -> None:
+def test_objects_as_of_each_frame(reader, history, n: int) -> None:
     mid, _ = history
-    snaps = store.objects_as_of(mid, n)
+    snaps = reader.objects_as_of(mid, n)
     expected = EXPECTED[n]
     assert [s.id for s in snaps] == [f"{mid}:O{k}" for k in sorted(expected)]
     for s in snaps:
@@ -133,9 +133,9 @@ def test_objects_as_of_each_frame(store, history, n: int) -> None:
         assert s.absorbed == ((f"{mid}:O2",) if k == 1 and n >= 4 else ())
 
 
-def test_objects_now_is_the_stored_state_of_alive_objects(store, history) -> None:
+def test_objects_now_is_the_stored_state_of_alive_objects(reader, history) -> None:
     mid, deltas = history
-    now = store.objects_as_of(mid)
+    now = reader.objects_as_of(mid)
     assert [s.id for s in now] == [f"{mid}:O0", f"{mid}:O1", f"{mid}:O3"]
     o1 = next(o for o in deltas[4].objects if o.id == f"{mid}:O1")
     s1 = now[1]
@@ -144,10 +144,10 @@ def test_objects_now_is_the_stored_state_of_alive_objects(store, history) -> Non
     np.testing.assert_array_equal(s1.voxels, np.unique(o1.voxels, axis=0))
 
 
-def test_frame_changes(store, history) -> None:
+def test_frame_changes(reader, history) -> None:
     mid, _ = history
     o = lambda k: f"{mid}:O{k}"  # noqa: E731
-    c4 = store.frame_changes(mid, 4)
+    c4 = reader.frame_changes(mid, 4)
     assert c4.frame_index == 4
     assert c4.created == ()
     assert c4.updated == (o(2), o(1), o(0))
@@ -155,22 +155,22 @@ def test_frame_changes(store, history) -> None:
     assert c4.predicates_added == ()
     assert c4.predicates_retired == ((o(2), "STANDING_ON", o(1)),)
     assert c4.segments == (SegmentRef(f"{mid}:F4:S0", 4, o(2)), SegmentRef(f"{mid}:F4:S1", 4, o(0)))
-    c6 = store.frame_changes(mid, 6)
+    c6 = reader.frame_changes(mid, 6)
     assert (c6.created, c6.updated, c6.merged) == ((o(3),), (o(1),), ())
     assert c6.predicates_added == (Predicate(o(3), "LYING_ON", o(1), 0.7, "rules"),)
     assert c6.predicates_retired == ((o(0), "CLOSE_BY", o(1)),)
-    c1 = store.frame_changes(mid, 1)
+    c1 = reader.frame_changes(mid, 1)
     assert c1.created == (o(2),) and c1.updated == (o(0),)
     assert c1.predicates_added == (Predicate(o(2), "STANDING_ON", o(1), 0.9, "rules"),)
     with pytest.raises(NotFound, match="no committed frame 3"):
-        store.frame_changes(mid, 3)
+        reader.frame_changes(mid, 3)
 
 
-def test_lineage(store, history) -> None:
+def test_lineage(reader, history) -> None:
     mid, _ = history
     o = lambda k: f"{mid}:O{k}"  # noqa: E731
     s = lambda f, j: f"{mid}:F{f}:S{j}"  # noqa: E731
-    l1 = store.lineage(o(1))
+    l1 = reader.lineage(o(1))
     assert (l1.map_id, l1.first_frame, l1.retired_frame, l1.merged_into) == (mid, 0, None, None)
     assert l1.observations == (
         Observation(0, s(0, 1), o(1)),
@@ -181,13 +181,13 @@ def test_lineage(store, history) -> None:
         Observation(6, s(6, 0), o(1)),
     )
     assert l1.absorbed == (MergeEvent(o(2), o(1), 4),)
-    l2 = store.lineage(o(2))
+    l2 = reader.lineage(o(2))
     assert (l2.first_frame, l2.retired_frame) == (1, 4)
     assert l2.merged_into == MergeEvent(o(2), o(1), 4)
     assert [ob.segment_id for ob in l2.observations] == [s(1, 1), s(2, 1), s(4, 0)]
     assert l2.absorbed == ()
     with pytest.raises(NotFound):
-        store.lineage(f"{mid}:O99")
+        reader.lineage(f"{mid}:O99")
 
 
 def test_load_state_round_trips_bit_exactly(store, history) -> None:

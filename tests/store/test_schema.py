@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from service.errors import Conflict, InvalidInput
-from service.store.repository import SCHEMA_VERSION
+from service.store.schema import SCHEMA_VERSION
 
 
 def _schema(driver) -> tuple[list[tuple[str, str]], list[tuple[str, str, int | None]]]:

@@ -27,7 +27,7 @@ def test_worker_drains_the_ingest_spool_and_acknowledges_committed_frames(
     driver: Any, map_id: str, tmp_path: Path
 ) -> None:
     from service.spool import Spool
-    from service.store.repository import MapStore
+    from service.store.writer import MapStore
 
     spool = Spool(tmp_path / "spool")
     for f in synthetic_frames(6):

@@ -30,9 +30,16 @@ FAST = RetryPolicy(first_s=0.05, max_s=0.5, give_up_s=120.0)
 
 
 def _store(driver: Any) -> Any:
-    from service.store.repository import MapStore
+    from service.store.writer import MapStore
 
     return MapStore(driver)
+
+
+def _reader(driver: Any) -> Any:
+    from service.config import Settings
+    from service.runtime import Runtime
+
+    return Runtime(Settings(), driver).reader()
 
 
 def _renamed(state: MapState, old: str, new: str) -> MapState:
@@ -54,12 +61,13 @@ def _renamed(state: MapState, old: str, new: str) -> MapState:
     return MapState(spec, state.last_frame, objs, preds, state.next_object_seq)
 
 
-def _history(store: Any, map_id: str, frames: int) -> list[tuple]:
+def _history(driver: Any, map_id: str, frames: int) -> list[tuple]:
     """Per frame: segment -> object assignments, merges, predicates added and retired (map id stripped)."""
     out = []
     n = len(map_id)
     for k in range(frames):
-        c = store.frame_changes(map_id, k)
+        with _reader(driver) as reader:
+            c = reader.frame_changes(map_id, k)
         out.append(
             (
                 tuple((s.segment_id[n:], s.object_id[n:]) for s in c.segments),
@@ -128,14 +136,14 @@ def test_stopped_and_resumed_run_equals_an_uninterrupted_one(driver: Any, map_id
     second = _run(store, map_id)
     assert (second.frames_skipped, second.frames_committed) == (6, N_FRAMES - 6)
     assert state_diffs(_renamed(store.load_state(ref), ref, map_id), store.load_state(map_id)) == []
-    assert _history(store, ref, N_FRAMES) == _history(store, map_id, N_FRAMES)
+    assert _history(driver, ref, N_FRAMES) == _history(driver, map_id, N_FRAMES)
 
 
 _CHILD = """
 import sys
 from neo4j import GraphDatabase
 from service.mapping.synthetic import SyntheticPipeline, synthetic_frames
-from service.store.repository import MapStore
+from service.store.writer import MapStore
 from service.worker import run_worker
 
 uri, map_id, n = sys.argv[1], sys.argv[2], int(sys.argv[3])
@@ -185,7 +193,7 @@ def test_kill_9_mid_run_then_rerun_gives_the_uninterrupted_map(
     assert rerun.returncode == 0, err[-2000:]
     assert f"DONE {N_FRAMES - 1 - committed} {committed + 1}" in out
     assert state_diffs(_renamed(store.load_state(ref), ref, map_id), store.load_state(map_id)) == []
-    assert _history(store, ref, N_FRAMES) == _history(store, map_id, N_FRAMES)
+    assert _history(driver, ref, N_FRAMES) == _history(driver, map_id, N_FRAMES)
     assert _frame_count(driver, map_id) == N_FRAMES
 
 
@@ -368,5 +376,5 @@ def test_ssg_map_killed_mid_run_on_the_sample_resumes_to_the_same_map(
     assert again.returncode == 0, err[-3000:]
     assert f"{n - 1 - killed_at} frames committed, {killed_at + 1} already in the map" in out
     assert state_diffs(_renamed(store.load_state(ref), ref, map_id), store.load_state(map_id)) == []
-    assert _history(store, ref, n) == _history(store, map_id, n)
+    assert _history(driver, ref, n) == _history(driver, map_id, n)
     assert _frame_count(driver, map_id) == n

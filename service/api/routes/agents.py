@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 from service.api import models
-from service.api.deps import ReadAuth, RepoDep, SettingsDep
+from service.api.deps import ReadAuth, ReaderDep, SettingsDep
 from service.api.schema import build_schema
 
 router = APIRouter(tags=["agents"], dependencies=[ReadAuth])
@@ -14,9 +14,9 @@ router = APIRouter(tags=["agents"], dependencies=[ReadAuth])
 @router.get(
     "/schema", summary="Labels, relationship types, properties with units and meaning, example queries"
 )
-def schema(repo: RepoDep, settings: SettingsDep) -> models.SchemaPublic:
+def schema(reader: ReaderDep, settings: SettingsDep) -> models.SchemaPublic:
     return build_schema(
-        repo.introspect(),
+        reader.introspect(),
         {
             "cypher_timeout_s": settings.api.cypher_timeout_s,
             "cypher_row_limit": float(settings.api.cypher_row_limit),
@@ -32,8 +32,11 @@ def schema(repo: RepoDep, settings: SettingsDep) -> models.SchemaPublic:
         504: {"model": models.ErrorBody, "description": "the query ran past its time limit"},
     },
 )
-def run_cypher(body: models.CypherRequest, repo: RepoDep) -> models.CypherResponse:
-    result = repo.cypher(body.query, body.params)
+def run_cypher(body: models.CypherRequest, reader: ReaderDep) -> models.CypherResponse:
+    result = reader.cypher(body.query, body.params)
     return models.CypherResponse(
-        columns=result.columns, rows=result.rows, truncated=result.truncated, row_limit=repo.cypher_row_limit
+        columns=result.columns,
+        rows=result.rows,
+        truncated=result.truncated,
+        row_limit=reader.limits.cypher_row_limit,
     )

@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, File, Form, UploadFile
 
 from service.api import models
-from service.api.deps import RepoDep, SpoolDep, WriteAuth
+from service.api.deps import ReaderDep, SpoolDep, WriteAuth
 from service.api.ingest import build_frame
 from service.api.routes.maps import MapIdPath
 from service.errors import NotFound
@@ -27,7 +27,7 @@ router = APIRouter(tags=["ingest"], dependencies=[WriteAuth])
 )
 def post_frame(
     map_id: MapIdPath,
-    repo: RepoDep,
+    reader: ReaderDep,
     spool: SpoolDep,
     rgb: Annotated[UploadFile, File(description="PNG or JPEG colour image")],
     depth: Annotated[UploadFile, File(description="16-bit PNG (with depth_scale) or float32 .npy in metres")],
@@ -40,7 +40,7 @@ def post_frame(
         rgb.file.read(), depth.file.read(), depth.filename or "", depth_scale, pose, intrinsics, timestamp
     )
     try:
-        last = repo.last_frame(map_id)
+        last = reader.last_frame(map_id)
     except NotFound:
         last = None  # the worker creates the map when it first drains the spool
     index = spool.put(map_id, frame, min_index=0 if last is None else last + 1)

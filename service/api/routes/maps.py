@@ -4,15 +4,14 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-import numpy as np
 from fastapi import APIRouter, Path, Query, Response
 
-from service.api import models
-from service.api.deps import ReadAuth, RepoDep, parse_vec3
+from service.api import models, views
+from service.api.deps import ReadAuth, ReaderDep, parse_vec3
 from service.api.export import ply_bytes
-from service.api.repository import snapshot_public
 from service.errors import InvalidInput
 from service.spool import MAP_ID_PATTERN
+from service.store.models import Box, ObjectQuery, Sphere
 
 router = APIRouter(tags=["maps"], dependencies=[ReadAuth])
 _ERRORS: dict[int | str, dict[str, Any]] = {
@@ -25,24 +24,55 @@ ObjectIdPath = Annotated[str, Path(min_length=1, max_length=300, description="ob
 
 
 @router.get("/maps", summary="Every map with its last frame and number of alive objects")
-def list_maps(repo: RepoDep) -> models.MapsPublic:
-    maps = [
-        models.MapPublic(
-            map_id=m.map_id, name=m.name, encoder=m.encoder, last_frame=m.last_frame, n_objects=m.n_objects
-        )
-        for m in repo.list_maps()
-    ]
-    return models.MapsPublic(maps=maps, count=len(maps))
+def list_maps(reader: ReaderDep) -> models.MapsPublic:
+    return views.maps_public(reader.list_maps())
 
 
 @router.get("/maps/{map_id}", summary="One map's spec", responses=_ERRORS)
-def get_map(map_id: MapIdPath, repo: RepoDep) -> models.MapPublic:
-    return repo.map_public(map_id)
+def get_map(map_id: MapIdPath, reader: ReaderDep) -> models.MapPublic:
+    return views.map_public(reader.map_info(map_id))
 
 
-def _inside(o: models.ObjectPublic, lo: list[float], hi: list[float]) -> bool:
-    c = o.centroid or [float("nan")] * 3
-    return all(a <= v <= b for v, a, b in zip(c, lo, hi, strict=True))
+def object_query(
+    as_of: int | None,
+    box_min: str | None,
+    box_max: str | None,
+    near: str | None,
+    radius: float | None,
+    include_retired: bool,
+    skip: int,
+    limit: int,
+) -> ObjectQuery:
+    """The listing's query parameters as an ``ObjectQuery``.
+
+    Raises:
+        InvalidInput: a box corner or a sphere part without the other, an inverted box, both a box and a
+            sphere, or include_retired with as_of.
+    """
+    lo, hi = parse_vec3(box_min, "box_min"), parse_vec3(box_max, "box_max")
+    center = parse_vec3(near, "near")
+    if (lo is None) != (hi is None):
+        raise InvalidInput("box_min and box_max go together; expected both corners 'x,y,z' or neither")
+    if lo is not None and hi is not None and any(a > b for a, b in zip(lo, hi, strict=True)):
+        raise InvalidInput(f"box_min {list(lo)} must be <= box_max {list(hi)} on every axis")
+    if (center is None) != (radius is None):
+        raise InvalidInput(
+            "near and radius go together; expected near='x,y,z' and radius in metres, or neither"
+        )
+    if center is not None and lo is not None:
+        raise InvalidInput("give either a box (box_min, box_max) or a sphere (near, radius), not both")
+    if as_of is not None and include_retired:
+        raise InvalidInput(
+            "include_retired applies to the map now; with as_of the alive objects of that frame are listed"
+        )
+    return ObjectQuery(
+        as_of=as_of,
+        box=Box(lo, hi) if lo is not None and hi is not None else None,
+        near=Sphere(center, float(radius)) if center is not None and radius is not None else None,
+        include_retired=include_retired,
+        skip=skip,
+        limit=limit,
+    )
 
 
 @router.get(
@@ -52,7 +82,7 @@ def _inside(o: models.ObjectPublic, lo: list[float], hi: list[float]) -> bool:
 )
 def list_objects(
     map_id: MapIdPath,
-    repo: RepoDep,
+    reader: ReaderDep,
     as_of: Annotated[
         int | None, Query(ge=0, le=2**62, description="frame index; objects alive after it")
     ] = None,
@@ -70,45 +100,8 @@ def list_objects(
     skip: Annotated[int, Query(ge=0, le=1_000_000)] = 0,
     limit: Annotated[int, Query(ge=1, le=10_000)] = 100,
 ) -> models.ObjectsPublic:
-    lo, hi = parse_vec3(box_min, "box_min"), parse_vec3(box_max, "box_max")
-    center = parse_vec3(near, "near")
-    if (lo is None) != (hi is None):
-        raise InvalidInput("box_min and box_max go together; expected both corners 'x,y,z' or neither")
-    if lo is not None and hi is not None and any(a > b for a, b in zip(lo, hi, strict=True)):
-        raise InvalidInput(f"box_min {lo} must be <= box_max {hi} on every axis")
-    if (center is None) != (radius is None):
-        raise InvalidInput(
-            "near and radius go together; expected near='x,y,z' and radius in metres, or neither"
-        )
-    if center is not None and lo is not None:
-        raise InvalidInput("give either a box (box_min, box_max) or a sphere (near, radius), not both")
-    if as_of is None:
-        objects = repo.list_objects(
-            map_id,
-            box=(lo, hi) if lo is not None and hi is not None else None,
-            near=(center, float(radius)) if center is not None and radius is not None else None,
-            include_retired=include_retired,
-            skip=skip,
-            limit=limit,
-        )
-    else:
-        if include_retired:
-            raise InvalidInput(
-                "include_retired applies to the map now; with as_of the alive objects of that frame are listed"
-            )
-        objects = [snapshot_public(s) for s in repo.objects_as_of(map_id, as_of)]
-        if lo is not None and hi is not None:
-            objects = [o for o in objects if _inside(o, lo, hi)]
-        if center is not None and radius is not None:
-            c = np.asarray(center)
-            with_d = [(float(np.linalg.norm(np.asarray(o.centroid) - c)), o) for o in objects]
-            objects = [
-                o.model_copy(update={"distance": d})
-                for d, o in sorted(with_d, key=lambda t: (t[0], t[1].id))
-                if d <= radius
-            ]
-        objects = objects[skip : skip + limit]
-    return models.ObjectsPublic(map_id=map_id, as_of=as_of, count=len(objects), objects=objects)
+    q = object_query(as_of, box_min, box_max, near, radius, include_retired, skip, limit)
+    return views.objects_public(map_id, as_of, reader.objects(map_id, q))
 
 
 @router.get(
@@ -116,8 +109,8 @@ def list_objects(
     summary="Object detail: geometry, features, relations, observations",
     responses=_ERRORS,
 )
-def get_object(object_id: ObjectIdPath, repo: RepoDep) -> models.ObjectDetail:
-    return repo.get_object(object_id)
+def get_object(object_id: ObjectIdPath, reader: ReaderDep) -> models.ObjectDetail:
+    return views.object_detail(reader.object_detail(object_id))
 
 
 @router.get(
@@ -125,14 +118,8 @@ def get_object(object_id: ObjectIdPath, repo: RepoDep) -> models.ObjectDetail:
     summary="The map now as JSON (objects with voxels, predicates)",
     responses=_ERRORS,
 )
-def export_json(map_id: MapIdPath, repo: RepoDep) -> models.MapExport:
-    _spec, objects, predicates = repo.export(map_id)
-    summary = repo.map_public(map_id)
-    return models.MapExport(
-        map=summary,
-        objects=[models.ExportObject(**{**o, "voxels": o["voxels"].tolist()}) for o in objects],
-        predicates=[models.PredicatePublic(**p) for p in predicates],
-    )
+def export_json(map_id: MapIdPath, reader: ReaderDep) -> models.MapExport:
+    return views.export_public(reader.export(map_id))
 
 
 @router.get(
@@ -141,9 +128,9 @@ def export_json(map_id: MapIdPath, repo: RepoDep) -> models.MapExport:
     response_class=Response,
     responses={200: {"content": {"application/octet-stream": {}}}, **_ERRORS},
 )
-def export_ply(map_id: MapIdPath, repo: RepoDep) -> Response:
-    spec, objects, _ = repo.export(map_id)
-    body = ply_bytes([o["voxels"] for o in objects], spec.voxel_size)
+def export_ply(map_id: MapIdPath, reader: ReaderDep) -> Response:
+    export = reader.export(map_id)
+    body = ply_bytes([o.voxels for o in export.objects], export.info.spec.voxel_size)
     return Response(
         body,
         media_type="application/octet-stream",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Request, Response
 
-from service.api.deps import ReadAuth, RepoDep
+from service.api.deps import ReadAuth, ReaderDep
 from service.api.models import ErrorBody
 
 router = APIRouter(tags=["operations"])
@@ -20,8 +20,8 @@ def health() -> dict[str, str]:
     summary="Readiness: Neo4j answers",
     responses={503: {"model": ErrorBody, "description": "Neo4j cannot be reached"}},
 )
-def ready(repo: RepoDep) -> dict[str, str]:
-    repo.ping()
+def ready(reader: ReaderDep) -> dict[str, str]:
+    reader.ping()
     return {"status": "ready"}
 
 

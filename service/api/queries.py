@@ -1,0 +1,97 @@
+"""The open-vocabulary queries, shared by the HTTP routes and the MCP tools: text ranking and labelling.
+
+Each takes the request's reader (``service.store.reader.MapReader``), the process's text encoders
+(``service.runtime.TextEncoders``) and the parsed request, and returns the response model.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from service.api import models, views
+from service.api.labels import LABEL_SETS
+from service.errors import Conflict, InvalidInput
+from service.pipeline.protocols import TextEncoder
+from service.records import MapSpec
+from service.runtime import TextEncoders
+from service.store.reader import MapReader
+
+
+def text_encoder_for_map(spec: MapSpec, encoders: TextEncoders) -> TextEncoder:
+    """The text encoder of the map's embedding space.
+
+    Raises:
+        Conflict: no text encoder for the map's encoder, or one of another name or dimension.
+    """
+    try:
+        enc = encoders.get(spec.encoder)
+    except InvalidInput as exc:
+        raise Conflict(
+            f"map {spec.map_id} was built with the vision-language encoder {spec.encoder!r}, and this API has no "
+            f"text encoder for it ({exc}); expected a map built with an encoder the API can load"
+        ) from exc
+    if enc.name != spec.encoder:
+        raise Conflict(
+            f"map {spec.map_id} was built with encoder {spec.encoder!r} but the text encoder available is "
+            f"{enc.name!r}; their embedding spaces differ, so the query is refused"
+        )
+    if enc.dim != spec.semantic_dim:
+        raise Conflict(
+            f"map {spec.map_id} stores {spec.semantic_dim}-d embeddings but the text encoder {enc.name!r} gives "
+            f"{enc.dim}-d ones; expected equal dimensions"
+        )
+    return enc
+
+
+def text_query(
+    reader: MapReader, encoders: TextEncoders, map_id: str, q: models.TextQuery
+) -> models.TextQueryResult:
+    """Objects of a map (now or as of a frame) ranked by cosine similarity to a text."""
+    enc = text_encoder_for_map(reader.get_map(map_id), encoders)
+    vec = np.asarray(enc.encode_text([q.text])[0], dtype=np.float32)
+    ranked = reader.rank_text(map_id, vec, q.top_k, q.as_of)
+    hits = [models.TextHit(object=views.object_public(o), score=score) for o, score in ranked.hits]
+    return models.TextQueryResult(
+        map_id=map_id, text=q.text, encoder=enc.name, method=ranked.method, hits=hits
+    )
+
+
+def label_query(
+    reader: MapReader, encoders: TextEncoders, map_id: str, q: models.LabelQuery
+) -> models.LabelResult:
+    """Every object of a map labelled with the most similar prompt of a label set.
+
+    Raises:
+        InvalidInput: neither or both of labels and label_set, or an empty or too long label.
+        Conflict: the map's embeddings and the text encoder's differ in dimension.
+    """
+    labels = _labels(q)
+    enc = text_encoder_for_map(reader.get_map(map_id), encoders)
+    text_emb = np.asarray(enc.encode_text(labels), dtype=np.float32)
+    found = reader.embeddings(map_id, q.as_of)
+    if not found.ids:
+        return models.LabelResult(map_id=map_id, encoder=enc.name, labels=labels, objects=[])
+    emb = found.embeddings.copy()
+    if emb.shape[1] != text_emb.shape[1]:
+        raise Conflict(
+            f"map {map_id} objects have {emb.shape[1]}-d embeddings, the encoder {text_emb.shape[1]}-d"
+        )
+    emb /= np.maximum(np.linalg.norm(emb, axis=1, keepdims=True), 1e-12)
+    sims = emb @ text_emb.T
+    best = sims.argmax(axis=1)
+    out = [
+        models.ObjectLabel(object_id=oid, label=labels[int(b)], score=float(sims[i, b]))
+        for i, (oid, b) in enumerate(zip(found.ids, best, strict=True))
+    ]
+    return models.LabelResult(map_id=map_id, encoder=enc.name, labels=labels, objects=out)
+
+
+def _labels(q: models.LabelQuery) -> list[str]:
+    if (q.labels is None) == (q.label_set is None):
+        raise InvalidInput(
+            f"give exactly one of labels (a list of prompts) or label_set (one of {sorted(LABEL_SETS)})"
+        )
+    labels = list(q.labels) if q.labels is not None else list(LABEL_SETS[q.label_set or ""])
+    if any(not s.strip() or len(s) > 200 for s in labels):
+        raise InvalidInput("every label must be non-empty text of at most 200 characters")
+    return labels

@@ -1,0 +1,152 @@
+"""Store records -> the API's response models: the one place that shapes what clients see."""
+
+from __future__ import annotations
+
+from service.api import models
+from service.records import Predicate
+from service.store.models import (
+    FrameChanges,
+    Lineage,
+    MapExport,
+    MapInfo,
+    MapSummary,
+    MergeEvent,
+    ObjectDetail,
+    ObjectSummary,
+)
+
+
+def map_public(info: MapInfo) -> models.MapPublic:
+    spec = info.spec
+    return models.MapPublic(
+        map_id=spec.map_id,
+        name=spec.name,
+        encoder=spec.encoder,
+        semantic_dim=spec.semantic_dim,
+        voxel_size=spec.voxel_size,
+        last_frame=info.last_frame,
+        n_objects=info.n_objects,
+    )
+
+
+def maps_public(maps: list[MapSummary]) -> models.MapsPublic:
+    out = [
+        models.MapPublic(
+            map_id=m.map_id, name=m.name, encoder=m.encoder, last_frame=m.last_frame, n_objects=m.n_objects
+        )
+        for m in maps
+    ]
+    return models.MapsPublic(maps=out, count=len(out))
+
+
+def object_public(o: ObjectSummary) -> models.ObjectPublic:
+    return models.ObjectPublic(
+        id=o.id,
+        first_frame=o.first_frame,
+        last_frame=o.last_frame,
+        retired_frame=o.retired_frame,
+        n_obs=o.n_obs,
+        centroid=None if o.centroid is None else list(o.centroid),
+        bbox_min=None if o.bbox_min is None else list(o.bbox_min),
+        bbox_max=None if o.bbox_max is None else list(o.bbox_max),
+        n_voxels=o.n_voxels,
+        distance=o.distance,
+    )
+
+
+def objects_public(map_id: str, as_of: int | None, objects: list[ObjectSummary]) -> models.ObjectsPublic:
+    return models.ObjectsPublic(
+        map_id=map_id, as_of=as_of, count=len(objects), objects=[object_public(o) for o in objects]
+    )
+
+
+def object_detail(d: ObjectDetail) -> models.ObjectDetail:
+    return models.ObjectDetail(
+        id=d.id,
+        map_id=d.map_id,
+        first_frame=d.first_frame,
+        last_frame=d.last_frame,
+        retired_frame=d.retired_frame,
+        n_obs=d.n_obs,
+        geometry=models.Geometry(
+            centroid=list(d.centroid),
+            bbox_min=list(d.bbox_min),
+            bbox_max=list(d.bbox_max),
+            extent=[float(b - a) for a, b in zip(d.bbox_min, d.bbox_max, strict=True)],
+            descriptor=list(d.descriptor),
+            n_voxels=d.n_voxels,
+            voxel_size=d.voxel_size,
+        ),
+        features=models.Features(
+            encoder=d.encoder, embedding_dim=d.embedding_dim, dense_dim=d.dense_dim, weight=d.weight
+        ),
+        relations=[models.Relation(**x) for x in d.relations],
+        merged_into=models.MergeRef(**d.merged_into) if d.merged_into else None,
+        merged_from=[models.MergeRef(**x) for x in d.merged_from],
+        observations=[models.ObservationPublic(**x) for x in d.observations],
+    )
+
+
+def predicate_public(p: Predicate) -> models.PredicatePublic:
+    return models.PredicatePublic(
+        subject=p.subject, predicate=p.predicate, object=p.object, score=p.score, source=p.source
+    )
+
+
+def export_public(e: MapExport) -> models.MapExport:
+    return models.MapExport(
+        map=map_public(e.info),
+        objects=[
+            models.ExportObject(
+                id=o.id,
+                first_frame=o.first_frame,
+                last_frame=o.last_frame,
+                n_obs=o.n_obs,
+                centroid=list(o.centroid),
+                bbox_min=list(o.bbox_min),
+                bbox_max=list(o.bbox_max),
+                descriptor=list(o.descriptor),
+                voxels=o.voxels.tolist(),
+                embedding=list(o.embedding),
+            )
+            for o in e.objects
+        ],
+        predicates=[predicate_public(p) for p in e.predicates],
+    )
+
+
+def frame_changes_public(map_id: str, c: FrameChanges) -> models.FrameChangesPublic:
+    return models.FrameChangesPublic(
+        map_id=map_id,
+        frame_index=c.frame_index,
+        created=list(c.created),
+        updated=list(c.updated),
+        merged=[models.MergePublic(absorbed=m.absorbed, into=m.into) for m in c.merged],
+        predicates_added=[predicate_public(p) for p in c.predicates_added],
+        predicates_retired=[
+            models.TriplePublic(subject=s, predicate=p, object=o) for s, p, o in c.predicates_retired
+        ],
+        segments=[
+            models.SegmentRefPublic(segment_id=s.segment_id, frame_idx=s.frame_idx, object_id=s.object_id)
+            for s in c.segments
+        ],
+    )
+
+
+def _merge_event(m: MergeEvent) -> models.MergeEventPublic:
+    return models.MergeEventPublic(absorbed=m.absorbed, into=m.into, frame=m.frame)
+
+
+def lineage_public(ln: Lineage) -> models.LineagePublic:
+    return models.LineagePublic(
+        object_id=ln.object_id,
+        map_id=ln.map_id,
+        first_frame=ln.first_frame,
+        retired_frame=ln.retired_frame,
+        observations=[
+            models.LineageObservation(frame_idx=o.frame_idx, segment_id=o.segment_id, via=o.via)
+            for o in ln.observations
+        ],
+        absorbed=[_merge_event(m) for m in ln.absorbed],
+        merged_into=_merge_event(ln.merged_into) if ln.merged_into else None,
+    )

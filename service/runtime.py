@@ -1,0 +1,156 @@
+"""The composition root: the one place that turns settings into the process's long-lived parts.
+
+``Runtime`` owns (or is lent, in tests) the process's Neo4j driver, names the database, sets the options of
+READ sessions, and builds the text encoders from the model settings. The worker, the API, the MCP server and
+every CLI command take what it gives instead of building their own:
+
+- ``runtime.store()``: the write side (``MapStore``: schema, maps, commits, leases, rehydration);
+- ``runtime.reader()``: the read side (``MapReader``) over one READ session with the short retry budget;
+- ``runtime.text_encoders``: text encoders by encoder name, loaded once per process with the configured
+  checkpoints and device.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from types import TracebackType
+
+from neo4j import READ_ACCESS, Driver, Session
+
+from service.config import ModelSettings, Settings, get_settings
+from service.pipeline.protocols import TextEncoder
+from service.store.reader import MapReader, ReadLimits, SizeCache
+from service.store.writer import MapStore
+
+TextEncoderFactory = Callable[[str], TextEncoder]
+"""Encoder name -> text encoder (tests pass fakes; the default loads the real model from the settings)."""
+
+
+class TextEncoders:
+    """Text encoders loaded lazily, once per encoder name, shared by every request of the process.
+
+    Args:
+        models: where the checkpoints are and which device to use.
+        factory: replaces the settings-driven loader (tests).
+    """
+
+    def __init__(
+        self, models: ModelSettings | None = None, factory: TextEncoderFactory | None = None
+    ) -> None:
+        self._factory = factory
+        self._models = models or ModelSettings()
+        self._encoders: dict[str, TextEncoder] = {}
+        self._lock = threading.Lock()
+
+    def get(self, name: str) -> TextEncoder:
+        """The text encoder of the vision-language encoder ``name``.
+
+        Raises:
+            InvalidInput: no text encoder of that name exists.
+            ModelUnavailable: its checkpoint is not configured or cannot be loaded.
+        """
+        with self._lock:
+            enc = self._encoders.get(name)
+            if enc is None:
+                enc = self._load(name) if self._factory is None else self._factory(name)
+                self._encoders[name] = enc
+            return enc
+
+    def _load(self, name: str) -> TextEncoder:
+        from service.pipeline.encoders import text_encoder_for
+
+        options: dict[str, object] = {"device": self._models.device}
+        if name.startswith("maskclip-") and self._models.clip_path is not None:
+            options["model_path"] = str(self._models.clip_path)
+        return text_encoder_for(name, **options)
+
+
+class Runtime:
+    """The process's driver, database, session options and text encoders, from one ``Settings``.
+
+    Args:
+        settings: the service settings.
+        driver: a driver owned by the caller (tests); ``None``: use :meth:`open`.
+        text_encoder_factory: replaces the settings-driven text encoders (tests).
+    """
+
+    def __init__(
+        self,
+        settings: Settings,
+        driver: Driver,
+        *,
+        text_encoder_factory: TextEncoderFactory | None = None,
+        owns_driver: bool = False,
+    ) -> None:
+        self.settings = settings
+        self.driver = driver
+        self._owns_driver = owns_driver
+        self.text_encoders = TextEncoders(settings.models, text_encoder_factory)
+        self.sizes = SizeCache()
+        self._store: MapStore | None = None
+
+    @classmethod
+    def open(
+        cls,
+        settings: Settings | None = None,
+        *,
+        start_local: bool = True,
+        text_encoder_factory: TextEncoderFactory | None = None,
+    ) -> Runtime:
+        """Create the process's driver from the settings (starting the local Neo4j when none is configured).
+
+        Raises:
+            StoreUnavailable: the server does not answer.
+        """
+        from service.store.driver import create_driver
+
+        settings = settings or get_settings()
+        driver = create_driver(settings, start_local=start_local)
+        return cls(settings, driver, text_encoder_factory=text_encoder_factory, owns_driver=True)
+
+    @property
+    def database(self) -> str:
+        """The database inside the DBMS that holds the maps."""
+        return self.settings.neo4j.database
+
+    def store(self) -> MapStore:
+        """The write side, one per runtime (it caches map specs and its warm-up)."""
+        if self._store is None:
+            self._store = MapStore(self.driver, self.database)
+        return self._store
+
+    def read_session(self) -> Session:
+        """A READ session on the database, retrying a transient failure for ``neo4j.read_retry_s`` at most."""
+        return self.driver.session(
+            database=self.database,
+            default_access_mode=READ_ACCESS,
+            max_transaction_retry_time=self.settings.neo4j.read_retry_s,
+        )
+
+    @contextmanager
+    def reader(self) -> Iterator[MapReader]:
+        """The read side over one READ session, closed on exit (one per request or tool call)."""
+        api = self.settings.api
+        with self.read_session() as session:
+            yield MapReader(
+                session,
+                limits=ReadLimits(
+                    cypher_timeout_s=api.cypher_timeout_s, cypher_row_limit=api.cypher_row_limit
+                ),
+                sizes=self.sizes,
+            )
+
+    def close(self) -> None:
+        """Close the driver when this runtime created it."""
+        if self._owns_driver:
+            self.driver.close()
+
+    def __enter__(self) -> Runtime:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()

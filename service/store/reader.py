@@ -1,0 +1,450 @@
+"""The read side of the graph: ``MapReader``, a reader with no write methods over one READ session.
+
+Every question the API, the MCP tools and the CLI ask of a map is answered here, by one query each, as records
+ready to show (``service.store.models``): maps, objects now and as of a frame (filtered, ordered and paged here,
+not by callers), text ranking, history, lineage, exports, object detail, guarded read-only Cypher.
+``service.runtime.Runtime.reader()`` opens one per request or tool call. The functions that take a transaction
+(``read_spec``, ``read_last_frame``) are shared with the write side, so a question is never asked two ways.
+"""
+
+# ruff: noqa: F821  (jaxtyping shape strings are not forward references)
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal, TypeVar
+
+import numpy as np
+from jaxtyping import Float
+from neo4j import ManagedTransaction, Record, Session
+
+import cypher
+from service.errors import NotFound
+from service.ids import FrameUid, ObjectId, SegmentId
+from service.records import PREDICATES, MapSpec, Merge, Predicate
+from service.store import codec, rows
+from service.store.cypher_guard import CypherResult, run_read
+from service.store.models import (
+    ExportedObject,
+    FrameChanges,
+    Lineage,
+    MapExport,
+    MapInfo,
+    MapSummary,
+    MergeEvent,
+    ObjectDetail,
+    ObjectEmbeddings,
+    ObjectQuery,
+    ObjectSnapshot,
+    ObjectSummary,
+    Observation,
+    Scored,
+    SegmentRef,
+    TextHits,
+)
+
+T = TypeVar("T")
+
+EXACT_SCAN_MAX = 2000
+"""Maps with at most this many objects are ranked by an exact cosine scan: as fast as the index at that size,
+and exact (HNSW can miss a vector, for instance when several maps hold near-duplicates of it)."""
+COUNT_TTL_S = 10.0
+
+
+class SizeCache:
+    """Object counts per map, remembered for a few seconds (they only grow by a frame's worth meanwhile)."""
+
+    def __init__(self, ttl_s: float = COUNT_TTL_S) -> None:
+        self.ttl_s = ttl_s
+        self._sizes: dict[str, tuple[float, int]] = {}
+
+    def get(self, map_id: str) -> int | None:
+        hit = self._sizes.get(map_id)
+        return hit[1] if hit is not None and time.monotonic() - hit[0] < self.ttl_s else None
+
+    def put(self, map_id: str, n: int) -> None:
+        self._sizes[map_id] = (time.monotonic(), n)
+
+
+@dataclass(frozen=True)
+class ReadLimits:
+    """Limits of agents' read-only Cypher."""
+
+    cypher_timeout_s: float = 5.0
+    cypher_row_limit: int = 1000
+
+
+def read_spec(tx: ManagedTransaction, map_id: str) -> tuple[MapSpec, Record]:
+    """A map's stored spec and its ``store/get_map`` record. Raises NotFound."""
+    rec = tx.run(cypher.load("store/get_map"), map_id=map_id).single()
+    if rec is None:
+        raise NotFound(f"no map with id {map_id!r}")
+    return rows.map_spec(rec), rec
+
+
+def read_last_frame(tx: ManagedTransaction, map_id: str) -> int | None:
+    """Index of a map's last committed frame (None before the first). Raises NotFound."""
+    rec = tx.run(cypher.load("store/last_frame"), map_id=map_id).single()
+    if rec is None:
+        raise NotFound(f"no map with id {map_id!r}")
+    last: int | None = rec["last_frame"]
+    return last
+
+
+class MapReader:
+    """Read queries over one session opened with READ access (``Runtime.reader()``).
+
+    Args:
+        session: a READ session; the reader runs every query through ``execute_read``.
+        limits: the time and row limits of agents' Cypher.
+        sizes: the process's cache of object counts (text queries pick exact scan or index by size).
+    """
+
+    def __init__(self, session: Session, *, limits: ReadLimits | None = None, sizes: SizeCache | None = None):
+        self._session = session
+        self.limits = limits or ReadLimits()
+        self.sizes = sizes or SizeCache()
+
+    def _read(self, work: Callable[[ManagedTransaction], T]) -> T:
+        return self._session.execute_read(work)
+
+    def _rows(self, name: str, **params: Any) -> list[dict[str, Any]]:
+        text = cypher.load(name)
+        return self._read(lambda tx: [r.data() for r in tx.run(text, params)])
+
+    # ------------------------------------------------------------------ maps
+
+    def get_map(self, map_id: str) -> MapSpec:
+        """The stored spec of a map. Raises NotFound."""
+        return self._read(lambda tx: read_spec(tx, map_id)[0])
+
+    def last_frame(self, map_id: str) -> int | None:
+        """Index of the last committed frame (None before the first). Raises NotFound."""
+        return self._read(lambda tx: read_last_frame(tx, map_id))
+
+    def list_maps(self) -> list[MapSummary]:
+        """Every map of the database, ordered by id."""
+        return [
+            MapSummary(
+                map_id=r["map_id"],
+                name=r["name"] or "",
+                encoder=r["encoder"],
+                last_frame=r["last_frame"],
+                n_objects=int(r["n_objects"]),
+            )
+            for r in self._rows("store/list_maps")
+        ]
+
+    def map_info(self, map_id: str) -> MapInfo:
+        """A map's spec, last frame and number of alive objects. Raises NotFound."""
+        spec = self.get_map(map_id)
+        found = self._rows("api/map_summary", map_id=map_id)
+        summary = found[0] if found else {}
+        return MapInfo(
+            spec=spec, last_frame=summary.get("last_frame"), n_objects=int(summary.get("n_objects", 0))
+        )
+
+    # ------------------------------------------------------------------ objects
+
+    def objects(self, map_id: str, q: ObjectQuery) -> list[ObjectSummary]:
+        """Objects of a map now (point index for a sphere) or as of a frame, filtered, ordered, one page.
+
+        Now: ordered by id, or by distance then id around a point. As of a frame: by object sequence number, or
+        by distance then id around a point. Raises NotFound for an unknown map.
+        """
+        if q.as_of is not None:
+            return self._objects_as_of(map_id, q)
+        self.get_map(map_id)
+        common = {"map_id": map_id, "include_retired": q.include_retired, "skip": q.skip, "limit": q.limit}
+        if q.near is not None:
+            found = self._rows(
+                "api/objects_near", center=list(q.near.center), radius=float(q.near.radius), **common
+            )
+        elif q.box is not None:
+            found = self._rows("api/objects_in_box", lo=list(q.box.lo), hi=list(q.box.hi), **common)
+        else:
+            found = self._rows("api/objects_list", **common)
+        return [rows.object_summary(r) for r in found]
+
+    def _objects_as_of(self, map_id: str, q: ObjectQuery) -> list[ObjectSummary]:
+        out = [ObjectSummary.of(s) for s in self.objects_as_of(map_id, q.as_of)]
+        if q.box is not None:
+            out = [o for o in out if q.box.contains(o.centroid)]
+        if q.near is not None:
+            c = np.asarray(q.near.center)
+            with_d = [(float(np.linalg.norm(np.asarray(o.centroid) - c)), o) for o in out]
+            out = [
+                dataclasses.replace(o, distance=d)
+                for d, o in sorted(with_d, key=lambda t: (t[0], t[1].id))
+                if d <= q.near.radius
+            ]
+        return out[q.skip : q.skip + q.limit]
+
+    def objects_as_of(self, map_id: str, frame_idx: int | None = None) -> list[ObjectSnapshot]:
+        """The objects alive after frame ``frame_idx`` (None: now), ordered by object sequence number.
+
+        For an index n, each object's geometry is aggregated from the segments with ``frame_idx <= n`` assigned
+        to it or to objects merged into it by frame n (``rows.snapshot_as_of``); ``n_obs`` counts those
+        segments. For None, it is each alive object's stored working state (what the mapper wrote last).
+
+        Raises:
+            NotFound: no such map.
+        """
+        self.get_map(map_id)
+        if frame_idx is None:
+            out = [rows.snapshot_now(r) for r in self._records("store/objects_current", map_id=map_id)]
+        else:
+            found = self._records("store/objects_as_of", map_id=map_id, n=frame_idx)
+            out = [snap for r in found if (snap := rows.snapshot_as_of(r)) is not None]
+        return sorted(out, key=lambda s: ObjectId.sort_key(s.id))
+
+    def _records(self, name: str, **params: Any) -> list[Record]:
+        text = cypher.load(name)
+        return self._read(lambda tx: list(tx.run(text, params)))
+
+    def objects_by_ids(self, map_id: str, ids: Sequence[str]) -> dict[str, ObjectSummary]:
+        found = self._rows("api/objects_by_ids", map_id=map_id, ids=list(ids))
+        return {r["id"]: rows.object_summary(r) for r in found}
+
+    def object_detail(self, object_id: str) -> ObjectDetail:
+        """One object with relations, merges and observations. Raises NotFound."""
+        found = self._rows("api/object_detail", object_id=object_id)
+        if not found:
+            raise NotFound(
+                f"no object with id {object_id!r}; expected an id like '<map_id>:O<n>' from GET /maps/{{id}}/objects"
+            )
+        r = found[0]
+        return ObjectDetail(
+            id=r["id"],
+            map_id=r["map_id"],
+            first_frame=r["first_frame"],
+            last_frame=r["last_frame"],
+            retired_frame=r["retired_frame"],
+            n_obs=r["n_obs"],
+            weight=r["weight"],
+            centroid=tuple(r["centroid"]),
+            bbox_min=tuple(r["bbox_min"]),
+            bbox_max=tuple(r["bbox_max"]),
+            descriptor=tuple(r["descriptor"]),
+            n_voxels=r["n_voxels"],
+            voxel_size=r["voxel_size"],
+            encoder=r["encoder"],
+            embedding_dim=r["embedding_dim"],
+            dense_dim=r["dense_dim"],
+            relations=tuple(r["relations"]),
+            merged_into=r["merged_into"][0] if r["merged_into"] else None,
+            merged_from=tuple(r["merged_from"]),
+            observations=tuple(r["observations"]),
+        )
+
+    # ------------------------------------------------------------------ text
+
+    def n_objects(self, map_id: str) -> int:
+        """Objects of the map (alive or retired), cached a few seconds."""
+        n = self.sizes.get(map_id)
+        if n is None:
+            n = int(self._rows("api/count_objects", map_id=map_id)[0]["n"])
+            self.sizes.put(map_id, n)
+        return n
+
+    def rank_text(
+        self, map_id: str, vector: Float[np.ndarray, "E"], top_k: int, as_of: int | None = None
+    ) -> TextHits:
+        """Objects ranked by cosine to ``vector``, best first (ties by id), with their summaries.
+
+        Now: an exact scan for small maps, else the vector index. As of a frame: the snapshots of that frame
+        (loaded once), scored exactly.
+        """
+        if as_of is not None:
+            return self._rank_as_of(map_id, vector, top_k, as_of)
+        scored, method = self.nearest(map_id, vector, top_k)
+        summaries = self.objects_by_ids(map_id, [s.object_id for s in scored])
+        hits = tuple((summaries[s.object_id], s.score) for s in scored if s.object_id in summaries)
+        return TextHits(hits=hits, method=method)
+
+    def _rank_as_of(self, map_id: str, vector: Float[np.ndarray, "E"], top_k: int, as_of: int) -> TextHits:
+        vec = np.asarray(vector, dtype=np.float32)
+        snaps = [s for s in self.objects_as_of(map_id, as_of) if s.embedding.size == vec.size]
+        if not snaps:
+            return TextHits(hits=(), method="exact_scan")
+        emb = np.stack([s.embedding for s in snaps]).astype(np.float32)
+        emb /= np.maximum(np.linalg.norm(emb, axis=1, keepdims=True), 1e-12)
+        scores = emb @ vec
+        order = sorted(range(len(snaps)), key=lambda i: (-float(scores[i]), snaps[i].id))[:top_k]
+        return TextHits(
+            hits=tuple((ObjectSummary.of(snaps[i]), float(scores[i])) for i in order), method="exact_scan"
+        )
+
+    def nearest(
+        self, map_id: str, vector: Float[np.ndarray, "E"], top_k: int
+    ) -> tuple[list[Scored], Literal["vector_index", "exact_scan"]]:
+        """Objects alive now ranked by cosine to ``vector``: an exact scan for small maps, else the vector index.
+
+        The index spans every map, so it is asked for more neighbours than wanted and filtered by map; when
+        fewer than ``top_k`` survive the filter, an exact scan of the map answers instead.
+        """
+        vec = [float(v) for v in vector]
+        if self.n_objects(map_id) > EXACT_SCAN_MAX:
+            # Other maps' objects can crowd the neighbours of a text; widen the net once before scanning.
+            for fetch in (max(top_k * 20, 200), max(top_k * 200, 2000)):
+                found = self._rows(
+                    "api/text_query_index",
+                    map_id=map_id,
+                    vector=vec,
+                    fetch=min(fetch, 10_000),
+                    top_k=top_k,
+                    as_of=None,
+                )
+                if len(found) >= top_k:
+                    return [Scored(r["id"], 2.0 * float(r["score"]) - 1.0) for r in found], "vector_index"
+        found = self._rows("api/text_query_scan", map_id=map_id, vector=vec, top_k=top_k, as_of=None)
+        return [Scored(r["id"], 2.0 * float(r["score"]) - 1.0) for r in found], "exact_scan"
+
+    def embeddings(self, map_id: str, as_of: int | None = None) -> ObjectEmbeddings:
+        """Ids and embeddings (rows) of the objects alive now or as of a frame."""
+        if as_of is not None:
+            snaps = self.objects_as_of(map_id, as_of)
+            emb = np.stack([s.embedding for s in snaps]).astype(np.float32) if snaps else _no_embeddings()
+            return ObjectEmbeddings(ids=tuple(s.id for s in snaps), embeddings=emb)
+        found = self._rows("api/object_embeddings", map_id=map_id, as_of=None)
+        if not found:
+            return ObjectEmbeddings(ids=(), embeddings=_no_embeddings())
+        return ObjectEmbeddings(
+            ids=tuple(r["id"] for r in found),
+            embeddings=np.asarray([r["embedding"] for r in found], dtype=np.float32),
+        )
+
+    # ------------------------------------------------------------------ export
+
+    def export(self, map_id: str) -> MapExport:
+        """The map now: its info, its alive objects (voxels decoded to (M, 3) int32) and live predicates."""
+        info = self.map_info(map_id)
+        objects = tuple(
+            ExportedObject(
+                id=o["id"],
+                first_frame=o["first_frame"],
+                last_frame=o["last_frame"],
+                n_obs=o["n_obs"],
+                centroid=tuple(o["centroid"]),
+                bbox_min=tuple(o["bbox_min"]),
+                bbox_max=tuple(o["bbox_max"]),
+                descriptor=tuple(o["descriptor"]),
+                voxels=codec.voxels_from_bytes(o["voxels"]),
+                embedding=tuple(o["embedding"]),
+            )
+            for o in self._rows("api/export_objects", map_id=map_id)
+        )
+        predicates = tuple(rows.predicate(p) for p in self._rows("api/export_predicates", map_id=map_id))
+        return MapExport(info=info, objects=objects, predicates=predicates)
+
+    # ------------------------------------------------------------------ history
+
+    def frame_changes(self, map_id: str, frame_idx: int) -> FrameChanges:
+        """What frame ``frame_idx`` of the map changed. Raises NotFound (no such map, or frame not committed)."""
+        self.get_map(map_id)
+        return self._read(lambda tx: _frame_changes(tx, map_id, frame_idx))
+
+    def lineage(self, object_id: str) -> Lineage:
+        """An object's observations per frame (its own and those of objects merged into it) and its merges.
+
+        Raises:
+            NotFound: no such object.
+        """
+        rec = self._read(lambda tx: tx.run(cypher.load("store/lineage"), object_id=object_id).single())
+        if rec is None:
+            raise NotFound(f"no object with id {object_id!r}")
+        return _lineage(object_id, rec)
+
+    # ------------------------------------------------------------------ agents and operations
+
+    def cypher(self, query: str, params: Mapping[str, Any]) -> CypherResult:
+        """One agent's read-only Cypher query, guarded (``service.store.cypher_guard``), timed and row-limited."""
+        return run_read(
+            self._session,
+            query,
+            params,
+            timeout_s=self.limits.cypher_timeout_s,
+            row_limit=self.limits.cypher_row_limit,
+        )
+
+    def introspect(self) -> dict[str, Any]:
+        """Live introspection: property types per label and relationship type (sampled), index names."""
+        node_props = self._rows("api/schema_node_properties", sample=25)
+        rel_props = self._rows("api/schema_rel_properties", sample=25)
+        indexes = self._rows("api/schema_indexes")
+        return {"node_properties": node_props, "rel_properties": rel_props, "indexes": indexes}
+
+    def frames_committed(self) -> list[tuple[str, int]]:
+        """(map id, frames committed) of every map."""
+        return [(r["map_id"], int(r["frames"])) for r in self._rows("api/frames_committed") if r["map_id"]]
+
+    def ping(self) -> bool:
+        return bool(self._rows("api/ping")[0]["ok"])
+
+
+def _no_embeddings() -> Float[np.ndarray, "0 0"]:
+    return np.zeros((0, 0), dtype=np.float32)
+
+
+def _frame_changes(tx: ManagedTransaction, map_id: str, frame_idx: int) -> FrameChanges:
+    uid = str(FrameUid(map_id, frame_idx))
+    info = tx.run(cypher.load("store/frame_info"), frame_uid=uid).single()
+    if info is None:
+        raise NotFound(f"map {map_id} has no committed frame {frame_idx}")
+    segs = tx.run(cypher.load("store/frame_segments"), map_id=map_id, frame_idx=frame_idx)
+    segments = sorted(
+        (SegmentRef(r["segment_id"], r["frame_idx"], r["object_id"]) for r in segs),
+        key=lambda s: SegmentId.sort_key(s.segment_id),
+    )
+    merges = [
+        Merge(r["absorbed"], r["into"]) for r in tx.run(cypher.load("store/frame_merges"), frame_uid=uid)
+    ]
+    added: list[Predicate] = []
+    retired: list[tuple[str, str, str]] = []
+    found = tx.run(
+        cypher.load("store/frame_predicates"),
+        map_id=map_id,
+        frame_idx=frame_idx,
+        predicate_types=list(PREDICATES),
+    )
+    for r in found:
+        if r["added"]:
+            added.append(rows.predicate(r))
+        if r["retired"]:
+            retired.append((r["subject"], r["predicate"], r["object"]))
+    return FrameChanges(
+        frame_index=frame_idx,
+        created=tuple(info["created"] or ()),
+        updated=tuple(info["updated"] or ()),
+        merged=tuple(merges),
+        predicates_added=tuple(sorted(added, key=lambda p: (p.subject, p.predicate, p.object))),
+        predicates_retired=tuple(sorted(retired)),
+        segments=tuple(segments),
+    )
+
+
+def _lineage(object_id: str, rec: Record) -> Lineage:
+    obs = sorted(
+        (Observation(frame_idx=int(f), segment_id=s, via=v) for f, s, v in rec["observations"]),
+        key=lambda o: (o.frame_idx, SegmentId.sort_key(o.segment_id)),
+    )
+    absorbed = sorted(
+        (MergeEvent(absorbed=a, into=b, frame=int(f)) for a, b, f in rec["absorbed"]),
+        key=lambda m: (m.frame, ObjectId.sort_key(m.absorbed)),
+    )
+    merged_into = (
+        MergeEvent(absorbed=object_id, into=rec["merged_into"], frame=int(rec["merged_frame"]))
+        if rec["merged_into"] is not None
+        else None
+    )
+    return Lineage(
+        object_id=object_id,
+        map_id=rec["map_id"],
+        first_frame=rec["first_frame"],
+        retired_frame=rec["retired_frame"],
+        observations=tuple(obs),
+        absorbed=tuple(absorbed),
+        merged_into=merged_into,
+    )

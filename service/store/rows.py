@@ -1,0 +1,243 @@
+"""The one mapping between records and graph rows, both ways.
+
+Writing: a delta's frame, objects, segments, merges and predicates become the parameter rows of the commit
+statements (arrays through ``service.store.codec``). Reading: the records the statements return become
+``service.records`` and ``service.store.models`` records (``MapSpec``, ``ObjectState`` bit-exact, the object
+views, predicates). Nothing else in the service reads a property name of a stored node.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from jaxtyping import Int
+
+from service.ids import ObjectId
+from service.records import FrameDelta, MapSpec, ObjectState, Predicate, SegmentRecord
+from service.store import codec
+from service.store.models import ObjectSnapshot, ObjectSummary
+
+Row = dict[str, Any]
+"""One parameter row of a commit statement."""
+Rec = Mapping[str, Any]
+"""One record a statement returned (``neo4j.Record`` or a dict)."""
+
+
+# ---------------------------------------------------------------------- records -> rows
+
+
+def object_row(map_id: str, frame_idx: int, o: ObjectState) -> Row:
+    """The ``$commit.objects`` row of an object's new state (written by ``store/commit_layers``)."""
+    c = np.asarray(o.centroid, dtype=np.float32).reshape(3)
+    return {
+        "id": o.id,
+        "cx": float(c[0]),
+        "cy": float(c[1]),
+        "cz": float(c[2]),
+        "props": {
+            "map_id": map_id,
+            "first_frame": int(o.first_frame),
+            "last_frame": int(o.last_frame),
+            "retired_frame": None if o.retired_frame is None else int(o.retired_frame),
+            "n_obs": int(o.n_obs),
+            "weight": float(o.weight),
+            "bbox_min": codec.floats(o.bbox_min),
+            "bbox_max": codec.floats(o.bbox_max),
+            "descriptor": codec.floats(o.descriptor),
+            "embedding": codec.floats(o.semantic),
+            "dense": codec.f32_to_bytes(o.dense),
+            "voxels": codec.voxels_to_bytes(o.voxels),
+            "n_voxels": _n_cells(o.voxels),
+            "updated_frame": frame_idx,
+        },
+    }
+
+
+def segment_row(map_id: str, frame_idx: int, s: SegmentRecord) -> Row:
+    """The ``$commit.segments`` row of one observation (features as float16 history)."""
+    c = np.asarray(s.centroid, dtype=np.float32).reshape(3)
+    return {
+        "id": s.id,
+        "object_id": s.object_id,
+        "cx": float(c[0]),
+        "cy": float(c[1]),
+        "cz": float(c[2]),
+        "props": {
+            "map_id": map_id,
+            "frame_idx": frame_idx,
+            "bbox_min": codec.floats(s.bbox_min),
+            "bbox_max": codec.floats(s.bbox_max),
+            "descriptor": codec.floats(s.descriptor),
+            "n_points": int(s.n_points),
+            "view_score": float(s.view_score),
+            "pixel_box": [int(v) for v in s.pixel_box],
+            "dense": codec.f16_to_bytes(s.dense),
+            "semantic": codec.f16_to_bytes(s.semantic),
+            "voxels": codec.voxels_to_bytes(s.voxels),
+            "n_voxels": _n_cells(s.voxels),
+        },
+    }
+
+
+def frame_props(map_id: str, delta: FrameDelta) -> Row:
+    """The properties of the delta's ``:Frame`` node."""
+    fr = delta.frame
+    created = set(delta.created)
+    return {
+        "map_id": map_id,
+        "idx": int(fr.index),
+        "t": float(fr.timestamp),
+        "pose": np.asarray(fr.T_world_cam, dtype=np.float64).reshape(16).tolist(),
+        "K": np.asarray(fr.K, dtype=np.float64).reshape(9).tolist(),
+        "width": int(fr.width),
+        "height": int(fr.height),
+        "n_segments": len(delta.segments),
+        "created": list(delta.created),
+        "updated": [o.id for o in delta.objects if o.id not in created],
+    }
+
+
+def merge_rows(delta: FrameDelta) -> list[Row]:
+    return [{"absorbed": m.absorbed, "into": m.into} for m in delta.merges]
+
+
+def predicate_rows(delta: FrameDelta) -> list[Row]:
+    """``k`` is the row's position: ``store/commit_relations`` creates the rows it did not refresh."""
+    return [
+        {
+            "k": k,
+            "subject": p.subject,
+            "predicate": p.predicate,
+            "object": p.object,
+            "score": float(p.score),
+            "source": p.source,
+        }
+        for k, p in enumerate(delta.predicates)
+    ]
+
+
+def removed_predicate_rows(delta: FrameDelta) -> list[Row]:
+    return [{"subject": a, "predicate": t, "object": b} for a, t, b in delta.predicates_removed]
+
+
+def _n_cells(voxels: Int[np.ndarray, "M 3"]) -> int:
+    return int(np.asarray(voxels).reshape(-1, 3).shape[0])
+
+
+# ---------------------------------------------------------------------- rows -> records
+
+
+def map_spec(r: Rec) -> MapSpec:
+    return MapSpec(
+        map_id=r["map_id"],
+        encoder=r["encoder"],
+        semantic_dim=int(r["semantic_dim"]),
+        dense_dim=int(r["dense_dim"]),
+        voxel_size=float(r["voxel_size"]),
+        name=r["name"] or "",
+    )
+
+
+def object_state(r: Rec) -> ObjectState:
+    """An alive object's working state, bit-exact as committed (``store/load_state_objects``)."""
+    return ObjectState(
+        id=r["id"],
+        first_frame=int(r["first_frame"]),
+        last_frame=int(r["last_frame"]),
+        n_obs=int(r["n_obs"]),
+        weight=float(r["weight"]),
+        centroid=np.asarray(r["centroid"], dtype=np.float32),
+        bbox_min=np.asarray(r["bbox_min"], dtype=np.float32),
+        bbox_max=np.asarray(r["bbox_max"], dtype=np.float32),
+        descriptor=np.asarray(r["descriptor"], dtype=np.float32),
+        dense=codec.f32_from_bytes(r["dense"]),
+        semantic=np.asarray(r["embedding"], dtype=np.float32),
+        voxels=codec.voxels_from_bytes(r["voxels"]),
+        retired_frame=None,
+    )
+
+
+def predicate(r: Rec) -> Predicate:
+    return Predicate(r["subject"], r["predicate"], r["object"], float(r["score"]), r["source"])
+
+
+def object_summary(r: Rec) -> ObjectSummary:
+    """The listing view of an object (``api/objects_*``); ``distance`` only from a query around a point."""
+    return ObjectSummary(
+        id=r["id"],
+        first_frame=r["first_frame"],
+        last_frame=r["last_frame"],
+        retired_frame=r.get("retired_frame"),
+        n_obs=r["n_obs"],
+        centroid=_floats_or_none(r.get("centroid")),
+        bbox_min=_floats_or_none(r.get("bbox_min")),
+        bbox_max=_floats_or_none(r.get("bbox_max")),
+        n_voxels=r.get("n_voxels"),
+        distance=r.get("distance"),
+    )
+
+
+def _floats_or_none(v: Sequence[float] | None) -> tuple[float, ...] | None:
+    return None if v is None else tuple(float(x) for x in v)
+
+
+def snapshot_now(r: Rec) -> ObjectSnapshot:
+    """An alive object's stored state as a snapshot (``store/objects_current``)."""
+    return ObjectSnapshot(
+        id=r["id"],
+        first_frame=r["first_frame"],
+        last_frame=r["last_frame"],
+        n_obs=r["n_obs"],
+        centroid=np.asarray(r["centroid"], dtype=np.float32),
+        bbox_min=np.asarray(r["bbox_min"], dtype=np.float32),
+        bbox_max=np.asarray(r["bbox_max"], dtype=np.float32),
+        voxels=sorted_cells(codec.voxels_from_bytes(r["voxels"])),
+        embedding=np.asarray(r["embedding"], dtype=np.float32),
+        absorbed=tuple(sorted(r["absorbed"], key=ObjectId.sort_key)),
+    )
+
+
+def snapshot_as_of(r: Rec) -> ObjectSnapshot | None:
+    """An object as of a frame, aggregated from its segments (``store/objects_as_of``); None without any.
+
+    centroid = point-weighted mean of segment centroids, box = union of segment boxes, voxels = union of
+    segment voxels, embedding = view-score-weighted mean of segment embeddings (float16 history), normalised.
+    """
+    segs: Sequence[Any] = r["segments"]
+    if not segs:
+        return None
+    frames = np.array([s[0] for s in segs], dtype=np.int64)
+    n_points = np.array([s[1] for s in segs], dtype=np.float64)
+    views = np.array([s[2] for s in segs], dtype=np.float64)
+    cents = np.array([[s[3], s[4], s[5]] for s in segs], dtype=np.float64)
+    wsum = n_points.sum()
+    centroid = (cents * n_points[:, None]).sum(0) / wsum if wsum > 0 else cents.mean(0)
+    bmin = np.min(np.array([s[6] for s in segs], dtype=np.float64), axis=0)
+    bmax = np.max(np.array([s[7] for s in segs], dtype=np.float64), axis=0)
+    sem = np.stack([codec.f16_from_bytes(s[8]).astype(np.float64) for s in segs])
+    emb = (sem * views[:, None]).sum(0) if views.sum() > 0 else sem.mean(0)
+    norm = np.linalg.norm(emb)
+    if norm > 0:
+        emb = emb / norm
+    voxels = sorted_cells(np.concatenate([codec.voxels_from_bytes(s[9]) for s in segs]))
+    return ObjectSnapshot(
+        id=r["id"],
+        first_frame=int(r["first_frame"]),
+        last_frame=int(frames.max()),
+        n_obs=len(segs),
+        centroid=centroid.astype(np.float32),
+        bbox_min=bmin.astype(np.float32),
+        bbox_max=bmax.astype(np.float32),
+        voxels=voxels,
+        embedding=emb.astype(np.float32),
+        absorbed=tuple(sorted(r["absorbed"], key=ObjectId.sort_key)),
+    )
+
+
+def sorted_cells(cells: Int[np.ndarray, "M 3"]) -> Int[np.ndarray, "M 3"]:
+    """Unique cells in lexicographic order (int32)."""
+    if len(cells) == 0:
+        return cells
+    return np.unique(cells, axis=0).astype(np.int32)
