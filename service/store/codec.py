@@ -3,12 +3,10 @@
 Neo4j properties cannot hold numpy arrays; lists of floats cost 8 bytes a value and are slow to ship. So large
 arrays travel and rest as byte arrays with a fixed layout (documented in ``cypher/README.md``):
 
-- voxel cells: little-endian int32 triples (12 bytes a cell); from 64 cells on, the triples are delta-coded
-  (each cell minus the one before, int32 wrap-around) and zlib-compressed behind a one-byte tag that names the
-  encoding's version, because they are most of a frame's bytes (Bolt, transaction log and store) and
-  neighbouring cells differ by small steps: tag ``H`` (written now) holds the deltas as int16 in byte planes
-  when every delta fits, tag ``Z`` (the fallback, and every compressed blob written before ``H``) as int32.
-  A compressed blob's length is never a multiple of 12, which tells it from the plain layout;
+- voxel cells: behind one header byte, raw int32 triples for small arrays, else delta-coded (each cell minus
+  the one before, int32 wrap-around) in byte planes and zlib-compressed, the header naming the deltas' width
+  (2 bytes when all fit, else 4), because they are most of a frame's bytes (Bolt, transaction log and store)
+  and neighbouring cells differ by small steps;
 - an object's dense feature: little-endian float32 (bit-exact for rehydration);
 - a segment's dense and semantic features: little-endian float16 (history, half the size; lossy).
 
@@ -33,28 +31,27 @@ from service.errors import InvalidInput
 from service.records import FrameDelta
 
 VOXEL_COMPRESS_MIN = 64
-"""Voxel arrays of at least this many cells are stored compressed; smaller ones as plain triples."""
-_VOXEL_TAG_I32 = b"Z"
-"""Compressed layout 1: zlib(level 1) of the int32 row deltas, first row as is."""
-_VOXEL_TAG_I16 = b"H"
-"""Compressed layout 2: zlib(level 1, RLE) of the first row (int32) and the int16 row deltas in byte planes."""
+"""Voxel arrays of at least this many cells are delta-coded and compressed; smaller ones are stored raw (setting
+up a zlib stream and the byte planes costs about 30 us, more than a small array saves)."""
+VOXEL_RAW = 0
+"""Header byte of the raw form: the little-endian int32 triples follow as they are."""
+VOXEL_WIDTHS = (2, 4)
+"""Header bytes of the compressed form: the bytes per delta component."""
 _I16_MIN, _I16_MAX = -(2**15), 2**15 - 1
 
 
 def voxels_to_bytes(voxels: Int[np.ndarray, "M 3"]) -> bytes:
-    """Encode voxel cells as little-endian int32 triples, delta-coded and zlib-compressed when large.
+    """Encode voxel cells, lossless and in order, behind one header byte that names the form.
 
-    The layout (``cypher/README.md``): fewer than ``VOXEL_COMPRESS_MIN`` cells: the plain triples (12 * M
-    bytes); otherwise, when every row delta (row i minus row i-1, int32 wrap-around) fits in int16, ``b"H"`` +
-    zlib(level 1, strategy RLE) of the first row as little-endian int32 (12 bytes) followed by the deltas'
-    (M - 1, 6) little-endian int16 byte matrix stored column by column (six planes: x low bytes, x high bytes,
-    y low, y high, z low, z high); when some delta does not fit, ``b"Z"`` + zlib(level 1) of the int32 deltas
-    (first row as is). Either tagged form gets one zero byte more when its length would be a multiple of 12.
-    Lossless, order kept.
+    The layout (``cypher/README.md``, "Voxel bytes"): no cells: ``b""``. Fewer than ``VOXEL_COMPRESS_MIN``
+    cells: byte 0, then the little-endian int32 triples. Otherwise one byte ``w``, the bytes per delta component
+    (2 when every row delta, row i minus row i-1 with int32 wrap-around, fits in int16, else 4), then zlib
+    (level 1, strategy RLE) of row 0 as little-endian int32 (12 bytes) followed by the (M - 1, 3) deltas as
+    little-endian int{8w}, stored by byte plane: the (M - 1, 3w) byte matrix written column by column (x's
+    lowest bytes first, ..., z's highest bytes last).
 
-    The int16 byte planes halve zlib's input and put the (mostly constant) high bytes in long runs, which the
-    RLE strategy codes in one pass: about half the encoding time of ``b"Z"`` and about 0.6 of its size on the
-    cells of real frames.
+    Neighbouring cells of a surface differ by small steps, so the high planes are long constant runs, which the
+    RLE strategy codes in one pass: about a tenth of the raw triples' size on the cells of real frames.
 
     Shapes:
         voxels: (M, 3) integer cells -> at most 12 * M + 1 bytes (about a tenth of that for object surfaces).
@@ -64,46 +61,43 @@ def voxels_to_bytes(voxels: Int[np.ndarray, "M 3"]) -> bytes:
         return b""
     cells = np.ascontiguousarray(arr.reshape(-1, 3), dtype="<i4")
     if cells.shape[0] < VOXEL_COMPRESS_MIN:
-        return cells.tobytes()
+        return bytes((VOXEL_RAW,)) + cells.tobytes()
     deltas = np.subtract(cells[1:], cells[:-1])  # int32 wraps around; the decoder's cumulative sum wraps back
-    if deltas.min() >= _I16_MIN and deltas.max() <= _I16_MAX:
-        planes = deltas.astype("<i2").view(np.uint8).reshape(-1, 6).T
-        z = zlib.compressobj(1, zlib.DEFLATED, 15, 8, zlib.Z_RLE)
-        out = _VOXEL_TAG_I16 + z.compress(cells[0].tobytes()) + z.compress(planes.tobytes()) + z.flush()
-    else:
-        out = _voxels_to_bytes_i32(cells)
-    return out + b"\0" if len(out) % 12 == 0 else out
-
-
-def _voxels_to_bytes_i32(cells: Int[np.ndarray, "M 3"]) -> bytes:
-    """Layout ``b"Z"`` (without the pad byte): the int32 row deltas, first row as is, zlib level 1."""
-    deltas = cells.copy()
-    deltas[1:] -= cells[:-1]  # int32 wraps around, and the cumulative sum in decoding wraps back
-    return _VOXEL_TAG_I32 + zlib.compress(deltas.tobytes(), 1)
+    width = 2 if deltas.min() >= _I16_MIN and deltas.max() <= _I16_MAX else 4
+    planes = deltas.astype(f"<i{width}").view(np.uint8).reshape(-1, 3 * width).T
+    z = zlib.compressobj(1, zlib.DEFLATED, 15, 8, zlib.Z_RLE)
+    return bytes((width,)) + z.compress(cells[0].tobytes()) + z.compress(planes.tobytes()) + z.flush()
 
 
 def voxels_from_bytes(data: bytes | None) -> Int[np.ndarray, "M 3"]:
-    """Decode :func:`voxels_to_bytes` (any layout, any version) into a native int32 (M, 3) array (a copy)."""
+    """Decode :func:`voxels_to_bytes` into a native int32 (M, 3) array (a copy).
+
+    Raises:
+        InvalidInput: the bytes are not of that layout.
+    """
     if not data:
         return np.zeros((0, 3), dtype=np.int32)
-    if len(data) % 12 == 0:
-        return np.frombuffer(data, dtype="<i4").reshape(-1, 3).astype(np.int32)
-    tag = data[:1]
-    if tag not in (_VOXEL_TAG_I16, _VOXEL_TAG_I32):
+    head = data[0]
+    if head == VOXEL_RAW and (len(data) - 1) % 12 == 0:
+        return np.frombuffer(data, dtype="<i4", offset=1).reshape(-1, 3).astype(np.int32)
+    if head not in VOXEL_WIDTHS:
         raise InvalidInput(
-            f"voxel bytes of length {len(data)} are neither int32 triples nor tagged compressed "
-            f"(tag {tag!r}, expected {_VOXEL_TAG_I16!r} or {_VOXEL_TAG_I32!r})"
+            f"voxel bytes of length {len(data)} start with {head}: neither the raw form ({VOXEL_RAW}, then 12 "
+            f"bytes a cell) nor a delta width in {VOXEL_WIDTHS} (maps of an older schema must be rebuilt)"
         )
-    raw = zlib.decompressobj().decompress(data[1:])  # a trailing pad byte is left as unused data
-    if tag == _VOXEL_TAG_I32:
-        deltas = np.frombuffer(raw, dtype="<i4").reshape(-1, 3).astype(np.int32)
-        return np.cumsum(deltas, axis=0, dtype=np.int32)
-    if len(raw) < 12 or (len(raw) - 12) % 6 != 0:
-        raise InvalidInput(f"voxel bytes tagged {tag!r} decompress to {len(raw)} bytes, not 12 + 6 * (M - 1)")
-    out = np.empty((1 + (len(raw) - 12) // 6, 3), dtype=np.int32)
+    try:
+        raw = zlib.decompress(data[1:])
+    except zlib.error as exc:
+        raise InvalidInput(f"voxel bytes of length {len(data)} do not hold a zlib stream: {exc}") from None
+    row = 3 * head
+    if len(raw) < 12 or (len(raw) - 12) % row != 0:
+        raise InvalidInput(
+            f"voxel bytes of width {head} decompress to {len(raw)} bytes, not 12 + {row} * (M - 1)"
+        )
+    out = np.empty((1 + (len(raw) - 12) // row, 3), dtype=np.int32)
     out[0] = np.frombuffer(raw, dtype="<i4", count=3)
-    planes = np.frombuffer(raw, dtype=np.uint8, offset=12).reshape(6, -1)
-    out[1:] = np.ascontiguousarray(planes.T).view("<i2")
+    planes = np.frombuffer(raw, dtype=np.uint8, offset=12).reshape(row, -1)
+    out[1:] = np.ascontiguousarray(planes.T).view(f"<i{head}")
     return np.cumsum(out, axis=0, dtype=np.int32, out=out)
 
 

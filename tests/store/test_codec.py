@@ -17,10 +17,11 @@ from service.store import codec
 from service.store.synthetic import SyntheticMap
 
 
-def test_voxels_round_trip_as_little_endian_int32_triples() -> None:
+def test_small_voxel_arrays_round_trip_raw() -> None:
     v = np.array([[1, -2, 3], [2**31 - 1, -(2**31), 0]], dtype=np.int64)
     b = codec.voxels_to_bytes(v)
-    assert len(b) == 24 and b[:4] == (1).to_bytes(4, "little", signed=True)
+    assert b[:1] == b"\0" and len(b) == 25  # a small array: raw little-endian int32 triples
+    assert b[1:5] == (1).to_bytes(4, "little", signed=True)
     out = codec.voxels_from_bytes(b)
     assert out.dtype == np.int32 and out.flags.writeable
     np.testing.assert_array_equal(out, v)
@@ -56,42 +57,42 @@ def test_rows_keep_their_content_but_not_their_repr() -> None:
     assert repr(rows) == "<1 rows>"
 
 
-def test_large_voxel_arrays_are_compressed_losslessly_and_tell_their_layout() -> None:
+def test_voxel_arrays_are_compressed_losslessly_and_tell_their_delta_width() -> None:
     rng = np.random.default_rng(3)
     surface = np.cumsum(rng.integers(-1, 2, (2000, 3)), axis=0).astype(np.int32) + 400
     extremes = rng.integers(-(2**31), 2**31, (500, 3)).astype(np.int32)  # deltas wrap around int32
-    for v, tag in ((surface, b"H"), (extremes, b"Z"), (surface[: codec.VOXEL_COMPRESS_MIN], b"H")):
+    for v, tag in ((surface, b"\2"), (extremes, b"\4"), (surface[:64], b"\2"), (surface[:63], b"\0")):
         b = codec.voxels_to_bytes(v)
-        assert b[:1] == tag and len(b) % 12 != 0
+        assert b[:1] == tag
         out = codec.voxels_from_bytes(b)
         assert out.dtype == np.int32 and out.flags.writeable
         np.testing.assert_array_equal(out, v)
     assert len(codec.voxels_to_bytes(surface)) < 12 * len(surface) / 4
-    small = surface[: codec.VOXEL_COMPRESS_MIN - 1]
-    assert len(codec.voxels_to_bytes(small)) == 12 * len(small)
-    # Blobs of the plain layout (written before compression) still decode.
-    np.testing.assert_array_equal(codec.voxels_from_bytes(surface.astype("<i4").tobytes()), surface)
-    with pytest.raises(InvalidInput, match="neither"):
+    with pytest.raises(InvalidInput, match="neither the raw form"):
         codec.voxels_from_bytes(b"Q" + bytes(12))
+    with pytest.raises(InvalidInput, match="neither the raw form"):
+        codec.voxels_from_bytes(b"\0" + bytes(13))
+    with pytest.raises(InvalidInput, match="zlib"):
+        codec.voxels_from_bytes(b"\2" + bytes(12))
 
 
 def _cells_with_step(step: int) -> np.ndarray:
     """64 cells whose row deltas are 0 or 1 except one of ``step`` (row 40 minus row 39, z column)."""
-    d = np.zeros((codec.VOXEL_COMPRESS_MIN, 3), dtype=np.int64)
+    d = np.zeros((64, 3), dtype=np.int64)
     d[0] = (5, -7, 9)
-    d[1:, 0] = np.arange(1, codec.VOXEL_COMPRESS_MIN) % 2
+    d[1:, 0] = np.arange(1, 64) % 2
     d[40, 2] = step
     return np.cumsum(d, axis=0)
 
 
 @pytest.mark.parametrize(
-    ("step", "tag"), [(2**15 - 1, b"H"), (-(2**15), b"H"), (2**15, b"Z"), (-(2**15) - 1, b"Z")]
+    ("step", "tag"), [(2**15 - 1, b"\2"), (-(2**15), b"\2"), (2**15, b"\4"), (-(2**15) - 1, b"\4")]
 )
 def test_int16_deltas_until_one_does_not_fit(step: int, tag: bytes) -> None:
     v = _cells_with_step(step)
     assert np.diff(v, axis=0)[39, 2] == step
     b = codec.voxels_to_bytes(v)
-    assert b[:1] == tag and len(b) % 12 != 0
+    assert b[:1] == tag
     out = codec.voxels_from_bytes(b)
     assert out.dtype == np.int32
     np.testing.assert_array_equal(out, v)
@@ -105,58 +106,28 @@ def test_int16_layout_keeps_int32_first_row_and_wrapped_deltas() -> None:
     v[:, 1] = -(2**31)
     v[:, 2] = 123_456_789
     b = codec.voxels_to_bytes(v)
-    assert b[:1] == b"H"
+    assert b[:1] == b"\2"
     np.testing.assert_array_equal(codec.voxels_from_bytes(b), v)
-    raw = zlib.decompressobj().decompress(b[1:])
+    raw = zlib.decompress(b[1:])
     assert len(raw) == 12 + 6 * 99
     np.testing.assert_array_equal(np.frombuffer(raw[:12], "<i4"), v[0])
     # Byte planes: x low bytes (all 1), x high bytes (0), then the zero planes of y and z.
     assert raw[12 : 12 + 99] == b"\1" * 99 and raw[12 + 99 :] == bytes(5 * 99)
 
 
-def test_int16_layout_pads_to_a_length_that_is_not_a_multiple_of_12() -> None:
+def test_every_length_round_trips() -> None:
     rng = np.random.default_rng(11)
-    lengths = set()
-    for m in range(64, 400):
+    for m in range(1, 400):
         v = np.cumsum(rng.integers(-300, 300, (m, 3)), axis=0)
         b = codec.voxels_to_bytes(v)
-        assert b[:1] == b"H" and len(b) % 12 != 0
+        assert b[:1] == (b"\2" if m >= codec.VOXEL_COMPRESS_MIN else b"\0")
         np.testing.assert_array_equal(codec.voxels_from_bytes(b), v)
-        lengths.add(len(b) % 12)
-    assert 1 in lengths  # some blobs needed the pad byte (length 12k + 1)
-
-
-# A blob of layout "Z" as written before the int16 layout (int32 deltas, zlib level 1), committed as bytes so
-# that it keeps testing the decoder whatever zlib build encodes today: 64 cells, see _OLD_Z_CELLS.
-_OLD_Z_BLOB = bytes.fromhex(
-    "5a7801958fd10d80400843310ee2fe9b39848a34b1096910f4be387caf57cdcc2e77dfd7189e73c4bd9b97f898998db0ecc9"
-    "28cf3db4caed7875c19ed137efa7194ef52efa54aef6995ce573a6ba7ffad3edf2f35b9cc1d37dfbc7bcd7fcce9dfa57aee6"
-    "b367ee8099ee579e39e0e96a2619ee6fff58dcf300"
-)
-_OLD_Z_CELLS = np.array(
-    [[i // 16, (i // 4) % 4 - 2, 1000 + 3 * i - 7 * (i % 5)] for i in range(64)], dtype=np.int32
-)
-
-
-def test_blobs_of_the_int32_layout_still_decode_bit_exactly() -> None:
-    out = codec.voxels_from_bytes(_OLD_Z_BLOB)
-    assert out.dtype == np.int32
-    np.testing.assert_array_equal(out, _OLD_Z_CELLS)
-    # The old encoder, kept as the fallback, still writes what it wrote (same zlib output on this build too).
-    rng = np.random.default_rng(5)
-    for v in (_OLD_Z_CELLS, np.cumsum(rng.integers(-3, 4, (3000, 3)), axis=0).astype(np.int32)):
-        old = codec._voxels_to_bytes_i32(np.ascontiguousarray(v, dtype="<i4"))
-        old = old + b"\0" if len(old) % 12 == 0 else old
-        assert old[:1] == b"Z"
-        np.testing.assert_array_equal(codec.voxels_from_bytes(old), v)
-        assert codec.voxels_to_bytes(v)[:1] == b"H"  # what is written now
-        np.testing.assert_array_equal(codec.voxels_from_bytes(codec.voxels_to_bytes(v)), v)
 
 
 def test_corrupt_int16_blob_is_invalid_input() -> None:
-    bad = b"H" + zlib.compress(bytes(12 + 5), 1)
+    bad = b"\2" + zlib.compress(bytes(12 + 5), 1)
     with pytest.raises(InvalidInput, match="not 12 \\+ 6"):
-        codec.voxels_from_bytes(bad if len(bad) % 12 else bad + b"\0")
+        codec.voxels_from_bytes(bad)
 
 
 def test_delta_hash_is_sha256_with_a_prefix() -> None:

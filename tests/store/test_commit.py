@@ -11,7 +11,6 @@ import pytest
 import cypher
 from service.errors import Conflict, InvalidInput, NotFound
 from service.records import MapSpec, Predicate
-from service.store import codec
 from service.store.synthetic import SyntheticMap
 
 
@@ -250,18 +249,18 @@ def test_warm_up_of_unknown_map_is_not_found(store, map_id) -> None:
         store.warm_up(map_id)
 
 
-def test_load_state_decodes_blobs_of_the_old_int32_layout_bit_exactly(store, spec, driver) -> None:
+def test_load_state_returns_voxels_of_both_delta_widths_bit_exactly(store, spec, driver) -> None:
     d0 = _gen(spec, voxels_per_object=300).next_delta()
+    far = d0.objects[0]
+    cells = far.voxels.copy()
+    cells[-1] = (2**31 - 1, -(2**31), 7)  # a row delta that does not fit in int16
+    d0 = replace(d0, objects=(replace(far, voxels=cells), *d0.objects[1:]))
     store.commit_frame(spec.map_id, d0)
     with driver.session() as s:
         blobs = dict(
             s.run("MATCH (o:Object {map_id: $m}) RETURN o.id AS id, o.voxels AS v", m=spec.map_id).values()
         )
-        assert {b[:1] for b in blobs.values()} == {b"H"}  # written now: the int16 layout
-        for o in d0.objects:  # rewrite them as a map committed before it holds them
-            old = codec._voxels_to_bytes_i32(np.ascontiguousarray(o.voxels, dtype="<i4"))
-            old = old + b"\0" if len(old) % 12 == 0 else old
-            s.run("MATCH (o:Object {id: $id}) SET o.voxels = $v", id=o.id, v=old).consume()
+    assert blobs[far.id][:1] == b"\4" and {b[:1] for k, b in blobs.items() if k != far.id} == {b"\2"}
     state = store.load_state(spec.map_id)
     by_id = {o.id: o for o in state.objects}
     assert set(by_id) == {o.id for o in d0.objects}
