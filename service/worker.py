@@ -240,6 +240,119 @@ def _progress(enabled: bool, total: int | None) -> Any:
     return tqdm(total=total, unit="frame", disable=not enabled, dynamic_ncols=True, leave=True)
 
 
+class Worker:
+    """One writer of one map: opened (schema, map, lease, rehydrated mapper), stepped frame by frame, closed.
+
+    ``step(frame)`` is the loop body: skip a frame already in the map, else perceive, associate, commit (with
+    retries and lease renewal) and account for it. ``run_worker`` drives it over a source.
+
+    Args:
+        store: the write side (``MapStore``).
+        map_id: the map to write.
+        pipeline: the perception pipeline (its encoder and dims make the map's spec).
+        mapping: the association settings.
+        name: a new map's human-readable name.
+        owner: the writer's lease owner name.
+        lease_ttl_s: lease lifetime; renewed every third of it.
+        policy: backoff while the store is away.
+        report: where the counts go (default: a new one).
+    """
+
+    def __init__(
+        self,
+        store: Any,
+        map_id: str,
+        pipeline: FramePipeline,
+        mapping: MappingConfig,
+        *,
+        name: str = "",
+        owner: str | None = None,
+        lease_ttl_s: float = 30.0,
+        policy: RetryPolicy | None = None,
+        report: WorkerReport | None = None,
+    ) -> None:
+        self.store, self.map_id, self.pipeline, self.mapping = store, map_id, pipeline, mapping
+        self.name = name or map_id
+        self.policy = policy or RetryPolicy()
+        self.report = report or WorkerReport(map_id=map_id)
+        self.lease = _Lease(store, map_id, owner or default_owner(), lease_ttl_s, self.policy, self.report)
+        self.mapper: Mapper | None = None
+        self.committed: int | None = None
+        self._indexer: EmbeddingIndexer | None = None
+
+    def _retry(self, fn: Callable[[], T], what: str) -> T:
+        return with_retry(fn, what, self.policy, self.report)
+
+    def open(self, lease_wait_s: float) -> None:
+        """Apply the schema, create or check the map, take its lease, rehydrate the mapper, start the indexer.
+
+        Raises:
+            LeaseHeld: another live writer holds the map after ``lease_wait_s``.
+            Conflict: the map exists with another spec.
+        """
+        pipe = self.pipeline
+        self._retry(lambda: self.store.apply_schema(int(pipe.semantic_dim)), "schema")
+        spec = MapSpec(
+            map_id=self.map_id,
+            encoder=str(pipe.encoder_name),
+            semantic_dim=int(pipe.semantic_dim),
+            dense_dim=int(pipe.dense_dim),
+            voxel_size=float(pipe.voxel_size),
+            name=self.name,
+        )
+        spec = self._retry(lambda: self.store.ensure_map(spec), "ensure_map")
+        self.lease.acquire(lease_wait_s)
+        try:
+            state = self._retry(lambda: self.store.load_state(self.map_id), "load_state")
+            self.mapper = Mapper(spec, self.mapping, state)
+            self.committed = state.last_frame
+            # Writes the vector index's copies of what the commits queue, beside them (stopped in close).
+            self._indexer = EmbeddingIndexer(self.store, self.map_id)
+        except BaseException:
+            self.lease.release()
+            raise
+
+    def step(self, frame: Frame) -> bool:
+        """Map and commit one frame; returns False for a frame already in the map (skipped)."""
+        assert self.mapper is not None and self._indexer is not None, "open the worker first"
+        report = self.report
+        report.frames_seen += 1
+        if self.committed is not None and frame.index <= self.committed:
+            report.frames_skipped += 1
+            return False
+        local = self.pipeline.process(frame)
+        t0 = time.perf_counter()
+        delta = self.mapper.integrate(local)
+        t1 = time.perf_counter()
+        self.lease.keep()
+        result = _commit(self.store, self.map_id, delta, self.lease, self.committed, self.policy, report)
+        t2 = time.perf_counter()
+        if result.applied:
+            self._indexer.queued(result.embeddings_queued)
+        else:
+            report.commits_already_applied += 1
+        self.committed = frame.index
+        report.frames_committed += 1
+        report.backend_ms.append((t2 - t0) * 1e3)
+        for stage, ms in (*delta.timings_ms, ("mapping", (t1 - t0) * 1e3), ("commit", (t2 - t1) * 1e3)):
+            report.stage_ms.setdefault(stage, []).append(ms)
+        report.last_frame = self.committed
+        report.objects = self.mapper.n_objects
+        return True
+
+    def close(self) -> None:
+        """Drain the indexer, record the final counts, give the lease back."""
+        try:
+            if self._indexer is not None:
+                self._indexer.close()
+                self.report.embeddings_indexed = self._indexer.indexed
+            if self.mapper is not None:
+                self.report.objects = self.mapper.n_objects
+            self.report.last_frame = self.committed
+        finally:
+            self.lease.release()
+
+
 def run_worker(
     source_spec: str | None,
     map_id: str,
@@ -282,12 +395,12 @@ def run_worker(
         StoreUnavailable: Neo4j stayed away longer than the retry policy allows.
     """
     policy = retry or RetryPolicy()
-    report = WorkerReport(map_id=map_id)
     cfg = mapping or load_mapping_config(config_file)
     pipe = pipeline or build_pipeline(preset, config_file)
     frames_iter = (
         source if source is not None else open_frames(source_spec or "", spool_dir=spool_dir, follow=follow)
     )
+    report = WorkerReport(map_id=map_id)
     runtime = None
     if store is None:
         from service.runtime import Runtime
@@ -295,77 +408,53 @@ def run_worker(
         runtime = with_retry(Runtime.open, "connect", policy, report)
         store = runtime.store()
     t_start = time.monotonic()
+    worker = Worker(
+        store,
+        map_id,
+        pipe,
+        cfg,
+        name=name,
+        owner=owner,
+        lease_ttl_s=lease_ttl_s,
+        policy=policy,
+        report=report,
+    )
     try:
-        with_retry(lambda: store.apply_schema(int(pipe.semantic_dim)), "schema", policy, report)
-        spec = MapSpec(
-            map_id=map_id,
-            encoder=str(pipe.encoder_name),
-            semantic_dim=int(pipe.semantic_dim),
-            dense_dim=int(pipe.dense_dim),
-            voxel_size=float(pipe.voxel_size),
-            name=name or map_id,
-        )
-        spec = with_retry(lambda: store.ensure_map(spec), "ensure_map", policy, report)
-        lease = _Lease(store, map_id, owner or default_owner(), lease_ttl_s, policy, report)
-        lease.acquire(lease_ttl_s + 5.0 if lease_wait_s is None else lease_wait_s)
+        worker.open(lease_ttl_s + 5.0 if lease_wait_s is None else lease_wait_s)
         try:
-            state = with_retry(lambda: store.load_state(map_id), "load_state", policy, report)
-            mapper = Mapper(spec, cfg, state)
-            committed = state.last_frame
-            total = len(frames_iter) if hasattr(frames_iter, "__len__") else None  # type: ignore[arg-type]
-            if frames is not None:
-                total = min(total, frames) if total is not None else frames
-            bar = _progress(progress, total)
-            # Writes the vector index's copies of what the commits queue, beside them (stopped in the finally).
-            indexer = EmbeddingIndexer(store, map_id)
-            try:
-                for frame in _take(frames_iter, frames):
-                    report.frames_seen += 1
-                    if committed is not None and frame.index <= committed:
-                        report.frames_skipped += 1
-                        _ack(frames_iter, frame.index)
-                        bar.update(1)
-                        continue
-                    local = pipe.process(frame)
-                    t0 = time.perf_counter()
-                    delta = mapper.integrate(local)
-                    t1 = time.perf_counter()
-                    lease.keep()
-                    result = _commit(store, map_id, delta, lease, committed, policy, report)
-                    t2 = time.perf_counter()
-                    if result.applied:
-                        indexer.queued(result.embeddings_queued)
-                    else:
-                        report.commits_already_applied += 1
-                    committed = frame.index
-                    _ack(frames_iter, frame.index)
-                    report.frames_committed += 1
-                    report.backend_ms.append((t2 - t0) * 1e3)
-                    for stage, ms in (
-                        *delta.timings_ms,
-                        ("mapping", (t1 - t0) * 1e3),
-                        ("commit", (t2 - t1) * 1e3),
-                    ):
-                        report.stage_ms.setdefault(stage, []).append(ms)
-                    report.last_frame = committed
-                    report.objects = mapper.n_objects
-                    bar.set_postfix(objects=mapper.n_objects, frame=frame.index, refresh=False)
-                    bar.update(1)
-                    if on_commit is not None:
-                        on_commit(frame.index)
-            finally:
-                bar.close()
-                indexer.close()
-                report.embeddings_indexed = indexer.indexed
-            report.objects = mapper.n_objects
-            report.last_frame = committed
+            _drive(worker, frames_iter, frames, progress, on_commit)
         finally:
-            lease.release()
+            worker.close()
     finally:
-        report.elapsed_s = time.monotonic() - t_start
+        worker.report.elapsed_s = time.monotonic() - t_start
         if runtime is not None:
             runtime.close()
-    return report
+    return worker.report
+
+
+def _drive(
+    worker: Worker,
+    frames_iter: Iterable[Frame],
+    frames: int | None,
+    progress: bool,
+    on_commit: Callable[[int], None] | None,
+) -> None:
+    """Step the worker over the source (up to ``frames``), acknowledging each frame once it is in the map."""
+    total = len(frames_iter) if hasattr(frames_iter, "__len__") else None  # type: ignore[arg-type]
+    if frames is not None:
+        total = min(total, frames) if total is not None else frames
+    bar = _progress(progress, total)
+    try:
+        for frame in _take(frames_iter, frames):
+            committed = worker.step(frame)
+            _ack(frames_iter, frame.index)
+            if committed:
+                bar.set_postfix(objects=worker.report.objects, frame=frame.index, refresh=False)
+            bar.update(1)
+            if committed and on_commit is not None:
+                on_commit(frame.index)
+    finally:
+        bar.close()
 
 
 def _commit(
