@@ -59,7 +59,8 @@ def run_eval(
 
 
 def print_report(report: Any) -> None:
-    """Print an EvalReport grouped as instances (seen surface), voxel instances, semantic, predicates.
+    """Print an EvalReport grouped as instances (seen surface), voxel instances, semantic, predicates, then
+    per-predicate recall and the predicate confusion.
 
     Shared by `ssg eval` and `ssg demo`.
     """
@@ -72,6 +73,19 @@ def print_report(report: Any) -> None:
             continue
         for k, v in values.items():
             typer.echo(f"  {k:<28s} {v:.4f}" if isinstance(v, float) else f"  {k:<28s} {v}")
+    per = d["per_predicate"]
+    if per:
+        ks = sorted({k for row in per.values() for k in row if k.startswith("R@") and k != "R@all"})
+        typer.echo("per predicate (recall among the k best predictions):")
+        typer.echo("  " + f"{'predicate':<14s}{'n_gt':>6s}" + "".join(f"{k:>8s}" for k in ks))
+        for name, row in per.items():
+            typer.echo("  " + f"{name:<14s}{row['n_gt']:>6d}" + "".join(f"{float(row[k]):>8.3f}" for k in ks))
+    conf = d["predicate_confusion"]
+    if conf:
+        typer.echo("predicate confusion (ground truth -> best prediction of the same pair):")
+        for name, row in conf.items():
+            cells = ", ".join(f"{k} {v}" for k, v in sorted(row.items(), key=lambda kv: (-kv[1], kv[0])))
+            typer.echo(f"  {name:<14s} {cells}")
 
 
 def eval_map(

@@ -24,6 +24,12 @@ class PredicateMetrics:
     """(predicate, recall over all predictions, ground-truth count)."""
     n_gt: int
     n_pred: int
+    per_predicate_at: tuple[tuple[int, tuple[tuple[str, float], ...]], ...] = ()
+    """Per k of ``triplet_ks``: (predicate, recall among the k best predictions); mR@k is their mean."""
+    confusion: tuple[tuple[str, tuple[tuple[str, int], ...]], ...] = ()
+    """Per ground-truth predicate: what the best-scored prediction of the same object pair is, counted:
+    a predicate name (same direction, or symmetric), ``NAME~reversed`` (subject and object swapped), or
+    ``none`` (no prediction for the pair)."""
 
     def as_dict(self) -> dict[str, float | int]:
         out: dict[str, float | int] = {}
@@ -37,6 +43,20 @@ class PredicateMetrics:
                 out[f"{name}@{k}"] = v
         out.update(n_gt=self.n_gt, n_pred=self.n_pred)
         return out
+
+    def per_predicate_dict(self) -> dict[str, dict[str, float | int]]:
+        """Per ground-truth predicate: its count, recall over all predictions and at each k."""
+        out: dict[str, dict[str, float | int]] = {
+            p: {"n_gt": n, "R@all": r} for p, r, n in self.per_predicate
+        }
+        for k, rows in self.per_predicate_at:
+            for p, r in rows:
+                out[p][f"R@{k}"] = r
+        return out
+
+    def confusion_dict(self) -> dict[str, dict[str, int]]:
+        """``confusion`` as nested dicts (ground-truth predicate -> best prediction of its pair -> count)."""
+        return {p: dict(row) for p, row in self.confusion}
 
 
 def _canon(s: object, p: str, o: object) -> tuple[object, str, object]:
@@ -77,11 +97,13 @@ def predicate_recall(
         m = sum(len(set(ts) & hits) / len(ts) for ts in by_pred.values()) / len(by_pred)
         return r, m
 
-    tr, mtr = [], []
+    tr, mtr, per_k = [], [], []
     for k in triplet_ks:
-        r, m = recall_of(set(ranked[:k]))
+        top = set(ranked[:k])
+        r, m = recall_of(top)
         tr.append((k, r))
         mtr.append((k, m))
+        per_k.append((k, tuple((p, len(set(ts) & top) / len(ts)) for p, ts in sorted(by_pred.items()))))
     # Per object pair: rank its predicates by score (pairs keyed in the predicate's own canonical order).
     per_pair: dict[tuple[object, object], list[tuple[float, str]]] = defaultdict(list)
     for (s, p, o), score in best.items():
@@ -100,6 +122,23 @@ def predicate_recall(
         mpr.append((k, m))
     all_hits = set(best)
     per = tuple((p, len(set(ts) & all_hits) / len(ts), len(ts)) for p, ts in sorted(by_pred.items()))
+    # The best prediction of each unordered pair, for the confusion of every ground-truth triplet.
+    top_of_pair: dict[frozenset[object], tuple[float, str, object, object]] = {}
+    for (s, p, o), score in best.items():
+        pair = frozenset((s, o))
+        cand = (score, p, s, o)
+        cur = top_of_pair.get(pair)
+        if cur is None or (-cand[0], cand[1], str(cand[2])) < (-cur[0], cur[1], str(cur[2])):
+            top_of_pair[pair] = cand
+    confusion: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
+    for s, p, o in sorted(gt_set, key=str):
+        hit = top_of_pair.get(frozenset((s, o)))
+        if hit is None:
+            col = "none"
+        else:
+            _, hp, hs, _ho = hit
+            col = hp if hp in SYMMETRIC or hs == s else f"{hp}~reversed"
+        confusion[p][col] += 1
     return PredicateMetrics(
         triplet_recall=tuple(tr),
         mean_triplet_recall=tuple(mtr),
@@ -108,4 +147,6 @@ def predicate_recall(
         per_predicate=per,
         n_gt=len(gt_set),
         n_pred=len(best),
+        per_predicate_at=tuple(per_k),
+        confusion=tuple((p, tuple(sorted(row.items()))) for p, row in sorted(confusion.items())),
     )

@@ -25,7 +25,6 @@ from jaxtyping import Bool, Float, Int
 from service.eval.instances import (
     InstanceMetrics,
     area_per_point,
-    intersection_matrix,
     match_counts,
     match_instances,
     transfer_to_points,
@@ -71,7 +70,8 @@ class EvalReport:
     semantic: SemanticMetrics | None
     predicates: PredicateMetrics
     object_to_gt: tuple[tuple[str, int], ...]
-    """Map object id -> ground-truth id it lies mostly inside (the correspondence predicates are scored with)."""
+    """Map object id -> ground-truth id it is matched to one to one (``predicate_matching``: the instance
+    metric's assignment over all objects, floor and walls included); predicates are scored through it."""
     ignored_objects: int
     """Map objects lying mostly on background (floor, walls), left out of the instance scores."""
     unseen_gt: int
@@ -87,6 +87,8 @@ class EvalReport:
             "voxel_instances": self.voxel_instances.as_dict(),
             "semantic": self.semantic.as_dict() if self.semantic is not None else None,
             "predicates": self.predicates.as_dict(),
+            "per_predicate": self.predicates.per_predicate_dict(),
+            "predicate_confusion": self.predicates.confusion_dict(),
             "voxel_size": self.voxel_size,
         }
 
@@ -144,6 +146,59 @@ def background_objects(
     return out
 
 
+PREDICATE_MATCH_IOU = 0.25
+"""The instance metric's lower threshold: a map object matched to a ground-truth object at this surface IoU
+stands for it in the predicate scores (a table seen from one side is still the table the mug stands on)."""
+
+
+def predicate_matching(
+    claimed: Sequence[np.ndarray],
+    pt_owner: np.ndarray,
+    pt_w: np.ndarray,
+    sizes: Sequence[int],
+    w_obj: np.ndarray,
+    gt: SceneGroundTruth,
+    unseen: set[int],
+    min_iou: float,
+) -> dict[int, int]:
+    """Map object -> ground-truth id, one to one, for the predicate scores.
+
+    The instance metric's matching (``match_counts``: area-weighted IoU of the ground-truth surface points
+    each map object claims, Hungarian assignment maximising the total IoU), over *all* seen ground-truth
+    objects, floor and walls included: structure takes part in relations. A pair counts from ``min_iou``;
+    a map object without such a match (a fragment, a duplicate, a merge of two objects that lost the
+    assignment) has no ground-truth id, and its predicates are wrong predictions.
+
+    Returns:
+        row of ``claimed`` (the map object's index) -> ground-truth id.
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    cols = [k for k, o in enumerate(gt.objects) if o.id not in unseen]
+    col = np.full(len(gt.objects), -1)
+    col[cols] = np.arange(len(cols))
+    inter = np.zeros((len(claimed), len(cols)), np.float64)
+    for r, idx in enumerate(claimed):
+        c = col[pt_owner[idx]]
+        ok = c >= 0
+        inter[r] = np.bincount(c[ok], weights=pt_w[idx][ok], minlength=len(cols))
+    n_p = np.array([pt_w[c].sum() for c in claimed], np.float64)
+    n_g = np.array([sizes[k] * w_obj[k] for k in cols], np.float64)
+    union = n_p[:, None] + n_g[None, :] - inter
+    iou = np.where(union > 0, inter / np.maximum(union, 1e-300), 0.0)
+    out: dict[int, int] = {}
+    if iou.size:
+        rows, cs = linear_sum_assignment(-iou)
+        for r, c in zip(rows.tolist(), cs.tolist(), strict=True):
+            if iou[r, c] >= min_iou:
+                out[r] = gt.objects[cols[c]].id
+    return out
+
+
+def _gt_id(mapping: dict[str, int], oid: str) -> object:
+    return mapping.get(oid, f"unmatched:{oid}")
+
+
 def evaluate_map(
     objects: Sequence[_MapObject],
     predicates: Sequence[_MapPredicate],
@@ -155,6 +210,7 @@ def evaluate_map(
     min_visible_frames: int = 1,
     bg_margin: float | None = None,
     point_tol: float | None = None,
+    predicate_match_iou: float = PREDICATE_MATCH_IOU,
 ) -> EvalReport:
     """Score a map's objects and predicates against ground truth.
 
@@ -162,9 +218,9 @@ def evaluate_map(
     ``instances``, ScanNet's protocol: ``transfer_to_points``) and by IoU of occupied voxels
     (``voxel_instances``), ground-truth objects voxelized from their surface points at the map's voxel size.
     Background objects (floor, walls) are excluded from instance matching, and map objects that are background by
-    the geometric rule of the module docstring (``background_objects``) are left out of it too. Each remaining map object is
-    assigned to the ground-truth object it lies mostly inside; predicates are scored through that
-    assignment. With ``label_fn``, each object's embedding is labelled among the ground-truth class names
+    the geometric rule of the module docstring (``background_objects``) are left out of it too. Predicates are
+    scored through a second one-to-one matching of the same kind over all objects, floor and walls included
+    (``predicate_matching``); predicates of unmatched map objects count as wrong predictions. With ``label_fn``, each object's embedding is labelled among the ground-truth class names
     (background included) and mAcc / F-mIoU are computed on the ground-truth points.
 
     Args:
@@ -182,6 +238,8 @@ def evaluate_map(
             distance (metres; ``transfer_to_points``); default one voxel: a voxel centre lies within
             0.87 voxel of the surface it samples, and a looser tolerance lets an object claim the surface of
             a neighbour the map lacks (the table under a mug).
+        predicate_match_iou: surface IoU from which a one-to-one matched (map object, ground-truth object)
+            pair carries predicates (``predicate_matching``).
     """
     # Instances are scored on the surface some frame shows (all of it when visibility was not recorded).
     unseen = {o.id for o in gt.objects if 0 <= o.frames_visible < min_visible_frames}
@@ -189,10 +247,6 @@ def evaluate_map(
     gt_cells = [voxelize(p, voxel_size) for p in gt_pts]
     fg_idx = [k for k, o in enumerate(gt.objects) if not o.background and o.id not in unseen]
     obj_cells = [np.asarray(o.voxels, np.int64).reshape(-1, 3) for o in objects]
-    # Which ground-truth object a map object is (for predicates) is decided on whole objects.
-    whole_cells = [voxelize(o.points, voxel_size) for o in gt.objects]
-    inter, n_p, _ = intersection_matrix(obj_cells, whole_cells)
-    share = inter / np.maximum(n_p[:, None], 1)
     margin = max(0.03, 1.5 * voxel_size) if bg_margin is None else float(bg_margin)
     on_bg = background_objects(obj_cells, gt, voxel_size, margin=margin, cover=cover)
     kept = [i for i in range(len(objects)) if not on_bg[i]]
@@ -221,24 +275,23 @@ def evaluate_map(
         np.array([sizes[k] * w_obj[k] for k in fg_idx], np.float64),
         cover=cover,
     )
-    # Each map object goes to a ground-truth object it lies mostly inside; where several qualify (small
-    # objects share cells with what they stand on), the one it overlaps best by IoU.
-    union = n_p[:, None] + np.array([len(c) for c in whole_cells])[None, :] - inter
-    iou = inter / np.maximum(union, 1)
-    mapping: dict[str, int] = {}
-    for i, o in enumerate(objects):
-        ok = np.flatnonzero(share[i] >= cover) if share.shape[1] else np.zeros(0, int)
-        if len(ok):
-            mapping[str(o.id)] = gt.objects[int(ok[np.argmax(iou[i, ok])])].id
+    # Predicates: every map object (floor and walls too: a table stands on the floor) is matched one to one to
+    # every seen ground-truth object, by the same area-weighted surface IoU and Hungarian assignment as the
+    # instance metric (``match_counts``), a pair counting from ``predicate_match_iou``.
+    rows = predicate_matching(every, pt_owner, pt_w, sizes, w_obj, gt, unseen, predicate_match_iou)
+    mapping = {str(objects[r].id): g for r, g in rows.items()}
     gt_triplets = [
         (r.subject_id, r.predicate, r.object_id)
         for r in gt.relations
         if r.subject_id not in unseen and r.object_id not in unseen
     ]
+    # A predicate of an unmatched map object keeps its rank under an id no ground truth has: it takes a
+    # place in the top k like any wrong prediction, instead of silently leaving the ranking.
+    ids = {str(o.id) for o in objects}
     pred_triplets = [
-        (mapping[p.subject], p.predicate, mapping[p.object], float(p.score))
+        (_gt_id(mapping, p.subject), p.predicate, _gt_id(mapping, p.object), float(p.score))
         for p in predicates
-        if p.subject in mapping and p.object in mapping and mapping[p.subject] != mapping[p.object]
+        if p.subject in ids and p.object in ids and p.subject != p.object
     ]
     pr = predicate_recall(gt_triplets, pred_triplets)
     sem = None

@@ -148,3 +148,26 @@ def test_predicate_recall_perfect_and_empty() -> None:
     assert perfect.triplet_recall[0][1] == 1.0 and perfect.mean_predicate_recall[0][1] == 1.0
     none = predicate_recall(GT, [])
     assert none.triplet_recall[-1][1] == 0.0
+
+
+def test_per_predicate_recall_at_k_and_confusion() -> None:
+    m = predicate_recall(GT, PRED, triplet_ks=(2, 5), predicate_ks=(1,))
+    per = m.per_predicate_dict()
+    # Top 2: CLOSE_BY(6,7), SO(1,2); top 5 adds LO(3,2), T(4,5), SO(3,2).
+    assert per["STANDING_ON"] == {"n_gt": 2, "R@all": 1.0, "R@2": 0.5, "R@5": 1.0}
+    assert per["TOUCHING"]["R@2"] == 0.0 and per["TOUCHING"]["R@5"] == 1.0
+    assert per["INSIDE"]["R@5"] == 0.0
+    # mR@k is the mean of the per-predicate recalls at k.
+    assert m.as_dict()["mR@5"] == pytest.approx(np.mean([per[p]["R@5"] for p in per]))
+    # The best prediction of each ground-truth pair: (3,2) is LYING_ON at .8 over STANDING_ON at .5.
+    assert m.confusion_dict() == {
+        "INSIDE": {"CLOSE_BY": 1},
+        "STANDING_ON": {"LYING_ON": 1, "STANDING_ON": 1},
+        "TOUCHING": {"TOUCHING": 1},
+    }
+
+
+def test_confusion_names_a_reversed_direction_and_a_missing_pair() -> None:
+    m = predicate_recall([(1, "STANDING_ON", 2), (3, "LYING_ON", 4)], [(2, "STANDING_ON", 1, 0.9)])
+    assert m.confusion_dict() == {"LYING_ON": {"none": 1}, "STANDING_ON": {"STANDING_ON~reversed": 1}}
+    assert m.as_dict()["R@20"] == 0.0

@@ -206,3 +206,43 @@ def test_seen_surface_is_what_instances_are_scored_on(seen_gt: SceneGroundTruth)
     ]
     assert evaluate_map(seen_only, [], seen_gt, VS).instances.f1 == (1.0, 1.0)
     assert evaluate_map(objs, [], seen_gt, VS).instances.f1 == (1.0, 1.0)
+
+
+def test_relations_with_the_floor_and_walls_are_scored(gt: SceneGroundTruth) -> None:
+    objs, preds, _classes = perfect_map(gt)
+    floor = next(o for o in gt.objects if o.class_name == "floor")
+    with_floor = [r for r in gt.relations if floor.id in (r.subject_id, r.object_id)]
+    assert with_floor, "the sample has objects standing on the floor"
+    full = evaluate_map(objs, preds, gt, VS).predicates
+    assert full.n_gt == len(gt.relations) and full.as_dict()["R@100"] == 1.0
+    # Without a floor object in the map, its relations are missed (not left out of the count).
+    no_floor = [o for o in objs if o.id != f"m:O{floor.id}"]
+    rep = evaluate_map(no_floor, preds, gt, VS).predicates
+    assert rep.n_gt == len(gt.relations)
+    assert rep.as_dict()["R@100"] == pytest.approx(1 - len(with_floor) / len(gt.relations))
+
+
+def test_predicate_matching_is_one_to_one(gt: SceneGroundTruth) -> None:
+    objs, preds, _classes = perfect_map(gt)
+    # A duplicate of an object with a copy of its predicates: only one of the two stands for the object,
+    # the other's predicates are wrong predictions that take ranks.
+    target = next(o for o in gt.objects if not o.background and o.class_name != "floor")
+    orig = next(o for o in objs if o.id == f"m:O{target.id}")
+    dup = state("m:dup", orig.voxels, orig.semantic)
+    dup_preds = [
+        Predicate(
+            "m:dup" if p.subject == orig.id else p.subject,
+            p.predicate,
+            "m:dup" if p.object == orig.id else p.object,
+            1.0,
+        )
+        for p in preds
+        if orig.id in (p.subject, p.object)
+    ]
+    assert dup_preds
+    rep = evaluate_map([*objs, dup], [*preds, *dup_preds], gt, VS)
+    matched = dict(rep.object_to_gt)
+    assert sorted(matched.values()) == sorted(o.id for o in gt.objects)
+    assert sum(v == target.id for v in matched.values()) == 1
+    assert rep.predicates.n_pred == len(preds) + len(dup_preds)
+    assert rep.predicates.as_dict()["R@100"] == 1.0
