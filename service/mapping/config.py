@@ -91,17 +91,44 @@ class SpuriousConfig(_Strict):
 
 
 class RulesPredicateConfig(_Strict):
-    """Geometric rules on boxes, voxels and contact for touching object pairs (the working default)."""
+    """Geometric rules on voxels relative to the up axis (``service.mapping.predicates.rules``): no weights.
+
+    Defaults were chosen on the development sequences (seeds 11, 13, 17) only; the benchmark's held-out seeds
+    never tuned them."""
 
     type: Literal["rules"] = "rules"
-    contact_tol_m: float = Field(default=0.05, gt=0.0)
-    """Gap below which two surfaces are in contact (the paper's 5 cm box padding)."""
-    support_overlap: float = Field(default=0.5, ge=0.0, le=1.0)
-    """Share of the upper object's footprint that must lie over the lower one for STANDING_ON / LYING_ON."""
-    partial_support_overlap: float = Field(default=0.1, ge=0.0, le=1.0)
-    """Share of the footprint above which a vertical contact counts as SUPPORTED_BY."""
-    inside_fraction: float = Field(default=0.9, ge=0.0, le=1.0)
-    """Share of the subject's box volume inside the other box for INSIDE."""
+    contact_cells: float = Field(default=1.5, gt=0.0)
+    """Voxel centres nearer than this many voxels are in contact (face and edge neighbours, not a gap)."""
+    bottom_band_cells: float = Field(default=1.5, gt=0.0)
+    """The subject's bottom band: its voxels within this many voxels of its robust bottom."""
+    min_support: float = Field(default=0.15, ge=0.0, le=1.0)
+    """Share of the bottom band with a vertical contact from below for a support (STANDING_ON, ...)."""
+    support_full: float = Field(default=0.4, gt=0.0, le=1.0)
+    """Share from which a support scores its full contact score (linear below)."""
+    flat_ratio: float = Field(default=0.45, gt=0.0)
+    """Height below this share of the longest horizontal extent is flat (LYING_ON; the generator's jenga
+    blocks and trays)."""
+    container_max_h_m: float = Field(default=0.2, gt=0.0)
+    """A container (INSIDE) is at most this tall (a tray; a shelf or a table is not a container)."""
+    rim_cells: float = Field(default=2.0, ge=0.0)
+    """A container's rim rises at least this many voxels above the contained object's bottom."""
+    min_inclined: int = Field(default=3, ge=1)
+    """Inclined contacts needed for SUPPORTED_BY."""
+    lifted_cells: float = Field(default=2.0, ge=0.0)
+    """SUPPORTED_BY: the subject's bottom is at least this many voxels above the other's bottom."""
+    hang_m: float = Field(default=0.3, ge=0.0)
+    """ATTACHED_TO: the subject's bottom is at least this far above the wall's bottom."""
+    plate_m: float = Field(default=0.25, gt=0.0)
+    """ATTACHED_TO: the subject is at most this thick along the wall's normal."""
+    close_by_m: float = Field(default=0.2, gt=0.0)
+    """CLOSE_BY: surface gap (metres) at which the score is 0.5 (the generator labels gaps < 0.2 m)."""
+    structure_min_m: float = Field(default=1.2, gt=0.0)
+    """Floors and walls: at least this long along two axes (module docstring)."""
+    structure_thin_m: float = Field(default=0.3, gt=0.0)
+    """Floors and walls: at most this thick."""
+    fixture_height_m: float = Field(default=0.25, gt=0.0)
+    """Objects at least this tall are fixtures (furniture, pictures): two fixtures in contact do not touch,
+    and a fixture is never flat (it stands)."""
     min_score: float = Field(default=0.3, ge=0.0, le=1.0)
     """Predicates scored below this are not emitted."""
 
@@ -143,8 +170,9 @@ class MappingConfig(_Strict):
     spurious: SpuriousConfig = Field(default_factory=SpuriousConfig)
     predicates: PredicateConfig = Field(default_factory=RulesPredicateConfig)
     """Predicate model for touching pairs; ``type`` = ``rules`` or ``gnn``."""
-    touch_padding_m: float = Field(default=0.05, ge=0.0)
-    """Padding added to object boxes to decide that two objects touch (the paper's 5 cm)."""
+    touch_padding_m: float = Field(default=0.1, ge=0.0)
+    """Padding added to object boxes to decide that two objects are a candidate pair for predicates (the
+    paper's 5 cm finds touching pairs only; 10 cm on each box reaches CLOSE_BY's 0.2 m gap)."""
 
 
 def read_config_file(path: Path) -> dict[str, Any]:

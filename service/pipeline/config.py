@@ -102,8 +102,9 @@ class PipelineConfig(BaseModel):
     """Depth beyond this (metres) is treated as no measurement."""
     min_voxels: int = Field(default=3, ge=1)
     """Segments with fewer occupied voxels after DBSCAN are dropped."""
-    touch_padding: float = Field(default=0.05, ge=0)
-    """Boxes padded by this (metres) that intersect make a touching pair (the paper's 5 cm)."""
+    touch_padding: float = Field(default=0.1, ge=0)
+    """Boxes padded by this (metres) that intersect make a candidate pair for predicates. The paper pads by
+    5 cm (touching objects only); 10 cm on each box reaches the 0.2 m surface gap of CLOSE_BY."""
     static_map: StaticMapConfig | None = None
     """Optional mesh of the building; depth on it is dropped before segmentation."""
     device: str = "cpu"

@@ -9,7 +9,6 @@ from service.mapping import geometry as geo
 from service.mapping import synthetic as syn
 from service.mapping.config import MappingConfig
 from service.mapping.mapper import Mapper, _fit
-from service.mapping.predicates.rules import _cells_near_box, _centres
 from service.records import MapSpec
 
 
@@ -124,23 +123,6 @@ def test_voxel_fit_equals_the_27_neighbour_lookup() -> None:
             pos = np.minimum(np.searchsorted(keys, cand), keys.size - 1)
             expected = float((keys[pos] == cand).reshape(sample.size, -1).any(axis=1).mean())
         assert _fit(sample, keys) == expected
-
-
-@pytest.mark.parametrize("voxel", [0.02, 0.05, 0.013])
-def test_contact_zone_equals_the_float_test_on_every_cell(voxel: float) -> None:
-    rng = np.random.default_rng(4)
-    for k in range(300):
-        cells = rng.integers(-300, 300, (int(rng.integers(0, 400)), 3)).astype(np.int32)
-        if k % 2:  # bounds exactly on cell centres
-            lo = ((rng.integers(-300, 300, 3) + 0.5) * voxel).astype(np.float32)
-            hi = ((rng.integers(-300, 300, 3) + 0.5) * voxel).astype(np.float32)
-        else:
-            lo = rng.uniform(-6, 3, 3).astype(np.float32)
-            hi = (lo + rng.uniform(-1, 6, 3)).astype(np.float32)
-        centres = (cells.astype(np.float64) + 0.5) * voxel
-        expected = centres[np.all((centres >= lo) & (centres <= hi), axis=1)]
-        got = _centres(_cells_near_box(np.ascontiguousarray(cells.T), lo, hi, voxel), voxel)
-        assert got.shape == expected.shape and np.array_equal(got, expected)
 
 
 def test_incremental_geometry_equals_a_full_recompute() -> None:

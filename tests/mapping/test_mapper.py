@@ -60,7 +60,7 @@ def test_two_touching_boxes_with_different_features_stay_apart() -> None:
     for frame in range(3):
         d = m.integrate(
             syn.local_graph(
-                frame, [_seg([0, 0, 0], [0.4, 0.4, 0.4], f), _seg([0.4, 0, 0], [0.8, 0.4, 0.4], g)]
+                frame, [_seg([0, 0, 0], [0.2, 0.2, 0.2], f), _seg([0.2, 0, 0], [0.4, 0.2, 0.2], g)]
             )
         )
         assert d.merges == ()

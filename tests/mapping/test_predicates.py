@@ -53,44 +53,172 @@ def _rules(a: ObjectState, b: ObjectState) -> set[tuple[str, str, str]]:
     return {(p.subject, p.predicate, p.object) for p in RulesPredicateModel().predict(ctx)}
 
 
-def test_upright_object_on_a_table_stands_on_it() -> None:
-    table = _obj(0, [0, 0, 0], [1.0, 0.6, 0.7])
-    bottle = _obj(1, [0.4, 0.2, 0.7], [0.5, 0.3, 0.95])
-    got = _rules(table, bottle)
-    assert ("m:O1", "STANDING_ON", "m:O0") in got
-    assert ("m:O1", "SUPPORTED_BY", "m:O0") in got
-    assert not any(s == "m:O0" and p in ("STANDING_ON", "LYING_ON", "SUPPORTED_BY") for s, p, _ in got)
+# ---------------------------------------------------------------------- hand-made scenes at 2 cm voxels
+
+V2 = 0.02
 
 
-def test_flat_object_lies_on_a_table() -> None:
-    table = _obj(0, [0, 0, 0], [1.0, 0.6, 0.7])
-    book = _obj(1, [0.2, 0.1, 0.7], [0.5, 0.35, 0.75])
-    got = _rules(table, book)
-    assert ("m:O1", "LYING_ON", "m:O0") in got and ("m:O1", "STANDING_ON", "m:O0") not in got
+def _cells_box(lo, hi, shell: bool = True) -> np.ndarray:
+    """Cells of the box [lo, hi) at 2 cm (its surface only when ``shell``: what a depth camera maps)."""
+    a = np.floor(np.asarray(lo) / V2 + 1e-9).astype(int)
+    b = np.ceil(np.asarray(hi) / V2 - 1e-9).astype(int) - 1
+    g = np.stack(np.meshgrid(*[np.arange(a[i], b[i] + 1) for i in range(3)], indexing="ij"), -1).reshape(
+        -1, 3
+    )
+    if shell:
+        g = g[np.any((g == a) | (g == b), axis=1)]
+    return g
 
 
-def test_small_box_inside_a_large_one() -> None:
-    shelf = _obj(0, [0, 0, 0], [1.0, 0.5, 1.0])
-    item = _obj(1, [0.3, 0.1, 0.3], [0.5, 0.3, 0.5])
-    assert ("m:O1", "INSIDE", "m:O0") in _rules(shelf, item)
+def _cells_ball(centre, r: float) -> np.ndarray:
+    c = np.asarray(centre)
+    g = _cells_box(c - r, c + r, shell=False)
+    d = np.linalg.norm((g + 0.5) * V2 - c, axis=1)
+    return g[(d <= r) & (d > r - 1.5 * V2)]
 
 
-def test_picture_on_a_wall_is_attached_to_it() -> None:
-    wall = _obj(0, [0, 0, 0], [2.0, 0.1, 2.5])
-    picture = _obj(1, [0.5, 0.1, 1.2], [1.0, 0.15, 1.6])
-    got = _rules(wall, picture)
-    assert ("m:O1", "ATTACHED_TO", "m:O0") in got
-    assert ("m:O0", "ATTACHED_TO", "m:O1") not in got
+def _state(seq: int, cells: np.ndarray) -> ObjectState:
+    cells = np.unique(np.asarray(cells, np.int64), axis=0).astype(np.int32)
+    pts = (cells + 0.5) * V2
+    return ObjectState(
+        id=f"m:O{seq}",
+        first_frame=0,
+        last_frame=0,
+        n_obs=1,
+        weight=1.0,
+        centroid=pts.mean(0).astype(np.float32),
+        bbox_min=(cells.min(0) * V2).astype(np.float32),
+        bbox_max=((cells.max(0) + 1) * V2).astype(np.float32),
+        descriptor=np.zeros(11, np.float32),
+        dense=syn.unit(D, seq),
+        semantic=syn.unit(E, seq),
+        voxels=cells,
+    )
 
 
-def test_side_by_side_boxes_touch_and_near_boxes_are_close_by() -> None:
-    a = _obj(0, [0, 0, 0], [0.4, 0.4, 0.4])
-    b = _obj(1, [0.4, 0, 0], [0.8, 0.4, 0.4])
-    c = _obj(2, [0.5, 0, 0], [0.9, 0.4, 0.4])
-    assert _rules(a, b) == {("m:O0", "TOUCHING", "m:O1")}
-    assert _rules(a, c) == {("m:O0", "CLOSE_BY", "m:O2")}
-    # Symmetric relations name the older object as subject whatever the pair order.
-    assert _rules(b, a) == {("m:O0", "TOUCHING", "m:O1")}
+def _scene() -> list[ObjectState]:
+    """A floor, a wall, a table; on the table a mug, two books side by side, two touching cubes and a tray
+    with a ball in it; a picture on the wall."""
+    floor = _cells_box([-1.5, -1.5, -0.02], [1.5, 1.5, 0.0])
+    wall = _cells_box([-1.5, 1.5, 0.0], [1.5, 1.6, 2.4])
+    table = np.concatenate(
+        [_cells_box([0.0, 0.0, 0.70], [1.0, 0.6, 0.74])]
+        + [_cells_box([x, y, 0.0], [x + 0.04, y + 0.04, 0.70]) for x in (0.0, 0.96) for y in (0.0, 0.56)]
+    )
+    mug = _cells_box([0.1, 0.4, 0.74], [0.2, 0.5, 0.86])
+    book_a = _cells_box([0.1, 0.05, 0.74], [0.3, 0.2, 0.78])
+    book_b = _cells_box([0.36, 0.05, 0.74], [0.56, 0.2, 0.78])
+    cube_a = _cells_box([0.3, 0.4, 0.74], [0.38, 0.48, 0.82])
+    cube_b = _cells_box([0.38, 0.4, 0.74], [0.46, 0.48, 0.82])
+    tray = np.concatenate(
+        [_cells_box([0.6, 0.2, 0.74], [0.94, 0.54, 0.76])]
+        + [
+            _cells_box(lo, hi)
+            for lo, hi in (
+                ([0.6, 0.2, 0.76], [0.62, 0.54, 0.82]),
+                ([0.92, 0.2, 0.76], [0.94, 0.54, 0.82]),
+                ([0.6, 0.2, 0.76], [0.94, 0.22, 0.82]),
+                ([0.6, 0.52, 0.76], [0.94, 0.54, 0.82]),
+            )
+        ]
+    )
+    ball = _cells_ball([0.77, 0.37, 0.82], 0.06)
+    picture = _cells_box([-0.3, 1.46, 1.2], [0.3, 1.5, 1.6])
+    parts = [floor, wall, table, mug, book_a, book_b, cube_a, cube_b, tray, ball, picture]
+    return [_state(i, c) for i, c in enumerate(parts)]
+
+
+FLOOR, WALL, TABLE, MUG, BOOK_A, BOOK_B, CUBE_A, CUBE_B, TRAY, BALL, PICTURE = (f"m:O{i}" for i in range(11))
+
+
+def _predict(objs: list[ObjectState], up=(0.0, 0.0, 1.0), voxel: float = V2) -> set[tuple[str, str, str]]:
+    pad = 0.1
+    pairs = tuple(
+        (a.id, b.id)
+        for i, a in enumerate(objs)
+        for b in objs[i + 1 :]
+        if np.all(a.bbox_min - pad <= b.bbox_max + pad) and np.all(b.bbox_min - pad <= a.bbox_max + pad)
+    )
+    ctx = PredicateContext(
+        frame_index=0,
+        local=syn.local_graph(0, []),
+        segment_objects=(),
+        pairs=pairs,
+        objects=tuple(objs),
+        live=(),
+        voxel_size=voxel,
+        up=up,
+    )
+    got = RulesPredicateModel().predict(ctx)
+    assert all(0.0 < p.score <= 1.0 and p.source == "rules" for p in got)
+    # One predicate per pair: A on B excludes B on A, STANDING_ON excludes LYING_ON.
+    assert len({frozenset((p.subject, p.object)) for p in got}) == len(got)
+    return {(p.subject, p.predicate, p.object) for p in got}
+
+
+def test_hand_made_scene_gets_the_generators_relations() -> None:
+    got = _predict(_scene())
+    assert (MUG, "STANDING_ON", TABLE) in got  # a mug on a table stands on it
+    assert (BOOK_A, "LYING_ON", TABLE) in got and (BOOK_B, "LYING_ON", TABLE) in got
+    # Two books side by side, 6 cm apart: close by, not on each other.
+    assert (BOOK_A, "CLOSE_BY", BOOK_B) in got
+    assert (CUBE_A, "TOUCHING", CUBE_B) in got  # side by side in contact
+    assert (PICTURE, "ATTACHED_TO", WALL) in got  # a picture on a wall is attached to it
+    assert (BALL, "INSIDE", TRAY) in got  # a ball in a tray is inside it
+    assert (TRAY, "LYING_ON", TABLE) in got
+    assert (TABLE, "STANDING_ON", FLOOR) in got  # furniture stands on the floor (never lies)
+    # Structures do not relate to each other; nothing is CLOSE_BY a floor or a wall.
+    assert not any({s, o} == {FLOOR, WALL} for s, _, o in got)
+    assert not any(p == "CLOSE_BY" and {s, o} & {FLOOR, WALL} for s, p, o in got)
+
+
+def _rotated(objs: list[ObjectState], R: np.ndarray) -> list[ObjectState]:
+    out = []
+    for o in objs:
+        pts = (np.asarray(o.voxels, np.float64) + 0.5) * V2 @ R.T
+        out.append(_state(int(o.id.rpartition("O")[2]), np.floor(pts / V2)))
+    return out
+
+
+def test_rules_measure_heights_along_the_up_axis() -> None:
+    """The scene in a KinectFusion-like world frame (up = -y) gives the same predicates as with up = +z."""
+    objs = _scene()
+    expected = _predict(objs)
+    R = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], np.float64)  # world +z -> -y: the grid maps onto itself
+    rotated = _rotated(objs, R)
+    assert _predict(rotated, up=(0.0, -1.0, 0.0)) == expected
+    # Read with the wrong up axis, the same voxels give other relations.
+    assert _predict(rotated) != expected
+
+
+def test_rules_with_a_tilted_up_axis_keep_the_supports() -> None:
+    """A 7 degree tilt re-voxelizes every surface into steps; the supports and attachments stay."""
+    t = np.radians(7.0)
+    R = np.array([[1, 0, 0], [0, np.cos(t), -np.sin(t)], [0, np.sin(t), np.cos(t)]])
+    got = _predict(_rotated(_scene(), R), up=tuple((R @ np.array([0.0, 0.0, 1.0])).tolist()))
+    for rel in (
+        (MUG, "STANDING_ON", TABLE),
+        (BOOK_A, "LYING_ON", TABLE),
+        (BALL, "INSIDE", TRAY),
+        (PICTURE, "ATTACHED_TO", WALL),
+        (TABLE, "STANDING_ON", FLOOR),
+    ):
+        assert rel in got
+
+
+def test_rules_output_does_not_depend_on_pair_or_object_order() -> None:
+    objs = _scene()
+    pairs = tuple((a.id, b.id) for i, a in enumerate(objs) for b in objs[i + 1 :])
+
+    def run(ps, os_):
+        ctx = PredicateContext(0, syn.local_graph(0, []), (), ps, tuple(os_), (), V2)
+        return RulesPredicateModel().predict(ctx)
+
+    one = run(pairs, objs)
+    assert one == run(tuple((b, a) for a, b in reversed(pairs)), list(reversed(objs)))
+    assert [p.predicate for p in one] and one == tuple(
+        sorted(one, key=lambda p: (p.subject, p.predicate, p.object))
+    )
 
 
 def test_unknown_predicate_model_type_is_a_validation_error() -> None:
@@ -197,124 +325,3 @@ def test_missing_or_foreign_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
     save_file({"w": torch.zeros(2)}, str(other), metadata={"format": "something-else"})
     with pytest.raises(ModelUnavailable, match="is not a ssg-ipp-gnn"):
         build_predicate_model(GnnPredicateConfig(checkpoint=other))
-
-
-# ------------------------------------------------------------------------------------ pinned rules output
-
-
-def _seeded_layout() -> list[ObjectState]:
-    """Fourteen boxes, most placed on, beside or into an earlier one (seeded): every rule fires somewhere."""
-    rng = np.random.default_rng(7)
-    objs: list[ObjectState] = []
-    for i in range(14):
-        size = rng.uniform(0.1, 0.6, 3)
-        if objs and rng.random() < 0.7:
-            r = objs[int(rng.integers(len(objs)))]
-            lo = r.bbox_min + rng.uniform(-0.2, 0.5, 3)
-            axis = int(rng.integers(3))
-            lo[axis] = r.bbox_max[axis] + rng.choice([-0.05, 0.0, 0.05, 0.1, 0.12])
-        else:
-            lo = rng.uniform(0, 2, 3)
-        objs.append(_obj(i, np.round(lo, 3), np.round(lo + size, 3)))
-    return objs
-
-
-# Computed with the k-d tree implementation of RulesPredicateModel (before the occupancy-grid search): the
-# map must stay deterministic, so a faster implementation gives these exact scores and distances.
-_PINNED_PREDICATES = [
-    ("m:O0", "CLOSE_BY", "m:O1", 1.0),
-    ("m:O0", "CLOSE_BY", "m:O3", 1.0),
-    ("m:O0", "TOUCHING", "m:O8", 1.0),
-    ("m:O1", "STANDING_ON", "m:O0", 0.916667),
-    ("m:O1", "SUPPORTED_BY", "m:O0", 1.0),
-    ("m:O10", "ATTACHED_TO", "m:O0", 0.615385),
-    ("m:O2", "CLOSE_BY", "m:O7", 0.5547),
-    ("m:O2", "TOUCHING", "m:O4", 1.0),
-    ("m:O3", "ATTACHED_TO", "m:O0", 0.999999),
-    ("m:O3", "TOUCHING", "m:O8", 1.0),
-    ("m:O6", "TOUCHING", "m:O13", 1.0),
-    ("m:O7", "CLOSE_BY", "m:O12", 0.666667),
-    ("m:O7", "SUPPORTED_BY", "m:O4", 0.666666),
-    ("m:O8", "CLOSE_BY", "m:O10", 0.707107),
-]
-_PINNED_DISTANCES = {
-    ("m:O0", "m:O1"): 0.10000000000000009,  # just over the contact distance (0.1): CLOSE_BY, not TOUCHING
-    ("m:O0", "m:O3"): 0.10000000000000009,
-    ("m:O0", "m:O8"): 0.0,
-    ("m:O0", "m:O10"): 0.0,
-    ("m:O2", "m:O4"): 0.0,
-    ("m:O2", "m:O7"): 0.1802775637731997,
-    ("m:O3", "m:O8"): 0.0,
-    ("m:O4", "m:O7"): 0.04999999999999993,
-    ("m:O6", "m:O13"): 0.0,
-    ("m:O7", "m:O12"): 0.1499999999999999,
-    ("m:O8", "m:O10"): 0.1414213562373094,
-}
-
-
-def test_rules_output_is_pinned_bit_for_bit_on_a_seeded_layout() -> None:
-    objs = _seeded_layout()
-    pad = 0.05
-    pairs = tuple(
-        (a.id, b.id)
-        for i, a in enumerate(objs)
-        for b in objs[i + 1 :]
-        if np.all(a.bbox_min - pad <= b.bbox_max + pad) and np.all(b.bbox_min - pad <= a.bbox_max + pad)
-    )
-    assert set(pairs) == set(_PINNED_DISTANCES)
-    ctx = PredicateContext(
-        frame_index=0,
-        local=syn.local_graph(0, []),
-        segment_objects=(),
-        pairs=pairs,
-        objects=tuple(objs),
-        live=(),
-        voxel_size=VS,
-    )
-    model = RulesPredicateModel()
-    got = model.predict(ctx)
-    assert [(p.subject, p.predicate, p.object, p.score) for p in got] == _PINNED_PREDICATES
-    assert all(p.source == "rules" for p in got)
-    # The order of the pair and of the objects in the context changes nothing.
-    flipped = PredicateContext(
-        frame_index=0,
-        local=syn.local_graph(0, []),
-        segment_objects=(),
-        pairs=tuple((b, a) for a, b in reversed(pairs)),
-        objects=tuple(reversed(objs)),
-        live=(),
-        voxel_size=VS,
-    )
-    assert model.predict(flipped) == got
-    by_id = {o.id: o for o in objs}
-    for (a, b), d in _PINNED_DISTANCES.items():
-        assert model._min_distance(by_id[a], by_id[b], VS) == d
-        assert model._min_distance(by_id[b], by_id[a], VS) == d
-
-
-def test_grid_contact_distance_equals_a_kd_tree_query_exactly() -> None:
-    from scipy.spatial import cKDTree
-
-    from service.mapping.predicates.rules import _centres, _grid_min_distance
-
-    rng = np.random.default_rng(11)
-    used = 0
-    for k in range(400):
-        voxel = float(rng.choice([0.02, 0.05, 0.013, 0.0371]))
-        base = rng.integers(-(2**30), 2**30, 3) if k % 5 == 0 else rng.integers(-3000, 3000, 3)
-        a = base + rng.integers(0, 12, (int(rng.integers(1, 300)), 3))
-        b = (
-            base
-            + rng.integers(0, 12, 3) * rng.integers(0, 2, 3)
-            + rng.integers(0, 12, (int(rng.integers(1, 300)), 3))
-        )
-        cs = np.ascontiguousarray(a.astype(np.int32).T)
-        co = np.ascontiguousarray(b.astype(np.int32).T)
-        expected = float(np.min(cKDTree(_centres(co, voxel)).query(_centres(cs, voxel), k=1)[0]))
-        got = _grid_min_distance(cs, co, voxel)
-        if got is not None:
-            used += 1
-            assert got == expected
-        else:  # the grid answers up to sqrt(3) cells; beyond that the caller queries the k-d tree
-            assert expected > 1.7 * voxel
-    assert used > 300

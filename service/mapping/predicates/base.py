@@ -29,6 +29,8 @@ class PredicateContext:
     live: tuple[Predicate, ...]
     """Live predicates among ``objects`` before this frame (the global layer's labelled edges)."""
     voxel_size: float
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    """The map's up axis (against gravity) in the world frame; the rules measure heights along it."""
 
     @cached_property
     def _by_id(self) -> dict[str, ObjectState]:
