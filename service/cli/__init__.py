@@ -23,6 +23,7 @@ from service.cli.bench_api import bench_api
 from service.cli.bench_encoders import bench_encoders
 from service.cli.bench_mapping import bench_mapping
 from service.cli.bench_pipeline import bench_pipeline
+from service.cli.bench_predicates import bench_predicates
 from service.cli.bench_store import bench_store
 
 app = typer.Typer(
@@ -41,6 +42,7 @@ bench_app.command("mapping")(bench_mapping)
 bench_app.command("api")(bench_api)
 bench_app.command("pipeline")(bench_pipeline)
 bench_app.command("encoders")(bench_encoders)
+bench_app.command("predicates")(bench_predicates)
 app.command(name="demo")(demo_cli.demo)
 app.command(name="sim")(sim_cli.sim)
 app.command(name="inspect")(inspect_cli.inspect)

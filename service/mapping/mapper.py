@@ -230,6 +230,8 @@ class Mapper:
         self._model = (
             predicate_model if predicate_model is not None else build_predicate_model(self.config.predicates)
         )
+        self._up: tuple[float, float, float] | None = None if self.config.up == "auto" else self.config.up
+        self._up_frame: int | None = None
         if state is not None:
             self._load(state)
 
@@ -742,6 +744,7 @@ class Mapper:
                 objects=tuple(objects),
                 live=tuple(p for p in live if p.subject in id_to_seq and p.object in id_to_seq),
                 voxel_size=self._vs,
+                up=self._up_axis(local),
             )
             wanted = {frozenset((x[0], x[1])) for x in pair_ids}
             predicted = {}
@@ -757,6 +760,30 @@ class Mapper:
         for p in upserts:
             self._pred_add(p)
         return tuple(upserts), tuple(sorted(removed))
+
+    @property
+    def up(self) -> tuple[float, float, float] | None:
+        """The up axis the predicates are measured along (configured, or the latest estimate)."""
+        return self._up
+
+    def _up_axis(self, local: LocalGraph) -> tuple[float, float, float]:
+        """The configured up axis, or with ``up = "auto"`` the estimate, refreshed every few frames."""
+        if self.config.up != "auto":
+            return self.config.up
+        from service.mapping import up_axis
+
+        f = int(local.frame_index)
+        if self._up_frame is None or f - self._up_frame >= up_axis.UP_REFRESH_FRAMES:
+            cam = up_axis.camera_up(np.asarray(local.T_world_cam))
+            clouds = ((o.voxels() + 0.5) * self._vs for o in self._objs.values() if len(o.keys) >= 500)
+            est = up_axis.estimate_up(clouds, cam if self._up is None else np.asarray(self._up))
+            if est is not None:
+                self._up = (float(est[0]), float(est[1]), float(est[2]))
+            elif self._up is None:
+                self._up = (float(cam[0]), float(cam[1]), float(cam[2]))
+            self._up_frame = f
+        assert self._up is not None
+        return self._up
 
     def _pred_add(self, p: Predicate) -> None:
         k = (p.subject, p.predicate, p.object)

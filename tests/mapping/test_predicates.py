@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -278,15 +279,15 @@ def test_gnn_checkpoint_round_trip_and_prediction_shapes(tmp_path: Path) -> None
     scene.add_objects(6, stack_prob=1.0)
     mapper = Mapper(spec, cfg, predicate_model=gnn)
     deltas = [mapper.integrate(scene.observe(k, list(range(6)))) for k in range(3)]
-    # Threshold 0: every label on every directed touching pair, each with a probability in (0, 1).
+    # Threshold 0: every candidate pair gets exactly one predicate (the best direction and label), scored
+    # with a probability in (0, 1).
     d = deltas[-1]
-    pairs = {(p.subject, p.object) for p in d.predicates}
-    assert pairs and all(0.0 < p.score < 1.0 and p.source == "gnn" for p in d.predicates)
-    assert len(d.predicates) == len(pairs) * len(PREDICATES)
-    assert all((o, s) in pairs for s, o in pairs)
+    pairs = [frozenset((p.subject, p.object)) for p in d.predicates]
+    assert pairs and len(pairs) == len(set(pairs))
+    assert all(0.0 < p.score < 1.0 and p.source == "gnn" for p in d.predicates)
     # Later frames carry the earlier predictions as labelled global edges, so scores move.
-    first = {(p.subject, p.predicate, p.object): p.score for p in deltas[0].predicates}
-    later = {(p.subject, p.predicate, p.object): p.score for p in deltas[1].predicates}
+    first = {frozenset((p.subject, p.object)): p.score for p in deltas[0].predicates}
+    later = {frozenset((p.subject, p.object)): p.score for p in deltas[1].predicates}
     assert any(abs(first[k] - later[k]) > 0 for k in first.keys() & later.keys())
 
 
@@ -312,7 +313,7 @@ def test_gnn_prediction_does_not_depend_on_segment_order(tmp_path: Path) -> None
 
     one = run([sa, sb], ("m:O0", "m:O1"))
     two = run([sb, sa], ("m:O1", "m:O0"))
-    assert one.keys() == two.keys() and len(one) == 2 * len(PREDICATES)
+    assert one.keys() == two.keys() and len(one) == 1
     assert all(abs(one[k] - two[k]) < 1e-5 for k in one)
 
 
@@ -325,3 +326,52 @@ def test_missing_or_foreign_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
     save_file({"w": torch.zeros(2)}, str(other), metadata={"format": "something-else"})
     with pytest.raises(ModelUnavailable, match="is not a ssg-ipp-gnn"):
         build_predicate_model(GnnPredicateConfig(checkpoint=other))
+
+
+# ------------------------------------------------------------------------------------------------ up axis
+
+
+def test_up_axis_is_the_dominant_horizontal_plane_of_a_rotated_scene() -> None:
+    from service.mapping.up_axis import camera_up, estimate_up
+
+    R = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], np.float64)  # world +z -> -y (KinectFusion-like)
+    t = np.radians(5.0)
+    R = np.array([[np.cos(t), 0, np.sin(t)], [0, 1, 0], [-np.sin(t), 0, np.cos(t)]]) @ R
+    clouds = [(np.asarray(o.voxels) + 0.5) * V2 @ R.T for o in _scene()]
+    true_up = R @ np.array([0.0, 0.0, 1.0])
+    # A camera looking along the rotated horizontal, held with a 20 degree roll: its up is only roughly up.
+    roll = np.radians(20.0)
+    cam_y_world = -(np.cos(roll) * true_up + np.sin(roll) * (R @ np.array([1.0, 0.0, 0.0])))
+    T = np.eye(4)
+    T[:3, 1] = cam_y_world
+    est = estimate_up(clouds, camera_up(T))
+    assert est is not None and float(est @ true_up) > np.cos(np.radians(1.0))
+    # The wall is the larger plane here, but its normal is horizontal: it is not taken.
+    assert estimate_up(clouds[1:2], camera_up(T)) is None
+
+
+def test_mapper_with_auto_up_estimates_the_axis_from_the_map() -> None:
+    R = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], np.float64)
+    objs = _rotated(_scene(), R)
+    segs = [
+        syn.box_segment([0, 0, 0], [0.02, 0.02, 0.02], o.dense, o.semantic, V2) for o in objs
+    ]  # placeholders replaced below by the objects' own voxels
+    segs = [
+        dataclasses.replace(
+            s,
+            voxels=o.voxels,
+            points=((o.voxels + 0.5) * V2).astype(np.float32),
+            centroid=o.centroid,
+            bbox_min=o.bbox_min,
+            bbox_max=o.bbox_max,
+        )
+        for s, o in zip(segs, objs, strict=True)
+    ]
+    T = np.eye(4)
+    T[:3, :3] = R @ np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], np.float64)  # camera upright in the scene
+    g = dataclasses.replace(syn.local_graph(0, segs), T_world_cam=T)
+    m = Mapper(MapSpec("m", "test", E, D, V2), MappingConfig(up="auto", spurious={"enabled": False}))
+    m.integrate(g)
+    assert m.up is not None and np.allclose(m.up, (0.0, -1.0, 0.0), atol=1e-6)
+    live = {(p.subject, p.predicate, p.object) for p in m.state().predicates}
+    assert ("m:O3", "STANDING_ON", "m:O2") in live  # the mug on the table, measured along -y

@@ -15,7 +15,8 @@ associated with plus their neighbours through already-predicted predicates.
   may get no label and then adds nothing to the map).
 
 Checkpoints are ``.safetensors`` (no pickle) with the architecture in the metadata; ``save_checkpoint`` and
-``GnnPredicateModel.from_config`` are the only ways in and out. No trained weights ship with the project.
+``GnnPredicateModel.from_config`` are the only ways in and out. The trained checkpoint ships in
+``weights/`` (``ssg train predicates``; its README has the command that made it).
 """
 
 from __future__ import annotations
@@ -40,6 +41,15 @@ FORMAT = "ssg-ipp-gnn"
 FORMAT_VERSION = "1"
 N_POINTS = 256
 EDGE_DESCRIPTOR_DIM = 11
+
+
+PACKAGED_CHECKPOINT = "ipp_gnn.safetensors"
+"""The trained checkpoint shipped in the package (``service/mapping/predicates/weights/``), see its README."""
+
+
+def default_checkpoint() -> Path:
+    """The packaged checkpoint's path (it may be absent in a checkout that has not trained one)."""
+    return Path(__file__).resolve().parent / "weights" / PACKAGED_CHECKPOINT
 
 
 @dataclass(frozen=True)
@@ -177,16 +187,28 @@ class PredicateGNN(nn.Module):
         return self.head(torch.cat([xl[edges[0]], xl[edges[1]], e], dim=1))
 
 
-def save_checkpoint(model: PredicateGNN, path: Path) -> None:
-    """Write weights and architecture as one ``.safetensors`` file."""
+def save_checkpoint(model: PredicateGNN, path: Path, extra: dict[str, object] | None = None) -> None:
+    """Write weights and architecture as one ``.safetensors`` file; ``extra`` (training config, validation
+    metrics) is stored as JSON strings in the metadata beside them (``checkpoint_metadata`` reads it)."""
     from safetensors.torch import save_file
 
     arch = asdict(model.arch)
     arch["predicates"] = list(model.arch.predicates)
     meta = {"format": FORMAT, "version": FORMAT_VERSION, "arch": json.dumps(arch)}
+    for k, v in (extra or {}).items():
+        meta[k] = json.dumps(v, sort_keys=True)
     state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
     path.parent.mkdir(parents=True, exist_ok=True)
     save_file(state, str(path), metadata=meta)
+
+
+def checkpoint_metadata(path: Path) -> dict[str, object]:
+    """The JSON metadata of a checkpoint (``arch`` and what ``save_checkpoint``'s ``extra`` held)."""
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as f:
+        meta = f.metadata() or {}
+    return {k: (json.loads(v) if k not in ("format", "version") else v) for k, v in meta.items()}
 
 
 def load_checkpoint(path: Path) -> PredicateGNN:
@@ -230,9 +252,17 @@ def load_checkpoint(path: Path) -> PredicateGNN:
 
 
 def sample_points(
-    voxels: np.ndarray, centroid: np.ndarray, voxel_size: float, key: str, seed: int
+    voxels: np.ndarray,
+    centroid: np.ndarray,
+    voxel_size: float,
+    key: str,
+    seed: int,
+    *,
+    centres: bool = False,
 ) -> np.ndarray:
     """256 voxel centres (with repetition when fewer), centred on ``centroid``, chosen by a seed and ``key``.
+
+    With ``centres`` the rows of ``voxels`` are already points (metres), taken as they are.
 
     Shapes:
         voxels: (M, 3) -> (256, 3) float32.
@@ -244,11 +274,170 @@ def sample_points(
     v = v[np.lexsort((v[:, 2], v[:, 1], v[:, 0]))]
     rng = np.random.default_rng([seed, zlib.crc32(key.encode())])
     idx = rng.choice(v.shape[0], size=N_POINTS, replace=v.shape[0] < N_POINTS)
-    return ((v[idx] + 0.5) * voxel_size - np.asarray(centroid, dtype=np.float64)).astype(np.float32)
+    pts = v[idx] if centres else (v[idx] + 0.5) * voxel_size
+    return (pts - np.asarray(centroid, dtype=np.float64)).astype(np.float32)
+
+
+def node_descriptor(points_up: np.ndarray, voxel_size: float) -> np.ndarray:
+    """The paper's descriptor [c, std, l, w, h, L, V] of voxel centres already in the up frame.
+
+    ``c`` is the box centre, ``std`` the per-axis standard deviation, ``l, w, h`` the box sides along the up
+    frame's axes (``h`` along up), ``L`` the longest side and ``V`` the box volume; sides add one voxel (the
+    centres' extent plus half a voxel each side). Computed here rather than taken from the pipeline so that
+    local segments and global objects are described alike, relative to the up axis.
+
+    Shapes:
+        points_up: (M, 3) -> (11,) float32.
+    """
+    p = np.asarray(points_up, np.float64).reshape(-1, 3)
+    if not len(p):
+        return np.zeros(DESCRIPTOR_DIM, np.float32)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    sides = hi - lo + voxel_size
+    c = (lo + hi) / 2
+    return np.concatenate([c, p.std(axis=0), sides, [sides.max()], [float(np.prod(sides))]]).astype(
+        np.float32
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class FrameGraph:
+    """The network's input for one frame (or a batch of frames, :func:`collate`), and the directed edges.
+
+    ``local`` / ``glob``: (points (N, 256, 3), descriptor (N, 11), dense (N, D)); ``ll`` (2, Ell) local edges
+    in both directions; ``gg`` (2, Egg) live predicates with ``gg_label`` (Egg, 50) their label vectors;
+    ``lg`` (2, Elg) segment -> its object; ``edges`` (2, E) the directed local edges to classify, each
+    unordered pair once per direction; ``labels`` (E, C) the multi-hot targets when training (else None).
+    """
+
+    local: tuple[Tensor, Tensor, Tensor]
+    glob: tuple[Tensor, Tensor, Tensor]
+    ll: Tensor
+    gg: Tensor
+    gg_label: Tensor
+    lg: Tensor
+    edges: Tensor
+    labels: Tensor | None = None
+
+    @property
+    def n_edges(self) -> int:
+        return int(self.edges.shape[1])
+
+
+def collate(frames: list[FrameGraph]) -> FrameGraph:
+    """Several frames as one disjoint graph: node indices of each frame offset by the nodes before it.
+
+    Messages never cross frames (no edge joins two frames' nodes), so the batch computes what each frame
+    alone computes.
+    """
+    if not frames:
+        raise InvalidInput("collate needs at least one frame")
+    nl = np.cumsum([0] + [f.local[0].shape[0] for f in frames])
+    ng = np.cumsum([0] + [f.glob[0].shape[0] for f in frames])
+
+    def off(t: Tensor, a: int, b: int) -> Tensor:
+        return t + torch.tensor([[a], [b]], dtype=torch.long)
+
+    labels = [f.labels for f in frames]
+    return FrameGraph(
+        local=tuple(torch.cat([f.local[k] for f in frames]) for k in range(3)),  # type: ignore[arg-type]
+        glob=tuple(torch.cat([f.glob[k] for f in frames]) for k in range(3)),  # type: ignore[arg-type]
+        ll=torch.cat([off(f.ll, int(nl[i]), int(nl[i])) for i, f in enumerate(frames)], dim=1),
+        gg=torch.cat([off(f.gg, int(ng[i]), int(ng[i])) for i, f in enumerate(frames)], dim=1),
+        gg_label=torch.cat([f.gg_label for f in frames]),
+        lg=torch.cat([off(f.lg, int(nl[i]), int(ng[i])) for i, f in enumerate(frames)], dim=1),
+        edges=torch.cat([off(f.edges, int(nl[i]), int(nl[i])) for i, f in enumerate(frames)], dim=1),
+        labels=None if any(x is None for x in labels) else torch.cat(labels),  # type: ignore[arg-type]
+    )
+
+
+def encode_frame(
+    ctx: PredicateContext, dense_dim: int, label_vectors: dict[str, Tensor], seed: int = 0
+) -> tuple[FrameGraph, list[tuple[int, int]]] | None:
+    """The network's input for one frame's context, and the (subject, object) segment index of each edge.
+
+    Local edges are this frame's candidate segment pairs whose objects form a pair of ``ctx``; each is
+    classified in both directions. Points and descriptors are taken in the up frame (``ctx.up``), so a
+    rotated world gives the same input. ``None`` when the frame has no such edge.
+    """
+    from service.mapping.predicates.rules import up_rotation
+
+    segs = ctx.local.segments
+    if not segs or not ctx.pairs:
+        return None
+    wanted = {frozenset(p) for p in ctx.pairs}
+    edges = [
+        (i, j)
+        for i, j in np.asarray(ctx.local.touching, dtype=np.int64).reshape(-1, 2).tolist()
+        if ctx.segment_objects[i] != ctx.segment_objects[j]
+        and frozenset((ctx.segment_objects[i], ctx.segment_objects[j])) in wanted
+    ]
+    if not edges:
+        return None
+    if int(segs[0].dense.shape[0]) != dense_dim:
+        raise InvalidInput(
+            f"the predicate GNN was built for {dense_dim}-d dense features, the map has {segs[0].dense.shape[0]}-d"
+        )
+    vs = ctx.voxel_size
+    rot = up_rotation(ctx.up)
+
+    def nodes(voxel_sets: list[np.ndarray], keys: list[str], dense: list[np.ndarray]):
+        pts, desc = [], []
+        for v, key in zip(voxel_sets, keys, strict=True):
+            c = (np.asarray(v, np.float64).reshape(-1, 3) + 0.5) * vs
+            if rot is not None:
+                c = c @ rot.T
+            d = node_descriptor(c, vs)
+            pts.append(sample_points(c, d[0:3], 1.0, key, seed, centres=True))
+            desc.append(d)
+        n = len(voxel_sets)
+        return (
+            torch.from_numpy(np.stack(pts) if n else np.zeros((0, N_POINTS, 3), np.float32)),
+            torch.from_numpy(np.stack(desc) if n else np.zeros((0, DESCRIPTOR_DIM), np.float32)),
+            torch.from_numpy(
+                np.stack(dense).astype(np.float32) if n else np.zeros((0, dense_dim), np.float32)
+            ),
+        )
+
+    # Local samples are keyed by the segment's content, not its index, so segment order cannot matter.
+    local = nodes(
+        [s.voxels for s in segs],
+        [np.asarray(s.centroid, np.float32).tobytes().hex() for s in segs],
+        [s.dense for s in segs],
+    )
+    objs = ctx.objects
+    gidx = {o.id: k for k, o in enumerate(objs)}
+    glob = nodes([o.voxels for o in objs], [o.id for o in objs], [o.dense for o in objs])
+    ll = torch.tensor(
+        [[i for i, j in edges] + [j for i, j in edges], [j for i, j in edges] + [i for i, j in edges]],
+        dtype=torch.long,
+    )
+    live = [p for p in ctx.live if p.subject in gidx and p.object in gidx]
+    gg = torch.tensor(
+        [[gidx[p.subject] for p in live], [gidx[p.object] for p in live]], dtype=torch.long
+    ).reshape(2, -1)
+    gg_label = torch.stack([label_vectors[p.predicate] for p in live]) if live else torch.zeros(0, GLOVE_DIM)
+    match = [(j, gidx[oid]) for j, oid in enumerate(ctx.segment_objects) if oid in gidx]
+    lg = torch.tensor([[a for a, _ in match], [b for _, b in match]], dtype=torch.long).reshape(2, -1)
+    directed = edges + [(j, i) for i, j in edges]
+    e = torch.tensor([[i for i, _ in directed], [j for _, j in directed]], dtype=torch.long)
+    return FrameGraph(local, glob, ll, gg, gg_label, lg, e), directed
+
+
+def forward_frame(model: PredicateGNN, g: FrameGraph) -> Tensor:
+    """Logits (E, C) of the directed edges of ``g``."""
+    return model(g.local, g.glob, g.ll, g.gg, g.gg_label, g.lg, g.edges)
 
 
 class GnnPredicateModel:
-    """``PredicateModel`` wrapping a trained ``PredicateGNN``."""
+    """``PredicateModel`` wrapping a trained ``PredicateGNN``.
+
+    Decision rule (contradictions): the network scores every label in both directions of a pair; the pair
+    gets the single (direction, label) of highest probability when it reaches ``threshold``, else nothing
+    (the multi-label head lets an edge carry no label). One predicate per pair, as the rules and the
+    generated ground truth: A on B excludes B on A, STANDING_ON excludes LYING_ON. A pair seen through
+    several segment pairs in one frame keeps its best.
+    """
 
     source = "gnn"
 
@@ -265,86 +454,40 @@ class GnnPredicateModel:
         model = load_checkpoint(config.checkpoint).to(config.device)
         return cls(model, config, label_embeddings(PREDICATES, config.glove_dir))
 
-    def _check_dims(self, dense_dim: int) -> None:
-        if dense_dim != self.model.arch.dense_dim:
-            raise InvalidInput(
-                f"the predicate GNN was built for {self.model.arch.dense_dim}-d dense features, the map has {dense_dim}-d"
-            )
-
     @torch.no_grad()
     def predict(self, ctx: PredicateContext) -> tuple[Predicate, ...]:
-        """Label probabilities on every directed touching local edge whose objects form a pair of ``ctx``."""
-        segs = ctx.local.segments
-        if not segs or not ctx.pairs:
+        """At most one predicate per pair of ``ctx`` (class docstring)."""
+        enc = encode_frame(ctx, self.model.arch.dense_dim, self._label_vec, self.config.seed)
+        if enc is None:
             return ()
-        self._check_dims(int(segs[0].dense.shape[0]))
-        seed, vs = self.config.seed, ctx.voxel_size
-        wanted = {frozenset(p) for p in ctx.pairs}
-        edges = [
-            (i, j)
-            for i, j in np.asarray(ctx.local.touching, dtype=np.int64).reshape(-1, 2).tolist()
-            if frozenset((ctx.segment_objects[i], ctx.segment_objects[j])) in wanted
-        ]
-        if not edges:
-            return ()
-        # Local samples are keyed by the segment's content, not its index, so segment order cannot matter.
-        lp = np.stack(
-            [
-                sample_points(
-                    s.voxels, s.centroid, vs, np.asarray(s.centroid, np.float32).tobytes().hex(), seed
-                )
-                for s in segs
-            ]
-        )
-        local = (
-            torch.from_numpy(lp),
-            torch.from_numpy(np.stack([s.descriptor for s in segs]).astype(np.float32)),
-            torch.from_numpy(np.stack([s.dense for s in segs]).astype(np.float32)),
-        )
-        objs = ctx.objects
-        gidx = {o.id: k for k, o in enumerate(objs)}
-        gp = (
-            np.stack([sample_points(o.voxels, o.centroid, vs, o.id, seed) for o in objs])
-            if objs
-            else np.zeros((0, N_POINTS, 3), dtype=np.float32)
-        )
-        glob = (
-            torch.from_numpy(gp),
-            torch.from_numpy(
-                np.stack([o.descriptor for o in objs]).astype(np.float32)
-                if objs
-                else np.zeros((0, 11), np.float32)
-            ),
-            torch.from_numpy(
-                np.stack([o.dense for o in objs]).astype(np.float32)
-                if objs
-                else np.zeros((0, self.model.arch.dense_dim), np.float32)
-            ),
-        )
-        ll = torch.tensor(
-            [[i for i, j in edges] + [j for i, j in edges], [j for i, j in edges] + [i for i, j in edges]],
-            dtype=torch.long,
-        )
-        live = [p for p in ctx.live if p.subject in gidx and p.object in gidx]
-        gg = torch.tensor(
-            [[gidx[p.subject] for p in live], [gidx[p.object] for p in live]], dtype=torch.long
-        ).reshape(2, -1)
-        gg_label = (
-            torch.stack([self._label_vec[p.predicate] for p in live]) if live else torch.zeros(0, GLOVE_DIM)
-        )
-        match = [(j, gidx[oid]) for j, oid in enumerate(ctx.segment_objects) if oid in gidx]
-        lg = torch.tensor([[a for a, _ in match], [b for _, b in match]], dtype=torch.long).reshape(2, -1)
-        directed = edges + [(j, i) for i, j in edges]
-        e = torch.tensor([[i for i, _ in directed], [j for _, j in directed]], dtype=torch.long)
-        probs = torch.sigmoid(self.model(local, glob, ll, gg, gg_label, lg, e)).numpy()
-        best: dict[tuple[str, str, str], float] = {}
+        g, directed = enc
+        probs = torch.sigmoid(forward_frame(self.model, g)).numpy()
+        best: dict[frozenset[str], tuple[float, str, str, str]] = {}
         for k, (i, j) in enumerate(directed):
             s, o = ctx.segment_objects[i], ctx.segment_objects[j]
-            for c, label in enumerate(self._labels):
-                p = float(probs[k, c])
-                if p >= self.config.threshold:
-                    key = (s, label, o)
-                    best[key] = max(best.get(key, 0.0), round(p, 6))
+            c = int(np.argmax(probs[k]))
+            p = round(float(probs[k, c]), 6)
+            if p < self.config.threshold:
+                continue
+            label = self._labels[c]
+            if label in SYMMETRIC_PREDICATES and _seq_key(o) < _seq_key(s):
+                s, o = o, s
+            cand = (p, label, s, o)
+            key = frozenset((s, o))
+            cur = best.get(key)
+            if cur is None or (cand[0], cand[1], cand[2]) > (cur[0], cur[1], cur[2]):
+                best[key] = cand
         return tuple(
-            Predicate(s, label, o, score, self.source) for (s, label, o), score in sorted(best.items())
+            sorted(
+                (Predicate(s, label, o, p, self.source) for p, label, s, o in best.values()),
+                key=lambda x: (x.subject, x.predicate, x.object),
+            )
         )
+
+
+SYMMETRIC_PREDICATES = frozenset({"TOUCHING", "CLOSE_BY"})
+
+
+def _seq_key(oid: str) -> tuple[int, str]:
+    head, _, tail = oid.rpartition(":O")
+    return (int(tail), head) if tail.isdigit() else (-1, oid)

@@ -185,7 +185,7 @@ def _zone(sh: _Shape, other: _Shape, reach: float) -> np.ndarray:
     ok = np.all((p >= lo) & (p <= hi), axis=1)
     z = p[ok]
     if len(z) > _MAX_ZONE_POINTS:
-        z = z[:: int(math.ceil(len(z) / _MAX_ZONE_POINTS))]
+        z = z[:: math.ceil(len(z) / _MAX_ZONE_POINTS)]
     return z
 
 

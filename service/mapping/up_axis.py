@@ -1,0 +1,89 @@
+"""The up axis (against gravity) of a map: given by the source, or estimated from its dominant horizontal plane.
+
+Generated scenes and most robot maps have +z up; a KinectFusion-style world frame is the first camera's, with
+up near -y. The predicate rules measure heights along the up axis (``PredicateContext.up``), so a map whose
+world frame is rotated must say where up is:
+
+- ``MappingConfig.up = [x, y, z]``: the source knows it (a format default, an option, a bag's IMU or tf);
+- ``MappingConfig.up = "auto"``: :func:`estimate_up` finds it from the map itself, re-estimated every
+  ``UP_REFRESH_FRAMES`` frames as the map grows: the normal of the largest planar object whose normal lies
+  within ``max_tilt_deg`` of the camera's own up direction (``-y`` of the OpenCV camera: cameras are held
+  roughly upright), oriented towards it. Walls are planar too, but their normals are horizontal; the floor
+  (or a large table top) is the dominant horizontal plane. Until such a plane is seen the camera's up
+  direction of the first frame stands in.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+
+import numpy as np
+
+UP_REFRESH_FRAMES = 10
+"""With ``up = "auto"``: frames between two estimates (the floor grows as the camera moves)."""
+
+
+def camera_up(T_world_cam: np.ndarray) -> np.ndarray:
+    """The camera's up direction in the world frame (``-y`` of an OpenCV camera: image rows grow downwards).
+
+    Shapes:
+        T_world_cam: (4, 4) -> (3,) unit vector.
+    """
+    v = -np.asarray(T_world_cam, np.float64)[:3, 1]
+    return v / max(float(np.linalg.norm(v)), 1e-12)
+
+
+def plane_normal(points: np.ndarray, *, min_side_m: float, max_thickness_ratio: float) -> np.ndarray | None:
+    """The normal of a planar point set (smallest principal axis), or ``None`` when it is not a large plane.
+
+    Planar: the thickness (std along the normal) is at most ``max_thickness_ratio`` of the second principal
+    std, and that std is at least ``min_side_m / 4`` (a uniform side of length L has std L / sqrt(12)).
+
+    Shapes:
+        points: (N, 3) -> (3,) unit vector or None.
+    """
+    p = np.asarray(points, np.float64).reshape(-1, 3)
+    if len(p) < 50:
+        return None
+    c = p - p.mean(axis=0)
+    w, v = np.linalg.eigh(c.T @ c / len(p))
+    s = np.sqrt(np.maximum(w, 0.0))
+    if s[1] < min_side_m / math.sqrt(12.0) or s[0] > max_thickness_ratio * s[1]:
+        return None
+    n = v[:, 0]
+    return n / np.linalg.norm(n)
+
+
+def estimate_up(
+    clouds: Iterable[np.ndarray],
+    cam_up: np.ndarray,
+    *,
+    min_side_m: float = 1.0,
+    max_thickness_ratio: float = 0.15,
+    max_tilt_deg: float = 35.0,
+) -> np.ndarray | None:
+    """The normal of the largest planar cloud within ``max_tilt_deg`` of ``cam_up``, oriented along it.
+
+    Args:
+        clouds: one (N, 3) point array per object (voxel centres in the world frame).
+        cam_up: the camera's up direction (:func:`camera_up`).
+
+    Returns:
+        (3,) unit vector, or ``None`` when no cloud is a large enough, near-horizontal plane.
+    """
+    u = np.asarray(cam_up, np.float64)
+    u = u / max(float(np.linalg.norm(u)), 1e-12)
+    cos_tilt = math.cos(math.radians(max_tilt_deg))
+    best: tuple[int, np.ndarray] | None = None
+    for pts in clouds:
+        n = plane_normal(pts, min_side_m=min_side_m, max_thickness_ratio=max_thickness_ratio)
+        if n is None:
+            continue
+        c = float(n @ u)
+        if abs(c) < cos_tilt:
+            continue
+        n = n if c > 0 else -n
+        if best is None or len(pts) > best[0]:
+            best = (len(pts), n)
+    return None if best is None else best[1]
