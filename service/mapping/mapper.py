@@ -24,181 +24,33 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
 from service.errors import Conflict, InvalidInput
-from service.ids import object_id, object_seq, segment_id
+from service.ids import object_id, object_seq
 from service.mapping import geometry as geo
 from service.mapping.config import MappingConfig
 from service.mapping.index import BoxGrid, UnionFind, VoxelHash
+from service.mapping.objects import Obj as _Obj
+from service.mapping.objects import Prepared as _Prepared
+from service.mapping.objects import fit as _fit
+from service.mapping.objects import frame_info, segment_records
+from service.mapping.objects import starts as _starts
 from service.mapping.predicates import build_predicate_model
 from service.mapping.predicates.base import PredicateContext, PredicateModel
 from service.records import (
     FrameDelta,
-    FrameInfo,
     LocalGraph,
-    LocalSegment,
     MapSpec,
     MapState,
     Merge,
     ObjectState,
     Predicate,
-    SegmentRecord,
 )
 
 _MIN_WEIGHT = 1e-3
 _GEOMETRY_SAMPLE = 256
-
-
-class _Obj:
-    """Mutable working state of one alive object (exported as an ``ObjectState``)."""
-
-    __slots__ = (
-        "blocks",
-        "bmax",
-        "bmin",
-        "centroid",
-        "cmax",
-        "cmin",
-        "csum",
-        "dense",
-        "descriptor",
-        "first",
-        "id",
-        "keys",
-        "last",
-        "level",
-        "n_obs",
-        "pending",
-        "semantic",
-        "seq",
-        "vox",
-        "weight",
-    )
-
-    seq: int
-    id: str
-    first: int
-    last: int
-    n_obs: int
-    weight: float
-    dense: np.ndarray
-    semantic: np.ndarray
-    keys: np.ndarray
-    """Sorted packed voxel keys (``geometry.pack``)."""
-    level: int
-    """Consistent-thinning level of ``keys``."""
-    blocks: np.ndarray
-    """Sorted packed keys of the spatial-hash blocks the object occupies."""
-    centroid: np.ndarray
-    bmin: np.ndarray
-    bmax: np.ndarray
-    descriptor: np.ndarray
-    vox: np.ndarray | None
-    """``geometry.unpack(keys)`` kept for the rest of a frame once computed (None otherwise: the map does not
-    hold every object's cells twice)."""
-    cmin: np.ndarray
-    """Per-axis smallest cell (int64) of ``keys`` as of the last geometry refresh; with ``cmax``, ``csum``."""
-    cmax: np.ndarray
-    csum: np.ndarray
-    """Per-axis sum of the cells (int64, exact)."""
-    pending: list[np.ndarray] | None
-    """Keys added since the last geometry refresh when the set only grew since (so the refresh can update
-    the box, sums and blocks from them alone); None when it must recompute them from the whole set."""
-
-    def __init__(self, seq: int, oid: str) -> None:
-        self.seq = seq
-        self.id = oid
-        self.vox = None
-        self.pending = None
-
-    def set_keys(self, keys: np.ndarray, added: np.ndarray | None = None) -> None:
-        """A new voxel set; ``added``: its keys beyond the current set, when it contains the current set."""
-        self.keys = keys
-        self.vox = None
-        if added is None or self.pending is None:
-            self.pending = None
-        else:
-            self.pending.append(added)
-
-    def voxels(self) -> np.ndarray:
-        """The cells of ``keys``."""
-        return geo.unpack(self.keys) if self.vox is None else self.vox
-
-    def to_state(self, retired: int | None = None) -> ObjectState:
-        return ObjectState(
-            id=self.id,
-            first_frame=self.first,
-            last_frame=self.last,
-            n_obs=self.n_obs,
-            weight=self.weight,
-            centroid=self.centroid.copy(),
-            bbox_min=self.bmin.copy(),
-            bbox_max=self.bmax.copy(),
-            descriptor=self.descriptor.copy(),
-            dense=self.dense.copy(),
-            semantic=self.semantic.copy(),
-            voxels=self.voxels(),
-            retired_frame=retired,
-        )
-
-
-@dataclass(frozen=True)
-class _Prepared:
-    """A validated local segment with its packed voxel keys."""
-
-    seg: LocalSegment
-    keys: np.ndarray
-    weight: float
-    sample: np.ndarray
-    """An even sample of ``keys`` (``Stage1Config.fit_sample`` at most) on which the fit is measured."""
-    dense: np.ndarray
-    """The normalised dense feature (computed once per segment)."""
-
-
-# The packed-key offsets of the lowest cell (dz = -1) of each of the 9 columns of a cell's 3x3x3
-# neighbourhood (the cell's own column first): the column's three cells are that key and the next two.
-_COLUMNS = np.array(
-    [-1] + [(dx << 42) + (dy << 21) - 1 for dx in (-1, 0, 1) for dy in (-1, 0, 1) if dx or dy],
-    dtype=np.int64,
-)
-
-
-def _starts(sizes: Sequence[int] | np.ndarray) -> np.ndarray:
-    """Where each of consecutive chunks of these sizes starts in their concatenation (int64)."""
-    sizes = np.asarray(sizes, dtype=np.int64)
-    out = np.zeros(sizes.shape[0], dtype=np.int64)
-    np.cumsum(sizes[:-1], out=out[1:])
-    return out
-
-
-def _in_columns(keys: np.ndarray, lo: np.ndarray) -> np.ndarray:
-    """Whether ``keys`` (sorted) holds a key in [lo, lo + 2], elementwise."""
-    pos = np.searchsorted(keys, lo)
-    found = keys[np.minimum(pos, keys.size - 1)] <= lo + 2
-    found &= pos < keys.size
-    return found
-
-
-def _fit(sample: np.ndarray, keys: np.ndarray) -> float:
-    """Share of the sampled segment cells with an object cell in their 3x3x3 neighbourhood.
-
-    One voxel of slack absorbs depth noise and pose jitter, and the thinned voxel sets of large objects
-    (``MappingConfig.max_voxels``) keep a cell near almost every cell of their surface.
-    """
-    if sample.size == 0 or keys.size == 0:
-        return 0.0
-    # A column holds an object cell iff the first key >= its lowest cell is at most its highest cell. The
-    # cell's own column first: only the cells without a hit there need the other eight.
-    hit = _in_columns(keys, sample + _COLUMNS[0])
-    rest = sample[~hit]
-    if rest.size:
-        found = _in_columns(keys, (_COLUMNS[1:, None] + rest[None, :]).ravel())
-        hit[~hit] = np.logical_or.reduce(found.reshape(_COLUMNS.size - 1, rest.size), axis=0)
-    return float(hit.mean())
 
 
 class Mapper:
@@ -570,12 +422,48 @@ class Mapper:
             raise Conflict(
                 f"map {self.spec.map_id}: frame {frame} is not after the last integrated frame {self._last_frame}"
             )
-        timings: list[tuple[str, float]] = []
         t0 = time.perf_counter()
         prepared = self._prepare(local)
+        created, modified, seg_obj = self._assign(prepared, self._stage1(prepared), frame)
+        t1 = time.perf_counter()
+        retired: dict[int, ObjectState] = {}
+        merges, survivor = self._merge(self._active(frame, created, modified), frame, retired, modified)
+        t2 = time.perf_counter()
+        self._retire_spurious(frame, retired)
+        final_obj = [survivor.get(s, s) for s in seg_obj]
+        # An object created in this frame and merged away is still "created" (its id appears in history).
+        touched = sorted((modified.union(created) - set(retired)) & set(self._objs))
+        states: dict[int, ObjectState] = {s: self._objs[s].to_state() for s in touched}
+        states.update(retired)
+        preds_up, preds_removed = self._predicates(
+            local, final_obj, {st.id for st in retired.values()}, states
+        )
+        t3 = time.perf_counter()
+        segments = segment_records(self.spec.map_id, frame, prepared, seg_obj)
+        self._end_frame(frame)
+        return FrameDelta(
+            frame=frame_info(local),
+            segments=segments,
+            created=tuple(object_id(self.spec.map_id, s) for s in created),
+            objects=tuple(states[s] for s in sorted(states)),
+            merges=tuple(merges),
+            predicates=preds_up,
+            predicates_removed=preds_removed,
+            timings_ms=(
+                *local.timings_ms,
+                ("stage1", (t1 - t0) * 1e3),
+                ("stage2", (t2 - t1) * 1e3),
+                ("predicates", (t3 - t2) * 1e3),
+            ),
+        )
 
-        # Stage 1: scores against the map as it was before this frame, then updates in segment order.
-        matches = self._stage1(prepared)
+    def _assign(
+        self, prepared: list[_Prepared], matches: list[int | None], frame: int
+    ) -> tuple[list[int], set[int], list[int]]:
+        """Stage 1's updates in segment order: a new object or an observation of the matched one.
+
+        Returns the created and the modified objects' sequence numbers and each segment's object.
+        """
         created: list[int] = []
         modified: set[int] = set()
         seg_obj: list[int] = []
@@ -592,107 +480,66 @@ class Mapper:
         self._refresh_many(changed)
         for o in changed:
             self._index(o)
-        t1 = time.perf_counter()
-        timings.append(("stage1", (t1 - t0) * 1e3))
+        return created, modified, seg_obj
 
-        # Stage 2: the active subset (or the whole map for the baseline) against spatial neighbours.
-        retired: dict[int, ObjectState] = {}
-        merges: list[Merge] = []
+    def _active(self, frame: int, created: list[int], modified: set[int]) -> list[int]:
+        """The objects stage 2 compares with their spatial neighbours: this frame's new and modified ones
+        (``active``), or the whole map every ``full_every`` frames (the ``full`` baseline)."""
         mode = self.config.refinement
-        active: list[int] = []
         if mode == "active":
-            active = sorted(modified.union(created))
-        elif mode == "full":
+            return sorted(modified.union(created))
+        if mode == "full":
             every = self.config.stage2.full_every
             prev = self._last_frame
             if prev is None or frame // every > prev // every:
-                active = sorted(self._objs)
+                return sorted(self._objs)
+        return []
+
+    def _merge(
+        self, active: list[int], frame: int, retired: dict[int, ObjectState], modified: set[int]
+    ) -> tuple[list[Merge], dict[int, int]]:
+        """Stage 2: merge each group of duplicates into its oldest object; the others are retired.
+
+        Returns the merges and, per absorbed object, the survivor; ``retired`` and ``modified`` are updated.
+        """
+        merges: list[Merge] = []
         survivor: dict[int, int] = {}
-        if active:
-            for root, members in self._merge_groups(self._merge_edges(active)).items():
-                if len(members) < 2:
-                    continue
-                into = self._objs[root]
-                for s in members[1:]:
-                    o = self._objs[s]
-                    self._absorb(into, o)
-                    self._unindex(o)
-                    del self._objs[s]
-                    retired[s] = o.to_state(retired=frame)
-                    merges.append(Merge(absorbed=o.id, into=into.id))
-                    survivor[s] = root
-                self._refresh_geometry(into)
-                self._index(into)
-                modified.add(root)
-        t2 = time.perf_counter()
-        timings.append(("stage2", (t2 - t1) * 1e3))
-
-        # Spurious rule: seen at most max_obs times, tiny, and not seen again within the grace period.
-        sp = self.config.spurious
-        if sp.enabled:
-            for s in sorted(self._spurious):
+        if not active:
+            return merges, survivor
+        for root, members in self._merge_groups(self._merge_edges(active)).items():
+            if len(members) < 2:
+                continue
+            into = self._objs[root]
+            for s in members[1:]:
                 o = self._objs[s]
-                if o.last <= frame - sp.grace_frames:
-                    self._unindex(o)
-                    del self._objs[s]
-                    retired[s] = o.to_state(retired=frame)
+                self._absorb(into, o)
+                self._unindex(o)
+                del self._objs[s]
+                retired[s] = o.to_state(retired=frame)
+                merges.append(Merge(absorbed=o.id, into=into.id))
+                survivor[s] = root
+            self._refresh_geometry(into)
+            self._index(into)
+            modified.add(root)
+        return merges, survivor
 
-        final_obj = [survivor.get(s, s) for s in seg_obj]
-        # An object created in this frame and merged away is still "created" (its id appears in history).
-        touched = sorted((modified.union(created) - set(retired)) & set(self._objs))
-        states: dict[int, ObjectState] = {s: self._objs[s].to_state() for s in touched}
-        states.update(retired)
+    def _retire_spurious(self, frame: int, retired: dict[int, ObjectState]) -> None:
+        """Seen at most ``max_obs`` times, tiny, and not seen again within the grace period: retired."""
+        sp = self.config.spurious
+        if not sp.enabled:
+            return
+        for s in sorted(self._spurious):
+            o = self._objs[s]
+            if o.last <= frame - sp.grace_frames:
+                self._unindex(o)
+                del self._objs[s]
+                retired[s] = o.to_state(retired=frame)
 
-        preds_up, preds_removed = self._predicates(
-            local, final_obj, {st.id for st in retired.values()}, states
-        )
-        t3 = time.perf_counter()
-        timings.append(("predicates", (t3 - t2) * 1e3))
-
-        mid = self.spec.map_id
-        segments = tuple(
-            SegmentRecord(
-                id=segment_id(mid, frame, j),
-                object_id=object_id(mid, seg_obj[j]),
-                centroid=np.asarray(p.seg.centroid, dtype=np.float32),
-                bbox_min=np.asarray(p.seg.bbox_min, dtype=np.float32),
-                bbox_max=np.asarray(p.seg.bbox_max, dtype=np.float32),
-                descriptor=np.asarray(p.seg.descriptor, dtype=np.float32),
-                n_points=int(p.seg.points.shape[0]),
-                view_score=float(p.seg.view_score),
-                pixel_box=(
-                    int(p.seg.pixel_box[0]),
-                    int(p.seg.pixel_box[1]),
-                    int(p.seg.pixel_box[2]),
-                    int(p.seg.pixel_box[3]),
-                ),
-                dense=np.asarray(p.seg.dense, dtype=np.float32),
-                semantic=np.asarray(p.seg.semantic, dtype=np.float32),
-                voxels=np.asarray(p.seg.voxels, dtype=np.int32).reshape(-1, 3),
-            )
-            for j, p in enumerate(prepared)
-        )
+    def _end_frame(self, frame: int) -> None:
         self._last_frame = frame
         for o in self._frame_vox:
             o.vox = None
         self._frame_vox.clear()
-        return FrameDelta(
-            frame=FrameInfo(
-                index=frame,
-                timestamp=float(local.timestamp),
-                T_world_cam=np.asarray(local.T_world_cam, dtype=np.float64),
-                K=np.asarray(local.K, dtype=np.float64),
-                width=int(local.width),
-                height=int(local.height),
-            ),
-            segments=segments,
-            created=tuple(object_id(mid, s) for s in created),
-            objects=tuple(states[s] for s in sorted(states)),
-            merges=tuple(merges),
-            predicates=preds_up,
-            predicates_removed=preds_removed,
-            timings_ms=(*local.timings_ms, *timings),
-        )
 
     # ------------------------------------------------------------ predicates
 

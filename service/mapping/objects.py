@@ -1,0 +1,205 @@
+"""The mapper's working state of one object and of one prepared segment, and the voxel fit of stage 1.
+
+``Obj`` is mutable (the mapper updates it in place frame by frame) and exports an ``ObjectState``, the record
+the store persists; ``Prepared`` is a local segment validated and packed for association.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from service.ids import object_id, segment_id
+from service.mapping import geometry as geo
+from service.records import FrameInfo, LocalGraph, LocalSegment, ObjectState, SegmentRecord
+
+
+class Obj:
+    """Mutable working state of one alive object (exported as an ``ObjectState``)."""
+
+    __slots__ = (
+        "blocks",
+        "bmax",
+        "bmin",
+        "centroid",
+        "cmax",
+        "cmin",
+        "csum",
+        "dense",
+        "descriptor",
+        "first",
+        "id",
+        "keys",
+        "last",
+        "level",
+        "n_obs",
+        "pending",
+        "semantic",
+        "seq",
+        "vox",
+        "weight",
+    )
+
+    seq: int
+    id: str
+    first: int
+    last: int
+    n_obs: int
+    weight: float
+    dense: np.ndarray
+    semantic: np.ndarray
+    keys: np.ndarray
+    """Sorted packed voxel keys (``geometry.pack``)."""
+    level: int
+    """Consistent-thinning level of ``keys``."""
+    blocks: np.ndarray
+    """Sorted packed keys of the spatial-hash blocks the object occupies."""
+    centroid: np.ndarray
+    bmin: np.ndarray
+    bmax: np.ndarray
+    descriptor: np.ndarray
+    vox: np.ndarray | None
+    """``geometry.unpack(keys)`` kept for the rest of a frame once computed (None otherwise: the map does not
+    hold every object's cells twice)."""
+    cmin: np.ndarray
+    """Per-axis smallest cell (int64) of ``keys`` as of the last geometry refresh; with ``cmax``, ``csum``."""
+    cmax: np.ndarray
+    csum: np.ndarray
+    """Per-axis sum of the cells (int64, exact)."""
+    pending: list[np.ndarray] | None
+    """Keys added since the last geometry refresh when the set only grew since (so the refresh can update
+    the box, sums and blocks from them alone); None when it must recompute them from the whole set."""
+
+    def __init__(self, seq: int, oid: str) -> None:
+        self.seq = seq
+        self.id = oid
+        self.vox = None
+        self.pending = None
+
+    def set_keys(self, keys: np.ndarray, added: np.ndarray | None = None) -> None:
+        """A new voxel set; ``added``: its keys beyond the current set, when it contains the current set."""
+        self.keys = keys
+        self.vox = None
+        if added is None or self.pending is None:
+            self.pending = None
+        else:
+            self.pending.append(added)
+
+    def voxels(self) -> np.ndarray:
+        """The cells of ``keys``."""
+        return geo.unpack(self.keys) if self.vox is None else self.vox
+
+    def to_state(self, retired: int | None = None) -> ObjectState:
+        return ObjectState(
+            id=self.id,
+            first_frame=self.first,
+            last_frame=self.last,
+            n_obs=self.n_obs,
+            weight=self.weight,
+            centroid=self.centroid.copy(),
+            bbox_min=self.bmin.copy(),
+            bbox_max=self.bmax.copy(),
+            descriptor=self.descriptor.copy(),
+            dense=self.dense.copy(),
+            semantic=self.semantic.copy(),
+            voxels=self.voxels(),
+            retired_frame=retired,
+        )
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """A validated local segment with its packed voxel keys."""
+
+    seg: LocalSegment
+    keys: np.ndarray
+    weight: float
+    sample: np.ndarray
+    """An even sample of ``keys`` (``Stage1Config.fit_sample`` at most) on which the fit is measured."""
+    dense: np.ndarray
+    """The normalised dense feature (computed once per segment)."""
+
+
+# The packed-key offsets of the lowest cell (dz = -1) of each of the 9 columns of a cell's 3x3x3
+# neighbourhood (the cell's own column first): the column's three cells are that key and the next two.
+_COLUMNS = np.array(
+    [-1] + [(dx << 42) + (dy << 21) - 1 for dx in (-1, 0, 1) for dy in (-1, 0, 1) if dx or dy],
+    dtype=np.int64,
+)
+
+
+def starts(sizes: Sequence[int] | np.ndarray) -> np.ndarray:
+    """Where each of consecutive chunks of these sizes starts in their concatenation (int64)."""
+    sizes = np.asarray(sizes, dtype=np.int64)
+    out = np.zeros(sizes.shape[0], dtype=np.int64)
+    np.cumsum(sizes[:-1], out=out[1:])
+    return out
+
+
+def _in_columns(keys: np.ndarray, lo: np.ndarray) -> np.ndarray:
+    """Whether ``keys`` (sorted) holds a key in [lo, lo + 2], elementwise."""
+    pos = np.searchsorted(keys, lo)
+    found = keys[np.minimum(pos, keys.size - 1)] <= lo + 2
+    found &= pos < keys.size
+    return found
+
+
+def fit(sample: np.ndarray, keys: np.ndarray) -> float:
+    """Share of the sampled segment cells with an object cell in their 3x3x3 neighbourhood.
+
+    One voxel of slack absorbs depth noise and pose jitter, and the thinned voxel sets of large objects
+    (``MappingConfig.max_voxels``) keep a cell near almost every cell of their surface.
+    """
+    if sample.size == 0 or keys.size == 0:
+        return 0.0
+    # A column holds an object cell iff the first key >= its lowest cell is at most its highest cell. The
+    # cell's own column first: only the cells without a hit there need the other eight.
+    hit = _in_columns(keys, sample + _COLUMNS[0])
+    rest = sample[~hit]
+    if rest.size:
+        found = _in_columns(keys, (_COLUMNS[1:, None] + rest[None, :]).ravel())
+        hit[~hit] = np.logical_or.reduce(found.reshape(_COLUMNS.size - 1, rest.size), axis=0)
+    return float(hit.mean())
+
+
+def segment_records(
+    map_id: str, frame: int, prepared: Sequence[Prepared], seg_obj: Sequence[int]
+) -> tuple[SegmentRecord, ...]:
+    """A frame's observations as the segments layer stores them: segment j assigned to object ``seg_obj[j]``
+    (its stage-1 object, before any merge of the frame)."""
+    return tuple(
+        SegmentRecord(
+            id=segment_id(map_id, frame, j),
+            object_id=object_id(map_id, seg_obj[j]),
+            centroid=np.asarray(p.seg.centroid, dtype=np.float32),
+            bbox_min=np.asarray(p.seg.bbox_min, dtype=np.float32),
+            bbox_max=np.asarray(p.seg.bbox_max, dtype=np.float32),
+            descriptor=np.asarray(p.seg.descriptor, dtype=np.float32),
+            n_points=int(p.seg.points.shape[0]),
+            view_score=float(p.seg.view_score),
+            pixel_box=(
+                int(p.seg.pixel_box[0]),
+                int(p.seg.pixel_box[1]),
+                int(p.seg.pixel_box[2]),
+                int(p.seg.pixel_box[3]),
+            ),
+            dense=np.asarray(p.seg.dense, dtype=np.float32),
+            semantic=np.asarray(p.seg.semantic, dtype=np.float32),
+            voxels=np.asarray(p.seg.voxels, dtype=np.int32).reshape(-1, 3),
+        )
+        for j, p in enumerate(prepared)
+    )
+
+
+def frame_info(local: LocalGraph) -> FrameInfo:
+    """The frames-layer record of a local graph's frame."""
+    return FrameInfo(
+        index=int(local.frame_index),
+        timestamp=float(local.timestamp),
+        T_world_cam=np.asarray(local.T_world_cam, dtype=np.float64),
+        K=np.asarray(local.K, dtype=np.float64),
+        width=int(local.width),
+        height=int(local.height),
+    )
