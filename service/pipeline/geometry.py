@@ -1,6 +1,8 @@
-"""3D geometry of segments: back-projection, voxelization, the oriented-box descriptor, touching pairs.
+"""3D geometry of segments: back-projection, voxelization, the box descriptor, touching pairs.
 
-The oriented box is computed by PCA (numpy), not with open3d's ``get_oriented_bounding_box``: open3d
+A segment's ``descriptor`` is ``service.descriptor.box_descriptor``, the same gravity-aligned box as an
+object's (``h`` is the height), so the GNN reads segment and object descriptors alike. ``oriented_box`` is
+the full 3D PCA box of a point set, computed with numpy, not with open3d's ``get_oriented_bounding_box``: open3d
 builds it from a convex hull (qhull), which fails or is unstable on the flat and nearly collinear point
 sets that table tops, walls and thin objects produce, and it costs a hull per segment. PCA is deterministic
 (axes sorted by variance, signs fixed), works for any number of points >= 1 and needs no extra dependency.
@@ -13,8 +15,8 @@ import torch
 from jaxtyping import Float, Int
 from torch import Tensor
 
+from service.descriptor import box_descriptor as descriptor  # noqa: F401  (the one descriptor)
 from service.errors import InvalidInput
-from service.records import DESCRIPTOR_DIM
 
 
 def backproject(
@@ -175,23 +177,6 @@ def oriented_box(
     lo, hi = local.min(axis=0), local.max(axis=0)
     centre = mean + axes @ ((lo + hi) / 2.0)
     return centre, axes, hi - lo
-
-
-def descriptor(points: Float[np.ndarray, "N 3"]) -> Float[np.ndarray, 11]:
-    """The paper's segment descriptor ``[c(3), std(3), l, w, h, L, V]`` (Section 4.1).
-
-    ``c`` is the oriented box centre (world frame), ``std`` the per-axis (world x, y, z) standard deviation
-    of the points about ``c``, ``l >= w >= h`` the box extents, ``L = l`` the largest side and ``V = l*w*h``.
-
-    Shapes:
-        points: (N, 3), N >= 1; returns (11,) float32.
-    """
-    c, _, ext = oriented_box(points)
-    dims = np.sort(ext)[::-1]
-    std = np.sqrt(((points.astype(np.float64) - c) ** 2).mean(axis=0))
-    out = np.concatenate([c, std, dims, [dims[0], float(np.prod(dims))]])
-    assert out.shape == (DESCRIPTOR_DIM,)
-    return out.astype(np.float32)
 
 
 def touching_pairs(
