@@ -34,7 +34,8 @@ def get_runtime(request: Request) -> Runtime:
 
 
 def get_settings(request: Request) -> Settings:
-    return request.app.state.settings
+    settings: Settings = request.app.state.settings
+    return settings
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
@@ -57,7 +58,8 @@ EncodersDep = Annotated[TextEncoders, Depends(get_encoders)]
 
 
 def get_spool(request: Request) -> Spool:
-    return request.app.state.spool
+    spool: Spool = request.app.state.spool
+    return spool
 
 
 SpoolDep = Annotated[Spool, Depends(get_spool)]

@@ -81,7 +81,7 @@ def decode_depth(data: bytes, filename: str, depth_scale: float | None) -> np.nd
     finite = depth[np.isfinite(depth)]
     if finite.size and float(finite.min()) < 0:
         raise InvalidInput("depth has negative values; expected metres >= 0 (0 or NaN: no measurement)")
-    return depth
+    return np.asarray(depth, dtype=np.float32)
 
 
 def parse_matrix(text: str, shape: tuple[int, int], what: str) -> np.ndarray:

@@ -18,12 +18,12 @@ from typing import Any
 from urllib.parse import urlparse
 
 from service.bench.report import percentile_ms, print_table, write_json
+from service.bench.synthetic_map import SyntheticMap
 from service.errors import Conflict
 from service.ids import frame_uid
 from service.records import FrameDelta, MapSpec
 from service.store import codec
 from service.store.indexer import EmbeddingIndexer
-from service.store.synthetic import SyntheticMap
 from service.store.writer import MapStore
 
 

@@ -115,7 +115,8 @@ class SyntheticMap:
         obs = t + noise
         total = self._obs_sum[oid] + obs / np.linalg.norm(obs)
         self._obs_sum[oid] = total
-        return (total / np.linalg.norm(total)).astype(np.float32)
+        out: np.ndarray = (total / np.linalg.norm(total)).astype(np.float32)
+        return out
 
     def new_object(self, frame_idx: int) -> ObjectState:
         rng = self._rng

@@ -164,7 +164,7 @@ class _Canonical:
 
     __slots__ = ("_h", "parts")
 
-    def __init__(self, h: Any) -> None:
+    def __init__(self, h: hashlib._Hash) -> None:
         self._h = h
         self.parts: list[Any] = []
 
@@ -182,7 +182,7 @@ class _Canonical:
             self.parts.append(head)
             self._h.update(b"".join(self.parts))
             self.parts.clear()
-            self._h.update(arr)
+            self._h.update(arr.data)
 
     def hexdigest(self) -> str:
         self._h.update(b"".join(self.parts))
@@ -207,7 +207,7 @@ _TAGS = {
 """The section names of the canonical form, as length-prefixed texts."""
 
 
-def _digest(delta: FrameDelta, hasher: Any) -> str:
+def _digest(delta: FrameDelta, hasher: hashlib._Hash) -> str:
     h = _Canonical(hasher)
     put, array, text, num = h.parts.append, h.array, _text, _num
     fr = delta.frame

@@ -14,13 +14,19 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import Any
+from typing import Protocol
 
 log = logging.getLogger(__name__)
 
 
+class QueueWriter(Protocol):
+    """What the indexer needs of the store: ``MapStore.index_embeddings``."""
+
+    def index_embeddings(self, map_id: str, limit: int = 1000) -> int: ...
+
+
 def index_queued(
-    store: Any, map_id: str, limit: int = 1000, passes: list[tuple[float, int]] | None = None
+    store: QueueWriter, map_id: str, limit: int = 1000, passes: list[tuple[float, int]] | None = None
 ) -> int:
     """Write all of a map's queued vector-index copies, ``limit`` objects per transaction; returns how many.
 
@@ -50,7 +56,7 @@ class EmbeddingIndexer:
     """
 
     def __init__(
-        self, store: Any, map_id: str, *, batch: int = 32, max_lag_s: float = 1.0, limit: int = 1000
+        self, store: QueueWriter, map_id: str, *, batch: int = 32, max_lag_s: float = 1.0, limit: int = 1000
     ) -> None:
         if batch < 1 or limit < 1 or not max_lag_s > 0:
             raise ValueError(

@@ -11,10 +11,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from service.bench.synthetic_map import SyntheticMap
 from service.errors import InvalidInput
 from service.records import FrameDelta, FrameInfo, MapSpec, Merge, ObjectState, Predicate, SegmentRecord
 from service.store import codec
-from service.store.synthetic import SyntheticMap
 
 
 def test_small_voxel_arrays_round_trip_raw() -> None:

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import cypher
+from service.bench.synthetic_map import SyntheticMap
 from service.errors import Conflict, InvalidInput, NotFound
 from service.records import MapSpec, Predicate
-from service.store.synthetic import SyntheticMap
 
 
 def _gen(spec: MapSpec, **kw: int) -> SyntheticMap:

@@ -12,8 +12,8 @@ from typing import Any
 import pytest
 
 import cypher
+from service.bench.synthetic_map import SyntheticMap
 from service.store.commit import begin_params, layers_params, plan_commit, relations_params
-from service.store.synthetic import SyntheticMap
 
 _LEAVES_OK = {"NodeUniqueIndexSeek", "NodeUniqueIndexSeek(Locking)", "Argument", "Unwind"}
 

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 import cypher
+from service.bench.synthetic_map import SyntheticMap
 from service.errors import Conflict
 from service.records import FrameDelta
 from service.store.schema import EMBEDDING_REFRESH_COSINE, VECTOR_INDEX, VECTOR_PROPERTY
-from service.store.synthetic import SyntheticMap
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

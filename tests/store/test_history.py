@@ -14,10 +14,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from service.bench.synthetic_map import frame_info
 from service.errors import NotFound
 from service.records import DESCRIPTOR_DIM, FrameDelta, Merge, ObjectState, Predicate, SegmentRecord
 from service.store.models import MergeEvent, Observation, SegmentRef
-from service.store.synthetic import frame_info
 
 E = 384
 D = 16

@@ -6,8 +6,8 @@ import time
 
 import pytest
 
+from service.bench.synthetic_map import SyntheticMap
 from service.errors import InvalidInput, LeaseHeld, NotFound
-from service.store.synthetic import SyntheticMap
 
 
 def test_second_writer_is_refused_while_the_lease_is_live(store, spec) -> None:
