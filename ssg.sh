@@ -22,6 +22,9 @@ setup() {
   # open3d's wheel links libusb and libgomp, which slim Debian images lack.
   dpkg -s libusb-1.0-0 >/dev/null 2>&1 || need_apt libusb-1.0-0
   dpkg -s libgomp1 >/dev/null 2>&1 || need_apt libgomp1
+  # The operator console: its bundle is built with npm, its browser tests drive Debian's Chromium.
+  command -v npm >/dev/null 2>&1 || need_apt npm
+  command -v chromium >/dev/null 2>&1 || need_apt chromium
   if [ ! -x "$PY" ]; then
     python3 -m venv "$VENV"
     "$PY" -m pip install -q --upgrade pip setuptools wheel
@@ -33,6 +36,17 @@ setup() {
     touch "$stamp"
   fi
   "$PY" -c "from service.store.local_neo4j import build_launcher; build_launcher()"
+  build_console
+}
+
+build_console() {
+  # three.js and esbuild from npm (exact versions in package-lock.json), installed again only when the lock
+  # changed; the bundle service/api/console/static/build/console.js is rebuilt every time (under a second).
+  local dir="$ROOT/service/api/console"
+  if [ ! -f "$dir/node_modules/.package-lock.json" ] || [ "$dir/package-lock.json" -nt "$dir/node_modules/.package-lock.json" ]; then
+    (cd "$dir" && npm ci --no-audit --no-fund --loglevel=error)
+  fi
+  (cd "$dir" && npm run --silent build)
 }
 
 cmd=${1:-}

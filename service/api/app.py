@@ -15,6 +15,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from neo4j import Driver
 
 from service.api import handlers, middleware
+from service.api.console import routes as console
 from service.api.metrics import Metrics
 from service.api.security import KeyStore, KeyVerifier, check_startup, keys_file, reads_open
 from service.config import Settings, check_production, get_settings
@@ -62,6 +63,7 @@ def create_app(
     handlers.install(app)
     for router in routers():
         app.include_router(router)
+    console.mount_assets(app)
     _add_middleware(app, settings)
     return app
 
@@ -70,7 +72,8 @@ def routers() -> tuple[APIRouter, ...]:
     """The API's routers, in the order their routes are matched."""
     from service.api.routes import admin, agents, history, ingest, maps, ops, query
 
-    return tuple(m.router for m in (ops, maps, query, agents, history, ingest, admin))
+    api = tuple(m.router for m in (ops, maps, query, agents, history, ingest, admin))
+    return (*api, console.router, console.pages)
 
 
 def _lifespan(
