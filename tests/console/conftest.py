@@ -188,6 +188,25 @@ def console_map(driver: Any) -> ConsoleMap:
 # ---------------------------------------------------------------------- the API on a port
 
 
+def ensure_bundle() -> None:
+    """Build the console's script bundle when it is missing or older than its sources (as ./ssg.sh setup does),
+    so that a checkout tested without the set-up still tests the page it holds."""
+    import subprocess
+
+    from service.api.console.routes import BUNDLE
+
+    root = BUNDLE.parents[2]
+    sources = [*root.joinpath("src").glob("*.js"), root / "package-lock.json", root / "build.mjs"]
+    if BUNDLE.is_file() and BUNDLE.stat().st_mtime >= max(p.stat().st_mtime for p in sources):
+        return
+    npm = shutil.which("npm")
+    if npm is None:
+        pytest.fail("npm is not installed: run ./ssg.sh setup (it builds the console's bundle with npm)")
+    if not (root / "node_modules" / ".package-lock.json").is_file():
+        subprocess.run([npm, "ci", "--no-audit", "--no-fund", "--loglevel=error"], cwd=root, check=True)
+    subprocess.run([npm, "run", "--silent", "build"], cwd=root, check=True)
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -210,6 +229,7 @@ def console_server(driver: Any, tmp_path_factory: pytest.TempPathFactory) -> Ite
     from service.api.app import create_app
     from service.api.security import KeyStore, Role
 
+    ensure_bundle()
     tmp = tmp_path_factory.mktemp("console-api")
     settings = make_settings(tmp, open_reads=False)
     read_key, _ = KeyStore(tmp / "keys.json").add(Role.read, name="console-test")

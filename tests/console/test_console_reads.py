@@ -13,7 +13,7 @@ from fastapi.testclient import TestClient
 
 from service.api.console.scene import oriented_boxes, thin_clouds
 from tests.api.conftest import FakeTextEncoder, make_settings
-from tests.console.conftest import VOXEL, ConsoleMap
+from tests.console.conftest import VOXEL, ConsoleMap, ensure_bundle
 
 
 def test_thin_clouds_keeps_a_map_within_budget_and_the_same_cells_whatever_else_is_in_it() -> None:
@@ -133,6 +133,7 @@ def test_console_reads_refuse_bad_input_and_unknown_maps(api: TestClient, consol
 def test_console_page_and_assets_need_no_key_but_its_reads_do(driver: Any, tmp_path: Path) -> None:
     from service.api.app import create_app
 
+    ensure_bundle()
     app = create_app(make_settings(tmp_path, open_reads=False), driver=driver)
     with TestClient(app) as c:
         home = c.get("/")
