@@ -20,6 +20,7 @@ from service.cli import neo4j as neo4j_cli
 from service.cli import pipeline as pipeline_cli
 from service.cli import sim as sim_cli
 from service.cli.bench_api import bench_api
+from service.cli.bench_console import bench_console
 from service.cli.bench_encoders import bench_encoders
 from service.cli.bench_mapping import bench_mapping
 from service.cli.bench_pipeline import bench_pipeline
@@ -43,6 +44,7 @@ bench_app.command("api")(bench_api)
 bench_app.command("pipeline")(bench_pipeline)
 bench_app.command("encoders")(bench_encoders)
 bench_app.command("predicates")(bench_predicates)
+bench_app.command("console")(bench_console)
 app.command(name="demo")(demo_cli.demo)
 app.command(name="sim")(sim_cli.sim)
 app.command(name="inspect")(inspect_cli.inspect)

@@ -77,18 +77,19 @@ def test_timeline_redraws_the_map_as_of_a_frame_and_lists_its_changes(
     _at_frame(console, 0)
     first = _canvas(console, repo_root, "timeline-frame0")
     changes = console.page.get_by_test_id("timeline-changes")
-    assert changes.locator("[data-change=created]").inner_text() == f"created 2{m.table}, {m.mug}"
+    # Ids of the open map are listed without its prefix; each one carries the full id to open the object.
+    assert changes.locator("[data-change=created]").inner_text() == "created 2 O0, O1"
     assert (
-        changes.locator("[data-change=predicates_added]")
-        .inner_text()
-        .endswith(f"{m.mug} standing_on {m.table}")
+        changes.locator("[data-change=predicates_added]").inner_text()
+        == "relations added 1 O1 standing_on O0"
     )
     assert console.page.get_by_test_id("hud").inner_text().startswith("2 objects")
 
     _at_frame(console, 2)
     last = _canvas(console, repo_root, "timeline-frame2")
-    assert changes.locator("[data-change=created]").inner_text() == f"created 1{m.lamp}"
-    assert changes.locator("[data-change=merged]").inner_text() == f"merged 1{m.mug_dup} → {m.mug}"
+    assert changes.locator("[data-change=created]").inner_text() == "created 1 O4"
+    assert changes.locator("[data-change=merged]").inner_text() == "merged 1 O3 → O1"
+    assert changes.locator(f"[data-object='{m.lamp}']").count() == 1  # the full id, to open it
     assert console.page.get_by_test_id("hud").inner_text().startswith("4 objects")
     assert _changed(first, last) > 0.01, "moving the timeline did not change the drawing"
 
@@ -123,9 +124,9 @@ def test_clicking_an_object_opens_its_detail_with_relations_and_lineage(
     detail = console.page.get_by_test_id("object-detail")
     detail.get_by_test_id("detail-id").filter(has_text=m.mug).wait_for()
     text = detail.inner_text()
-    assert "standing_on →" in text and m.table in text
+    assert "standing_on →\tO0" in text
     assert "lineage: 3 observations" in text  # its own two and the absorbed mug's one
-    assert f"frame 2: {m.mug_dup} merged into {m.mug}" in text
+    assert "frame 2: O3 merged into O1" in text
     console.page.screenshot(path=str(artifacts_dir(repo_root) / "object-detail.png"))
 
 

@@ -166,8 +166,12 @@ class ConsoleReader:
         self.store = store
 
     def _rows(self, name: str, **params: Any) -> list[dict[str, Any]]:
+        # dict(zip(...)), not Record.data(): data() walks every value recursively, voxel bytes byte by byte
+        # (8 of the 9 seconds of a 1,000-object scene).
         text = cypher.load(name)
-        return self.session.execute_read(lambda tx: [r.data() for r in tx.run(text, params)])
+        return self.session.execute_read(
+            lambda tx: [dict(zip(r.keys(), r.values(), strict=True)) for r in tx.run(text, params)]
+        )
 
     def scene(self, map_id: str, as_of: int | None, point_budget: int = POINT_BUDGET) -> models.ScenePublic:
         """The map now (``as_of`` None) or as it was after frame ``as_of``, ready to draw.

@@ -38,8 +38,13 @@ function el(tag, attrs = {}, ...children) {
   return e;
 }
 
+// Ids of the open map are shown without their map prefix ("O12"); the full id is the tooltip.
+function shortId(id) {
+  return state.mapId && id.startsWith(`${state.mapId}:`) ? id.slice(state.mapId.length + 1) : id;
+}
+
 function idLink(id) {
-  return el("span", { class: "id", "data-object": id, onclick: () => selectObject(id) }, id);
+  return el("span", { class: "id", "data-object": id, title: id, onclick: () => selectObject(id) }, shortId(id));
 }
 
 function toast(message) {
@@ -149,7 +154,7 @@ function showChanges(c) {
     if (!items.length) continue;
     const more = items.length > CHIPS ? el("span", { class: "hint" }, ` +${items.length - CHIPS} more`) : null;
     const chips = items.slice(0, CHIPS).flatMap((x, i) => (i ? [", ", x] : [x]));
-    box.append(el("div", { class: `group ${key}`, "data-change": key }, el("b", {}, `${title} ${items.length}`), ...chips, more));
+    box.append(el("div", { class: `group ${key}`, "data-change": key }, el("b", {}, `${title} ${items.length}`), " ", ...chips, more));
   }
   if (!box.children.length) box.append(el("span", { class: "none" }, `frame ${c.frame_index} changed nothing`));
 }
@@ -194,7 +199,7 @@ async function runTextQuery(text) {
         "li",
         { "data-object": h.id, onclick: () => selectObject(h.id) },
         thumb,
-        el("div", {}, el("span", { class: "swatch", style: `background:${swatch}` }), el("span", { class: "id" }, h.id),
+        el("div", {}, el("span", { class: "swatch", style: `background:${swatch}` }), el("span", { class: "id", title: h.id }, shortId(h.id)),
           el("div", { class: "bar", style: `width:${Math.max(4, ((h.score - lo) / (hi - lo || 1)) * 100)}%;background:${swatch}` })),
         el("span", {}, fmt(h.score, 3)),
       );
@@ -320,7 +325,9 @@ async function runCypher() {
 }
 
 function cell(v) {
-  if (typeof v === "string" && v.startsWith(`${state.mapId}:O`)) return el("td", {}, idLink(v));
+  if (typeof v === "string" && v.startsWith(`${state.mapId}:O`)) {
+    return el("td", {}, el("span", { class: "id", "data-object": v, onclick: () => selectObject(v) }, v));
+  }
   return el("td", {}, typeof v === "object" && v !== null ? JSON.stringify(v) : String(v));
 }
 
@@ -402,6 +409,7 @@ async function openMap(mapId) {
   else $("frame-label").textContent = "no frame committed yet";
   await poll();
   setInterval(poll, POLL_MS);
+  document.body.dataset.readyMs = performance.now().toFixed(0);
   document.body.dataset.ready = "true";
 }
 

@@ -26,7 +26,8 @@ import { CSS2DObject, CSS2DRenderer } from "three/addons/renderers/CSS2DRenderer
 
 import { CHANGE_COLORS, PREDICATE_COLORS, instanceColor, turbo } from "./colors.js";
 
-const LABEL_MAX = 60;
+const LABEL_MAX = 30;
+const QUIET = new Set(["CLOSE_BY", "TOUCHING"]);
 const DIM = 0.28;
 const BOX_EDGES = [0, 1, 1, 2, 2, 3, 3, 0, 4, 5, 5, 6, 6, 7, 7, 4, 0, 4, 1, 5, 2, 6, 3, 7];
 
@@ -319,8 +320,11 @@ export class MapView {
     }
     this.layers.labels = [];
     if (!this.predicates) return;
+    // The selected object's relations first, then support and containment by score; proximity relations
+    // (CLOSE_BY, TOUCHING: the most numerous) are labelled only for the selected object.
     const touching = (p) => p.subject === this.selected || p.object === this.selected;
-    const chosen = [...this.predicates]
+    const chosen = this.predicates
+      .filter((p) => touching(p) || !QUIET.has(p.predicate))
       .sort((a, b) => touching(b) - touching(a) || (b.score || 0) - (a.score || 0))
       .slice(0, LABEL_MAX);
     for (const p of chosen) {
