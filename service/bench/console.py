@@ -47,8 +47,8 @@ def ensure_bench_map(driver: Any, n_objects: int, seed: int = 0) -> str:
     """Create (or reuse) the map ``bench-console-<n>`` with ``n_objects`` objects; returns its id."""
     from service.records import MapSpec
     from service.store.indexer import index_queued
-    from service.store.repository import MapStore
     from service.store.synthetic import SyntheticMap
+    from service.store.writer import MapStore
 
     store = MapStore(driver)
     store.apply_schema(DIM)

@@ -68,12 +68,14 @@ def demo(
     try:
         _examples(f"http://127.0.0.1:{port}", map_id, _gt_namer(seq))
         if serve:
-            typer.echo(
-                f"\nThe API keeps running on http://127.0.0.1:{port} (docs at /docs); Ctrl-C stops it."
-            )
+            typer.echo(f"\nOperator console: http://127.0.0.1:{port}/console?map={map_id}")
+            typer.echo(f"The API keeps running on http://127.0.0.1:{port} (docs at /docs); Ctrl-C stops it.")
             api.wait()
         else:
-            typer.echo("\nTo keep querying: `ssg api` (then curl as above), or `./ssg.sh demo --serve`.")
+            typer.echo(
+                "\nTo keep querying: `ssg api` (then curl as above, or open the operator console at "
+                f"http://127.0.0.1:{port}/console?map={map_id}), or `./ssg.sh demo --serve`."
+            )
     finally:
         if api.poll() is None:
             api.terminate()

@@ -124,7 +124,7 @@ class ConsoleMap:
 def seed_console_map(driver: Any, map_id: str) -> ConsoleMap:
     """Three frames: a table with a mug standing on it; then a chair and a second mug; then a lamp, the
     second mug merged into the first, and the chair close by the table. Objects are solid blocks of cells."""
-    from service.store.repository import MapStore
+    from service.store.writer import MapStore
 
     store = MapStore(driver)
     store.apply_schema(E)

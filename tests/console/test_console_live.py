@@ -44,7 +44,7 @@ def test_a_page_open_during_a_live_ssg_map_run_shows_new_frames_without_reload(
 ) -> None:
     from service.sources import open_source
     from service.spool import Spool
-    from service.store.repository import MapStore
+    from service.store.writer import MapStore
 
     map_id = f"live-{uuid.uuid4().hex[:10]}"
     spool = Spool(tmp_path / "spool")

@@ -92,7 +92,7 @@ def test_scene_now_and_as_of_a_frame(api: TestClient, console_map: ConsoleMap) -
 
 @pytest.mark.neo4j
 def test_frames_status_and_similarity(api: TestClient, driver: Any, console_map: ConsoleMap) -> None:
-    from service.store.repository import MapStore
+    from service.store.writer import MapStore
 
     m = console_map
     frames = api.get(f"/maps/{m.map_id}/frames").json()["frames"]

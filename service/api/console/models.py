@@ -26,6 +26,9 @@ class SceneObject(BaseModel):
     obb: OrientedBox = Field(description="the oriented box of the points drawn")
     n_voxels: int = Field(description="voxel cells the object holds")
     n_points: int = Field(description="of them, points in this scene (after downsampling)")
+    has_thumbnail: bool = Field(
+        default=False, description="GET /objects/{id}/thumbnail.jpg has its best view"
+    )
 
 
 class ScenePredicate(BaseModel):

@@ -6,20 +6,22 @@ the same read-role check as the rest of the API, with the key the operator typed
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
-from fastapi import APIRouter, Depends, FastAPI, Query
+from fastapi import APIRouter, Depends, FastAPI, Query, Request
 from fastapi.responses import FileResponse, HTMLResponse, PlainTextResponse, Response
 from fastapi.staticfiles import StaticFiles
 
 from service.api import models as api_models
-from service.api.console import models
-from service.api.console.scene import MAX_POINT_BUDGET, POINT_BUDGET, ConsoleReader
-from service.api.deps import EncodersDep, ReadAuth, RepoDep
+from service.api.console import models, views
+from service.api.console.scene import MAX_POINT_BUDGET, POINT_BUDGET, build_scene
+from service.api.deps import EncodersDep, ReadAuth, get_runtime
+from service.api.queries import text_encoder_for_map
 from service.api.routes.maps import MapIdPath
-from service.api.routes.query import text_encoder_for_map
+from service.store.console import ConsoleReader
 
 STATIC = Path(__file__).resolve().parent / "static"
 BUNDLE = STATIC / "build" / "console.js"
@@ -39,8 +41,10 @@ router = APIRouter(tags=["console"], dependencies=[ReadAuth])
 pages = APIRouter(include_in_schema=False)
 
 
-def get_console(repo: RepoDep) -> ConsoleReader:
-    return ConsoleReader(repo.session, repo.store)
+def get_console(request: Request) -> Iterator[ConsoleReader]:
+    """The console's reads over one READ session of the runtime, closed when the response is sent."""
+    with get_runtime(request).read_session() as session:
+        yield ConsoleReader(session)
 
 
 ConsoleDep = Annotated[ConsoleReader, Depends(get_console)]
@@ -59,7 +63,7 @@ def scene(
         int, Query(ge=1000, le=MAX_POINT_BUDGET, description="most points returned; larger maps are thinned")
     ] = POINT_BUDGET,
 ) -> models.ScenePublic:
-    return console.scene(map_id, as_of, max_points)
+    return build_scene(console.scene(map_id, as_of), max_points)
 
 
 @router.get(
@@ -72,7 +76,7 @@ def frames(
     console: ConsoleDep,
     since: Annotated[int | None, Query(ge=-1, le=2**62, description="only frames after this index")] = None,
 ) -> models.FramesPublic:
-    return console.frames(map_id, since)
+    return views.frames_public(map_id, console.frames(map_id, since))
 
 
 @router.get(
@@ -81,7 +85,7 @@ def frames(
     responses=_ERRORS,
 )
 def status(map_id: MapIdPath, console: ConsoleDep) -> models.StatusPublic:
-    return console.status(map_id)
+    return views.status_public(console.status(map_id))
 
 
 @router.post(
@@ -96,13 +100,10 @@ def status(map_id: MapIdPath, console: ConsoleDep) -> models.StatusPublic:
 def similarity(
     map_id: MapIdPath, body: models.SimilarityQuery, console: ConsoleDep, encoders: EncodersDep
 ) -> models.SimilarityPublic:
-    spec = console.store.get_map(map_id)
-    enc = text_encoder_for_map(spec, encoders)
+    enc = text_encoder_for_map(console.maps.get_map(map_id), encoders)
     vec = np.asarray(enc.encode_text([body.text])[0], dtype=np.float32)
     scores = console.similarity(map_id, vec, body.as_of)
-    return models.SimilarityPublic(
-        map_id=map_id, text=body.text, encoder=enc.name, as_of=body.as_of, scores=scores
-    )
+    return views.similarity_public(map_id, body, enc.name, scores)
 
 
 _HOME = """<!doctype html>

@@ -1,5 +1,5 @@
-"""The console's reads: a map as a drawable scene (downsampled points, oriented boxes, predicates), its frames,
-its live status and every object's similarity to a text.
+"""A map as the console draws it: ``build_scene`` turns the read side's ``Scene`` (``service.store.console``)
+into downsampled points, oriented boxes and predicates.
 
 Large maps stay light in the browser because the server thins them: a scene carries at most ``point_budget``
 points (voxel centres). Each object keeps a share of the budget proportional to its size (``MIN_POINTS`` at
@@ -13,40 +13,19 @@ from __future__ import annotations
 
 import base64
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from jaxtyping import Float, Int
 
-import cypher
 from service.api.console import models
 from service.mapping import geometry
-from service.records import PREDICATES
-from service.store.codec import voxels_from_bytes
-from service.store.repository import MapStore, object_seq
+from service.store.console import Scene
 
 POINT_BUDGET = 150_000
 """Points a scene carries by default (about 1.8 MB of float32, drawn in one call)."""
 MAX_POINT_BUDGET = 2_000_000
 MIN_POINTS = 16
 """Points an object keeps at least when the map is thinned, so that a small object stays visible."""
-STATUS_WINDOW = 10
-"""Frames over which the live panel measures the commit rate."""
-
-
-@dataclass(frozen=True)
-class Cloud:
-    """One object as the scene draws it: summary fields and its voxel cells."""
-
-    id: str
-    first_frame: int
-    last_frame: int
-    n_obs: int
-    centroid: Float[np.ndarray, "3"]
-    bbox_min: Float[np.ndarray, "3"]
-    bbox_max: Float[np.ndarray, "3"]
-    cells: Int[np.ndarray, "M 3"]
 
 
 def thin_clouds(cells: Sequence[np.ndarray], budget: int, min_points: int = MIN_POINTS) -> list[np.ndarray]:
@@ -99,15 +78,10 @@ def oriented_boxes(
     return desc[:, 0:3].astype(np.float64), desc[:, 6:9].astype(np.float64), yaw
 
 
-def build_scene(
-    map_id: str,
-    as_of: int | None,
-    voxel_size: float,
-    clouds: Sequence[Cloud],
-    predicates: Sequence[models.ScenePredicate],
-    point_budget: int,
-) -> models.ScenePublic:
-    """The scene record of ``clouds``: thinned points (voxel centres, metres) and a box per object."""
+def build_scene(scene: Scene, point_budget: int) -> models.ScenePublic:
+    """The scene's response: thinned points (voxel centres, metres) and a box per object."""
+    clouds = scene.clouds
+    voxel_size = scene.spec.voxel_size
     kept = thin_clouds([c.cells for c in clouds], point_budget)
     counts = np.asarray([len(k) for k in kept], dtype=np.int64)
     drawn = [i for i, n in enumerate(counts) if n > 0]
@@ -139,127 +113,26 @@ def build_scene(
                 obb=obb,
                 n_voxels=len(c.cells),
                 n_points=int(counts[i]),
+                has_thumbnail=c.has_thumbnail,
             )
         )
     return models.ScenePublic(
-        map_id=map_id,
-        as_of=as_of,
+        map_id=scene.spec.map_id,
+        as_of=scene.as_of,
         voxel_size=voxel_size,
         point_budget=point_budget,
         n_voxels=int(sum(len(c.cells) for c in clouds)),
         objects=objects,
         points=base64.b64encode(pts.astype("<f4").tobytes()).decode("ascii"),
-        predicates=list(predicates),
+        predicates=[
+            models.ScenePredicate(
+                subject=e.subject,
+                predicate=e.predicate,
+                object=e.object,
+                score=e.score,
+                source=e.source,
+                first_frame=e.first_frame,
+            )
+            for e in scene.edges
+        ],
     )
-
-
-def _seq_key(map_id: str, object_id: str) -> tuple[int, str]:
-    seq = object_seq(map_id, object_id)
-    return (seq if seq is not None else -1, object_id)
-
-
-class ConsoleReader:
-    """The console's read queries over one READ session and the shared ``MapStore`` (history reads)."""
-
-    def __init__(self, session: Any, store: MapStore) -> None:
-        self.session = session
-        self.store = store
-
-    def _rows(self, name: str, **params: Any) -> list[dict[str, Any]]:
-        # dict(zip(...)), not Record.data(): data() walks every value recursively, voxel bytes byte by byte
-        # (8 of the 9 seconds of a 1,000-object scene).
-        text = cypher.load(name)
-        return self.session.execute_read(
-            lambda tx: [dict(zip(r.keys(), r.values(), strict=True)) for r in tx.run(text, params)]
-        )
-
-    def scene(self, map_id: str, as_of: int | None, point_budget: int = POINT_BUDGET) -> models.ScenePublic:
-        """The map now (``as_of`` None) or as it was after frame ``as_of``, ready to draw.
-
-        Raises:
-            NotFound: no such map.
-        """
-        spec = self.store.get_map(map_id)
-        if as_of is None:
-            clouds = [
-                Cloud(
-                    id=r["id"],
-                    first_frame=r["first_frame"],
-                    last_frame=r["last_frame"],
-                    n_obs=r["n_obs"],
-                    centroid=np.asarray(r["centroid"], dtype=np.float32),
-                    bbox_min=np.asarray(r["bbox_min"], dtype=np.float32),
-                    bbox_max=np.asarray(r["bbox_max"], dtype=np.float32),
-                    cells=voxels_from_bytes(r["voxels"]),
-                )
-                for r in self._rows("console/scene_objects", map_id=map_id)
-            ]
-            clouds.sort(key=lambda c: _seq_key(map_id, c.id))
-        else:
-            clouds = [
-                Cloud(
-                    s.id, s.first_frame, s.last_frame, s.n_obs, s.centroid, s.bbox_min, s.bbox_max, s.voxels
-                )
-                for s in self.store.objects_as_of(map_id, as_of)
-            ]
-        predicates = [
-            models.ScenePredicate(**r)
-            for r in self._rows(
-                "console/predicates_as_of", map_id=map_id, as_of=as_of, predicate_types=list(PREDICATES)
-            )
-        ]
-        return build_scene(map_id, as_of, spec.voxel_size, clouds, predicates, point_budget)
-
-    def frames(self, map_id: str, since: int | None = None) -> models.FramesPublic:
-        """The map's committed frames (after ``since`` when given), in index order.
-
-        Raises:
-            NotFound: no such map.
-        """
-        self.store.get_map(map_id)
-        rows = self._rows("console/frames", map_id=map_id)
-        frames = [models.FramePublic(**r) for r in rows if since is None or r["idx"] > since]
-        return models.FramesPublic(map_id=map_id, frames=frames)
-
-    def status(self, map_id: str) -> models.StatusPublic:
-        """Last frame, alive objects, the writer lease while it is live, and the recent commit rate.
-
-        Raises:
-            NotFound: no such map.
-        """
-        self.store.get_map(map_id)
-        r = self._rows("console/map_status", map_id=map_id, window=STATUS_WINDOW)[0]
-        now = int(r["now_ms"])
-        live = r["lease_owner"] is not None and r["lease_expires"] is not None and r["lease_expires"] > now
-        recent = [int(t) for t in r["recent_committed_ms"] if t is not None]
-        span_s = (max(recent) - min(recent)) / 1000.0 if len(recent) >= 2 else 0.0
-        return models.StatusPublic(
-            map_id=map_id,
-            last_frame=r["last_frame"],
-            n_objects=int(r["n_objects"]),
-            lease_owner=r["lease_owner"] if live else None,
-            lease_expires_in_s=(r["lease_expires"] - now) / 1000.0 if live else None,
-            frames_per_s=(len(recent) - 1) / span_s if span_s > 0 else None,
-            last_commit_age_s=(now - recent[0]) / 1000.0 if recent else None,
-        )
-
-    def similarity(
-        self, map_id: str, vector: Float[np.ndarray, "E"], as_of: int | None
-    ) -> list[models.Similarity]:
-        """Cosine similarity of every object alive now (or after frame ``as_of``) to ``vector``, best first."""
-        vec = np.asarray(vector, dtype=np.float32)
-        if as_of is None:
-            rows = self._rows("console/similarity_now", map_id=map_id, vector=[float(v) for v in vec])
-            scored = [(r["id"], 2.0 * float(r["score"]) - 1.0) for r in rows]
-        else:
-            snaps = [s for s in self.store.objects_as_of(map_id, as_of) if s.embedding.size == vec.size]
-            emb = (
-                np.stack([s.embedding for s in snaps]).astype(np.float32)
-                if snaps
-                else np.zeros((0, vec.size))
-            )
-            emb /= np.maximum(np.linalg.norm(emb, axis=1, keepdims=True), 1e-12)
-            unit = vec / max(float(np.linalg.norm(vec)), 1e-12)
-            scored = [(s.id, float(v)) for s, v in zip(snaps, emb @ unit, strict=True)]
-        scored.sort(key=lambda t: (-t[1], _seq_key(map_id, t[0])))
-        return [models.Similarity(id=i, score=s) for i, s in scored]
