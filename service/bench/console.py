@@ -30,6 +30,7 @@ from typing import Any
 from service.bench.report import print_table, write_json
 from service.config import Settings
 from service.errors import InvalidInput
+from service.runtime import Runtime
 
 DIM = 384
 NEW_PER_FRAME = 100
@@ -43,21 +44,21 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def ensure_bench_map(driver: Any, n_objects: int, seed: int = 0) -> str:
+def ensure_bench_map(runtime: Runtime, n_objects: int, seed: int = 0) -> str:
     """Create (or reuse) the map ``bench-console-<n>`` with ``n_objects`` objects; returns its id."""
     from service.records import MapSpec
     from service.store.indexer import index_queued
     from service.store.synthetic import SyntheticMap
-    from service.store.writer import MapStore
 
-    store = MapStore(driver)
+    store = runtime.store()
     store.apply_schema(DIM)
     map_id = f"bench-console-{n_objects}"
     spec = MapSpec(
         map_id=map_id, encoder="bench", semantic_dim=DIM, dense_dim=16, voxel_size=0.05, name="bench"
     )
     frames = -(-n_objects // NEW_PER_FRAME)
-    summary = next((m for m in store.list_maps() if m.map_id == map_id), None)
+    with runtime.reader() as reader:
+        summary = next((m for m in reader.list_maps() if m.map_id == map_id), None)
     if summary is not None and summary.last_frame == frames - 1:
         return map_id
     if summary is not None:
@@ -159,18 +160,13 @@ def run(
     """Run the benchmark and print its table; returns the figures (also written to ``json_path``)."""
     from playwright.sync_api import sync_playwright
 
-    from service.store.driver import create_driver
-
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     if chromium is None:
         raise InvalidInput("Chromium is not installed; run ./ssg.sh setup (apt-get install chromium)")
-    driver = create_driver(settings)
-    try:
+    with Runtime.open(settings) as runtime:
         t0 = time.perf_counter()
-        maps = {n: ensure_bench_map(driver, n) for n in sizes}
+        maps = {n: ensure_bench_map(runtime, n) for n in sizes}
         setup_s = time.perf_counter() - t0
-    finally:
-        driver.close()
     port = _free_port()
     api = settings.api.model_copy(update={"host": "127.0.0.1", "port": port, "open_reads": True})
     server = mp.get_context("spawn").Process(
