@@ -136,6 +136,19 @@ class SegmentRecord:
     voxels: Int[np.ndarray, "M 3"]
 
 
+@dataclass(frozen=True)
+class BestView:
+    """An object's best-view crop so far: a JPEG of the frame region of its highest view-quality observation."""
+
+    object_id: str
+    jpeg: bytes
+    """At most ``service.pipeline.thumbnails.MAX_BYTES`` bytes."""
+    view_score: float
+    """The observation's view quality (``SegmentRecord.view_score``); a higher one replaces the crop."""
+    frame_idx: int
+    segment_id: str
+
+
 @dataclass(frozen=True, eq=False)
 class ObjectState:
     """The full working state of one object: what the store persists and what a resumed worker reloads.

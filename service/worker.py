@@ -27,7 +27,8 @@ import numpy as np
 from service.errors import Conflict, InvalidInput, LeaseHeld, StoreUnavailable
 from service.mapping.config import MappingConfig, load_mapping_config
 from service.mapping.mapper import Mapper
-from service.records import Frame, LocalGraph, MapSpec
+from service.pipeline.thumbnails import BestViews
+from service.records import Frame, FrameDelta, LocalGraph, MapSpec
 from service.store.indexer import EmbeddingIndexer
 
 T = TypeVar("T")
@@ -279,6 +280,7 @@ class Worker:
         self.mapper: Mapper | None = None
         self.committed: int | None = None
         self._indexer: EmbeddingIndexer | None = None
+        self._views = BestViews()
 
     def _retry(self, fn: Callable[[], T], what: str) -> T:
         return with_retry(fn, what, self.policy, self.report)
@@ -306,6 +308,9 @@ class Worker:
             state = self._retry(lambda: self.store.load_state(self.map_id), "load_state")
             self.mapper = Mapper(spec, self.mapping, state)
             self.committed = state.last_frame
+            self._views = BestViews(
+                self._retry(lambda: self.store.thumbnail_scores(self.map_id), "thumbnails")
+            )
             # Writes the vector index's copies of what the commits queue, beside them (stopped in close).
             self._indexer = EmbeddingIndexer(self.store, self.map_id)
         except BaseException:
@@ -331,6 +336,7 @@ class Worker:
             self._indexer.queued(result.embeddings_queued)
         else:
             report.commits_already_applied += 1
+        self._keep_thumbnails(frame, delta)
         self.committed = frame.index
         report.frames_committed += 1
         report.backend_ms.append((t2 - t0) * 1e3)
@@ -339,6 +345,15 @@ class Worker:
         report.last_frame = self.committed
         report.objects = self.mapper.n_objects
         return True
+
+    def _keep_thumbnails(self, frame: Frame, delta: FrameDelta) -> None:
+        """Store the best-view crops this committed frame improved (``service.pipeline.thumbnails``)."""
+        kept = self._views.offer(frame, delta)
+        if kept:
+            owner = self.lease.owner
+            self._retry(
+                lambda: self.store.keep_thumbnails(self.map_id, kept, lease_owner=owner), "thumbnails"
+            )
 
     def close(self) -> None:
         """Drain the indexer, record the final counts, give the lease back."""

@@ -18,6 +18,7 @@ from jaxtyping import Float, Int
 from neo4j import ManagedTransaction, Session
 
 import cypher
+from service.errors import NotFound
 from service.ids import ObjectId
 from service.records import PREDICATES, MapSpec
 from service.store import codec
@@ -200,3 +201,19 @@ class ConsoleReader:
             unit = vec / max(float(np.linalg.norm(vec)), 1e-12)
             scored = [Scored(i, float(s)) for i, s in zip(emb.ids, m @ unit, strict=True)]
         return sorted(scored, key=lambda s: (-s.score, ObjectId.sort_key(s.object_id)))
+
+    def thumbnail(self, object_id: str) -> bytes:
+        """An object's best-view crop (JPEG).
+
+        Raises:
+            NotFound: no such object, or the worker kept no view of it.
+        """
+        rec = self._rows("console/thumbnail", object_id=object_id)[0]
+        if not rec["found"]:
+            raise NotFound(f"no object with id {object_id!r}; expected an id like '<map_id>:O<n>'")
+        if rec["jpeg"] is None:
+            raise NotFound(
+                f"object {object_id} has no thumbnail: the worker keeps one from the first observation with a "
+                "pixel box (maps made before thumbnails existed have none)"
+            )
+        return bytes(rec["jpeg"])

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import TypeVar
 
 from neo4j import Driver, ManagedTransaction, Record, Session
@@ -20,7 +20,7 @@ from neo4j import Driver, ManagedTransaction, Record, Session
 import cypher
 from service.errors import Conflict, InvalidInput, LeaseHeld, NotFound
 from service.ids import ObjectId
-from service.records import PREDICATES, FrameDelta, MapSpec, MapState
+from service.records import PREDICATES, BestView, FrameDelta, MapSpec, MapState
 from service.store import commit, rows, schema
 from service.store.models import CommitResult, Lease
 from service.store.reader import read_last_frame, read_spec
@@ -215,6 +215,34 @@ class MapStore:
             predicates=tuple(predicates),
             next_object_seq=int(m["next_object_seq"] or 0),
         )
+
+    # ------------------------------------------------------------------ thumbnails
+
+    def keep_thumbnails(self, map_id: str, views: Sequence[BestView], *, lease_owner: str) -> int:
+        """Store each object's crop when its view quality beats the kept one; returns how many were written.
+
+        One write transaction, after the frame's commit (a crash between them loses only crops that a later,
+        better view replaces). Only the holder of the map's live lease writes: another owner writes nothing.
+        """
+        if not views:
+            return 0
+        payload = [
+            {"object_id": v.object_id, "jpeg": v.jpeg, "score": float(v.view_score), "frame": v.frame_idx,
+             "segment_id": v.segment_id}
+            for v in views
+        ]  # fmt: skip
+        text = cypher.load("store/keep_thumbnails")
+
+        def work(tx: ManagedTransaction) -> int:
+            rec = tx.run(text, map_id=map_id, owner=lease_owner, rows=payload).single()
+            return int(rec["written"]) if rec is not None else 0
+
+        return self._write(work)
+
+    def thumbnail_scores(self, map_id: str) -> dict[str, float]:
+        """The view quality of each kept crop of a map (object id -> score)."""
+        text = cypher.load("store/thumbnail_scores")
+        return self._read(lambda tx: {r["id"]: float(r["score"]) for r in tx.run(text, map_id=map_id)})
 
     # ------------------------------------------------------------------ lease
 

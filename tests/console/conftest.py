@@ -177,7 +177,25 @@ def seed_console_map(driver: Any, map_id: str) -> ConsoleMap:
             predicates=(Predicate(chair.id, "CLOSE_BY", table.id, 0.6),),
         ),
     )
+    _keep_mug_view(store, map_id, mug.id)
     return ConsoleMap(map_id=map_id, table=ids[0], mug=ids[1], chair=ids[2], mug_dup=ids[3], lamp=ids[4])
+
+
+def _keep_mug_view(store: Any, map_id: str, mug: str) -> None:
+    """The mug's best view, as a worker keeps it: a red disc on grey, cropped from a 320x240 frame."""
+    import cv2
+
+    from service.pipeline.thumbnails import crop_jpeg
+    from service.records import BestView
+
+    rgb = np.full((240, 320, 3), 120, np.uint8)
+    cv2.circle(rgb, (160, 120), 40, (220, 30, 30), -1)
+    store.acquire_lease(map_id, "console-seed", ttl_s=30)
+    try:
+        view = BestView(mug, crop_jpeg(rgb, (120, 80, 200, 160)), 0.8, 2, f"{map_id}:F2:S1")
+        store.keep_thumbnails(map_id, [view], lease_owner="console-seed")
+    finally:
+        store.release_lease(map_id, "console-seed")
 
 
 @pytest.fixture(scope="session")

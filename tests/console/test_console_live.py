@@ -81,6 +81,17 @@ def test_a_page_open_during_a_live_ssg_map_run_shows_new_frames_without_reload(
         assert float(page.locator("#live-fps").inner_text()) > 0
         assert page.get_by_test_id("timeline").get_attribute("max") == "3"
         page.screenshot(path=str(artifacts_dir(repo_root) / "live-ssg-map.png"))
+        # The worker kept a best-view crop of its objects, each a JPEG of at most 16 KB.
+        with driver.session() as s:
+            n, kept, largest = (
+                s.run(
+                    "MATCH (o:Object {map_id: $m}) RETURN count(o), count(o.thumbnail), max(size(o.thumbnail))",
+                    m=map_id,
+                )
+                .single()
+                .values()
+            )
+        assert kept == n > 0 and 0 < largest <= 16 * 1024
     finally:
         proc.send_signal(signal.SIGINT)
         try:

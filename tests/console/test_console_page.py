@@ -110,6 +110,7 @@ def test_text_query_recolours_the_objects_and_lists_the_hits(
         console_map.chair,
         console_map.lamp,
     }
+    assert hits.first.locator(f"img[data-thumbnail='{console_map.mug}']").count() == 1  # its best view
     after = _canvas(console, repo_root, "text-query-mug")
     assert _changed(before, after) > 0.01, "the text query did not recolour the map"
 
@@ -127,6 +128,9 @@ def test_clicking_an_object_opens_its_detail_with_relations_and_lineage(
     assert "standing_on →\tO0" in text
     assert "lineage: 3 observations" in text  # its own two and the absorbed mug's one
     assert "frame 2: O3 merged into O1" in text
+    thumb = detail.locator("img.thumb")
+    thumb.wait_for()
+    assert thumb.evaluate("img => img.complete && img.naturalWidth") > 0
     console.page.screenshot(path=str(artifacts_dir(repo_root) / "object-detail.png"))
 
 

@@ -20,7 +20,7 @@ from service.api.console import models, views
 from service.api.console.scene import MAX_POINT_BUDGET, POINT_BUDGET, build_scene
 from service.api.deps import EncodersDep, ReadAuth, get_runtime
 from service.api.queries import text_encoder_for_map
-from service.api.routes.maps import MapIdPath
+from service.api.routes.maps import MapIdPath, ObjectIdPath
 from service.store.console import ConsoleReader
 
 STATIC = Path(__file__).resolve().parent / "static"
@@ -104,6 +104,21 @@ def similarity(
     vec = np.asarray(enc.encode_text([body.text])[0], dtype=np.float32)
     scores = console.similarity(map_id, vec, body.as_of)
     return views.similarity_public(map_id, body, enc.name, scores)
+
+
+@router.get(
+    "/objects/{object_id}/thumbnail.jpg",
+    summary="An object's best-view crop: the frame region of its highest view-quality observation (JPEG)",
+    response_class=Response,
+    responses={
+        200: {"content": {"image/jpeg": {}}},
+        404: {"model": api_models.ErrorBody, "description": "no such object, or no view kept"},
+    },
+)
+def thumbnail(object_id: ObjectIdPath, console: ConsoleDep) -> Response:
+    return Response(
+        console.thumbnail(object_id), media_type="image/jpeg", headers={"Cache-Control": "no-cache"}
+    )
 
 
 _HOME = """<!doctype html>
