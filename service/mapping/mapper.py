@@ -31,26 +31,17 @@ from service.errors import Conflict, InvalidInput
 from service.ids import object_id, object_seq
 from service.mapping import geometry as geo
 from service.mapping.config import MappingConfig
-from service.mapping.index import BoxGrid, UnionFind, VoxelHash
+from service.mapping.index import BoxGrid, VoxelHash
 from service.mapping.objects import Obj as _Obj
 from service.mapping.objects import Prepared as _Prepared
 from service.mapping.objects import fit as _fit
-from service.mapping.objects import frame_info, segment_records
+from service.mapping.objects import frame_info, merge_groups, segment_records, set_geometry
 from service.mapping.objects import starts as _starts
 from service.mapping.predicates import build_predicate_model
 from service.mapping.predicates.base import PredicateContext, PredicateModel
-from service.records import (
-    FrameDelta,
-    LocalGraph,
-    MapSpec,
-    MapState,
-    Merge,
-    ObjectState,
-    Predicate,
-)
+from service.records import FrameDelta, LocalGraph, MapSpec, MapState, Merge, ObjectState, Predicate
 
 _MIN_WEIGHT = 1e-3
-_GEOMETRY_SAMPLE = 256
 
 
 class Mapper:
@@ -198,25 +189,7 @@ class Mapper:
                 o.cmin, o.cmax, o.csum, o.blocks = cmin[i], cmax[i], csum[i], cell_blocks
             o.pending = []
             o.level = geo.level_of(o.keys, cap)
-        omin = np.stack([o.cmin for o in todo]).astype(np.float64)
-        omax = np.stack([o.cmax for o in todo]).astype(np.float64)
-        osum = np.stack([o.csum for o in todo]).astype(np.float64)
-        size = np.array([o.keys.size for o in todo], dtype=np.float64)
-        bmin = (omin * vs).astype(np.float32)
-        bmax = ((omax + 1.0) * vs).astype(np.float32)
-        centroid = ((osum / size[:, None] + 0.5) * vs).astype(np.float32)
-        # The descriptor from an evenly spaced sample of the (sorted) cells: a deterministic function of the
-        # voxel set, at a fraction of the cost for large objects.
-        samples = [o.keys[:: max(1, o.keys.size // _GEOMETRY_SAMPLE)] for o in todo]
-        centres = (geo.unpack(np.concatenate(samples)).astype(np.float64) + 0.5) * vs
-        d = geo.descriptors(centres, _starts([x.size for x in samples])).astype(np.float64)
-        # Voxel centres span one cell less than the surfaces they sample.
-        d[:, 6:9] += vs
-        d[:, 9] = d[:, 6:9].max(axis=1)
-        d[:, 10] = d[:, 6] * d[:, 7] * d[:, 8]
-        desc = d.astype(np.float32)
-        for i, o in enumerate(todo):
-            o.bmin, o.bmax, o.centroid, o.descriptor = bmin[i], bmax[i], centroid[i], desc[i]
+        set_geometry(todo, vs)
 
     def _index(self, o: _Obj) -> None:
         self._grid.insert(o.seq, o.bmin, o.bmax)
@@ -381,34 +354,8 @@ class Mapper:
         return edges
 
     def _merge_groups(self, edges: list[tuple[int, int, float]]) -> dict[int, list[int]]:
-        """The groups to merge (root -> sorted members): union-find over the edges, so chains collapse at once.
-
-        One guard (``Stage2Config.bridge_min_obs``): two groups that each hold an established object join only
-        through an edge between two established members, never through a fragment that overlaps both. Edges
-        are taken strongest overlap first, so a bridging fragment joins the group it overlaps most.
-        """
-        k = self.config.stage2.bridge_min_obs
-        uf = UnionFind()
-        direct = {(a, b) for a, b, _ in edges}
-        established: dict[int, frozenset[int]] = {}
-
-        def est(root: int) -> frozenset[int]:
-            # A root never joined is a group of its own.
-            if root not in established:
-                mature = k is not None and self._objs[root].n_obs >= k
-                established[root] = frozenset((root,) if mature else ())
-            return established[root]
-
-        for a, b, _ in sorted(edges, key=lambda e: (-e[2], e[0], e[1])):
-            ra, rb = uf.find(a), uf.find(b)
-            if ra == rb:
-                continue
-            ea, eb = est(ra), est(rb)
-            if ea and eb and not any((min(x, y), max(x, y)) in direct for x in ea for y in eb):
-                continue  # two established objects with no direct evidence: a bridge, not a duplicate
-            uf.union(a, b)
-            established[min(ra, rb)] = ea | eb
-        return uf.groups()
+        """The groups to merge (``objects.merge_groups`` with this map's objects and bridge guard)."""
+        return merge_groups(edges, lambda s: self._objs[s].n_obs, self.config.stage2.bridge_min_obs)
 
     def integrate(self, local: LocalGraph) -> FrameDelta:
         """Associate one frame's local graph with the map and return the change to commit.

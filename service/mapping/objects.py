@@ -6,14 +6,18 @@ the store persists; ``Prepared`` is a local segment validated and packed for ass
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from service.ids import object_id, segment_id
 from service.mapping import geometry as geo
+from service.mapping.index import UnionFind
 from service.records import FrameInfo, LocalGraph, LocalSegment, ObjectState, SegmentRecord
+
+GEOMETRY_SAMPLE = 256
+"""Cells of an object's (sorted) voxel set its descriptor is computed from, at most (evenly spaced)."""
 
 
 class Obj:
@@ -203,3 +207,63 @@ def frame_info(local: LocalGraph) -> FrameInfo:
         width=int(local.width),
         height=int(local.height),
     )
+
+
+def set_geometry(objs: Sequence[Obj], vs: float) -> None:
+    """Box, centroid and descriptor of objects whose per-axis cell extremes and sums are up to date.
+
+    The box and centroid come from the exact integer extremes and sums; the descriptor
+    (``service.descriptor``) from an evenly spaced sample of the sorted cells: a deterministic function of the
+    voxel set, at a fraction of the cost for large objects.
+    """
+    omin = np.stack([o.cmin for o in objs]).astype(np.float64)
+    omax = np.stack([o.cmax for o in objs]).astype(np.float64)
+    osum = np.stack([o.csum for o in objs]).astype(np.float64)
+    size = np.array([o.keys.size for o in objs], dtype=np.float64)
+    bmin = (omin * vs).astype(np.float32)
+    bmax = ((omax + 1.0) * vs).astype(np.float32)
+    centroid = ((osum / size[:, None] + 0.5) * vs).astype(np.float32)
+    samples = [o.keys[:: max(1, o.keys.size // GEOMETRY_SAMPLE)] for o in objs]
+    centres = (geo.unpack(np.concatenate(samples)).astype(np.float64) + 0.5) * vs
+    d = geo.descriptors(centres, starts([x.size for x in samples])).astype(np.float64)
+    # Voxel centres span one cell less than the surfaces they sample.
+    d[:, 6:9] += vs
+    d[:, 9] = d[:, 6:9].max(axis=1)
+    d[:, 10] = d[:, 6] * d[:, 7] * d[:, 8]
+    desc = d.astype(np.float32)
+    for i, o in enumerate(objs):
+        o.bmin, o.bmax, o.centroid, o.descriptor = bmin[i], bmax[i], centroid[i], desc[i]
+
+
+def merge_groups(
+    edges: list[tuple[int, int, float]], n_obs: Callable[[int], int], bridge_min_obs: int | None
+) -> dict[int, list[int]]:
+    """The groups to merge (root -> sorted members): union-find over the edges, so chains collapse at once.
+
+    One guard (``Stage2Config.bridge_min_obs``): two groups that each hold an established object (observed at
+    least that often) join only through an edge between two established members, never through a fragment
+    that overlaps both. Edges are taken strongest overlap first, so a bridging fragment joins the group it
+    overlaps most.
+    """
+    k = bridge_min_obs
+    uf = UnionFind()
+    direct = {(a, b) for a, b, _ in edges}
+    established: dict[int, frozenset[int]] = {}
+
+    def est(root: int) -> frozenset[int]:
+        # A root never joined is a group of its own.
+        if root not in established:
+            mature = k is not None and n_obs(root) >= k
+            established[root] = frozenset((root,) if mature else ())
+        return established[root]
+
+    for a, b, _ in sorted(edges, key=lambda e: (-e[2], e[0], e[1])):
+        ra, rb = uf.find(a), uf.find(b)
+        if ra == rb:
+            continue
+        ea, eb = est(ra), est(rb)
+        if ea and eb and not any((min(x, y), max(x, y)) in direct for x in ea for y in eb):
+            continue  # two established objects with no direct evidence: a bridge, not a duplicate
+        uf.union(a, b)
+        established[min(ra, rb)] = ea | eb
+    return uf.groups()
