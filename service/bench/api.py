@@ -251,8 +251,6 @@ def run(
 
     The bench maps are deleted at the end unless ``keep`` (then the next run reuses them).
     """
-    import httpx
-
     from service.pipeline.encoders import CONSE_NAME, text_encoder_for
     from service.runtime import Runtime
 
@@ -273,104 +271,124 @@ def run(
         t = time.perf_counter()
         encoder.encode_text([QUERIES[i % len(QUERIES)]])
         enc_samples.append(time.perf_counter() - t)
-
+    figures: dict[str, Any] = {
+        "setup_s": setup_s,
+        "encode_text_ms": {"p50": percentile_ms(enc_samples, 50), "p95": percentile_ms(enc_samples, 95)},
+    }
     port = _free_port()
+    server = _start_server(settings, port)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        _wait_ready(base)
+        rows = _measure(base, maps, queries, figures)
+        load = asyncio.run(_load(base, maps, clients, duration_s))
+        figures["load"] = load
+    finally:
+        _stop(server)
+        if not keep:
+            with Runtime.open(settings) as cleanup:
+                for m in maps:
+                    cleanup.store().delete_map(m.map_id)
+    _print(rows, figures)
+    write_json(json_path, "api", figures)
+    return figures
+
+
+def _start_server(settings: Settings, port: int) -> Any:
+    """The API in a child process (uvicorn, one worker) on 127.0.0.1:``port`` with open reads."""
     api_settings = settings.model_copy(
         update={
             "api": settings.api.model_copy(update={"host": "127.0.0.1", "port": port, "open_reads": True})
         }
     )
-    ctx = mp.get_context("spawn")
-    server = ctx.Process(target=_serve, args=(api_settings, port), daemon=True)
+    server = mp.get_context("spawn").Process(target=_serve, args=(api_settings, port), daemon=True)
     server.start()
-    base = f"http://127.0.0.1:{port}"
-    figures: dict[str, Any] = {
-        "setup_s": setup_s,
-        "encode_text_ms": {"p50": percentile_ms(enc_samples, 50), "p95": percentile_ms(enc_samples, 95)},
-    }
+    return server
+
+
+def _stop(server: Any) -> None:
+    server.terminate()
+    server.join(timeout=10)
+    if server.is_alive():
+        server.kill()
+
+
+def _measure(base: str, maps: list[BenchMap], queries: int, figures: dict[str, Any]) -> list[list[Any]]:
+    """Sequential latencies: text queries on each map, then a Cypher lookup by id; returns the table's rows."""
+    import httpx
+
     rows = []
-    try:
-        _wait_ready(base)
-        with httpx.Client(base_url=base, timeout=30.0) as client:
-            for m in maps:
-                wrong: list[str] = []
+    with httpx.Client(base_url=base, timeout=30.0) as client:
+        for m in maps:
+            rows.append(_text_latency(client, m, queries, figures))
+        rows.append(_lookup_latency(client, maps[-1], queries, figures))
+    return rows
 
-                def text(c: httpx.Client, i: int, m: BenchMap = m, wrong: list[str] = wrong) -> bool:
-                    q = QUERIES[i % len(QUERIES)]
-                    r = c.post(f"/maps/{m.map_id}/query/text", json={"text": q, "top_k": 5})
-                    if r.status_code != 200:
-                        return False
-                    if r.json()["hits"][0]["object"]["id"] != m.planted[q]:
-                        wrong.append(q)
-                    return True
 
-                _latencies(client, 20, text)  # warm-up: encoder load, query plans
-                wrong.clear()
-                samples, errors = _latencies(client, queries, text)
-                methods = {
-                    client.post(f"/maps/{m.map_id}/query/text", json={"text": "lamp", "top_k": 5}).json()[
-                        "method"
-                    ]
-                }
-                figures[f"text_query_{m.n_objects}"] = {
-                    "p50_ms": percentile_ms(samples, 50),
-                    "p95_ms": percentile_ms(samples, 95),
-                    "errors": errors,
-                    "wrong_top1": len(wrong),
-                    "method": sorted(methods),
-                }
-                rows.append(
-                    [
-                        f"text query, {m.n_objects} objects",
-                        percentile_ms(samples, 50),
-                        percentile_ms(samples, 95),
-                        "<= 20",
-                        errors + len(wrong),
-                    ]
-                )
+def _text_latency(client: Any, m: BenchMap, queries: int, figures: dict[str, Any]) -> list[Any]:
+    wrong: list[str] = []
 
-            m = maps[-1]
+    def text(c: Any, i: int) -> bool:
+        q = QUERIES[i % len(QUERIES)]
+        r = c.post(f"/maps/{m.map_id}/query/text", json={"text": q, "top_k": 5})
+        if r.status_code != 200:
+            return False
+        if r.json()["hits"][0]["object"]["id"] != m.planted[q]:
+            wrong.append(q)
+        return True
 
-            def lookup(c: httpx.Client, i: int) -> bool:
-                r = c.post(
-                    "/cypher",
-                    json={
-                        "query": "MATCH (o:Object {id: $id}) RETURN o.id AS id, o.n_obs AS n_obs",
-                        "params": {"id": object_id(m.map_id, (i * 37) % m.n_objects)},
-                    },
-                )
-                return r.status_code == 200 and r.json()["rows"][0][0] == object_id(
-                    m.map_id, (i * 37) % m.n_objects
-                )
+    _latencies(client, 20, text)  # warm-up: encoder load, query plans
+    wrong.clear()
+    samples, errors = _latencies(client, queries, text)
+    methods = {
+        client.post(f"/maps/{m.map_id}/query/text", json={"text": "lamp", "top_k": 5}).json()["method"]
+    }
+    figures[f"text_query_{m.n_objects}"] = {
+        "p50_ms": percentile_ms(samples, 50),
+        "p95_ms": percentile_ms(samples, 95),
+        "errors": errors,
+        "wrong_top1": len(wrong),
+        "method": sorted(methods),
+    }
+    return [
+        f"text query, {m.n_objects} objects",
+        percentile_ms(samples, 50),
+        percentile_ms(samples, 95),
+        "<= 20",
+        errors + len(wrong),
+    ]
 
-            _latencies(client, 20, lookup)
-            samples, errors = _latencies(client, queries, lookup)
-            figures["cypher_lookup_by_id"] = {
-                "p50_ms": percentile_ms(samples, 50),
-                "p95_ms": percentile_ms(samples, 95),
-                "errors": errors,
-            }
-            rows.append(
-                [
-                    f"Cypher lookup by id, {m.n_objects} objects",
-                    percentile_ms(samples, 50),
-                    percentile_ms(samples, 95),
-                    "<= 10",
-                    errors,
-                ]
-            )
 
-        load = asyncio.run(_load(base, maps, clients, duration_s))
-        figures["load"] = load
-    finally:
-        server.terminate()
-        server.join(timeout=10)
-        if server.is_alive():
-            server.kill()
-        if not keep:
-            with Runtime.open(settings) as cleanup:
-                for m in maps:
-                    cleanup.store().delete_map(m.map_id)
+def _lookup_latency(client: Any, m: BenchMap, queries: int, figures: dict[str, Any]) -> list[Any]:
+    def lookup(c: Any, i: int) -> bool:
+        oid = object_id(m.map_id, (i * 37) % m.n_objects)
+        r = c.post(
+            "/cypher",
+            json={
+                "query": "MATCH (o:Object {id: $id}) RETURN o.id AS id, o.n_obs AS n_obs",
+                "params": {"id": oid},
+            },
+        )
+        return r.status_code == 200 and r.json()["rows"][0][0] == oid
+
+    _latencies(client, 20, lookup)
+    samples, errors = _latencies(client, queries, lookup)
+    figures["cypher_lookup_by_id"] = {
+        "p50_ms": percentile_ms(samples, 50),
+        "p95_ms": percentile_ms(samples, 95),
+        "errors": errors,
+    }
+    return [
+        f"Cypher lookup by id, {m.n_objects} objects",
+        percentile_ms(samples, 50),
+        percentile_ms(samples, 95),
+        "<= 10",
+        errors,
+    ]
+
+
+def _print(rows: list[list[Any]], figures: dict[str, Any]) -> None:
+    load = figures["load"]
     print_table(
         "ssg bench api (HTTP on 127.0.0.1, uvicorn 1 worker; latencies in ms)",
         ["measure", "p50", "p95", "target p95", "errors"],
@@ -383,5 +401,3 @@ def run(
     print(
         f"text encoding alone (MiniLM, CPU): p50 {figures['encode_text_ms']['p50']:.1f} ms, p95 {figures['encode_text_ms']['p95']:.1f} ms"
     )
-    write_json(json_path, "api", figures)
-    return figures

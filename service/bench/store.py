@@ -150,7 +150,7 @@ def run_store_bench(
     database: str = "neo4j",
     progress: bool = True,
     uri: str | None = None,
-) -> dict:
+) -> dict[str, Any]:
     """Run the benchmark on ``driver``'s database and return its figures (the maps it writes are deleted).
 
     With ``uri`` on this machine, the Neo4j process's CPU time per frame is reported too: on a shared machine
@@ -167,138 +167,177 @@ def run_store_bench(
             f"{exc}. Run the benchmark with --dim equal to the index's dimension, or on another database"
         ) from exc
     tag = f"{os.getpid()}-{int(time.time())}"
-    batched_id, naive_id, pair_id = (
+    warm_id, batched_id, naive_id, pair_id = (
+        f"bench-store-warm-{tag}",
         f"bench-store-{tag}",
         f"bench-store-naive-{tag}",
         f"bench-store-pair-{tag}",
     )
-
-    def spec(map_id: str) -> MapSpec:
-        return MapSpec(map_id, "bench", cfg.embedding_dim, cfg.dense_dim, 0.02, name="ssg bench store")
-
-    gen_kw: dict[str, Any] = {
-        "seed": cfg.seed,
-        "segments_per_frame": cfg.segments_per_frame,
-        "new_per_frame": cfg.new_per_frame,
-        "voxels_per_object": cfg.voxels_per_object,
-        "revisit_window": cfg.revisit_window,
-    }
-    warm_id = f"bench-store-warm-{tag}"
     try:
         # Warm-up on a scratch map: query planning and JIT compilation are paid once per server, not per frame.
-        store.ensure_map(spec(warm_id))
-        wgen = SyntheticMap(spec(warm_id), **gen_kw)
+        wgen = _generator(store, cfg, warm_id)
         for i in range(cfg.warmup_frames):
             store.commit_frame(warm_id, wgen.next_delta(merge=i % 10 == 9))
         store.delete_map(warm_id)
-        store.ensure_map(spec(batched_id))
-        gen = SyntheticMap(spec(batched_id), **gen_kw)
-        sizes: list[int] = []
-        lat: list[float] = []
-        # Cumulative CPU seconds after each frame (client, server), for CPU per frame in each window.
-        cpu_marks: list[tuple[float, float]] = []
-        payload_mb: list[float] = []
-        frame = 0
         server = _server_process(uri)
-        client_cpu, server_cpu0 = 0.0, _cpu_s(server) if server else 0.0
-        # The vector index's copies are written beside the commits, as the worker does (its server CPU counts).
-        indexer = EmbeddingIndexer(store, batched_id)
-        while gen.next_seq < cfg.objects:
-            delta = gen.next_delta(merge=frame % 10 == 9)
-            sizes.append(gen.next_seq)
-            payload_mb.append(_payload_mb(delta))
-            c0, t0 = time.process_time(), time.perf_counter()
-            res = store.commit_frame(batched_id, delta)
-            lat.append(time.perf_counter() - t0)
-            client_cpu += time.process_time() - c0
-            cpu_marks.append((client_cpu, _cpu_s(server) if server else 0.0))
-            assert res.applied
-            indexer.queued(res.embeddings_queued)
-            frame += 1
-            if progress and frame % 50 == 0:
-                print(f"  {gen.next_seq} objects, last commit {lat[-1] * 1000:.1f} ms", flush=True)
-        indexer.close()
-        client_cpu_ms = 1000 * client_cpu / len(lat)
-        server_cpu_ms = 1000 * (_cpu_s(server) - server_cpu0) / len(lat) if server else None
-        rows = []
-        windows: list[dict[str, Any]] = []
-        for size in (*cfg.checkpoints, cfg.objects):
-            if size > cfg.objects or any(w["objects"] == size for w in windows):
-                continue
-            end = next((i for i, s in enumerate(sizes) if s >= size), len(sizes) - 1) + 1
-            start = max(0, end - cfg.window)
-            sample = lat[start:end]
-            c_start = cpu_marks[start - 1] if start > 0 else (0.0, server_cpu0)
-            c_end = cpu_marks[end - 1]
-            w = {
-                "objects": size,
-                "frames": len(sample),
-                "p50_ms": percentile_ms(sample, 50),
-                "p95_ms": percentile_ms(sample, 95),
-                "max_ms": percentile_ms(sample, 100),
-                "client_cpu_ms": 1000 * (c_end[0] - c_start[0]) / len(sample),
-                "server_cpu_ms": 1000 * (c_end[1] - c_start[1]) / len(sample) if server else None,
-            }
-            windows.append(w)
-            rows.append(["batched", size, len(sample), w["p50_ms"], w["p95_ms"], w["max_ms"],
-                         f"{w['client_cpu_ms']:.1f}", "n/a" if server is None else f"{w['server_cpu_ms']:.1f}"])  # fmt: skip
-
-        # Naive vs batched on the same deltas, interleaved frame by frame on two fresh maps, so that both see
-        # the same map sizes, the same warmed-up server and the same load from other processes.
-        store.ensure_map(spec(naive_id))
-        store.ensure_map(spec(pair_id))
-        ngen, pgen = SyntheticMap(spec(naive_id), **gen_kw), SyntheticMap(spec(pair_id), **gen_kw)
-        naive_lat: list[float] = []
-        pair_lat: list[float] = []
-        prev: int | None = None
-        with driver.session(database=database) as session:
-            for i in range(cfg.naive_frames):
-                pdelta = pgen.next_delta(merge=i % 10 == 9)
-                t0 = time.perf_counter()
-                store.commit_frame(pair_id, pdelta)
-                pair_lat.append(time.perf_counter() - t0)
-                delta = ngen.next_delta(merge=i % 10 == 9)
-                t0 = time.perf_counter()
-                _naive_commit(session, naive_id, delta, prev)
-                naive_lat.append(time.perf_counter() - t0)
-                prev = delta.frame.index
-        naive = {
-            "frames": len(naive_lat),
-            "objects": ngen.next_seq,
-            "p50_ms": percentile_ms(naive_lat, 50),
-            "p95_ms": percentile_ms(naive_lat, 95),
-            "batched_p50_ms_same_frames": percentile_ms(pair_lat, 50),
-            "batched_p95_ms_same_frames": percentile_ms(pair_lat, 95),
-        }
-        naive["ratio_p50"] = naive["p50_ms"] / naive["batched_p50_ms_same_frames"]
-        rows.append(["batched, same deltas as naive", ngen.next_seq, len(pair_lat), naive["batched_p50_ms_same_frames"],
-                     naive["batched_p95_ms_same_frames"], percentile_ms(pair_lat, 100), "", ""])  # fmt: skip
-        rows.append(["naive (auto-commit per node)", ngen.next_seq, len(naive_lat), naive["p50_ms"],
-                     naive["p95_ms"], percentile_ms(naive_lat, 100), "", ""])  # fmt: skip
+        growth = _grow(store, _generator(store, cfg, batched_id), cfg, server, progress)
+        windows, rows = _windows(cfg, growth, server)
+        naive, naive_rows = _naive_vs_batched(driver, database, store, cfg, naive_id, pair_id)
+        rows += naive_rows
         print_table(
             f"store commit latency per frame ({cfg.segments_per_frame} segments, {cfg.embedding_dim}-d embeddings, "
-            f"~{cfg.voxels_per_object} voxels/object, {sum(payload_mb) / len(payload_mb):.2f} MB/frame); "
+            f"~{cfg.voxels_per_object} voxels/object, {growth.payload_mb_per_frame:.2f} MB/frame); "
             f"naive/batched p50 ratio {naive['ratio_p50']:.1f}x; CPU per batched frame: client "
-            f"{client_cpu_ms:.1f} ms, server "
-            + (f"{server_cpu_ms:.1f} ms" if server_cpu_ms is not None else "n/a"),
+            f"{growth.client_cpu_ms:.1f} ms, server "
+            + (f"{growth.server_cpu_ms:.1f} ms" if growth.server_cpu_ms is not None else "n/a"),
             ["path", "objects", "frames", "p50 ms", "p95 ms", "max ms", "client CPU ms", "server CPU ms"],
             rows,
         )
         return {
             "config": {k: getattr(cfg, k) for k in cfg.__dataclass_fields__},
-            "frames": len(lat),
-            "payload_mb_per_frame": sum(payload_mb) / len(payload_mb),
+            "frames": len(growth.lat),
+            "payload_mb_per_frame": growth.payload_mb_per_frame,
             "batched": windows,
-            "batched_all": {"p50_ms": percentile_ms(lat, 50), "p95_ms": percentile_ms(lat, 95)},
+            "batched_all": {"p50_ms": percentile_ms(growth.lat, 50), "p95_ms": percentile_ms(growth.lat, 95)},
             "naive": naive,
             "map_ids": [batched_id, naive_id, pair_id],
-            "client_cpu_ms_per_frame": client_cpu_ms,
-            "server_cpu_ms_per_frame": server_cpu_ms,
+            "client_cpu_ms_per_frame": growth.client_cpu_ms,
+            "server_cpu_ms_per_frame": growth.server_cpu_ms,
             "load_average": os.getloadavg(),
         }
     finally:
         for mid in (warm_id, batched_id, naive_id, pair_id):
             store.delete_map(mid)
+
+
+def _generator(store: MapStore, cfg: StoreBenchConfig, map_id: str) -> SyntheticMap:
+    """A new bench map in the store and the generator of its deltas."""
+    spec = MapSpec(map_id, "bench", cfg.embedding_dim, cfg.dense_dim, 0.02, name="ssg bench store")
+    store.ensure_map(spec)
+    return SyntheticMap(
+        spec,
+        seed=cfg.seed,
+        segments_per_frame=cfg.segments_per_frame,
+        new_per_frame=cfg.new_per_frame,
+        voxels_per_object=cfg.voxels_per_object,
+        revisit_window=cfg.revisit_window,
+    )
+
+
+@dataclass
+class _Growth:
+    """What growing the batched map measured, frame by frame."""
+
+    sizes: list[int]
+    lat: list[float]
+    cpu_marks: list[tuple[float, float]]
+    """Cumulative CPU seconds after each frame (client, server), for CPU per frame in each window."""
+    payload_mb_per_frame: float
+    server_cpu0: float
+    client_cpu_ms: float
+    server_cpu_ms: float | None
+
+
+def _grow(store: MapStore, gen: SyntheticMap, cfg: StoreBenchConfig, server: Any, progress: bool) -> _Growth:
+    """Commit frames until the map holds ``cfg.objects`` objects, timing each commit."""
+    map_id = gen.spec.map_id
+    sizes: list[int] = []
+    lat: list[float] = []
+    cpu_marks: list[tuple[float, float]] = []
+    payload_mb: list[float] = []
+    client_cpu, server_cpu0 = 0.0, _cpu_s(server) if server else 0.0
+    # The vector index's copies are written beside the commits, as the worker does (its server CPU counts).
+    indexer = EmbeddingIndexer(store, map_id)
+    frame = 0
+    while gen.next_seq < cfg.objects:
+        delta = gen.next_delta(merge=frame % 10 == 9)
+        sizes.append(gen.next_seq)
+        payload_mb.append(_payload_mb(delta))
+        c0, t0 = time.process_time(), time.perf_counter()
+        res = store.commit_frame(map_id, delta)
+        lat.append(time.perf_counter() - t0)
+        client_cpu += time.process_time() - c0
+        cpu_marks.append((client_cpu, _cpu_s(server) if server else 0.0))
+        assert res.applied
+        indexer.queued(res.embeddings_queued)
+        frame += 1
+        if progress and frame % 50 == 0:
+            print(f"  {gen.next_seq} objects, last commit {lat[-1] * 1000:.1f} ms", flush=True)
+    indexer.close()
+    return _Growth(
+        sizes=sizes,
+        lat=lat,
+        cpu_marks=cpu_marks,
+        payload_mb_per_frame=sum(payload_mb) / len(payload_mb),
+        server_cpu0=server_cpu0,
+        client_cpu_ms=1000 * client_cpu / len(lat),
+        server_cpu_ms=1000 * (_cpu_s(server) - server_cpu0) / len(lat) if server else None,
+    )
+
+
+def _windows(cfg: StoreBenchConfig, g: _Growth, server: Any) -> tuple[list[dict[str, Any]], list[list[Any]]]:
+    """Latency and CPU over the ``cfg.window`` frames before each checkpoint map size, and their table rows."""
+    rows: list[list[Any]] = []
+    windows: list[dict[str, Any]] = []
+    for size in (*cfg.checkpoints, cfg.objects):
+        if size > cfg.objects or any(w["objects"] == size for w in windows):
+            continue
+        end = next((i for i, s in enumerate(g.sizes) if s >= size), len(g.sizes) - 1) + 1
+        start = max(0, end - cfg.window)
+        sample = g.lat[start:end]
+        c_start = g.cpu_marks[start - 1] if start > 0 else (0.0, g.server_cpu0)
+        c_end = g.cpu_marks[end - 1]
+        w = {
+            "objects": size,
+            "frames": len(sample),
+            "p50_ms": percentile_ms(sample, 50),
+            "p95_ms": percentile_ms(sample, 95),
+            "max_ms": percentile_ms(sample, 100),
+            "client_cpu_ms": 1000 * (c_end[0] - c_start[0]) / len(sample),
+            "server_cpu_ms": 1000 * (c_end[1] - c_start[1]) / len(sample) if server else None,
+        }
+        windows.append(w)
+        rows.append(["batched", size, len(sample), w["p50_ms"], w["p95_ms"], w["max_ms"],
+                     f"{w['client_cpu_ms']:.1f}", "n/a" if server is None else f"{w['server_cpu_ms']:.1f}"])  # fmt: skip
+    return windows, rows
+
+
+def _naive_vs_batched(
+    driver: Any, database: str, store: MapStore, cfg: StoreBenchConfig, naive_id: str, pair_id: str
+) -> tuple[dict[str, Any], list[list[Any]]]:
+    """Naive vs batched on the same deltas, interleaved frame by frame on two fresh maps, so that both see
+    the same map sizes, the same warmed-up server and the same load from other processes."""
+    ngen, pgen = _generator(store, cfg, naive_id), _generator(store, cfg, pair_id)
+    naive_lat: list[float] = []
+    pair_lat: list[float] = []
+    prev: int | None = None
+    with driver.session(database=database) as session:
+        for i in range(cfg.naive_frames):
+            pdelta = pgen.next_delta(merge=i % 10 == 9)
+            t0 = time.perf_counter()
+            store.commit_frame(pair_id, pdelta)
+            pair_lat.append(time.perf_counter() - t0)
+            delta = ngen.next_delta(merge=i % 10 == 9)
+            t0 = time.perf_counter()
+            _naive_commit(session, naive_id, delta, prev)
+            naive_lat.append(time.perf_counter() - t0)
+            prev = delta.frame.index
+    naive: dict[str, Any] = {
+        "frames": len(naive_lat),
+        "objects": ngen.next_seq,
+        "p50_ms": percentile_ms(naive_lat, 50),
+        "p95_ms": percentile_ms(naive_lat, 95),
+        "batched_p50_ms_same_frames": percentile_ms(pair_lat, 50),
+        "batched_p95_ms_same_frames": percentile_ms(pair_lat, 95),
+    }
+    naive["ratio_p50"] = naive["p50_ms"] / naive["batched_p50_ms_same_frames"]
+    rows = [
+        ["batched, same deltas as naive", ngen.next_seq, len(pair_lat), naive["batched_p50_ms_same_frames"],
+         naive["batched_p95_ms_same_frames"], percentile_ms(pair_lat, 100), "", ""],
+        ["naive (auto-commit per node)", ngen.next_seq, len(naive_lat), naive["p50_ms"],
+         naive["p95_ms"], percentile_ms(naive_lat, 100), "", ""],
+    ]  # fmt: skip
+    return naive, rows
 
 
 def _payload_mb(delta: FrameDelta) -> float:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -38,9 +38,7 @@ def bench_mapping(
     ] = None,
 ) -> None:
     """Latency of association + refinement + predicates (+ commit) at ~30 segments/frame, RSS, quality."""
-    from service.bench.mapping import perceive
-    from service.bench.mapping import quality as quality_of
-    from service.bench.report import print_table, write_json
+    from service.bench.report import write_json
 
     figures: dict[str, object] = {}
     wanted = [int(s) for s in sizes.split(",") if s.strip()]
@@ -48,52 +46,7 @@ def bench_mapping(
         figures.update(_latency_figures(wanted, segments, frames, commit, voxel_size))
 
     if quality:
-        qrows, qfig, fps = [], [], {}
-        for seq in quality:
-            for preset in [p.strip() for p in presets.split(",") if p.strip()]:
-                graphs, spec, f = perceive(f"sim:{seq}", preset)
-                fps[f"{seq.name}:{preset}"] = f
-                for r in quality_of(graphs, spec, seq):
-                    r.update(sequence=str(seq), preset=preset, perception_fps=f)
-                    qfig.append(r)
-                    qrows.append(
-                        [
-                            seq.name,
-                            preset,
-                            r["mode"],
-                            r["objects"],
-                            r["f1@0.5"],
-                            r["voxel_f1@0.5"],
-                            r["over_segmented"],
-                            r["under_segmented"],
-                            r["merges"],
-                            r["refinement_ms_total"],
-                            r["mapping_ms_total"],
-                            r["mapping_ms_p95"],
-                        ]
-                    )
-        print()
-        print_table(
-            "association quality (instance F1 at IoU 0.5 on the seen surface; by voxels beside it) per refinement mode",
-            [
-                "sequence",
-                "preset",
-                "mode",
-                "objects",
-                "F1@0.5",
-                "voxel F1",
-                "over",
-                "under",
-                "merges",
-                "refine ms",
-                "map ms total",
-                "map p95",
-            ],
-            qrows,
-        )
-        print("perception frames/s: " + ", ".join(f"{k} {v:.2f}" for k, v in fps.items()))
-        figures["quality"] = qfig
-        figures["perception_fps"] = fps
+        figures.update(_quality_figures(quality, presets))
     write_json(json_path, "mapping", figures)
 
 
@@ -101,11 +54,10 @@ def _latency_figures(
     wanted: list[int], segments: int, frames: int, commit: bool, voxel_size: float
 ) -> dict[str, object]:
     """Run the latency part of ``ssg bench mapping``, print its table, return its figures."""
-    import os
     import uuid
 
     from service.bench.mapping import latency
-    from service.bench.report import print_table, speed_probe_s
+    from service.bench.report import speed_probe_s
 
     store = None
     runtime = None
@@ -130,6 +82,75 @@ def _latency_figures(
             store.delete_map(map_id)  # a benchmark leaves no map behind (it would skew the vector index)
         if runtime is not None:
             runtime.close()
+    probe_after = speed_probe_s()
+    _print_latency(points, rss_per_k, map_id if commit else "(no store)", voxel_size)
+    _print_probes((("before", probe_before), ("after", probe_after)))
+    return {
+        "latency": [p.__dict__ for p in points],
+        "rss_mib_per_1000_objects": rss_per_k,
+        "map_id": map_id if commit else None,
+        "speed_probe_s": {"before": probe_before, "after": probe_after},
+    }
+
+
+def _quality_figures(quality: list[Path], presets: str) -> dict[str, object]:
+    """Run the quality part of ``ssg bench mapping`` (each sequence x preset x refinement mode), print its table."""
+    from service.bench.mapping import perceive
+    from service.bench.mapping import quality as quality_of
+    from service.bench.report import print_table
+
+    qrows, qfig, fps = [], [], {}
+    for seq in quality:
+        for preset in [p.strip() for p in presets.split(",") if p.strip()]:
+            graphs, spec, f = perceive(f"sim:{seq}", preset)
+            fps[f"{seq.name}:{preset}"] = f
+            for r in quality_of(graphs, spec, seq):
+                r.update(sequence=str(seq), preset=preset, perception_fps=f)
+                qfig.append(r)
+                qrows.append(
+                    [
+                        seq.name,
+                        preset,
+                        r["mode"],
+                        r["objects"],
+                        r["f1@0.5"],
+                        r["voxel_f1@0.5"],
+                        r["over_segmented"],
+                        r["under_segmented"],
+                        r["merges"],
+                        r["refinement_ms_total"],
+                        r["mapping_ms_total"],
+                        r["mapping_ms_p95"],
+                    ]
+                )
+    print()
+    print_table(
+        "association quality (instance F1 at IoU 0.5 on the seen surface; by voxels beside it) per refinement mode",
+        [
+            "sequence",
+            "preset",
+            "mode",
+            "objects",
+            "F1@0.5",
+            "voxel F1",
+            "over",
+            "under",
+            "merges",
+            "refine ms",
+            "map ms total",
+            "map p95",
+        ],
+        qrows,
+    )
+    print("perception frames/s: " + ", ".join(f"{k} {v:.2f}" for k, v in fps.items()))
+    return {"quality": qfig, "perception_fps": fps}
+
+
+def _print_latency(points: list[Any], rss_per_k: float, map_label: str, voxel_size: float) -> None:
+    import os
+
+    from service.bench.report import print_table
+
     rows = [
         [
             p.objects,
@@ -149,7 +170,7 @@ def _latency_figures(
         for p in points
     ]
     print_table(
-        f"backend latency per frame (ms), map {map_id if commit else '(no store)'}, voxel {voxel_size} m",
+        f"backend latency per frame (ms), map {map_label}, voxel {voxel_size} m",
         [
             "objects",
             "seg/frame",
@@ -181,18 +202,11 @@ def _latency_figures(
                 f"{p.index_objects_per_pass:.1f} objects each"
             )
     print(f"worker RSS growth: {rss_per_k:.1f} MiB per 1,000 objects; load average {os.getloadavg()[0]:.1f}")
-    probe_after = speed_probe_s()
+
+
+def _print_probes(probes: tuple[tuple[str, dict[str, float]], ...]) -> None:
     print(
         "machine speed probe (s; a pure-Python loop of 10^7 steps, a numpy sort of 2M int64; lower is faster): "
-        + ", ".join(
-            f"{when} {p['python_loop_s']:.2f} / {p['numpy_sort_s']:.3f}"
-            for when, p in (("before", probe_before), ("after", probe_after))
-        )
+        + ", ".join(f"{when} {p['python_loop_s']:.2f} / {p['numpy_sort_s']:.3f}" for when, p in probes)
         + "; compare runs only at similar probes"
     )
-    return {
-        "latency": [p.__dict__ for p in points],
-        "rss_mib_per_1000_objects": rss_per_k,
-        "map_id": map_id if commit else None,
-        "speed_probe_s": {"before": probe_before, "after": probe_after},
-    }
