@@ -27,13 +27,12 @@ import numpy as np
 from service.errors import Conflict, InvalidInput, LeaseHeld, StoreUnavailable
 from service.mapping.config import MappingConfig, load_mapping_config
 from service.mapping.mapper import Mapper
+from service.pipeline.config import PRESETS
 from service.pipeline.thumbnails import BestViews
 from service.records import Frame, FrameDelta, LocalGraph, MapSpec
 from service.store.indexer import EmbeddingIndexer
 
 T = TypeVar("T")
-
-PRESETS = ("offline", "paper", "oracle")
 
 
 class FramePipeline(Protocol):
@@ -143,7 +142,7 @@ def with_retry(
 
 
 def build_pipeline(preset: str, config_file: Path | None = None) -> FramePipeline:
-    """The perception pipeline of a preset (``offline``, ``paper``, ``oracle``).
+    """The perception pipeline of a preset (``service.pipeline.config.PRESETS``).
 
     Raises:
         InvalidInput: unknown preset.

@@ -29,6 +29,7 @@ from service.pipeline.filters import FilterConfig
 from service.pipeline.refine import RefineConfig
 from service.pipeline.segmenters.fastsam import FastSamConfig
 from service.pipeline.segmenters.geometric import GeometricConfig
+from service.pipeline.segmenters.mobilesam import MobileSamConfig
 from service.pipeline.segmenters.oracle import OracleConfig
 from service.pipeline.segmenters.sam import SamConfig
 from service.pipeline.static_map import StaticMapConfig
@@ -36,11 +37,11 @@ from service.pipeline.support_split import SupportSplitConfig
 from service.pipeline.view_quality import ViewQualityConfig
 
 SegmenterConfig = Annotated[
-    GeometricConfig | OracleConfig | SamConfig | FastSamConfig, Field(discriminator="type")
+    GeometricConfig | OracleConfig | SamConfig | FastSamConfig | MobileSamConfig, Field(discriminator="type")
 ]
 """Which segmenter runs, by its ``type`` key."""
 
-PresetName = Literal["offline", "paper", "oracle"]
+PresetName = Literal["offline", "mobilesam", "paper", "oracle"]
 PAPER_MODELS: dict[str, str] = {
     "fastsam": "FastSAM-s.pt",
     "sam": "facebook/sam-vit-base",
@@ -50,7 +51,8 @@ PAPER_MODELS: dict[str, str] = {
 """Checkpoints the ``paper`` preset names: hub ids resolve in the local hugging face cache (nothing is
 downloaded), ``FastSAM-s.pt`` relative to the working directory; override ``model_path`` keys to point
 elsewhere (``ssg pipeline --config FILE``)."""
-PRESETS: tuple[str, ...] = ("offline", "paper", "oracle")
+PRESETS: tuple[str, ...] = ("offline", "mobilesam", "paper", "oracle")
+"""The shipped preset names (``preset(name)``); the worker and the CLI accept exactly these."""
 
 
 class DbscanConfig(BaseModel):
@@ -144,26 +146,54 @@ class PipelineConfig(BaseModel):
             raise InvalidInput(f"{where}: {exc}") from exc
 
 
-def preset(name: str) -> PipelineConfig:
+PAPER_SEGMENTERS: tuple[str, ...] = ("fastsam", "sam", "mobilesam")
+"""Segmenters the ``paper`` preset can run (``preset("paper", segmenter=...)``)."""
+
+
+def mobilesam_segmenter(device: str = "cpu") -> MobileSamConfig:
+    """The MobileSAM segmenter of the presets: on a CPU few prompts (the geometric components' boxes and
+    points) at a 320 input; on CUDA SAM's 32 x 32 point grid at 1024, the encoder in float16."""
+    if device == "cpu":
+        return MobileSamConfig(image_size=320, pred_iou_thresh=0.6, stability_score_thresh=0.8)
+    return MobileSamConfig(image_size=1024, prompts="grid", points_per_side=32, device=device, half=True)
+
+
+def preset(name: str, segmenter: str | None = None) -> PipelineConfig:
     """The shipped configurations.
 
     - ``offline``: geometric segmenter + EfficientNet-Lite0 + ConSE (shipped weights only, CPU);
-    - ``paper``: FastSAM-s + DINOv2 ViT-S/14 + MaskCLIP (CLIP ViT-B/16) on CUDA, checkpoints from
-      ``PAPER_MODELS`` (swap in ``{"type": "sam", "model_path": PAPER_MODELS["sam"]}`` for SAM ViT-B);
+    - ``mobilesam``: MobileSAM (the checkpoint set-up fetches) prompted by the geometric segmenter's
+      components + the offline preset's EfficientNet-Lite0 + ConSE, on the CPU;
+    - ``paper``: FastSAM-s (or ``segmenter`` ``sam``: SAM ViT-B, ``mobilesam``: MobileSAM with a point grid)
+      + DINOv2 ViT-S/14 + MaskCLIP (CLIP ViT-B/16) on CUDA, checkpoints from ``PAPER_MODELS``;
     - ``oracle``: ground-truth masks + EfficientNet-Lite0 + ConSE (evaluates the mapping backend alone).
 
     Raises:
-        InvalidInput: an unknown name.
+        InvalidInput: an unknown name, or a ``segmenter`` for a preset other than ``paper``.
     """
+    if segmenter is not None and name != "paper":
+        raise InvalidInput(f"only the paper preset takes a segmenter choice, not {name!r}")
     if name == "offline":
         return PipelineConfig()
+    if name == "mobilesam":
+        return PipelineConfig(segmenter=mobilesam_segmenter("cpu"))
     if name == "oracle":
         # Ground-truth masks never hold an object inside its support's mask: nothing to split.
         return PipelineConfig(segmenter=OracleConfig(), support_split=SupportSplitConfig(enabled=False))
     if name == "paper":
+        seg = segmenter or "fastsam"
+        if seg not in PAPER_SEGMENTERS:
+            raise InvalidInput(
+                f"unknown paper segmenter {seg!r}; expected one of {', '.join(PAPER_SEGMENTERS)}"
+            )
+        seg_config: dict[str, Any] = (
+            mobilesam_segmenter("cuda").model_dump(mode="json")
+            if seg == "mobilesam"
+            else {"type": seg, "model_path": PAPER_MODELS[seg]}
+        )
         return PipelineConfig.parse(
             {
-                "segmenter": {"type": "fastsam", "model_path": PAPER_MODELS["fastsam"]},
+                "segmenter": seg_config,
                 "dense": {"type": "dinov2", "model_path": PAPER_MODELS["dinov2"]},
                 "semantic": {"type": "maskclip", "model_path": PAPER_MODELS["maskclip"]},
                 "device": "cuda",
