@@ -1,5 +1,5 @@
-"""``ssg bench pipeline``: per-stage latency of the offline preset at 640x480 on this CPU, frames per second
-end to end, and the batched torch DBSCAN against open3d's ``cluster_dbscan`` and scikit-learn's ``DBSCAN``
+"""``ssg bench pipeline``: per-stage latency of the presets (offline by default) at the given frame sizes
+(640x480 by default) on this CPU, frames per second end to end, and the batched torch DBSCAN against open3d's ``cluster_dbscan`` and scikit-learn's ``DBSCAN``
 run per segment on the same points of real generated frames."""
 
 from __future__ import annotations
@@ -130,92 +130,152 @@ def dbscan_comparison(
     }
 
 
-def main(
-    source: str | None, frames: int, json_path: Path | None, threads: int, presets: list[str]
-) -> dict[str, Any]:
-    import torch
+def _parse_size(text: str) -> tuple[int, int]:
+    from service.errors import InvalidInput
 
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise InvalidInput(f"--size must be WIDTHxHEIGHT (e.g. 640x480), got {text!r}") from None
+    if w < 16 or h < 16:
+        raise InvalidInput(f"--size must be at least 16x16, got {text!r}")
+    return w, h
+
+
+def time_presets(
+    all_frames: list[Any], presets: list[str], threads: int
+) -> tuple[dict[str, Any], list[list[Any]], Any]:
+    """Per-stage mean milliseconds and frames/s of each preset over ``all_frames`` (the first is the
+    warm-up). A segmenter that records its own steps (``last_timings_ms``: MobileSAM's encoder, prompts,
+    decoder...) has them reported as ``segment.<step>``. Returns the figures, the table rows and the first
+    preset's pipeline."""
     from service.pipeline.config import preset
     from service.pipeline.pipeline import Pipeline
+
+    figures: dict[str, Any] = {}
+    rows: list[list[Any]] = []
+    first = None
+    for name in presets:
+        pipe = Pipeline.from_config(preset(name).model_copy(update={"torch_threads": threads}))
+        first = first or pipe
+        pipe.process(all_frames[0])  # warm-up
+        stage_ms: dict[str, list[float]] = {}
+        segs = []
+        t0, c0 = time.perf_counter(), time.process_time()
+        for fr in all_frames[1:]:
+            g = pipe.process(fr)
+            segs.append(len(g.segments))
+            for k, v in g.timings_ms:
+                stage_ms.setdefault(k, []).append(v)
+            for k, v in getattr(pipe.segmenter, "last_timings_ms", {}).items():
+                stage_ms.setdefault(f"segment.{k}", []).append(v)
+        wall = time.perf_counter() - t0
+        cpu = time.process_time() - c0
+        n = len(all_frames) - 1
+        h, w = all_frames[0].height, all_frames[0].width
+        stages = {k: float(np.mean(v)) for k, v in stage_ms.items()}
+        figures[name] = {
+            "fps": n / wall,
+            "cpu_ms_per_frame": cpu / n * 1000.0,
+            "fps_by_cpu_time": n / cpu if cpu > 0 else float("nan"),
+            "stage_ms_mean": stages,
+            "segments_mean": float(np.mean(segs)),
+            "size": [w, h],
+        }
+        rows += [[name, f"{w}x{h}", k, v] for k, v in stages.items()]
+        rows.append([name, f"{w}x{h}", "frames/s (wall)", n / wall])
+        rows.append([name, f"{w}x{h}", "CPU ms/frame (process time)", figures[name]["cpu_ms_per_frame"]])
+        rows.append([name, f"{w}x{h}", "segments/frame", figures[name]["segments_mean"]])
+    return figures, rows, first
+
+
+def main(
+    source: str | None,
+    frames: int,
+    json_path: Path | None,
+    threads: int,
+    presets: list[str],
+    sizes: list[str] | None = None,
+    dbscan: bool = True,
+) -> dict[str, Any]:
+    """Times each preset at each size (generated frames, seed 11, noise 1) or on ``source``; with
+    ``dbscan``, compares DBSCAN implementations on the first preset's segment points (first size)."""
+    import torch
+
+    from service.errors import InvalidInput
     from service.sources import open_source
 
     torch.set_num_threads(threads or 1)
+    size_list = [_parse_size(s) for s in (sizes or ["640x480"])]
+    figures: dict[str, Any] = {"source": source, "threads": threads, "frames": frames}
+    rows: list[list[Any]] = []
+    dbscan_batches: list[tuple[np.ndarray, np.ndarray]] = []
+    eps, mp = 0.05, 5
     with tempfile.TemporaryDirectory(prefix="ssg-bench-pipeline-") as tmp:
+        runs: list[tuple[str, str]] = []
         if source is None:
             from service.sources.sim import generate
 
-            t0 = time.perf_counter()
-            generate(Path(tmp) / "seq", seed=11, frames=frames + 1, width=640, height=480, noise=1)
-            print(f"generated {frames + 1} frames at 640x480 in {time.perf_counter() - t0:.1f} s")
-            source = f"sim:{Path(tmp) / 'seq'}"
-        all_frames = list(open_source(source))[: frames + 1]
-        if len(all_frames) < 2:
-            from service.errors import InvalidInput
-
-            raise InvalidInput(f"{source} has {len(all_frames)} frames; the benchmark needs at least 2")
-        figures: dict[str, Any] = {"source": source, "threads": threads, "frames": len(all_frames) - 1}
-        rows = []
-        dbscan_batches: list[tuple[np.ndarray, np.ndarray]] = []
-        for name in presets:
-            pipe = Pipeline.from_config(preset(name).model_copy(update={"torch_threads": threads}))
-            pipe.process(all_frames[0])  # warm-up
-            stage_ms: dict[str, list[float]] = {}
-            segs = []
-            t0, c0 = time.perf_counter(), time.process_time()
-            for fr in all_frames[1:]:
-                g = pipe.process(fr)
-                segs.append(len(g.segments))
-                for k, v in g.timings_ms:
-                    stage_ms.setdefault(k, []).append(v)
-            wall = time.perf_counter() - t0
-            cpu = time.process_time() - c0
-            fps = (len(all_frames) - 1) / wall
-            h, w = all_frames[0].height, all_frames[0].width
-            stages = {k: float(np.mean(v)) for k, v in stage_ms.items()}
-            figures[name] = {
-                "fps": fps,
-                "cpu_ms_per_frame": cpu / (len(all_frames) - 1) * 1000.0,
-                "fps_by_cpu_time": (len(all_frames) - 1) / cpu if cpu > 0 else float("nan"),
-                "stage_ms_mean": stages,
-                "segments_mean": float(np.mean(segs)),
-                "size": [w, h],
-            }
-            rows += [[name, k, v] for k, v in stages.items()]
-            rows.append([name, "frames/s (wall)", fps])
-            rows.append([name, "CPU ms/frame (process time)", figures[name]["cpu_ms_per_frame"]])
-            if name == presets[0]:
+            for w, h in size_list:
+                t0 = time.perf_counter()
+                out = Path(tmp) / f"seq{w}x{h}"
+                generate(out, seed=11, frames=frames + 1, width=w, height=h, noise=1)
+                print(f"generated {frames + 1} frames at {w}x{h} in {time.perf_counter() - t0:.1f} s")
+                runs.append((f"{w}x{h}", f"sim:{out}"))
+        else:
+            runs.append(("source", source))
+        for key, src in runs:
+            all_frames = list(open_source(src))[: frames + 1]
+            if len(all_frames) < 2:
+                raise InvalidInput(f"{src} has {len(all_frames)} frames; the benchmark needs at least 2")
+            per_size, size_rows, pipe = time_presets(all_frames, presets, threads)
+            rows += size_rows
+            if len(runs) == 1 and source is not None:
+                figures.update(per_size)  # one source: figures keyed by preset, as before
+            else:
+                figures[key] = per_size
+                if key == runs[0][0]:
+                    figures.update(per_size)  # the first size also at the top level (README, older readers)
+            if dbscan and not dbscan_batches and pipe is not None:
                 dbscan_batches = [pipe.dbscan_input(fr) for fr in all_frames[1:]]
                 eps, mp = pipe.config.dbscan.eps, pipe.config.dbscan.min_points
         print_table(
-            f"pipeline per stage, {w}x{h}, torch threads={threads}", ["preset", "stage", "ms (mean)"], rows
+            f"pipeline per stage, torch threads={threads}", ["preset", "size", "stage", "ms (mean)"], rows
         )
-        d = dbscan_comparison(dbscan_batches, eps, mp)
-        figures["dbscan"] = d | {"eps": eps, "min_points": mp}
-        print_table(
-            f"DBSCAN per frame (eps={eps}, min_points={mp}; same segment points; torch batched, others per segment)",
-            ["implementation", "ms/frame", "CPU ms/frame", "open3d / this (wall)", "open3d / this (CPU)"],
-            [
-                [
-                    label,
-                    d[key + "_ms"],
-                    d[key + "_cpu_ms"],
-                    d["open3d_ms"] / d[key + "_ms"],
-                    d["open3d_cpu_ms"] / d[key + "_cpu_ms"],
-                ]
-                for label, key in (
-                    ("cells of side eps, 26-neighbourhood (pipeline default)", "cells"),
-                    ("exact points, kd-tree pairs (auto on CPU)", "torch"),
-                    ("exact points, voxel-grid pairs (CUDA path)", "torch_grid"),
-                    ("open3d cluster_dbscan", "open3d"),
-                    ("sklearn DBSCAN", "sklearn"),
-                )
-            ],
-        )
-        print(
-            f"points/frame {d['points_per_frame']:.0f}, segments/frame {d['segments_per_frame']:.1f}; exact "
-            f"labels equal to sklearn's (up to renumbering) on {100 * d['label_agreement_with_sklearn']:.2f} % "
-            f"of points; kept/dropped by cells as by exact point DBSCAN on "
-            f"{100 * d['kept_agreement_cells_vs_points']:.2f} %"
-        )
+        if dbscan_batches:
+            _dbscan_report(figures, dbscan_batches, eps, mp)
     write_json(json_path, "pipeline", figures)
     return figures
+
+
+def _dbscan_report(
+    figures: dict[str, Any], batches: list[tuple[np.ndarray, np.ndarray]], eps: float, mp: int
+) -> None:
+    d = dbscan_comparison(batches, eps, mp)
+    figures["dbscan"] = d | {"eps": eps, "min_points": mp}
+    print_table(
+        f"DBSCAN per frame (eps={eps}, min_points={mp}; same segment points; torch batched, others per segment)",
+        ["implementation", "ms/frame", "CPU ms/frame", "open3d / this (wall)", "open3d / this (CPU)"],
+        [
+            [
+                label,
+                d[key + "_ms"],
+                d[key + "_cpu_ms"],
+                d["open3d_ms"] / d[key + "_ms"],
+                d["open3d_cpu_ms"] / d[key + "_cpu_ms"],
+            ]
+            for label, key in (
+                ("cells of side eps, 26-neighbourhood (pipeline default)", "cells"),
+                ("exact points, kd-tree pairs (auto on CPU)", "torch"),
+                ("exact points, voxel-grid pairs (CUDA path)", "torch_grid"),
+                ("open3d cluster_dbscan", "open3d"),
+                ("sklearn DBSCAN", "sklearn"),
+            )
+        ],
+    )
+    print(
+        f"points/frame {d['points_per_frame']:.0f}, segments/frame {d['segments_per_frame']:.1f}; exact "
+        f"labels equal to sklearn's (up to renumbering) on {100 * d['label_agreement_with_sklearn']:.2f} % "
+        f"of points; kept/dropped by cells as by exact point DBSCAN on "
+        f"{100 * d['kept_agreement_cells_vs_points']:.2f} %"
+    )

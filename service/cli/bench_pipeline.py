@@ -19,9 +19,16 @@ def bench_pipeline(
         int, typer.Option("--threads", min=0, help="torch CPU threads (0: all cores; see torch_threads)")
     ] = 1,
     preset: Annotated[list[str] | None, typer.Option("--preset", help="Presets to time (repeatable)")] = None,
+    size: Annotated[
+        list[str] | None,
+        typer.Option("--size", help="Generated frame size WIDTHxHEIGHT (repeatable; default 640x480)"),
+    ] = None,
+    dbscan: Annotated[
+        bool, typer.Option("--dbscan/--no-dbscan", help="Compare DBSCAN implementations too")
+    ] = True,
     json_path: Annotated[Path | None, typer.Option("--json", help="Write the figures as JSON here.")] = None,
 ) -> None:
-    """Offline preset per-stage latency at 640x480, frames/s end to end, DBSCAN speed-ups."""
+    """Per-stage latency of presets (offline) at frame sizes (640x480), frames/s end to end, DBSCAN speed-ups."""
     import os
 
     # Before torch loads OpenMP: idle threads sleep instead of spinning, which on a shared machine turns
@@ -29,4 +36,4 @@ def bench_pipeline(
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from service.bench.pipeline import main
 
-    main(source, frames, json_path, threads, preset or ["offline"])
+    main(source, frames, json_path, threads, preset or ["offline"], size, dbscan)

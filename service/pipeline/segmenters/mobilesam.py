@@ -101,10 +101,18 @@ class MobileSamConfig(BaseModel):
     min_partition_fraction: float = Field(default=0.3, ge=0, le=1)
     """With ``partition``: a mask left with less than this fraction of its own pixels is dropped (its
     pixels went to smaller masks: it was their union)."""
-    edge_trim: bool = True
-    """Drop mask pixels on a depth discontinuity (the proposals' ``depth_abs``/``depth_rel``): a mask
-    upsampled from the decoder's quarter-resolution grid crosses object outlines by a pixel or two, and
-    those pixels lift to the surface behind; the geometric segmenter never labels them either."""
+    edge_trim: Literal["depth", "proposals", "off"] = "proposals"
+    """Drop mask pixels on a depth discontinuity (``depth``: the proposals' ``depth_abs``/``depth_rel``) or
+    on any edge of the geometric segmenter (``proposals``: depth, concave folds, colour; with
+    ``prompts = proposals`` only): a mask upsampled from the decoder's quarter-resolution grid crosses
+    object outlines by a pixel or two, and those pixels lift to the surface behind. On the noise-1 sequence
+    of seed 11 (``mobilesam`` preset, active refinement) F1@0.5 was 0.519 with ``depth`` and 0.811 with
+    ``proposals``: the fold pixels between an object and its support are what chains them in the map."""
+    piece_keep_ratio: float = Field(default=0.0, ge=0, le=1)
+    """After the edge trim, a mask keeps its 4-connected pieces of at least this fraction of its largest
+    (1: the largest only; 0: all): a MobileSAM mask that spans components the geometric segmenter cut
+    apart keeps the main one, and the others come back as uncovered components. Off: 1 gave the same
+    F1@0.5 as 0 on seed 13 at noise 1 (0.548)."""
     uncovered_proposals: float = Field(default=0.5, ge=0, le=1)
     """With ``proposals``: a geometric component of which at least this fraction is in no MobileSAM mask
     becomes a mask of its own (those pixels of it), scored ``uncovered_score``: what MobileSAM's few
@@ -303,6 +311,23 @@ def select_masks(
     boxes[:, 2:] += 1.0
     keep = nms(boxes, iou[idx].float(), nms_thresh)
     return idx[keep[:max_masks]]
+
+
+def main_pieces(mask: Bool[np.ndarray, "H W"], keep_ratio: float) -> Bool[np.ndarray, "H W"]:
+    """The 4-connected pieces of a mask of at least ``keep_ratio`` times its largest piece's size.
+
+    Shapes:
+        mask: (H, W) -> (H, W)
+    """
+    import cv2
+
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=4)
+    if n <= 2:
+        return mask
+    area = stats[1:, cv2.CC_STAT_AREA]
+    keep = np.zeros(n, bool)
+    keep[1:] = area >= keep_ratio * area.max()
+    return keep[lab]
 
 
 def partition(masks: Bool[np.ndarray, "N H W"], min_fraction: float) -> tuple[np.ndarray, np.ndarray]:
@@ -543,9 +568,13 @@ class MobileSamSegmenter:
             scores_np = scores.clamp(0.0, 1.0).cpu().numpy().astype(np.float32)
         nonempty = masks.any(axis=(1, 2))
         masks, scores_np = masks[nonempty], scores_np[nonempty]
-        if cfg.edge_trim and len(masks):
+        if cfg.edge_trim == "proposals" and labels is not None:
+            masks = masks & (labels > 0)[None]
+        elif cfg.edge_trim != "off":
             edges = depth_edges(frame.depth, cfg.proposals.depth_abs, cfg.proposals.depth_rel)
             masks = masks & ~edges[None]
+        if cfg.piece_keep_ratio > 0:
+            masks = np.stack([main_pieces(m, cfg.piece_keep_ratio) for m in masks]) if len(masks) else masks
         if labels is not None and cfg.carve_max_fraction > 0 and len(masks):
             extra = carved_components(masks, labels, cfg.proposal_min_pixels, cfg.carve_max_fraction)
             masks = np.concatenate([masks, extra])

@@ -1,0 +1,31 @@
+"""``ssg bench pipeline``'s size option and its per-preset timing (segmenter steps included)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from service.bench.pipeline import _parse_size, time_presets
+from service.errors import InvalidInput
+from service.sources import open_source
+
+SAMPLE = Path(__file__).resolve().parents[1] / "data" / "sample"
+
+
+def test_sizes_parse_and_bad_ones_are_refused() -> None:
+    assert _parse_size("320x240") == (320, 240)
+    assert _parse_size("640X480") == (640, 480)
+    for bad in ("640", "axb", "8x8"):
+        with pytest.raises(InvalidInput, match="--size"):
+            _parse_size(bad)
+
+
+def test_time_presets_reports_stages_and_frames_per_second() -> None:
+    frames = list(open_source(f"sim:{SAMPLE}"))[:3]
+    figures, rows, pipe = time_presets(frames, ["oracle"], threads=1)
+    fig = figures["oracle"]
+    assert fig["size"] == [320, 240] and fig["fps"] > 0 and fig["segments_mean"] > 0
+    assert {"segment", "dense", "total"} <= set(fig["stage_ms_mean"])
+    assert rows[-1][:3] == ["oracle", "320x240", "segments/frame"]
+    assert pipe is not None and pipe.config.segmenter.type == "oracle"
