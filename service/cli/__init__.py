@@ -25,6 +25,7 @@ from service.cli.bench_encoders import bench_encoders
 from service.cli.bench_mapping import bench_mapping
 from service.cli.bench_pipeline import bench_pipeline
 from service.cli.bench_predicates import bench_predicates
+from service.cli.bench_queries import bench_queries
 from service.cli.bench_store import bench_store
 
 app = typer.Typer(
@@ -45,6 +46,7 @@ bench_app.command("pipeline")(bench_pipeline)
 bench_app.command("encoders")(bench_encoders)
 bench_app.command("predicates")(bench_predicates)
 bench_app.command("console")(bench_console)
+bench_app.command("queries")(bench_queries)
 app.command(name="demo")(demo_cli.demo)
 app.command(name="sim")(sim_cli.sim)
 app.command(name="inspect")(inspect_cli.inspect)

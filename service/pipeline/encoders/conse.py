@@ -156,6 +156,15 @@ class ConSEConfig(BaseModel):
     """Device of the sentence model (it runs once at build time and per text query)."""
     cache_dir: Path | None = None
     """Where the label embeddings are cached. Unset: ``$XDG_CACHE_HOME/ssg`` or ``~/.cache/ssg``."""
+    features: Literal["dense", "crop", "mix"] = "dense"
+    """Which class probabilities a mask's embedding mixes: ``dense``, the per-cell probabilities of the
+    frame's one backbone pass pooled inside the mask (MaskCLIP's way); ``crop``, the classifier's own
+    decision on the mask's crop (ConceptGraphs' way: one more backbone pass per mask, batched; pixels
+    outside the mask set to grey); ``mix``, the mean of the two distributions."""
+    crop_size: int = Field(default=224, ge=32)
+    """Side of the square a mask's crop is resized to (EfficientNet-Lite0 was trained at 224)."""
+    crop_padding: float = Field(default=0.15, ge=0, le=1)
+    """Each side of a mask's box grows by this fraction of the box's longer side before cropping."""
 
     def build(self, backbone: EfficientNetBackbone | None = None) -> ConSEEncoder:
         """The encoder; pass the dense encoder's ``backbone`` to run EfficientNet once per frame for both."""
@@ -164,7 +173,15 @@ class ConSEConfig(BaseModel):
         elif backbone.spec != self.backbone:
             raise InvalidInput(f"shared backbone has spec {backbone.spec}, ConSE wants {self.backbone}")
         text = SentenceTextEncoder(self.text_device)
-        return ConSEEncoder(backbone, text, label_embeddings(text, self.cache_dir), self.top_k)
+        return ConSEEncoder(
+            backbone,
+            text,
+            label_embeddings(text, self.cache_dir),
+            self.top_k,
+            features=self.features,
+            crop_size=self.crop_size,
+            crop_padding=self.crop_padding,
+        )
 
 
 class ConSEEncoder:
@@ -179,6 +196,10 @@ class ConSEEncoder:
         text: SentenceTextEncoder,
         label_embeddings: Float[np.ndarray, "1000 384"],
         top_k: int,
+        *,
+        features: Literal["dense", "crop", "mix"] = "dense",
+        crop_size: int = 224,
+        crop_padding: float = 0.15,
     ) -> None:
         if label_embeddings.shape != (NUM_CLASSES, MINILM_DIM):
             raise InvalidInput(f"label embeddings must be (1000, 384), got {label_embeddings.shape}")
@@ -186,15 +207,63 @@ class ConSEEncoder:
         self._text = text
         self.label_embeddings = label_embeddings
         self.top_k = top_k
+        self.features = features
+        self.crop_size = crop_size
+        self.crop_padding = crop_padding
+        self._last: tuple[FeatureMap, np.ndarray] | None = None
 
     def encode(self, rgb: np.ndarray) -> FeatureMap:
         """Per-cell class probabilities of one frame (shares the backbone pass with the dense encoder).
+
+        The image is kept with the map for ``pool`` when it classifies crops (``features`` crop or mix).
 
         Shapes:
             rgb: (H, W, 3) uint8 -> features (h, w, 1000), each cell summing to 1
         """
         probs = self.backbone.class_probabilities(self.backbone.features(rgb))
-        return FeatureMap(features=probs.float().cpu().numpy())
+        fmap = FeatureMap(features=probs.float().cpu().numpy())
+        self._last = (fmap, rgb)
+        return fmap
+
+    def crop_probabilities(
+        self, rgb: np.ndarray, masks: Bool[np.ndarray, "N H W"]
+    ) -> Float[np.ndarray, "N 1000"]:
+        """The classifier's probabilities on each mask's padded box crop, pixels outside the mask grey.
+
+        Shapes:
+            rgb: (H, W, 3), masks: (N, H, W) -> (N, 1000); an empty mask gets a zero row
+        """
+        import cv2
+
+        n = masks.shape[0]
+        out = np.zeros((n, NUM_CLASSES), np.float32)
+        crops, rows = [], []
+        h, w = masks.shape[1:]
+        for i in range(n):
+            ys, xs = np.nonzero(masks[i].any(axis=1))[0], np.nonzero(masks[i].any(axis=0))[0]
+            if ys.size == 0:
+                continue
+            y0, y1, x0, x1 = ys[0], ys[-1] + 1, xs[0], xs[-1] + 1
+            pad = round(self.crop_padding * max(y1 - y0, x1 - x0))
+            y0, y1, x0, x1 = max(0, y0 - pad), min(h, y1 + pad), max(0, x0 - pad), min(w, x1 + pad)
+            crop = np.where(masks[i, y0:y1, x0:x1, None], rgb[y0:y1, x0:x1], np.uint8(127))
+            crops.append(cv2.resize(np.ascontiguousarray(crop), (self.crop_size, self.crop_size)))
+            rows.append(i)
+        if crops:
+            out[rows] = self.backbone.classify(np.stack(crops))
+        return out
+
+    def _probabilities(self, fmap: FeatureMap, masks: np.ndarray) -> Float[np.ndarray, "N 1000"]:
+        if self.features == "dense":
+            return self.mask_probabilities(fmap, masks)
+        if self._last is None or self._last[0] is not fmap:
+            raise InvalidInput(
+                f"ConSE features={self.features!r} pools a map from this encoder's last encode()"
+            )
+        crop = self.crop_probabilities(self._last[1], masks)
+        if self.features == "crop":
+            return crop
+        return 0.5 * (crop + self.mask_probabilities(fmap, masks))
 
     def mask_probabilities(
         self, fmap: FeatureMap, masks: Bool[np.ndarray, "N H W"]
@@ -243,7 +312,7 @@ class ConSEEncoder:
         """
         masks = np.asarray(masks, bool)
         check_mask_weights(weights, masks.shape[0] if masks.ndim == 3 else -1)
-        probs = self.mask_probabilities(fmap, masks)
+        probs = self._probabilities(fmap, masks)
         idx, w = self.top_labels(probs)
         emb = np.einsum("nk,nkd->nd", w, self.label_embeddings[idx])
         return l2_normalise(emb.astype(np.float32))

@@ -190,6 +190,27 @@ class EfficientNetBackbone:
             self._last_rgb, self._last_features = rgb, out
             return out
 
+    def classify(self, images: np.ndarray, batch: int = 16) -> np.ndarray:
+        """ImageNet probabilities of whole images (the network's own head: average pool, linear, softmax),
+        run in batches; not cached.
+
+        Shapes:
+            images: (N, S, S, 3) uint8 -> (N, 1000) float32
+        """
+        import torch
+
+        out = []
+        with self._lock, torch.inference_mode():
+            for start in range(0, len(images), batch):
+                x = torch.from_numpy(np.ascontiguousarray(images[start : start + batch])).to(self.device)
+                x = (x.permute(0, 3, 1, 2).float().div_(255.0) - self._mean) / self._std
+                x = x.contiguous(memory_format=self._memory_format)
+                feats = self._model.extract_features(x)
+                logits = feats.mean(dim=(2, 3)) @ self._model._fc.weight.T + self._model._fc.bias
+                out.append(logits.softmax(dim=-1).float().cpu().numpy())
+                self.passes += 1
+        return np.concatenate(out) if out else np.zeros((0, NUM_CLASSES), np.float32)
+
     def class_probabilities(self, features: torch.Tensor) -> torch.Tensor:
         """The ImageNet classifier applied to every cell: softmax probabilities per cell.
 

@@ -254,3 +254,32 @@ def test_configs_are_chosen_by_type() -> None:
         ConSEConfig(backbone=EfficientNetBackboneSpec(output_stride=16)).build(
             backbone=EfficientNetBackbone(EfficientNetBackboneSpec())
         )
+
+
+def test_crop_features_classify_each_mask_s_own_crop() -> None:
+    """Cat on the left, coffee on the right: each half's crop (and its mix with the dense probabilities)
+    ranks its own object first, both crops in one batched pass."""
+    _, conse = build_encoders(EfficientNetConfig(), ConSEConfig(features="mix"))
+    assert isinstance(conse, ConSEEncoder)
+    left = cv2.resize(data.chelsea(), (320, 240), interpolation=cv2.INTER_AREA)
+    right = cv2.resize(data.coffee(), (320, 240), interpolation=cv2.INTER_AREA)
+    img = np.concatenate([left, right], axis=1)
+    masks = np.zeros((3, 240, 640), bool)
+    masks[0, :, :320] = True
+    masks[1, :, 320:] = True  # masks[2] stays empty
+    fmap = conse.encode(img)
+    passes = conse.backbone.passes
+    emb = conse.pool(fmap, masks)
+    assert conse.backbone.passes == passes + 1  # both crops in one batch
+    text = conse.text_encoder().encode_text(QUERIES)
+    assert QUERIES[int(np.argmax(text @ emb[0]))] == "a cat"
+    assert QUERIES[int(np.argmax(text @ emb[1]))] == "a cup of coffee"
+    assert np.all(emb[2] == 0.0)
+    probs = conse.crop_probabilities(img, masks)
+    np.testing.assert_allclose(probs[:2].sum(axis=1), 1.0, atol=1e-4)
+    labels = imagenet_labels()
+    assert (
+        labels[int(np.argmax(probs[0]))] == "Egyptian cat" and labels[int(np.argmax(probs[1]))] == "espresso"
+    )
+    with pytest.raises(InvalidInput, match="last encode"):
+        conse.pool(conse.encode(img[:, :320].copy()) and fmap, masks)

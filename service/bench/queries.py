@@ -1,0 +1,212 @@
+"""``ssg bench queries``: plain text queries for hand-labelled real objects, per perception preset.
+
+Each preset's pipeline maps the source once in process (the mapper with active refinement, no store, as
+``ssg bench mapping --quality`` does); every label's query ranks the map's objects by cosine similarity of
+their open-vocabulary embeddings (what the API's text query ranks by), and a label is found when an object
+within its radius is among the top k (``service.eval.queries``). Prints per label the rank of the first hit
+and the top scores, the objects in the map and frames/s; with ``--picture`` writes the top-k hits' crops
+(each object's largest observation, framed green for a hit and red otherwise), one row per label.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from service.bench.report import print_table, write_json
+from service.errors import InvalidInput
+
+_CROP = 96
+
+
+def _check_labels(frames: list[Any], labels: list[Any], tol: float = 0.01) -> None:
+    """Each label's stored centroid must come back from its box on this source (the right sequence)."""
+    from service.eval.queries import centroid_under_box
+
+    for lab in labels:
+        if not 0 <= lab.frame < len(frames):
+            raise InvalidInput(f"label {lab.name!r} is on frame {lab.frame}; the source has {len(frames)}")
+        c = centroid_under_box(frames[lab.frame], lab.box)
+        if np.linalg.norm(c - np.asarray(lab.centroid)) > tol:
+            raise InvalidInput(
+                f"label {lab.name!r}: its box gives centroid {np.round(c, 3).tolist()} on this source, the file "
+                f"says {list(lab.centroid)}; the labels were drawn on another sequence"
+            )
+
+
+def _map(frames: list[Any], name: str, threads: int, up: tuple[float, float, float] | None) -> dict[str, Any]:
+    from service.mapping.config import MappingConfig
+    from service.mapping.mapper import Mapper
+    from service.pipeline.config import preset
+    from service.pipeline.pipeline import Pipeline
+    from service.records import MapSpec
+
+    cfg = preset(name).model_copy(update={"torch_threads": threads})
+    if up is not None:
+        cfg = cfg.model_copy(update={"support_split": cfg.support_split.model_copy(update={"up": up})})
+    pipe = Pipeline.from_config(cfg)
+    spec = MapSpec(
+        f"bench-queries-{name}", pipe.encoder_name, pipe.semantic_dim, pipe.dense_dim, pipe.voxel_size
+    )
+    mapper = Mapper(spec, MappingConfig(refinement="active"))
+    deltas, backend_ms = [], []
+    t0 = time.perf_counter()
+    for fr in frames:
+        g = pipe.process(fr)
+        t1 = time.perf_counter()
+        deltas.append(mapper.integrate(g))
+        backend_ms.append((time.perf_counter() - t1) * 1000.0)
+    wall = time.perf_counter() - t0
+    return {
+        "pipe": pipe,
+        "state": mapper.state(),
+        "deltas": deltas,
+        "fps": len(frames) / wall,
+        "backend_p50_ms": float(np.percentile(backend_ms, 50)),
+        "backend_p95_ms": float(np.percentile(backend_ms, 95)),
+    }
+
+
+def _best_views(deltas: list[Any], alive: set[str]) -> dict[str, tuple[int, tuple[int, int, int, int]]]:
+    """Each alive object's largest observation (most points): (frame index, pixel box)."""
+    into: dict[str, str] = {}
+    for d in deltas:
+        for m in d.merges:
+            into[m.absorbed] = m.into
+
+    def root(o: str) -> str:
+        while o in into:
+            o = into[o]
+        return o
+
+    best: dict[str, tuple[int, int, tuple[int, int, int, int]]] = {}
+    for d in deltas:
+        for s in d.segments:
+            r = root(s.object_id)
+            if r in alive and (r not in best or s.n_points > best[r][0]):
+                best[r] = (s.n_points, d.frame.index, s.pixel_box)
+    return {o: (f, box) for o, (_, f, box) in best.items()}
+
+
+def _crop(
+    frames_by_idx: dict[int, Any], view: tuple[int, tuple[int, int, int, int]] | None, hit: bool
+) -> np.ndarray:
+    import cv2
+
+    tile = np.zeros((_CROP, _CROP, 3), np.uint8)
+    if view is not None and view[0] in frames_by_idx:
+        u0, v0, u1, v1 = view[1]
+        rgb = frames_by_idx[view[0]].rgb
+        crop = rgb[max(v0, 0) : v1 + 1, max(u0, 0) : u1 + 1]
+        if crop.size:
+            s = (_CROP - 8) / max(crop.shape[:2])
+            crop = cv2.resize(crop, (max(1, int(crop.shape[1] * s)), max(1, int(crop.shape[0] * s))))
+            y, x = (_CROP - crop.shape[0]) // 2, (_CROP - crop.shape[1]) // 2
+            tile[y : y + crop.shape[0], x : x + crop.shape[1]] = crop
+    colour = (0, 200, 0) if hit else (220, 0, 0)
+    cv2.rectangle(tile, (0, 0), (_CROP - 1, _CROP - 1), colour, 3)
+    return tile
+
+
+def _picture(
+    path: Path, labels: list[Any], runs: dict[str, dict[str, Any]], frames: list[Any], k: int
+) -> None:
+    import cv2
+
+    by_idx = {fr.index: fr for fr in frames}
+    head_w = 150
+    rows = []
+    for j, lab in enumerate(labels):
+        row = [np.full((_CROP, head_w, 3), 255, np.uint8)]
+        cv2.putText(row[0], lab.name, (4, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
+        cv2.putText(row[0], f'"{lab.query}"', (4, 55), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 160), 1)
+        for name, run in runs.items():
+            res = run["results"][j]
+            row.append(np.full((_CROP, 70, 3), 235, np.uint8))
+            cv2.putText(row[-1], name[:9], (3, 50), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+            cents = {o.id: o.centroid for o in run["state"].objects}
+            for oid in res.top_ids[:k]:
+                hit = float(np.linalg.norm(cents[oid] - np.asarray(lab.centroid))) <= lab.radius
+                row.append(_crop(by_idx, run["views"].get(oid), hit))
+            row += [np.zeros((_CROP, _CROP, 3), np.uint8)] * (k - len(res.top_ids[:k]))
+        rows.append(np.concatenate(row, axis=1))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), cv2.cvtColor(np.concatenate(rows, axis=0), cv2.COLOR_RGB2BGR))
+
+
+def main(
+    source: str,
+    labels_path: Path,
+    presets: list[str],
+    *,
+    k: int = 3,
+    threads: int = 1,
+    up: tuple[float, float, float] | None = None,
+    json_path: Path | None = None,
+    picture: Path | None = None,
+) -> dict[str, Any]:
+    import torch
+
+    from service.eval.queries import load_labels, rank_queries
+    from service.sources import open_source
+
+    torch.set_num_threads(threads or 1)
+    _, labels = load_labels(labels_path)
+    frames = list(open_source(source))
+    _check_labels(frames, labels)
+    figures: dict[str, Any] = {"source": source, "labels": str(labels_path), "k": k, "frames": len(frames)}
+    runs: dict[str, dict[str, Any]] = {}
+    rows = []
+    for name in presets:
+        run = _map(frames, name, threads, up)
+        objs = run["state"].objects
+        text = run["pipe"].text_encoder().encode_text([lab.query for lab in labels])
+        results = rank_queries(
+            [o.id for o in objs],
+            np.stack([o.centroid for o in objs]) if objs else np.zeros((0, 3)),
+            np.stack([o.semantic for o in objs]) if objs else np.zeros((0, text.shape[1])),
+            text,
+            labels,
+            k=k,
+        )
+        run["results"] = results
+        run["views"] = _best_views(run["deltas"], {o.id for o in objs})
+        runs[name] = run
+        found = sum(1 for r in results if r.rank is not None and r.rank <= k)
+        figures[name] = {
+            "objects": len(objs),
+            "found_top_k": found,
+            "labels": len(labels),
+            "fps": run["fps"],
+            "backend_p50_ms": run["backend_p50_ms"],
+            "backend_p95_ms": run["backend_p95_ms"],
+            "queries": [
+                {
+                    "name": r.name,
+                    "query": r.query,
+                    "rank": r.rank,
+                    "top_scores": list(r.top_scores),
+                    "nearest_object_m": r.nearest_m,
+                }
+                for r in results
+            ],
+        }
+        for r in results:
+            rows.append([name, r.name, r.query, r.rank if r.rank is not None else "-", f"{r.nearest_m:.2f}",
+                         " ".join(f"{s:.2f}" for s in r.top_scores)])  # fmt: skip
+        rows.append([name, "(all)", f"top-{k} found", f"{found}/{len(labels)}", "", ""])
+        rows.append([name, "(all)", "objects in the map", len(objs), "", ""])
+        rows.append([name, "(all)", "frames/s", f"{run['fps']:.2f}", "", ""])
+    print_table(
+        f"text queries for {len(labels)} labelled objects (hit: an object centroid within the label's radius)",
+        ["preset", "label", "query", "rank of first hit", "nearest object m", f"top-{k} scores"],
+        rows,
+    )
+    if picture is not None:
+        _picture(picture, labels, runs, frames, k)
+        print(f"top-{k} crops written to {picture}")
+    write_json(json_path, "queries", figures)
+    return figures
