@@ -1,8 +1,11 @@
 #!/usr/bin/env python
-"""Per-stage latency of the ``paper`` preset (FastSAM-s or SAM ViT-B + DINOv2 ViT-S/14 + MaskCLIP with CLIP
-ViT-B/16) on one GPU, with randomly initialised weights of the real architectures.
+"""Per-stage latency of the ``paper`` preset (MobileSAM, FastSAM-s or SAM ViT-B + DINOv2 ViT-S/14 + MaskCLIP
+with CLIP ViT-B/16) on one GPU.
 
-No checkpoint of these models ships in any package and the compute does not depend on the weights, so the
+MobileSAM runs with its real checkpoint (the ``mobile_sam.pt`` set-up fetches; ``--mobilesam-checkpoint``),
+as the paper preset configures it: SAM's 32 x 32 point grid at a 1024 input, the encoder in float16, with
+its segmenter's own steps (encoder, decoder, select, upsample) in the table. No checkpoint of the other
+models ships in any package and the compute does not depend on the weights, so the
 script writes random checkpoints (``service.pipeline.encoders.random_weights``, configs built in code,
 nothing downloaded) and loads them through the same configs as real weights. Random weights make random
 masks: the segmenter's quality thresholds are set to 0 so that masks reach the later stages (pooling,
@@ -29,11 +32,17 @@ from pathlib import Path
 import numpy as np
 
 
-def build_config(ckpts, device: str, tiny: bool, segmenter: str, max_masks: int):  # type: ignore[no-untyped-def]
+def build_config(ckpts, device: str, tiny: bool, segmenter: str, max_masks: int, mobilesam=None):  # type: ignore[no-untyped-def]
     from service.pipeline.config import preset
 
     base = preset("paper").model_dump(mode="json")
-    if segmenter == "fastsam":
+    if segmenter == "mobilesam":
+        seg = preset("paper", segmenter="mobilesam").segmenter.model_dump(mode="json")
+        seg.update(device=device, half=device != "cpu", max_masks=max_masks, checkpoint=str(mobilesam))
+        if tiny:  # a random MobileSAM of the real architecture, at a toy input
+            seg.update(sha256=None, image_size=64, points_per_side=4, pred_iou_thresh=0.0,
+                       stability_score_thresh=0.0)  # fmt: skip
+    elif segmenter == "fastsam":
         seg = {"type": "fastsam", "model_path": str(ckpts.fastsam), "conf": 0.01, "max_det": max_masks,
                "imgsz": 64 if tiny else 1024, "device": device, "half": device != "cpu"}  # fmt: skip
     else:
@@ -74,8 +83,11 @@ def main(argv: list[str] | None = None) -> dict:  # type: ignore[type-arg]
     ap.add_argument("--device", default="cuda", help="cuda, cuda:N or cpu")
     ap.add_argument("--tiny", action="store_true", help="toy-sized models and 64x48 frames (CPU smoke test)")
     ap.add_argument("--frames", type=int, default=20, help="timed frames (one more is the warm-up)")
-    ap.add_argument("--segmenter", choices=["auto", "fastsam", "sam"], default="auto",
-                    help="auto: fastsam when ultralytics is installed, else sam")  # fmt: skip
+    ap.add_argument("--segmenter", choices=["auto", "mobilesam", "fastsam", "sam"], default="auto",
+                    help="auto: mobilesam when its checkpoint is there, else fastsam when ultralytics is "
+                         "installed, else sam")  # fmt: skip
+    ap.add_argument("--mobilesam-checkpoint", type=Path, default=None,
+                    help="mobile_sam.pt (default: where set-up puts it)")  # fmt: skip
     ap.add_argument("--max-masks", type=int, default=64, help="masks per frame at most")
     ap.add_argument("--source", default=None, help="sim:DIR instead of a generated sequence")
     ap.add_argument(
@@ -93,7 +105,12 @@ def main(argv: list[str] | None = None) -> dict:  # type: ignore[type-arg]
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         print("error: --device cuda but no CUDA device is visible", file=sys.stderr)
         raise SystemExit(2)
+    from service.pipeline.segmenters.mobilesam_weights import default_checkpoint
+
+    mobilesam = args.mobilesam_checkpoint or default_checkpoint()
     segmenter = args.segmenter
+    if segmenter == "auto" and mobilesam.is_file() and not args.tiny:
+        segmenter = "mobilesam"
     if segmenter == "auto":
         segmenter = "fastsam" if importlib.util.find_spec("ultralytics") else "sam"
     t_start = time.perf_counter()
@@ -103,8 +120,14 @@ def main(argv: list[str] | None = None) -> dict:  # type: ignore[type-arg]
         ckpts = write_random_checkpoints(work, tiny=args.tiny)
         if segmenter == "fastsam" and ckpts.fastsam is None:
             segmenter = "sam"
+        if segmenter == "mobilesam" and args.tiny:
+            from service.pipeline.segmenters.mobilesam import build_model
+
+            torch.manual_seed(0)
+            mobilesam = work / "tiny_mobile_sam.pt"
+            torch.save(build_model(64).state_dict(), mobilesam)
         t_ckpt = time.perf_counter() - t_start
-        cfg = build_config(ckpts, args.device, args.tiny, segmenter, args.max_masks)
+        cfg = build_config(ckpts, args.device, args.tiny, segmenter, args.max_masks, mobilesam)
         t0 = time.perf_counter()
         pipe = Pipeline.from_config(cfg)
         t_build = time.perf_counter() - t0
@@ -120,6 +143,8 @@ def main(argv: list[str] | None = None) -> dict:  # type: ignore[type-arg]
             n_segments.append(len(g.segments))
             for k, v in g.timings_ms:
                 stage_ms.setdefault(k, []).append(v)
+            for k, v in getattr(pipe.segmenter, "last_timings_ms", {}).items():
+                stage_ms.setdefault(f"segment.{k}", []).append(v)
         if args.device.startswith("cuda"):
             torch.cuda.synchronize()
         wall = time.perf_counter() - t0
@@ -131,7 +156,7 @@ def main(argv: list[str] | None = None) -> dict:  # type: ignore[type-arg]
     rows.append(["frames/s", fps, ""])
     h, w = frames[0].height, frames[0].width
     print_table(
-        f"paper preset ({segmenter} + dinov2 + maskclip, random weights{' , tiny' if args.tiny else ''}) "
+        f"paper preset ({segmenter}{' (real checkpoint)' if segmenter == 'mobilesam' and not args.tiny else ''} + dinov2 + maskclip, random weights{' , tiny' if args.tiny else ''}) "
         f"on {device_name}, {w}x{h}, {n} frames",
         ["stage", "ms mean", "ms p95"],
         rows,
