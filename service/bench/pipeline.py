@@ -142,8 +142,41 @@ def _parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
+def override(config: Any, assignments: list[str]) -> Any:
+    """The pipeline config with ``dotted.key=value`` assignments applied (values parsed as JSON, else kept
+    as text), validated again: ``segmenter.image_size=512``.
+
+    Raises:
+        InvalidInput: an assignment without ``=``, a key that does not exist, or a value the config refuses.
+    """
+    import json
+
+    from service.errors import InvalidInput
+    from service.pipeline.config import PipelineConfig
+
+    data = config.model_dump(mode="json")
+    for a in assignments:
+        key, eq, raw = a.partition("=")
+        if not eq or not key:
+            raise InvalidInput(f"--set wants KEY=VALUE (e.g. segmenter.image_size=512), got {a!r}")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        node = data
+        parts = key.split(".")
+        for part in parts[:-1]:
+            if not isinstance(node.get(part), dict):
+                raise InvalidInput(f"--set {a!r}: {part!r} is not a section of the pipeline config")
+            node = node[part]
+        if parts[-1] not in node:
+            raise InvalidInput(f"--set {a!r}: no key {parts[-1]!r} there; expected one of {sorted(node)}")
+        node[parts[-1]] = value
+    return PipelineConfig.parse(data, where="--set")
+
+
 def time_presets(
-    all_frames: list[Any], presets: list[str], threads: int
+    all_frames: list[Any], presets: list[str], threads: int, assignments: list[str] | None = None
 ) -> tuple[dict[str, Any], list[list[Any]], Any]:
     """Per-stage mean milliseconds and frames/s of each preset over ``all_frames`` (the first is the
     warm-up). A segmenter that records its own steps (``last_timings_ms``: MobileSAM's encoder, prompts,
@@ -156,7 +189,8 @@ def time_presets(
     rows: list[list[Any]] = []
     first = None
     for name in presets:
-        pipe = Pipeline.from_config(preset(name).model_copy(update={"torch_threads": threads}))
+        cfg = override(preset(name), assignments or []).model_copy(update={"torch_threads": threads})
+        pipe = Pipeline.from_config(cfg)
         first = first or pipe
         pipe.process(all_frames[0])  # warm-up
         stage_ms: dict[str, list[float]] = {}
@@ -197,6 +231,7 @@ def main(
     presets: list[str],
     sizes: list[str] | None = None,
     dbscan: bool = True,
+    assignments: list[str] | None = None,
 ) -> dict[str, Any]:
     """Times each preset at each size (generated frames, seed 11, noise 1) or on ``source``; with
     ``dbscan``, compares DBSCAN implementations on the first preset's segment points (first size)."""
@@ -207,7 +242,12 @@ def main(
 
     torch.set_num_threads(threads or 1)
     size_list = [_parse_size(s) for s in (sizes or ["640x480"])]
-    figures: dict[str, Any] = {"source": source, "threads": threads, "frames": frames}
+    figures: dict[str, Any] = {
+        "source": source,
+        "threads": threads,
+        "frames": frames,
+        "set": assignments or [],
+    }
     rows: list[list[Any]] = []
     dbscan_batches: list[tuple[np.ndarray, np.ndarray]] = []
     eps, mp = 0.05, 5
@@ -228,7 +268,7 @@ def main(
             all_frames = list(open_source(src))[: frames + 1]
             if len(all_frames) < 2:
                 raise InvalidInput(f"{src} has {len(all_frames)} frames; the benchmark needs at least 2")
-            per_size, size_rows, pipe = time_presets(all_frames, presets, threads)
+            per_size, size_rows, pipe = time_presets(all_frames, presets, threads, assignments)
             rows += size_rows
             if len(runs) == 1 and source is not None:
                 figures.update(per_size)  # one source: figures keyed by preset, as before

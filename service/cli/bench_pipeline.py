@@ -23,6 +23,12 @@ def bench_pipeline(
         list[str] | None,
         typer.Option("--size", help="Generated frame size WIDTHxHEIGHT (repeatable; default 640x480)"),
     ] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set", help="Config override KEY=VALUE, dotted (segmenter.image_size=512); repeatable"
+        ),
+    ] = None,
     dbscan: Annotated[
         bool, typer.Option("--dbscan/--no-dbscan", help="Compare DBSCAN implementations too")
     ] = True,
@@ -36,4 +42,4 @@ def bench_pipeline(
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from service.bench.pipeline import main
 
-    main(source, frames, json_path, threads, preset or ["offline"], size, dbscan)
+    main(source, frames, json_path, threads, preset or ["offline"], size, dbscan, set_)

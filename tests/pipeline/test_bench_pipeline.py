@@ -6,8 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from service.bench.pipeline import _parse_size, time_presets
+from service.bench.pipeline import _parse_size, override, time_presets
 from service.errors import InvalidInput
+from service.pipeline.config import preset
 from service.sources import open_source
 
 SAMPLE = Path(__file__).resolve().parents[1] / "data" / "sample"
@@ -29,3 +30,18 @@ def test_time_presets_reports_stages_and_frames_per_second() -> None:
     assert {"segment", "dense", "total"} <= set(fig["stage_ms_mean"])
     assert rows[-1][:3] == ["oracle", "320x240", "segments/frame"]
     assert pipe is not None and pipe.config.segmenter.type == "oracle"
+
+
+def test_set_overrides_dotted_keys_and_refuses_unknown_ones() -> None:
+    cfg = override(
+        preset("mobilesam"), ["segmenter.image_size=512", "torch_threads=2", "refine.enabled=false"]
+    )
+    assert cfg.segmenter.image_size == 512 and cfg.torch_threads == 2 and cfg.refine.enabled is False
+    for bad, msg in (
+        ("segmenter.image_sise=512", "no key 'image_sise'"),
+        ("voxel_size.x=1", "not a section"),
+        ("segmenter.image_size", "KEY=VALUE"),
+        ("segmenter.image_size=300", "multiple of 64"),
+    ):
+        with pytest.raises(InvalidInput, match=msg):
+            override(preset("mobilesam"), [bad])
