@@ -77,6 +77,10 @@ class ApiSettings(BaseModel):
     """Time limit of one read-only Cypher query."""
     cypher_row_limit: int = 1000
     """Rows returned at most by one Cypher query."""
+    cypher_max_bytes: int = 16_000_000
+    """Bytes of JSON rows one Cypher answer holds at most; past it fetching stops and the answer is an error."""
+    cypher_concurrency: int = 4
+    """Cypher queries running at once at most; more get 429 at once, so that /cypher cannot starve the API."""
     spool_dir: Path = Field(default_factory=lambda: default_state_dir() / "spool")
     """Durable ingest spool drained by the worker."""
     spool_max_frames: int = 256

@@ -31,6 +31,10 @@ class QueryRefused(SSGError):
     """A Cypher query was refused before it ran (not read-only, forbidden clause or procedure)."""
 
 
+class AnswerTooLarge(QueryRefused):
+    """A read query's answer passed the byte bound; fetching stopped and nothing was returned."""
+
+
 class QueryTimeout(SSGError):
     """A read query ran past its time limit and was stopped."""
 

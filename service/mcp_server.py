@@ -36,14 +36,13 @@ class AgentTools:
 
     def read_cypher(self, query: str, params: dict[str, Any] | None = None) -> dict[str, Any]:
         """Run one read-only Cypher query (guarded, READ transaction, timeout, row limit)."""
-        with self.runtime.reader() as reader:
-            r = reader.cypher(query, params or {})
-            return models.CypherResponse(
-                columns=r.columns,
-                rows=r.rows,
-                truncated=r.truncated,
-                row_limit=reader.limits.cypher_row_limit,
-            ).model_dump()
+        r = self.runtime.cypher(query, params or {})
+        return models.CypherResponse(
+            columns=r.columns,
+            rows=r.rows,
+            truncated=r.truncated,
+            row_limit=self.runtime.settings.api.cypher_row_limit,
+        ).model_dump()
 
     def text_query(self, map_id: str, text: str, top_k: int = 5, as_of: int | None = None) -> dict[str, Any]:
         """Objects of a map ranked by cosine similarity to a text (open-vocabulary query)."""

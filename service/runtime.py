@@ -13,14 +13,16 @@ every CLI command take what it gives instead of building their own:
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from types import TracebackType
+from typing import Any
 
 from neo4j import READ_ACCESS, Driver, Session
 
 from service.config import ModelSettings, Settings, get_settings
 from service.pipeline.protocols import TextEncoder
+from service.store.cypher_guard import CypherGate, CypherResult
 from service.store.reader import MapReader, ReadLimits, SizeCache
 from service.store.writer import MapStore
 
@@ -90,6 +92,8 @@ class Runtime:
         self.text_encoders = TextEncoders(settings.models, text_encoder_factory)
         self.sizes = SizeCache()
         self._store: MapStore | None = None
+        self._cypher_gate: CypherGate | None = None
+        self._gate_lock = threading.Lock()
 
     @classmethod
     def open(
@@ -132,18 +136,47 @@ class Runtime:
     @contextmanager
     def reader(self) -> Iterator[MapReader]:
         """The read side over one READ session, closed on exit (one per request or tool call)."""
-        api = self.settings.api
         with self.read_session() as session:
             yield MapReader(
                 session,
-                limits=ReadLimits(
-                    cypher_timeout_s=api.cypher_timeout_s, cypher_row_limit=api.cypher_row_limit
-                ),
+                limits=self.read_limits(),
                 sizes=self.sizes,
             )
 
+    def read_limits(self) -> ReadLimits:
+        """The time, row and byte limits of agents' Cypher, from the API settings."""
+        api = self.settings.api
+        return ReadLimits(
+            cypher_timeout_s=api.cypher_timeout_s,
+            cypher_row_limit=api.cypher_row_limit,
+            cypher_max_bytes=api.cypher_max_bytes,
+        )
+
+    def cypher(self, query: str, params: Mapping[str, Any]) -> CypherResult:
+        """One agent's read-only Cypher query through the process's gate (``cypher_guard.CypherGate``).
+
+        Raises:
+            Overloaded: ``api.cypher_concurrency`` queries are running.
+            QueryTimeout: no answer within ``api.cypher_timeout_s`` + 0.25 s.
+            QueryRefused: a guard or Neo4j refused it, or the answer passed ``api.cypher_max_bytes``.
+        """
+        with self._gate_lock:
+            if self._cypher_gate is None:
+                self._cypher_gate = CypherGate(self.read_session, self.settings.api.cypher_concurrency)
+            gate = self._cypher_gate
+        limits = self.read_limits()
+        return gate.run(
+            query,
+            params,
+            timeout_s=limits.cypher_timeout_s,
+            row_limit=limits.cypher_row_limit,
+            max_bytes=limits.cypher_max_bytes,
+        )
+
     def close(self) -> None:
-        """Close the driver when this runtime created it."""
+        """Stop the Cypher gate's threads; close the driver when this runtime created it."""
+        if self._cypher_gate is not None:
+            self._cypher_gate.close()
         if self._owns_driver:
             self.driver.close()
 

@@ -16,17 +16,20 @@ A query runs only when all three layers agree:
 from __future__ import annotations
 
 import base64
+import json
 import re
 import threading
 from collections import OrderedDict
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass
 from typing import Any
 
 from neo4j import Session, unit_of_work
-from neo4j.exceptions import ClientError, Neo4jError
+from neo4j.exceptions import Neo4jError
 
-from service.errors import QueryRefused, QueryTimeout
+from service.errors import AnswerTooLarge, Overloaded, QueryRefused, QueryTimeout
 
 ALLOWED_PROCEDURES: frozenset[str] = frozenset(
     {
@@ -86,6 +89,17 @@ _NAME = rf"{_IDENT}(?:\s*\.\s*{_IDENT})*"
 _CALL_PROC = re.compile(rf"\bCALL\s+({_NAME})", re.IGNORECASE)
 _FUNCTION = re.compile(rf"(?<![\w.`$])({_IDENT}(?:\s*\.\s*{_IDENT})+)\s*\(")
 _KEYWORD = re.compile(r"(?<![\w.`$:])([A-Za-z_][A-Za-z0-9_]*)(?![\w`])")
+_LINE_END = re.compile("[\n\r\u0085\u2028\u2029]")
+"""Line terminators that end a ``//`` comment in Neo4j's lexer (and a few more: ending early is the safe side)."""
+_NESTING_WORD = re.compile(r"(?<![\w.`$])(CASE|END)(?![\w`])", re.IGNORECASE)
+_PROC_ARGS = re.compile(rf"({_NAME})\s*\(")
+
+MAX_QUERY_CHARS = 10_000
+"""Longest query text the guard lets through (Neo4j's planner time grows with the pattern count)."""
+MAX_NESTING = 32
+"""Deepest nesting of ``( [ {`` and ``CASE`` the guard lets through (Neo4j's parser recurses on each level)."""
+MAX_VECTOR_K = 1000
+"""Largest ``k`` of ``db.index.vector.queryNodes`` (a huge k makes Neo4j allocate k results up front)."""
 
 
 def strip_literals(query: str) -> str:
@@ -99,8 +113,9 @@ def strip_literals(query: str) -> str:
     while i < n:
         c = query[i]
         if c == "/" and query.startswith("//", i):
-            j = query.find("\n", i)
-            i = n if j < 0 else j
+            # Neo4j ends a line comment at any line terminator, not only at \n.
+            m = _LINE_END.search(query, i)
+            i = n if m is None else m.start()
             out.append(" ")
         elif c == "/" and query.startswith("/*", i):
             j = query.find("*/", i + 2)
@@ -124,7 +139,8 @@ def strip_literals(query: str) -> str:
                 raise QueryRefused(f"unterminated `quoted name` starting at offset {i}")
             # Keep quoted names as a neutral identifier so that `db`.`labels` still reads as a dotted name.
             name = query[i + 1 : j]
-            out.append("`" + re.sub(r"[^A-Za-z0-9_.]", "_", name) + "`")
+            # Spaces around it so that a keyword written directly after a quoted name (`x`CREATE) stays visible.
+            out.append(" `" + re.sub(r"[^A-Za-z0-9_.]", "_", name) + "` ")
             i = j + 1
         else:
             out.append(c)
@@ -136,15 +152,86 @@ def _dotted(name: str) -> str:
     return ".".join(part.strip().strip("`") for part in name.split("."))
 
 
-def check_lexical(query: str) -> None:
-    """Refuse queries that are not plain read queries, by reading their text.
+def nesting_depth(code: str) -> int:
+    """The deepest nesting of brackets and ``CASE ... END`` in ``code`` (comments and literals stripped)."""
+    depth = best = 0
+    words = {m.start(): m.group(1).upper() for m in _NESTING_WORD.finditer(code)}
+    for i, c in enumerate(code):
+        word = words.get(i)
+        if c in "([{" or word == "CASE":
+            depth += 1
+            best = max(best, depth)
+        elif c in ")]}" or word == "END":
+            depth = max(0, depth - 1)
+    return best
+
+
+def _top_level_args(code: str, start: int) -> list[str]:
+    """The comma-separated arguments of a call whose ``(`` ends just before ``start``."""
+    args: list[str] = []
+    depth, begin = 0, start
+    for i in range(start, len(code)):
+        c = code[i]
+        if c in "([{":
+            depth += 1
+        elif c in ")]}":
+            if depth == 0:
+                args.append(code[begin:i].strip())
+                return args
+            depth -= 1
+        elif c == "," and depth == 0:
+            args.append(code[begin:i].strip())
+            begin = i + 1
+    args.append(code[begin:].strip())
+    return args
+
+
+def check_procedure_args(code: str, params: Mapping[str, Any]) -> None:
+    """Refuse procedure arguments that would make Neo4j allocate without bound (the vector query's ``k``).
+
+    Raises:
+        QueryRefused: ``k`` is not an integer literal or parameter in ``1..MAX_VECTOR_K``.
+    """
+    for match in _PROC_ARGS.finditer(code):
+        if _dotted(match.group(1)).lower() != "db.index.vector.querynodes":
+            continue
+        args = _top_level_args(code, match.end())
+        arg = args[1] if len(args) > 1 else ""
+        value: Any
+        if re.fullmatch(r"\d+", arg):
+            value = int(arg)
+        elif re.fullmatch(r"\$\s*[A-Za-z_][A-Za-z0-9_]*", arg):
+            value = params.get(arg[1:].strip())
+        else:
+            raise QueryRefused(
+                f"db.index.vector.queryNodes: k must be an integer literal or a $parameter, got {arg[:40]!r}"
+            )
+        if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= MAX_VECTOR_K:
+            raise QueryRefused(
+                f"db.index.vector.queryNodes: k must be an integer in 1..{MAX_VECTOR_K}, got {value!r}"
+            )
+
+
+def check_lexical(query: str, params: Mapping[str, Any] | None = None) -> None:
+    """Refuse queries that are not plain read queries, or too large or deep to parse safely, by their text.
 
     Raises:
         QueryRefused: with what was found and what is allowed.
     """
     if not query.strip():
         raise QueryRefused("empty query; expected one read-only Cypher statement")
+    if len(query) > MAX_QUERY_CHARS:
+        raise QueryRefused(
+            f"the query is {len(query)} characters long; expected at most {MAX_QUERY_CHARS} "
+            "(pass data as $parameters, not in the text)"
+        )
     code = strip_literals(query)
+    depth = nesting_depth(code)
+    if depth > MAX_NESTING:
+        raise QueryRefused(
+            f"the query nests brackets or CASE {depth} levels deep; expected at most {MAX_NESTING}"
+        )
+    check_procedure_args(code, params or {})
     if "\\" in code:
         raise QueryRefused(
             "backslash escapes outside string literals are refused; write names and keywords plainly"
@@ -330,14 +417,18 @@ def to_json(value: Any) -> Any:
 
 
 def explain(
-    session: Session, query: str, params: Mapping[str, Any]
+    session: Session, query: str, params: Mapping[str, Any], *, timeout_s: float | None = None
 ) -> tuple[str | None, Mapping[str, Any] | None]:
     """The query type and plan that ``EXPLAIN`` reports, in a READ transaction (nothing executes).
 
+    ``timeout_s`` is the server-side transaction timeout of the EXPLAIN (planning a long pattern chain takes time).
+
     Raises:
         QueryRefused: Neo4j cannot plan the query (syntax error, unknown function), with Neo4j's message.
+        QueryTimeout: planning ran past ``timeout_s``.
     """
 
+    @unit_of_work(timeout=timeout_s)
     def work(tx: Any) -> tuple[str | None, Mapping[str, Any] | None]:
         summary = tx.run("EXPLAIN " + query, dict(params)).consume()
         return summary.query_type, summary.plan
@@ -345,6 +436,10 @@ def explain(
     try:
         return session.execute_read(work)
     except Neo4jError as exc:
+        if _timed_out(exc):
+            raise QueryTimeout(
+                f"planning the query ran past its {timeout_s:g} s limit; expected a shorter query"
+            ) from exc
         raise QueryRefused(f"Neo4j refused the query: {exc.message or exc}") from exc
     except (ValueError, OverflowError, TypeError) as exc:
         # The driver cannot encode a parameter (an integer beyond 64 bits, for instance).
@@ -353,18 +448,33 @@ def explain(
         ) from exc
 
 
+def _timed_out(exc: Neo4jError) -> bool:
+    code = exc.code or ""
+    return "TransactionTimedOut" in code or "Terminated" in code
+
+
 def run_read(
-    session: Session, query: str, params: Mapping[str, Any], *, timeout_s: float, row_limit: int
+    session: Session,
+    query: str,
+    params: Mapping[str, Any],
+    *,
+    timeout_s: float,
+    row_limit: int,
+    max_bytes: int = 16_000_000,
 ) -> CypherResult:
     """Guard, then run ``query`` in a READ transaction with a timeout, returning at most ``row_limit`` rows.
 
+    The EXPLAIN and the run each carry the server-side transaction timeout ``timeout_s``; fetching stops when the
+    JSON of the rows fetched so far passes ``max_bytes`` (the transaction rolls back without pulling the rest).
+
     Raises:
         QueryRefused: a guard refused the query, or Neo4j reported an error (its message is kept).
+        AnswerTooLarge: the answer passed ``max_bytes``.
         QueryTimeout: the query ran past ``timeout_s`` and the server stopped it.
     """
-    check_lexical(query)
+    check_lexical(query, params)
     if not _VERDICTS.known_read_only(query):
-        query_type, plan = explain(session, query, params)
+        query_type, plan = explain(session, query, params, timeout_s=timeout_s)
         check_plan(query_type, plan)
         _VERDICTS.remember(query)
 
@@ -373,26 +483,98 @@ def run_read(
         result = tx.run(query, dict(params))
         columns = list(result.keys())
         rows: list[list[Any]] = []
+        n_bytes = 0
         for record in result:
             if len(rows) >= row_limit:
                 raise _RowLimitReached(columns, rows)
-            rows.append([to_json(v) for v in record.values()])
+            row = [to_json(v) for v in record.values()]
+            n_bytes += len(json.dumps(row, default=str))
+            if n_bytes > max_bytes:
+                raise AnswerTooLarge(
+                    f"the answer passed {max_bytes:,} bytes at row {len(rows) + 1}; fetching stopped and no rows "
+                    "are returned; expected a smaller answer (add LIMIT, return fewer or smaller properties)"
+                )
+            rows.append(row)
         return CypherResult(columns=columns, rows=rows, truncated=False)
 
     try:
         return session.execute_read(work)
     except _RowLimitReached as stop:
         return CypherResult(columns=stop.columns, rows=stop.rows, truncated=True)
-    except ClientError as exc:
-        code = exc.code or ""
-        if "TransactionTimedOut" in code or "Terminated" in code:
+    except Neo4jError as exc:
+        if _timed_out(exc):
             raise QueryTimeout(
                 f"the query ran past its {timeout_s:g} s limit and was stopped; expected a query that finishes "
                 "in time (add LIMIT, filter on map_id, use indexes)"
             ) from exc
         raise QueryRefused(f"Neo4j refused the query: {exc.message or exc}") from exc
-    except Neo4jError as exc:
-        code = exc.code or ""
-        if "TransactionTimedOut" in code or "Terminated" in code:
-            raise QueryTimeout(f"the query ran past its {timeout_s:g} s limit and was stopped") from exc
-        raise QueryRefused(f"Neo4j refused the query: {exc.message or exc}") from exc
+
+
+class CypherGate:
+    """At most ``max_concurrent`` agents' queries at once, each answered by its deadline, on threads of its own.
+
+    A query runs on one of the gate's threads in a session of its own; the caller waits ``deadline_s`` at most
+    and then gets :class:`QueryTimeout` even if Neo4j has not answered (a parser or planner that never returns).
+    A slot is freed only when its query really ends (the server-side transaction timeout stops it), so a flood of
+    hostile queries holds ``max_concurrent`` slots at most and every caller beyond them gets :class:`Overloaded`
+    at once: the API's other endpoints keep their threads and their Neo4j connections.
+
+    Args:
+        open_session: opens the READ session a query runs in (closed when the query ends).
+        max_concurrent: queries running at once at most.
+    """
+
+    def __init__(self, open_session: Callable[[], Session], max_concurrent: int = 4) -> None:
+        self._open_session = open_session
+        self.max_concurrent = max_concurrent
+        self._slots = threading.BoundedSemaphore(max_concurrent)
+        self._pool = ThreadPoolExecutor(max_workers=max_concurrent, thread_name_prefix="cypher")
+
+    def run(
+        self,
+        query: str,
+        params: Mapping[str, Any],
+        *,
+        timeout_s: float,
+        row_limit: int,
+        max_bytes: int,
+        deadline_s: float | None = None,
+    ) -> CypherResult:
+        """:func:`run_read` under the gate; the answer comes by ``deadline_s`` (default ``timeout_s + 0.25``).
+
+        Raises:
+            Overloaded: ``max_concurrent`` queries are running.
+            QueryTimeout: no answer by the deadline.
+            QueryRefused, AnswerTooLarge: as :func:`run_read`.
+        """
+        if not self._slots.acquire(blocking=False):
+            raise Overloaded(
+                f"{self.max_concurrent} Cypher queries are already running; retry in a moment",
+                retry_after_s=1.0,
+            )
+
+        def job() -> CypherResult:
+            try:
+                with self._open_session() as session:
+                    return run_read(
+                        session, query, params, timeout_s=timeout_s, row_limit=row_limit, max_bytes=max_bytes
+                    )
+            finally:
+                self._slots.release()
+
+        try:
+            future = self._pool.submit(job)
+        except BaseException:
+            self._slots.release()
+            raise
+        wait_s = timeout_s + 0.25 if deadline_s is None else deadline_s
+        try:
+            return future.result(timeout=wait_s)
+        except FutureTimeout as exc:
+            raise QueryTimeout(
+                f"no answer within {wait_s:g} s (guard, EXPLAIN, run and fetch together); the query was "
+                "abandoned and the server stops it at its transaction timeout"
+            ) from exc
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)

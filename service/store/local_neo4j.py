@@ -151,6 +151,7 @@ def _write_conf(data_dir: Path, port: int, pagecache: str, auth: bool, tx_timeou
         "server.https.enabled=false",
         f"server.memory.pagecache.size={pagecache}",
         f"db.transaction.timeout={tx_timeout}",
+        "db.memory.transaction.max=1g",
         "db.tx_log.rotation.retention_policy=256M size",
         f"dbms.security.auth_enabled={'true' if auth else 'false'}",
         "dbms.usage_report.enabled=false",

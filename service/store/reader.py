@@ -74,6 +74,7 @@ class ReadLimits:
 
     cypher_timeout_s: float = 5.0
     cypher_row_limit: int = 1000
+    cypher_max_bytes: int = 16_000_000
 
 
 def read_spec(tx: ManagedTransaction, map_id: str) -> tuple[MapSpec, Record]:
@@ -367,6 +368,7 @@ class MapReader:
             params,
             timeout_s=self.limits.cypher_timeout_s,
             row_limit=self.limits.cypher_row_limit,
+            max_bytes=self.limits.cypher_max_bytes,
         )
 
     def introspect(self) -> dict[str, Any]:

@@ -166,9 +166,9 @@ def test_explain_verdict_is_remembered_per_query_text(driver, monkeypatch) -> No
     calls: list[str] = []
     real = cypher_guard.explain
 
-    def counting(session, query, params):
+    def counting(session, query, params, **kw):
         calls.append(query)
-        return real(session, query, params)
+        return real(session, query, params, **kw)
 
     monkeypatch.setattr(cypher_guard, "explain", counting)
     monkeypatch.setattr(cypher_guard, "_VERDICTS", cypher_guard._ReadOnlyVerdicts(capacity=1))
