@@ -10,9 +10,65 @@ import numpy as np
 
 from service.errors import InvalidInput
 from service.records import Frame
+from service.sources import base as sources
 
 MAX_SIDE = 8192
 """Largest accepted image side, pixels."""
+MAX_MATRIX_CHARS = 4096
+"""Longest accepted JSON text of a pose or intrinsics matrix."""
+
+
+def image_size(data: bytes, what: str) -> tuple[int, int]:
+    """(width, height) of a PNG or JPEG read from its header only (nothing is decoded).
+
+    Raises:
+        InvalidInput: not a PNG or JPEG, or a side outside 8..MAX_SIDE pixels.
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(io.BytesIO(data)) as img:
+            w, h = img.size
+            fmt = img.format
+    except Image.DecompressionBombError as exc:
+        raise InvalidInput(
+            f"{what}'s header claims more than {2 * (Image.MAX_IMAGE_PIXELS or 0)} pixels; expected sides between 8 "
+            f"and {MAX_SIDE} pixels"
+        ) from exc
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
+        raise InvalidInput(f"{what} cannot be decoded: {exc}; expected a PNG or JPEG image") from exc
+    if fmt not in ("PNG", "JPEG", "MPO"):
+        raise InvalidInput(f"{what} is {fmt}; expected a PNG or JPEG image")
+    if max(w, h) > MAX_SIDE or min(w, h) < 8:
+        raise InvalidInput(f"{what} is {w}x{h}; expected sides between 8 and {MAX_SIDE} pixels")
+    return int(w), int(h)
+
+
+def _npy_header(data: bytes) -> tuple[tuple[int, ...], np.dtype]:
+    """Shape and dtype of an ``.npy`` from its header, checked against the bytes that follow it.
+
+    Raises:
+        InvalidInput: an unreadable header, a side beyond MAX_SIDE, or fewer bytes than the header claims.
+    """
+    buf = io.BytesIO(data)
+    try:
+        version = np.lib.format.read_magic(buf)
+        if version == (1, 0):
+            shape, _, dtype = np.lib.format.read_array_header_1_0(buf)
+        else:
+            shape, _, dtype = np.lib.format.read_array_header_2_0(buf)
+    except (ValueError, OSError, SyntaxError) as exc:
+        raise InvalidInput(f"depth .npy header cannot be read: {exc}") from exc
+    if len(shape) != 2 or max(shape, default=0) > MAX_SIDE:
+        raise InvalidInput(
+            f"depth .npy header claims shape {shape}; expected (H, W) with sides of at most {MAX_SIDE}"
+        )
+    need = int(np.prod(shape)) * dtype.itemsize
+    if len(data) - buf.tell() < need:
+        raise InvalidInput(
+            f"depth .npy header claims shape {shape} ({need} bytes) but {len(data) - buf.tell()} follow it"
+        )
+    return shape, dtype
 
 
 def decode_rgb(data: bytes) -> np.ndarray:
@@ -25,6 +81,7 @@ def decode_rgb(data: bytes) -> np.ndarray:
 
     if not data:
         raise InvalidInput("rgb is empty; expected a PNG or JPEG colour image")
+    image_size(data, "rgb")
     img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise InvalidInput("rgb cannot be decoded; expected a PNG or JPEG colour image")
@@ -52,6 +109,7 @@ def decode_depth(data: bytes, filename: str, depth_scale: float | None) -> np.nd
     if not data:
         raise InvalidInput("depth is empty; expected a 16-bit PNG or a float32 .npy")
     if data[:6] == b"\x93NUMPY":
+        _npy_header(data)
         try:
             arr = np.load(io.BytesIO(data), allow_pickle=False)
         except (ValueError, OSError) as exc:
@@ -64,6 +122,7 @@ def decode_depth(data: bytes, filename: str, depth_scale: float | None) -> np.nd
         if depth_scale not in (None, 1.0):
             raise InvalidInput("depth_scale applies to 16-bit PNG depth; a float32 .npy is already in metres")
     elif data[:8] == b"\x89PNG\r\n\x1a\n":
+        image_size(data, "depth")
         img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
         if img is None or img.dtype != np.uint16 or img.ndim != 2:
             got = "undecodable" if img is None else f"{img.dtype} with shape {img.shape}"
@@ -90,10 +149,15 @@ def parse_matrix(text: str, shape: tuple[int, int], what: str) -> np.ndarray:
     Raises:
         InvalidInput: not JSON, wrong shape, non-finite values.
     """
+    if len(text) > MAX_MATRIX_CHARS:
+        raise InvalidInput(
+            f"{what} is {len(text)} characters long; expected a {shape[0]}x{shape[1]} JSON array of at most "
+            f"{MAX_MATRIX_CHARS} characters"
+        )
     try:
         value = json.loads(text)
         arr = np.asarray(value, dtype=np.float64)
-    except (ValueError, TypeError) as exc:
+    except (ValueError, TypeError, RecursionError) as exc:
         raise InvalidInput(
             f"{what} is not a JSON array of numbers: {exc}; expected {shape[0]}x{shape[1]}"
         ) from exc
@@ -106,7 +170,8 @@ def parse_matrix(text: str, shape: tuple[int, int], what: str) -> np.ndarray:
 
 
 def check_pose(T: np.ndarray) -> None:
-    """A rigid camera-to-world transform: orthonormal rotation with det +1, last row [0, 0, 0, 1].
+    """A rigid camera-to-world transform: orthonormal rotation with det +1, last row [0, 0, 0, 1], and the file
+    readers' checks (``service.sources.base.check_pose``: finite, translation within ``MAX_TRANSLATION_M``).
 
     Raises:
         InvalidInput: with the violated property.
@@ -121,10 +186,12 @@ def check_pose(T: np.ndarray) -> None:
         )
     if np.linalg.det(R) < 0:
         raise InvalidInput("pose rotation has determinant -1 (a reflection); expected a proper rotation")
+    sources.check_pose(T, "pose")
 
 
 def check_intrinsics(K: np.ndarray, width: int, height: int) -> None:
-    """Pinhole intrinsics: fx, fy > 0, zero skew row, last row [0, 0, 1], principal point inside the image.
+    """Pinhole intrinsics: zero skew row, last row [0, 0, 1], principal point inside the image, and the file
+    readers' checks (``service.sources.base.check_intrinsics``: finite, fx, fy within ``FOCAL_RANGE_PX``).
 
     Raises:
         InvalidInput: with the violated property.
@@ -135,6 +202,7 @@ def check_intrinsics(K: np.ndarray, width: int, height: int) -> None:
         raise InvalidInput(f"intrinsics focal lengths fx={K[0, 0]}, fy={K[1, 1]}; expected positive pixels")
     if not (0 <= K[0, 2] <= width and 0 <= K[1, 2] <= height):
         raise InvalidInput(f"principal point ({K[0, 2]}, {K[1, 2]}) lies outside the {width}x{height} image")
+    sources.check_intrinsics(K, "intrinsics")
 
 
 def build_frame(

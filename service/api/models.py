@@ -117,7 +117,7 @@ class TextQuery(BaseModel):
     text: str = Field(min_length=1, max_length=1000, examples=["a red mug"])
     top_k: int = Field(default=5, ge=1, le=100)
     as_of: int | None = Field(
-        default=None, ge=0, description="rank objects alive as of this frame; null: now"
+        default=None, ge=0, le=2**62, description="rank objects alive as of this frame; null: now"
     )
 
 

@@ -53,6 +53,12 @@ class FrameSelection:
         return list(range(self.start, end, self.stride))
 
 
+MAX_TRANSLATION_M = 1.0e4
+"""Largest plausible camera position coordinate, metres (10 km): beyond it voxel keys overflow and clustering fails."""
+FOCAL_RANGE_PX = (1.0, 1.0e5)
+"""Plausible focal lengths fx, fy, pixels (a 1-pixel focal length is a 180-degree view; 1e5 a 0.4-degree one)."""
+
+
 def check_pose(T: np.ndarray, where: str) -> Float[np.ndarray, "4 4"]:
     """A camera-to-world pose as float64, or ``InvalidInput`` when it is not a finite rigid transform.
 
@@ -74,6 +80,12 @@ def check_pose(T: np.ndarray, where: str) -> Float[np.ndarray, "4 4"]:
         raise InvalidInput(f"{where}: pose is not rigid (rotation part not orthonormal with det 1)")
     if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=1e-6):
         raise InvalidInput(f"{where}: pose's last row must be [0, 0, 0, 1], got {T[3].tolist()}")
+    t_max = float(np.abs(T[:3, 3]).max())
+    if t_max > MAX_TRANSLATION_M:
+        raise InvalidInput(
+            f"{where}: pose translation {T[:3, 3].tolist()} is beyond {MAX_TRANSLATION_M:g} m; "
+            "expected metres of a room- or building-scale scene"
+        )
     return T
 
 
@@ -87,6 +99,11 @@ def check_intrinsics(K: np.ndarray, where: str) -> Float[np.ndarray, "3 3"]:
     if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
         raise InvalidInput(
             f"{where}: intrinsics must be a finite 3x3 matrix with fx, fy > 0, got {K.tolist()}"
+        )
+    lo, hi = FOCAL_RANGE_PX
+    if not (lo <= K[0, 0] <= hi and lo <= K[1, 1] <= hi):
+        raise InvalidInput(
+            f"{where}: focal lengths fx={K[0, 0]:g}, fy={K[1, 1]:g} px are outside the plausible {lo:g}..{hi:g} px"
         )
     return K
 
