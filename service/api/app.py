@@ -99,6 +99,7 @@ def _lifespan(
 
 def _add_middleware(app: FastAPI, settings: Settings) -> None:
     app.add_middleware(middleware.UploadLimit, max_bytes=int(settings.api.max_upload_mb * 1e6))
+    app.add_middleware(middleware.KeyBeforeBody)  # added last: runs first, before the upload is read
     if settings.api.cors_origins:
         app.add_middleware(
             CORSMiddleware,

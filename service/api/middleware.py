@@ -1,7 +1,9 @@
-"""The API's middleware: the upload limit (413 before a body is read into memory) and request timing."""
+"""The API's middleware: the key check and the upload limit (401/403 and 413 before a body is read into memory) and
+request timing."""
 
 from __future__ import annotations
 
+import re
 import time
 from collections.abc import Callable
 from typing import Any
@@ -62,6 +64,41 @@ class UploadLimit:
 
 class _BodyTooLarge(Exception):
     pass
+
+
+_WRITE_BODY = re.compile(r"^/maps/[^/]+/frames/?$")
+
+
+class KeyBeforeBody:
+    """ASGI middleware: check the API key of a request that carries a body before the body is read.
+
+    A frame upload without a write key, or any body with an unknown or revoked key, is answered 401/403 from its
+    headers alone (the route's own auth dependency runs only after FastAPI has read the whole form). Requests
+    without a body pass through to the route's dependencies unchanged.
+    """
+
+    def __init__(self, app: Any) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] != "http" or scope.get("method") in ("GET", "HEAD", "OPTIONS"):
+            await self.app(scope, receive, send)
+            return
+        from service.api.deps import AuthError, require
+        from service.api.security import Role
+
+        path = scope.get("path", "")
+        needed = (
+            Role.admin if path.startswith("/admin") else Role.write if _WRITE_BODY.match(path) else Role.read
+        )
+        try:
+            require(needed)(Request(scope))
+        except AuthError as exc:
+            headers = {"WWW-Authenticate": "Bearer"} if exc.status == 401 else None
+            kind = "Unauthorized" if exc.status == 401 else "Forbidden"
+            await error_response(exc.status, kind, str(exc), headers)(scope, receive, send)
+            return
+        await self.app(scope, receive, send)
 
 
 def install_timing(app: FastAPI) -> None:

@@ -123,3 +123,33 @@ def test_readers_and_ingest_share_the_plausible_ranges() -> None:
     Kf[0, 0] = Kf[1, 1] = FOCAL_RANGE_PX[0] / 2
     with pytest.raises(InvalidInput, match="plausible"):
         check_intrinsics(Kf, "k")
+
+
+def test_the_key_is_checked_before_the_body_is_read(client, map_id, auth) -> None:
+    read_chunks = 0
+
+    def body():
+        nonlocal read_chunks
+        yield b'--xx\r\nContent-Disposition: form-data; name="rgb"; filename="a.png"\r\n\r\n'
+        for _ in range(1000):
+            read_chunks += 1
+            yield b"x" * 60_000
+        yield b"\r\n--xx--\r\n"
+
+    ctype = {"content-type": "multipart/form-data; boundary=xx"}
+    cases = [
+        ({}, 401, "needs an API key with role 'write'"),
+        ({"Authorization": "Bearer not-a-key"}, 401, "not valid"),
+        (auth["read"], 403, "needs role 'write'"),
+    ]
+    for headers, status, needle in cases:
+        read_chunks = 0
+        r = client.post(f"/maps/{map_id}/frames", content=body(), headers={**ctype, **headers})
+        assert r.status_code == status, r.text
+        assert needle in r.json()["detail"]
+        assert read_chunks < 1000  # the 60 MB body was not read whole
+    r = client.post("/cypher", json={"query": "RETURN 1 AS x"}, headers={"Authorization": "Bearer nope"})
+    assert r.status_code == 401
+    assert (
+        client.post("/cypher", json={"query": "RETURN 1 AS x"}).status_code == 200
+    )  # open reads on loopback
