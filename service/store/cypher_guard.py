@@ -92,7 +92,6 @@ _KEYWORD = re.compile(r"(?<![\w.`$:])([A-Za-z_][A-Za-z0-9_]*)(?![\w`])")
 _LINE_END = re.compile("[\n\r\u0085\u2028\u2029]")
 """Line terminators that end a ``//`` comment in Neo4j's lexer (and a few more: ending early is the safe side)."""
 _NESTING_WORD = re.compile(r"(?<![\w.`$])(CASE|END)(?![\w`])", re.IGNORECASE)
-_PROC_ARGS = re.compile(rf"({_NAME})\s*\(")
 
 MAX_QUERY_CHARS = 10_000
 """Longest query text the guard lets through (Neo4j's planner time grows with the pattern count)."""
@@ -192,7 +191,7 @@ def check_procedure_args(code: str, params: Mapping[str, Any]) -> None:
     Raises:
         QueryRefused: ``k`` is not an integer literal or parameter in ``1..MAX_VECTOR_K``.
     """
-    for match in _PROC_ARGS.finditer(code):
+    for match in _FUNCTION.finditer(code):
         if _dotted(match.group(1)).lower() != "db.index.vector.querynodes":
             continue
         args = _top_level_args(code, match.end())
