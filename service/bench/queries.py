@@ -37,14 +37,21 @@ def _check_labels(frames: list[Any], labels: list[Any], tol: float = 0.01) -> No
             )
 
 
-def _map(frames: list[Any], name: str, threads: int, up: tuple[float, float, float] | None) -> dict[str, Any]:
+def _map(
+    frames: list[Any],
+    name: str,
+    threads: int,
+    up: tuple[float, float, float] | None,
+    assignments: list[str] | None = None,
+) -> dict[str, Any]:
+    from service.bench.pipeline import override
     from service.mapping.config import MappingConfig
     from service.mapping.mapper import Mapper
     from service.pipeline.config import preset
     from service.pipeline.pipeline import Pipeline
     from service.records import MapSpec
 
-    cfg = preset(name).model_copy(update={"torch_threads": threads})
+    cfg = override(preset(name), assignments or []).model_copy(update={"torch_threads": threads})
     if up is not None:
         cfg = cfg.model_copy(update={"support_split": cfg.support_split.model_copy(update={"up": up})})
     pipe = Pipeline.from_config(cfg)
@@ -147,6 +154,7 @@ def main(
     up: tuple[float, float, float] | None = None,
     json_path: Path | None = None,
     picture: Path | None = None,
+    assignments: list[str] | None = None,
 ) -> dict[str, Any]:
     import torch
 
@@ -157,11 +165,18 @@ def main(
     _, labels = load_labels(labels_path)
     frames = list(open_source(source))
     _check_labels(frames, labels)
-    figures: dict[str, Any] = {"source": source, "labels": str(labels_path), "k": k, "frames": len(frames)}
+    figures: dict[str, Any] = {
+        "source": source,
+        "labels": str(labels_path),
+        "k": k,
+        "frames": len(frames),
+        "up": list(up) if up else None,
+        "set": assignments or [],
+    }
     runs: dict[str, dict[str, Any]] = {}
     rows = []
     for name in presets:
-        run = _map(frames, name, threads, up)
+        run = _map(frames, name, threads, up, assignments)
         objs = run["state"].objects
         text = run["pipe"].text_encoder().encode_text([lab.query for lab in labels])
         results = rank_queries(

@@ -20,6 +20,10 @@ def bench_queries(
     picture: Annotated[
         Path | None, typer.Option("--picture", help="Write the top-k crops (PNG) here")
     ] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="Config override KEY=VALUE, dotted (semantic.features=crop); repeatable"),
+    ] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="Write the figures as JSON here.")] = None,
 ) -> None:
     """Plain text queries for labelled objects: rank of the first hit, objects in the map, frames/s."""
@@ -37,4 +41,14 @@ def bench_queries(
             raise InvalidInput(f"--up must be three numbers 'x,y,z', got {up!r}") from None
         up_vec = (x, y, z)
     names = [p.strip() for p in presets.split(",") if p.strip()]
-    main(source, labels, names, k=k, threads=threads, up=up_vec, json_path=json_path, picture=picture)
+    main(
+        source,
+        labels,
+        names,
+        k=k,
+        threads=threads,
+        up=up_vec,
+        json_path=json_path,
+        picture=picture,
+        assignments=set_,
+    )

@@ -26,7 +26,9 @@ def demo(
     height: Annotated[int, typer.Option(help="Image height.")] = 480,
     noise: Annotated[int, typer.Option(help="Sensor noise level 0-3.")] = 1,
     map_id: Annotated[str, typer.Option("--map-id", help="Map to write.")] = "demo",
-    preset: Annotated[str, typer.Option(help="Perception preset: offline, oracle or paper.")] = "offline",
+    preset: Annotated[
+        str, typer.Option(help="Perception preset: offline, mobilesam, oracle or paper.")
+    ] = "offline",
     port: Annotated[int, typer.Option(help="Port of the API started at the end.")] = 8000,
     serve: Annotated[
         bool, typer.Option("--serve/--no-serve", help="Keep the API running after the examples.")

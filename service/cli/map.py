@@ -20,7 +20,10 @@ def map_command(
     map_id: Annotated[str, typer.Option("--map-id", help="The map to write (created on first use).")],
     preset: Annotated[
         str,
-        typer.Option("--preset", help="Perception preset: offline (CPU, shipped weights), paper, oracle."),
+        typer.Option(
+            "--preset",
+            help="Perception preset: offline (CPU, shipped weights), mobilesam (CPU, MobileSAM), paper, oracle.",
+        ),
     ] = "offline",
     config: Annotated[
         Path | None,

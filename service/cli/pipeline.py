@@ -10,7 +10,7 @@ import typer
 
 def pipeline(
     source: Annotated[str, typer.Option("--source", help="FORMAT:PATH, e.g. sim:tests/data/sample")],
-    preset: Annotated[str, typer.Option("--preset", help="offline, paper or oracle")] = "offline",
+    preset: Annotated[str, typer.Option("--preset", help="offline, mobilesam, paper or oracle")] = "offline",
     config: Annotated[
         Path | None, typer.Option("--config", help="YAML/JSON pipeline config (replaces --preset)")
     ] = None,
