@@ -12,6 +12,14 @@ NEO4J_URI=$uri $SSG bench store --objects 10000 --dim 512 --json "$OUT/store.jso
 $SSG neo4j stop --data var/bench-neo4j-512 >/dev/null
 $SSG bench mapping --json "$OUT/mapping.json"
 $SSG bench pipeline --json "$OUT/pipeline.json"
+# MobileSAM (the checkpoint set-up fetched) beside the offline preset at both sizes, and its 512 input.
+$SSG bench pipeline --preset mobilesam --preset offline --size 320x240 --size 640x480 --frames 4 --no-dbscan \
+  --json "$OUT/pipeline_mobilesam.json"
+$SSG bench pipeline --preset mobilesam --size 320x240 --frames 4 --no-dbscan --set segmenter.image_size=512 \
+  --json "$OUT/pipeline_mobilesam_512.json"
+# Text queries for the labelled objects of the real kitchen frames (world up is about -y there).
+$SSG bench queries --source tum:../shared/data/redkitchen-b --labels tests/data/redkitchen_labels.json \
+  --presets offline,mobilesam --up 0,-1,0 --json "$OUT/queries_redkitchen.json"
 $SSG bench encoders --json "$OUT/encoders.json"
 $SSG bench api --json "$OUT/api.json"
 # Association quality: five seeds at noise 0 and 1 (40 frames, 320x240), both presets, three refinement modes.
