@@ -152,6 +152,13 @@ class Runtime:
             cypher_max_bytes=api.cypher_max_bytes,
         )
 
+    def cypher_gate(self) -> CypherGate:
+        """The process's gate of agents' Cypher (created on first use)."""
+        with self._gate_lock:
+            if self._cypher_gate is None:
+                self._cypher_gate = CypherGate(self.read_session, self.settings.api.cypher_concurrency)
+            return self._cypher_gate
+
     def cypher(self, query: str, params: Mapping[str, Any]) -> CypherResult:
         """One agent's read-only Cypher query through the process's gate (``cypher_guard.CypherGate``).
 
@@ -160,10 +167,7 @@ class Runtime:
             QueryTimeout: no answer within ``api.cypher_timeout_s`` + 0.25 s.
             QueryRefused: a guard or Neo4j refused it, or the answer passed ``api.cypher_max_bytes``.
         """
-        with self._gate_lock:
-            if self._cypher_gate is None:
-                self._cypher_gate = CypherGate(self.read_session, self.settings.api.cypher_concurrency)
-            gate = self._cypher_gate
+        gate = self.cypher_gate()
         limits = self.read_limits()
         return gate.run(
             query,

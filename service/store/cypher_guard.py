@@ -528,6 +528,13 @@ class CypherGate:
         self.max_concurrent = max_concurrent
         self._slots = threading.BoundedSemaphore(max_concurrent)
         self._pool = ThreadPoolExecutor(max_workers=max_concurrent, thread_name_prefix="cypher")
+        self._running = 0
+        self._count_lock = threading.Lock()
+
+    def running(self) -> int:
+        """Queries holding a slot now (abandoned ones included until they end)."""
+        with self._count_lock:
+            return self._running
 
     def run(
         self,
@@ -552,6 +559,9 @@ class CypherGate:
                 retry_after_s=1.0,
             )
 
+        with self._count_lock:
+            self._running += 1
+
         def job() -> CypherResult:
             try:
                 with self._open_session() as session:
@@ -559,11 +569,15 @@ class CypherGate:
                         session, query, params, timeout_s=timeout_s, row_limit=row_limit, max_bytes=max_bytes
                     )
             finally:
+                with self._count_lock:
+                    self._running -= 1
                 self._slots.release()
 
         try:
             future = self._pool.submit(job)
         except BaseException:
+            with self._count_lock:
+                self._running -= 1
             self._slots.release()
             raise
         wait_s = timeout_s + 0.25 if deadline_s is None else deadline_s
