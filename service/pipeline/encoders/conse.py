@@ -160,7 +160,8 @@ class ConSEConfig(BaseModel):
     """Which class probabilities a mask's embedding mixes: ``dense``, the per-cell probabilities of the
     frame's one backbone pass pooled inside the mask (MaskCLIP's way); ``crop``, the classifier's own
     decision on the mask's crop (ConceptGraphs' way: one more backbone pass per mask, batched; pixels
-    outside the mask set to grey); ``mix``, the mean of the two distributions."""
+    outside the mask set to grey); ``mix``, the mean of the two distributions. ``dense`` is the default: on the
+    labelled kitchen objects (``ssg bench queries``, offline masks) it put 2 of 9 in the top 3, ``crop`` 1."""
     crop_size: int = Field(default=224, ge=32)
     """Side of the square a mask's crop is resized to (EfficientNet-Lite0 was trained at 224)."""
     crop_padding: float = Field(default=0.15, ge=0, le=1)
