@@ -7,6 +7,8 @@ tenth frame, CLOSE_BY edges), committed through ``MapStore.commit_frame`` and ke
 complete). The API runs with uvicorn in a child process on 127.0.0.1; Debian's Chromium, driven by Playwright,
 opens ``/console?map=...`` at 1280x800:
 
+The maps are reused by the next run; ``--fresh`` makes them again (after a change of the graph's format).
+
 - **load**: navigation start to the page's ready mark (map list, frames, the scene fetched and drawn, the first
   status poll), median of ``loads`` fresh pages; with the scene request's duration and size;
 - **timeline step**: moving the slider to the middle frame until that frame's scene is drawn;
@@ -44,7 +46,7 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def ensure_bench_map(runtime: Runtime, n_objects: int, seed: int = 0) -> str:
+def ensure_bench_map(runtime: Runtime, n_objects: int, seed: int = 0, fresh: bool = False) -> str:
     """Create (or reuse) the map ``bench-console-<n>`` with ``n_objects`` objects; returns its id."""
     from service.bench.synthetic_map import SyntheticMap
     from service.records import MapSpec
@@ -59,7 +61,7 @@ def ensure_bench_map(runtime: Runtime, n_objects: int, seed: int = 0) -> str:
     frames = -(-n_objects // NEW_PER_FRAME)
     with runtime.reader() as reader:
         summary = next((m for m in reader.list_maps() if m.map_id == map_id), None)
-    if summary is not None and summary.last_frame == frames - 1:
+    if summary is not None and summary.last_frame == frames - 1 and not fresh:
         return map_id
     if summary is not None:
         store.delete_map(map_id)  # an interrupted set-up: start again
@@ -110,7 +112,9 @@ def _measure(browser: Any, base: str, map_id: str, loads: int, seconds: float) -
             page.context.close()
         page = browser.new_context(viewport={"width": 1280, "height": 800}).new_page()
         page.goto(f"{base}/console?map={map_id}")
-        page.wait_for_selector("body[data-ready=true]", timeout=300_000)
+        page.wait_for_selector("body[data-ready=true], [data-testid=toast]:not([hidden])", timeout=300_000)
+        if page.get_attribute("body", "data-ready") != "true":
+            raise RuntimeError(f"the console failed on {map_id}: {page.get_by_test_id('toast').inner_text()}")
         load_ms.append(float(page.evaluate("Number(document.body.dataset.readyMs)")))
         scene.append(page.evaluate(_SCENE_TIMING))
     assert page is not None
@@ -156,6 +160,7 @@ def run(
     loads: int = 3,
     seconds: float = 6.0,
     json_path: Path | None = None,
+    fresh: bool = False,
 ) -> dict[str, Any]:
     """Run the benchmark and print its table; returns the figures (also written to ``json_path``)."""
     from playwright.sync_api import sync_playwright
@@ -165,7 +170,7 @@ def run(
         raise InvalidInput("Chromium is not installed; run ./ssg.sh setup (apt-get install chromium)")
     with Runtime.open(settings) as runtime:
         t0 = time.perf_counter()
-        maps = {n: ensure_bench_map(runtime, n) for n in sizes}
+        maps = {n: ensure_bench_map(runtime, n, fresh=fresh) for n in sizes}
         setup_s = time.perf_counter() - t0
     port = _free_port()
     api = settings.api.model_copy(update={"host": "127.0.0.1", "port": port, "open_reads": True})

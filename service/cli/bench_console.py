@@ -19,6 +19,7 @@ def bench_console(
     seconds: Annotated[
         float, typer.Option(min=2, max=120, help="Seconds of spinning per frame-rate measure.")
     ] = 6.0,
+    fresh: Annotated[bool, typer.Option(help="Make the bench maps again instead of reusing them.")] = False,
 ) -> None:
     """Page load, a timeline step and the 3D view's frame rate at each map size (maps bench-console-N, kept)."""
     from service.bench.console import run
@@ -31,4 +32,4 @@ def bench_console(
         raise InvalidInput(f"--sizes must be integers separated by commas, got {sizes!r}") from exc
     if not size_list or any(n < 100 or n > 50_000 for n in size_list):
         raise InvalidInput("--sizes must be between 100 and 50000 objects each")
-    run(get_settings(), sizes=size_list, loads=loads, seconds=seconds, json_path=json_path)
+    run(get_settings(), sizes=size_list, loads=loads, seconds=seconds, json_path=json_path, fresh=fresh)
