@@ -78,6 +78,11 @@ def oriented_boxes(
     return desc[:, 0:3].astype(np.float64), desc[:, 6:9].astype(np.float64), yaw
 
 
+def _mm(v: Float[np.ndarray, "3"]) -> list[float]:
+    """Coordinates rounded to 0.1 mm: a scene of 10,000 objects is half the bytes with 4 decimals, not 17."""
+    return [round(float(x), 4) for x in v]
+
+
 def build_scene(scene: Scene, point_budget: int) -> models.ScenePublic:
     """The scene's response: thinned points (voxel centres, metres) and a box per object."""
     clouds = scene.clouds
@@ -97,9 +102,9 @@ def build_scene(scene: Scene, point_budget: int) -> models.ScenePublic:
     for i, c in enumerate(clouds):
         j = box_of.get(i)
         obb = (
-            models.OrientedBox(center=centres[j].tolist(), size=sizes[j].tolist(), yaw=float(yaws[j]))
+            models.OrientedBox(center=_mm(centres[j]), size=_mm(sizes[j]), yaw=round(float(yaws[j]), 5))
             if j is not None
-            else models.OrientedBox(center=c.centroid.tolist(), size=[0.0, 0.0, 0.0], yaw=0.0)
+            else models.OrientedBox(center=_mm(c.centroid), size=[0.0, 0.0, 0.0], yaw=0.0)
         )
         objects.append(
             models.SceneObject(
@@ -107,9 +112,9 @@ def build_scene(scene: Scene, point_budget: int) -> models.ScenePublic:
                 first_frame=c.first_frame,
                 last_frame=c.last_frame,
                 n_obs=c.n_obs,
-                centroid=[float(v) for v in c.centroid],
-                bbox_min=[float(v) for v in c.bbox_min],
-                bbox_max=[float(v) for v in c.bbox_max],
+                centroid=_mm(c.centroid),
+                bbox_min=_mm(c.bbox_min),
+                bbox_max=_mm(c.bbox_max),
                 obb=obb,
                 n_voxels=len(c.cells),
                 n_points=int(counts[i]),

@@ -60,7 +60,9 @@ export class MapView {
   constructor(canvas, container) {
     this.canvas = canvas;
     this.container = container;
-    this.renderer = new WebGLRenderer({ canvas, antialias: true });
+    // No multisampling: it costs more than the view gains from it (points, thin lines), most of all in a
+    // software renderer (headless Chromium here: 2.4 -> 3.9 frames/s at 100,000 points).
+    this.renderer = new WebGLRenderer({ canvas, antialias: false });
     this.renderer.setPixelRatio(Math.min(window.devicePixelRatio || 1, 2));
     this.scene = new Scene();
     this.scene.background = new Color(0x14171c);
@@ -113,7 +115,9 @@ export class MapView {
     pg.setAttribute("position", new BufferAttribute(pos, 3));
     pg.setAttribute("color", new BufferAttribute(new Float32Array(n * 3), 3));
     const thinning = n > 0 ? Math.sqrt(Math.max(1, scene.n_voxels / n)) : 1;
-    const size = scene.voxel_size * 1.4 * thinning;
+    // Thinned points are drawn larger so that surfaces stay closed, up to 1.5 times (software renderers pay
+    // for every covered pixel).
+    const size = scene.voxel_size * 1.4 * Math.min(1.5, thinning);
     this.layers.points = new Points(pg, new PointsMaterial({ size, vertexColors: true, sizeAttenuation: true }));
     this._raycaster.params.Points.threshold = size * 0.75;
 
