@@ -27,6 +27,7 @@ from service.cli.bench_pipeline import bench_pipeline
 from service.cli.bench_predicates import bench_predicates
 from service.cli.bench_queries import bench_queries
 from service.cli.bench_store import bench_store
+from service.cli.train_predicates import train_predicates
 
 app = typer.Typer(
     name="ssg",
@@ -39,6 +40,9 @@ bench_app = typer.Typer(
     help="Benchmarks: each prints a table and, with --json PATH, writes its figures.", no_args_is_help=True
 )
 app.add_typer(bench_app, name="bench")
+train_app = typer.Typer(help="Training of learned models on generated scenes.", no_args_is_help=True)
+app.add_typer(train_app, name="train")
+train_app.command("predicates")(train_predicates)
 bench_app.command("store")(bench_store)
 bench_app.command("mapping")(bench_mapping)
 bench_app.command("api")(bench_api)

@@ -375,3 +375,96 @@ def test_mapper_with_auto_up_estimates_the_axis_from_the_map() -> None:
     assert m.up is not None and np.allclose(m.up, (0.0, -1.0, 0.0), atol=1e-6)
     live = {(p.subject, p.predicate, p.object) for p in m.state().predicates}
     assert ("m:O3", "STANDING_ON", "m:O2") in live  # the mug on the table, measured along -y
+
+
+# ------------------------------------------------------------------------------------- GNN training
+
+
+def _scene_frame(objs: list[ObjectState], live: tuple[Predicate, ...] = ()):
+    """A frame whose segments are the objects themselves, every near pair a candidate (labels: the rules')."""
+    from service.mapping.predicates.gnn import encode_frame
+
+    segs = [
+        dataclasses.replace(
+            syn.box_segment([0, 0, 0], [0.02, 0.02, 0.02], o.dense, o.semantic, V2),
+            voxels=o.voxels,
+            points=((o.voxels + 0.5) * V2).astype(np.float32),
+            centroid=o.centroid,
+            bbox_min=o.bbox_min,
+            bbox_max=o.bbox_max,
+        )
+        for o in objs
+    ]
+    g = syn.local_graph(0, segs)
+    pad = 0.1
+    touching = np.array(
+        [
+            (i, j)
+            for i, a in enumerate(objs)
+            for j, b in enumerate(objs)
+            if i < j
+            and np.all(a.bbox_min - pad <= b.bbox_max + pad)
+            and np.all(b.bbox_min - pad <= a.bbox_max + pad)
+        ],
+        np.int64,
+    )
+    g = dataclasses.replace(g, touching=touching)
+    ids = tuple(o.id for o in objs)
+    ctx = PredicateContext(0, g, ids, tuple((ids[i], ids[j]) for i, j in touching), tuple(objs), live, V2)
+    frame, directed = encode_frame(ctx, D, {p: torch.zeros(50) for p in PREDICATES} | _glove(), seed=0)
+    truth = {(p.subject, p.predicate, p.object) for p in RulesPredicateModel().predict(ctx)}
+    truth |= {(o, p, s) for s, p, o in truth if p in ("TOUCHING", "CLOSE_BY")}
+    y = np.zeros((len(directed), len(PREDICATES)), np.float32)
+    for k, (i, j) in enumerate(directed):
+        for c, label in enumerate(PREDICATES):
+            y[k, c] = float((ids[i], label, ids[j]) in truth)
+    return dataclasses.replace(frame, labels=torch.from_numpy(y)), directed, ctx
+
+
+def _glove() -> dict[str, torch.Tensor]:
+    v = label_embeddings(PREDICATES)
+    return {p: torch.from_numpy(v[i]) for i, p in enumerate(PREDICATES)}
+
+
+def test_heterogeneous_batching_offsets_indices_and_keeps_each_frame_alone() -> None:
+    from service.mapping.predicates.gnn import GnnArch, PredicateGNN, collate, forward_frame
+
+    objs = _scene()
+    f1, _, _ = _scene_frame(objs[:6])
+    f2, _, _ = _scene_frame(objs, live=(Predicate(MUG, "STANDING_ON", TABLE, 0.9, "rules"),))
+    b = collate([f1, f2])
+    nl1, ng1 = f1.local[0].shape[0], f1.glob[0].shape[0]
+    assert b.local[0].shape == (nl1 + f2.local[0].shape[0], 256, 3)
+    assert b.glob[1].shape == (ng1 + f2.glob[0].shape[0], 11)
+    assert b.edges.shape == (2, f1.n_edges + f2.n_edges) and b.labels.shape == (b.n_edges, len(PREDICATES))
+    assert b.gg.shape == (2, 1) and b.gg_label.shape == (1, 50)
+    # The second frame's indices are shifted by the first frame's node counts; no edge crosses frames.
+    assert torch.equal(b.edges[:, f1.n_edges :], f2.edges + nl1)
+    assert torch.equal(b.lg[:, f1.lg.shape[1] :], f2.lg + torch.tensor([[nl1], [ng1]]))
+    assert int(b.ll[:, : f1.ll.shape[1]].max()) < nl1 <= int(b.ll[:, f1.ll.shape[1] :].min())
+    torch.manual_seed(0)
+    model = PredicateGNN(GnnArch(dense_dim=D, hidden=16, point_dim=8)).eval()
+    with torch.no_grad():
+        both = forward_frame(model, b)
+        alone = torch.cat([forward_frame(model, f1), forward_frame(model, f2)])
+    assert torch.allclose(both, alone, atol=1e-5)
+
+
+def test_training_loop_overfits_a_tiny_dataset() -> None:
+    from service.mapping.predicates.gnn import GnnArch
+    from service.mapping.predicates.training import evaluate, train
+
+    frame, _, _ = _scene_frame(_scene())
+    assert frame.labels is not None and frame.labels.sum() >= 8
+    arch = GnnArch(dense_dim=D, hidden=32, point_dim=16)
+    model, rows, _ = train([frame], [], arch, epochs=60, lr=1e-2, batch_frames=1, seed=3)
+    _, mean_recall, pair_acc, per = evaluate(model, [frame])
+    assert mean_recall >= 0.95 and pair_acc >= 0.9, (mean_recall, pair_acc, per)
+    assert rows[-1].train_loss < rows[0].train_loss
+    # The same seed gives the same weights.
+    again, _, _ = train([frame], [], arch, epochs=3, lr=5e-3, batch_frames=1, seed=3)
+    first, _, _ = train([frame], [], arch, epochs=3, lr=5e-3, batch_frames=1, seed=3)
+    assert all(
+        torch.equal(a, b)
+        for a, b in zip(again.state_dict().values(), first.state_dict().values(), strict=True)
+    )

@@ -352,13 +352,21 @@ def collate(frames: list[FrameGraph]) -> FrameGraph:
 
 
 def encode_frame(
-    ctx: PredicateContext, dense_dim: int, label_vectors: dict[str, Tensor], seed: int = 0
+    ctx: PredicateContext,
+    dense_dim: int,
+    label_vectors: dict[str, Tensor],
+    seed: int = 0,
+    cache: dict[tuple, tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> tuple[FrameGraph, list[tuple[int, int]]] | None:
     """The network's input for one frame's context, and the (subject, object) segment index of each edge.
 
     Local edges are this frame's candidate segment pairs whose objects form a pair of ``ctx``; each is
     classified in both directions. Points and descriptors are taken in the up frame (``ctx.up``), so a
     rotated world gives the same input. ``None`` when the frame has no such edge.
+
+    ``cache``: per node, (sample, descriptor) keyed by the node's sampling key and its voxels' content (a
+    CRC of the bytes and the count), so an object unchanged since the last frame is not sampled again; a
+    content key makes the result the same with or without the cache.
     """
     from service.mapping.predicates.rules import up_rotation
 
@@ -384,12 +392,21 @@ def encode_frame(
     def nodes(voxel_sets: list[np.ndarray], keys: list[str], dense: list[np.ndarray]):
         pts, desc = [], []
         for v, key in zip(voxel_sets, keys, strict=True):
-            c = (np.asarray(v, np.float64).reshape(-1, 3) + 0.5) * vs
-            if rot is not None:
-                c = c @ rot.T
-            d = node_descriptor(c, vs)
-            pts.append(sample_points(c, d[0:3], 1.0, key, seed, centres=True))
-            desc.append(d)
+            arr = np.ascontiguousarray(np.asarray(v).reshape(-1, 3))
+            ck = (key, arr.shape[0], arr.dtype.str, zlib.crc32(arr.tobytes()), ctx.up, vs, seed)
+            hit = cache.get(ck) if cache is not None else None
+            if hit is None:
+                c = (arr.astype(np.float64) + 0.5) * vs
+                if rot is not None:
+                    c = c @ rot.T
+                d = node_descriptor(c, vs)
+                hit = (sample_points(c, d[0:3], 1.0, key, seed, centres=True), d)
+                if cache is not None:
+                    if len(cache) > 20000:
+                        cache.clear()
+                    cache[ck] = hit
+            pts.append(hit[0])
+            desc.append(hit[1])
         n = len(voxel_sets)
         return (
             torch.from_numpy(np.stack(pts) if n else np.zeros((0, N_POINTS, 3), np.float32)),
@@ -447,6 +464,7 @@ class GnnPredicateModel:
         self._labels = model.arch.predicates
         # GloVe vectors of the labels the global layer can carry (all known predicates).
         self._label_vec = {p: torch.from_numpy(label_vectors[i]) for i, p in enumerate(PREDICATES)}
+        self._nodes: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
     @classmethod
     def from_config(cls, config: GnnPredicateConfig) -> GnnPredicateModel:
@@ -457,7 +475,7 @@ class GnnPredicateModel:
     @torch.no_grad()
     def predict(self, ctx: PredicateContext) -> tuple[Predicate, ...]:
         """At most one predicate per pair of ``ctx`` (class docstring)."""
-        enc = encode_frame(ctx, self.model.arch.dense_dim, self._label_vec, self.config.seed)
+        enc = encode_frame(ctx, self.model.arch.dense_dim, self._label_vec, self.config.seed, self._nodes)
         if enc is None:
             return ()
         g, directed = enc
