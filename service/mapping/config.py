@@ -137,8 +137,9 @@ class GnnPredicateConfig(_Strict):
     """The paper's heterogeneous GraphSAGE predicate network (Section 4), from a trained checkpoint."""
 
     type: Literal["gnn"] = "gnn"
-    checkpoint: Path
-    """A ``.safetensors`` file written by ``service.mapping.predicates.gnn.save_checkpoint``."""
+    checkpoint: Path = Path(__file__).resolve().parent / "predicates" / "weights" / "ipp_gnn.safetensors"
+    """A ``.safetensors`` file written by ``service.mapping.predicates.gnn.save_checkpoint``; default: the
+    checkpoint trained by ``ssg train predicates`` that ships in the package (its README has the command)."""
     threshold: float = Field(default=0.5, ge=0.0, le=1.0)
     """Sigmoid probability above which a label is emitted (multilabel: an edge may get none)."""
     glove_dir: Path | None = None

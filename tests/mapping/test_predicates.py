@@ -468,3 +468,23 @@ def test_training_loop_overfits_a_tiny_dataset() -> None:
         torch.equal(a, b)
         for a, b in zip(again.state_dict().values(), first.state_dict().values(), strict=True)
     )
+
+
+def test_gnn_config_defaults_to_the_packaged_checkpoint() -> None:
+    from service.mapping.predicates.gnn import PACKAGED_CHECKPOINT, default_checkpoint
+
+    cfg = MappingConfig.model_validate({"predicates": {"type": "gnn"}})
+    assert cfg.predicates.checkpoint == default_checkpoint()
+    assert default_checkpoint().name == PACKAGED_CHECKPOINT and default_checkpoint().parent.name == "weights"
+
+
+def test_packaged_checkpoint_loads_with_its_training_record() -> None:
+    from service.mapping.predicates.gnn import checkpoint_metadata, default_checkpoint, load_checkpoint
+
+    path = default_checkpoint()
+    assert path.stat().st_size <= 5 * 2**20
+    model = load_checkpoint(path)
+    assert model.arch.predicates == PREDICATES
+    meta = checkpoint_metadata(path)
+    assert meta["training"]["seed"] == 0 and meta["training"]["scenes"] == 6
+    assert 0.0 < meta["validation"]["mean_recall"] <= 1.0

@@ -48,8 +48,8 @@ PACKAGED_CHECKPOINT = "ipp_gnn.safetensors"
 
 
 def default_checkpoint() -> Path:
-    """The packaged checkpoint's path (it may be absent in a checkout that has not trained one)."""
-    return Path(__file__).resolve().parent / "weights" / PACKAGED_CHECKPOINT
+    """The packaged checkpoint's path (``GnnPredicateConfig``'s default)."""
+    return GnnPredicateConfig().checkpoint
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,36 @@
+"""The pooling of ``ssg bench predicates``: counts summed over sequences, not recalls averaged."""
+
+from __future__ import annotations
+
+import pytest
+
+from service.bench.predicates import SceneResult, pool
+
+
+def _scene(
+    n_gt: int, hits20: int, hits50: int, per: dict[str, tuple[int, int]], ms: list[float], edges: list[int]
+):
+    return SceneResult(
+        n_gt=n_gt,
+        hits={20: hits20, 50: hits50},
+        per_predicate_hits={p: h for p, (h, _) in per.items()},
+        per_predicate_gt={p: n for p, (_, n) in per.items()},
+        confusion={"STANDING_ON": {"STANDING_ON": per.get("STANDING_ON", (0, 0))[0]}},
+        ms=ms,
+        edges=edges,
+        f1=1.0,
+    )
+
+
+def test_pool_sums_counts_over_sequences() -> None:
+    a = _scene(10, 5, 8, {"STANDING_ON": (6, 8), "CLOSE_BY": (2, 2)}, [1.0, 3.0], [10, 30])
+    b = _scene(30, 10, 15, {"STANDING_ON": (9, 10), "INSIDE": (6, 20)}, [2.0], [0])
+    f = pool([a, b])
+    assert f["n_gt"] == 40 and f["sequences"] == 2
+    assert f["R@20"] == pytest.approx(15 / 40) and f["R@50"] == pytest.approx(23 / 40)
+    assert f["per_predicate_R@50"] == pytest.approx({"CLOSE_BY": 1.0, "INSIDE": 0.3, "STANDING_ON": 15 / 18})
+    assert f["mR@50"] == pytest.approx((1.0 + 0.3 + 15 / 18) / 3)
+    assert f["confusion"] == {"STANDING_ON": {"STANDING_ON": 15}}
+    assert f["frames_timed"] == 3 and f["ms_per_frame_p50"] == 2.0
+    # Frames without edges do not enter the per-50-edges figure: 1 ms / 10 edges and 3 ms / 30 edges -> 5 ms.
+    assert f["ms_per_50_edges_p50"] == pytest.approx(5.0)
