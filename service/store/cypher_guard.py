@@ -500,6 +500,11 @@ def run_read(
         return session.execute_read(work)
     except _RowLimitReached as stop:
         return CypherResult(columns=stop.columns, rows=stop.rows, truncated=True)
+    except (ValueError, OverflowError, TypeError) as exc:
+        # A parameter the driver cannot encode, on a query text whose verdict was remembered (no EXPLAIN ran).
+        raise QueryRefused(
+            f"a parameter cannot be sent to Neo4j: {exc}; expected JSON values within 64-bit range"
+        ) from exc
     except Neo4jError as exc:
         if _timed_out(exc):
             raise QueryTimeout(

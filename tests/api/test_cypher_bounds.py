@@ -213,3 +213,10 @@ def test_health_answers_while_hostile_queries_hold_every_cypher_slot(driver, tmp
     assert max(health_times) < 1.0
     assert sorted(set(statuses)) == [429, 504]
     assert max(elapsed for _, elapsed in answers) < timeout_s + 1.0
+
+
+def test_out_of_range_parameter_on_a_remembered_query_is_400(client) -> None:
+    q = "RETURN $p AS remembered_x"
+    assert client.post("/cypher", json={"query": q, "params": {"p": [[1]]}}).status_code == 200
+    r = client.post("/cypher", json={"query": q, "params": {"p": 2**70}})
+    assert r.status_code == 400 and "64-bit" in r.json()["detail"]
