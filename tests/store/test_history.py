@@ -209,3 +209,19 @@ def test_load_state_round_trips_bit_exactly(store, history) -> None:
             assert a.dtype == b.dtype and a.shape == b.shape, name
             assert a.tobytes() == b.tobytes(), name  # bit-exact, not merely close
     assert state.predicates == (Predicate(f"{mid}:O3", "LYING_ON", f"{mid}:O1", 0.7, "rules"),)
+
+
+def test_frame_changes_list_an_object_created_and_absorbed_in_the_same_frame(store, reader, spec) -> None:
+    mid = spec.map_id
+    o = lambda *a, **kw: _obj(mid, *a, **kw)  # noqa: E731
+    deltas = [
+        FrameDelta(frame_info(0), (_seg(mid, 0, 0, 0),), (f"{mid}:O0",), (o(0, 0, 0, 1),)),
+        # O1 is created by S1 of frame 1 and merged into O0 by the refinement of that same frame.
+        FrameDelta(frame_info(1), (_seg(mid, 1, 0, 0), _seg(mid, 1, 1, 1)), (f"{mid}:O1",),
+                   (o(1, 1, 1, 1, retired=1), o(0, 0, 1, 3)), merges=(Merge(f"{mid}:O1", f"{mid}:O0"),)),
+    ]  # fmt: skip
+    for d in deltas:
+        assert store.commit_frame(mid, d).applied
+    c1 = reader.frame_changes(mid, 1)
+    assert c1.created == (f"{mid}:O1",)
+    assert c1.merged == (Merge(f"{mid}:O1", f"{mid}:O0"),)
