@@ -37,10 +37,10 @@ class _Timed:
     inner: Any
     ms: list[float] = field(default_factory=list)
     edges: list[int] = field(default_factory=list)
+    source: str = field(init=False)
 
-    @property
-    def source(self) -> str:
-        return str(self.inner.source)
+    def __post_init__(self) -> None:
+        self.source = str(self.inner.source)
 
     def predict(self, ctx):
         t = time.perf_counter()

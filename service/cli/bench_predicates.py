@@ -50,7 +50,7 @@ def bench_predicates(
     from service.mapping.predicates.gnn import default_checkpoint
 
     seed_list = _ints(seeds) or list(HELD_OUT_SEEDS)
-    configs = {}
+    configs: dict[str, RulesPredicateConfig | GnnPredicateConfig] = {}
     for m in [x.strip() for x in models.split(",") if x.strip()]:
         if m == "rules":
             configs[m] = RulesPredicateConfig()

@@ -55,7 +55,7 @@ def train_predicates(
 
     from service.bench.predicates import HELD_OUT_SEEDS
     from service.bench.scenes import SceneKey, perceived
-    from service.mapping.predicates.gnn import GnnArch, default_checkpoint, save_checkpoint
+    from service.mapping.predicates.gnn import FrameGraph, GnnArch, default_checkpoint, save_checkpoint
     from service.mapping.predicates.training import EpochRow, label_vectors, scene_frames, train
 
     torch.set_num_threads(1)
@@ -68,7 +68,8 @@ def train_predicates(
     n_val = max(1, round(scenes * val_share)) if val_share > 0 else 0
     val_keys = set(keys[scenes - n_val :])
     lv = label_vectors()
-    train_frames, val_frames = [], []
+    train_frames: list[FrameGraph] = []
+    val_frames: list[FrameGraph] = []
     dense_dim = None
     preset_list = [p.strip() for p in presets.split(",") if p.strip()]
     t0 = time.perf_counter()

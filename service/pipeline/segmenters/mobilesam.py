@@ -403,7 +403,7 @@ def uncovered_components(
     Shapes:
         masks: (N, H, W), labels: (H, W) int (0 = none) -> (K, H, W)
     """
-    covered = masks.any(axis=0) if len(masks) else np.zeros(labels.shape, bool)
+    covered = np.asarray(masks.any(axis=0)) if len(masks) else np.zeros(labels.shape, bool)
     n = int(labels.max()) + 1
     total = np.bincount(labels.ravel(), minlength=n)
     free = np.bincount(labels[~covered], minlength=n)
