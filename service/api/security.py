@@ -3,7 +3,8 @@
 A key is ``ssg_`` followed by 32 random bytes (base64url); only its SHA-256 is stored (a key has 256 bits of
 entropy, so a slow password hash adds nothing). The key file is JSON, written atomically with mode 0600.
 
-Policy: ``/health`` and ``/ready`` are open; reads (``GET``, queries, Cypher) need the ``read`` role unless
+Policy: ``/health``, ``/ready`` and the API's description (``/docs``, ``/redoc``, ``/openapi.json``: no map data)
+are open; reads (``GET``, queries, Cypher) need the ``read`` role unless
 reads are open (by default: when the API is bound to loopback); ingest needs ``write``; ``/admin/*`` needs
 ``admin``. Roles are ordered: ``admin`` > ``write`` > ``read``.
 """

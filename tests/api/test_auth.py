@@ -31,7 +31,10 @@ def _frame_parts() -> dict[str, object]:
 
 def _call(c: TestClient, kind: str, map_id: str, headers: dict[str, str]) -> int:
     if kind == "open":
-        return c.get("/health", headers=headers).status_code
+        # The API's description (no map data) is open, like the health checks.
+        codes = {c.get(path, headers=headers).status_code for path in ("/health", "/docs", "/openapi.json")}
+        assert len(codes) == 1, codes
+        return codes.pop()
     if kind == "read":
         codes = {
             c.get(f"/maps/{map_id}", headers=headers).status_code,
