@@ -21,7 +21,7 @@ from jaxtyping import Float
 from neo4j import ManagedTransaction, Record, Session
 
 import cypher
-from service.errors import NotFound
+from service.errors import InvalidInput, NotFound
 from service.ids import FrameUid, ObjectId, SegmentId
 from service.records import PREDICATES, MapSpec, Merge, Predicate
 from service.store import codec, rows
@@ -192,11 +192,18 @@ class MapReader:
 
         Raises:
             NotFound: no such map.
+            InvalidInput: ``frame_idx`` is past the map's last committed frame (that map does not exist yet).
         """
         self.get_map(map_id)
         if frame_idx is None:
             out = [rows.snapshot_now(r) for r in self._records("store/objects_current", map_id=map_id)]
         else:
+            last = self.last_frame(map_id)
+            if last is None or frame_idx > last:
+                raise InvalidInput(
+                    f"as_of {frame_idx} is past the last committed frame of map {map_id} ({last}); "
+                    "expected a committed frame index, or no as_of for the map now"
+                )
             found = self._records("store/objects_as_of", map_id=map_id, n=frame_idx)
             out = [snap for r in found if (snap := rows.snapshot_as_of(r)) is not None]
         return sorted(out, key=lambda s: ObjectId.sort_key(s.id))

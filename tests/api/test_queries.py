@@ -107,6 +107,8 @@ def test_objects_list_and_filters(client, seeded) -> None:
     assert as_of0["as_of"] == 0 and [o["id"] for o in as_of0["objects"]] == [seeded.mug, seeded.table]
     as_of1 = [o["id"] for o in client.get(base, params={"as_of": 1}).json()["objects"]]
     assert as_of1 == [seeded.mug, seeded.table, seeded.chair, seeded.mug_dup]
+    future = client.get(base, params={"as_of": 10**6})
+    assert future.status_code == 422 and "past the last committed frame" in future.json()["detail"]
     near1 = client.get(base, params={"as_of": 1, "near": "1,0,0.8", "radius": 0.1}).json()["objects"]
     assert [o["id"] for o in near1] == [seeded.mug, seeded.mug_dup]
     for bad in (

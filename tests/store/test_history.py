@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from service.bench.synthetic_map import frame_info
-from service.errors import NotFound
+from service.errors import InvalidInput, NotFound
 from service.records import DESCRIPTOR_DIM, FrameDelta, Merge, ObjectState, Predicate, SegmentRecord
 from service.store.models import MergeEvent, Observation, SegmentRef
 
@@ -225,3 +225,10 @@ def test_frame_changes_list_an_object_created_and_absorbed_in_the_same_frame(sto
     c1 = reader.frame_changes(mid, 1)
     assert c1.created == (f"{mid}:O1",)
     assert c1.merged == (Merge(f"{mid}:O1", f"{mid}:O0"),)
+
+
+def test_as_of_past_the_last_frame_is_refused(reader, history) -> None:
+    mid, _ = history
+    with pytest.raises(InvalidInput, match=r"as_of 7 is past the last committed frame of map .* \(6\)"):
+        reader.objects_as_of(mid, 7)
+    assert [s.id for s in reader.objects_as_of(mid, 6)] == [s.id for s in reader.objects_as_of(mid)]
