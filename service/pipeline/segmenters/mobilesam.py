@@ -36,20 +36,26 @@ from jaxtyping import Bool, Float
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from service.errors import InvalidInput, ModelUnavailable
-from service.pipeline.encoders.images import check_rgb, resolve_device, to_tensor
+from service.pipeline.encoders.images import check_rgb, resolve_device
 from service.pipeline.protocols import Masks
 from service.pipeline.refine import depth_edges
 from service.pipeline.segmenters.geometric import GeometricConfig, GeometricSegmenter
 from service.pipeline.segmenters.mobilesam_weights import CHECKPOINT_SHA256, default_checkpoint, verify
-from service.pipeline.segmenters.sam import mask_boxes, point_grid, stability_scores
+from service.pipeline.segmenters.sam import (
+    PIXEL_MEAN,
+    PIXEL_STD,
+    mask_boxes,
+    pixel_stats,
+    point_grid,
+    sam_input,
+    stability_scores,
+)
 from service.records import Frame
 
 if TYPE_CHECKING:
     import torch
 
 # SAM normalises with the ImageNet statistics in 0..255 units (mobile_sam/build_sam.py).
-_PIXEL_MEAN = (123.675, 116.28, 103.53)
-_PIXEL_STD = (58.395, 57.12, 57.375)
 _PATCH = 16
 """Input pixels per embedding cell (TinyViT's stride)."""
 
@@ -215,8 +221,8 @@ def build_model(image_size: int) -> Any:
         image_encoder=encoder,
         prompt_encoder=prompt,
         mask_decoder=decoder,
-        pixel_mean=list(_PIXEL_MEAN),
-        pixel_std=list(_PIXEL_STD),
+        pixel_mean=list(PIXEL_MEAN),
+        pixel_std=list(PIXEL_STD),
     )
     return sam.eval()
 
@@ -428,28 +434,13 @@ class MobileSamSegmenter:
         self._model.image_encoder.to(self._dtype)
         self._size = config.image_size
         self._proposer = GeometricSegmenter(config.proposals) if config.prompts == "proposals" else None
-        self._mean = torch.tensor(_PIXEL_MEAN, device=self.device).view(1, 3, 1, 1) / 255.0
-        self._std = torch.tensor(_PIXEL_STD, device=self.device).view(1, 3, 1, 1) / 255.0
+        self._mean, self._std = pixel_stats(self.device)
         self._lock = threading.Lock()
         self.last_timings_ms: dict[str, float] = {}
         """Time of each step of the last ``segment`` call (encoder, prompts, decoder, select, upsample)."""
 
     def _preprocess(self, rgb: np.ndarray) -> tuple[torch.Tensor, tuple[int, int]]:
-        """Longest side resized to the encoder's input size, normalised, padded bottom-right to a square.
-
-        Shapes:
-            rgb: (H, W, 3) -> (1, 3, S, S), (h', w') the resized size inside it
-        """
-        import torch.nn.functional as F
-
-        h, w = rgb.shape[:2]
-        scale = self._size / max(h, w)
-        nh, nw = max(1, round(h * scale)), max(1, round(w * scale))
-        x = to_tensor(rgb, self.device)
-        x = F.interpolate(x, size=(nh, nw), mode="bilinear", antialias=True, align_corners=False)
-        x = (x - self._mean) / self._std
-        x = F.pad(x, (0, self._size - nw, 0, self._size - nh))
-        return x, (nh, nw)
+        return sam_input(rgb, self._size, self._mean, self._std)
 
     def embed(self, rgb: np.ndarray) -> torch.Tensor:
         """The image embedding of one frame.

@@ -29,8 +29,40 @@ if TYPE_CHECKING:
     import torch
 
 # SAM normalises with the ImageNet statistics in 0..255 units (segment_anything/modeling/sam.py).
-_PIXEL_MEAN = (123.675, 116.28, 103.53)
-_PIXEL_STD = (58.395, 57.12, 57.375)
+PIXEL_MEAN = (123.675, 116.28, 103.53)
+PIXEL_STD = (58.395, 57.12, 57.375)
+
+
+def sam_input(
+    rgb: np.ndarray, size: int, mean: torch.Tensor, std: torch.Tensor
+) -> tuple[torch.Tensor, tuple[int, int]]:
+    """A SAM-family encoder's input: longest side resized to ``size``, normalised, padded bottom-right to a square.
+
+    Args:
+        mean, std: SAM's pixel statistics on the model's device (``pixel_stats``).
+
+    Shapes:
+        rgb: (H, W, 3) -> (1, 3, S, S), (h', w') the resized size inside it
+    """
+    import torch.nn.functional as F
+
+    h, w = rgb.shape[:2]
+    scale = size / max(h, w)
+    nh, nw = max(1, round(h * scale)), max(1, round(w * scale))
+    x = to_tensor(rgb, str(mean.device))
+    x = F.interpolate(x, size=(nh, nw), mode="bilinear", antialias=True, align_corners=False)
+    x = (x - mean) / std
+    x = F.pad(x, (0, size - nw, 0, size - nh))
+    return x, (nh, nw)
+
+
+def pixel_stats(device: torch.device | str) -> tuple[torch.Tensor, torch.Tensor]:
+    """SAM's pixel mean and standard deviation in 0..1 units, shaped (1, 3, 1, 1) for ``sam_input``."""
+    import torch
+
+    mean = torch.tensor(PIXEL_MEAN, device=device).view(1, 3, 1, 1) / 255.0
+    std = torch.tensor(PIXEL_STD, device=device).view(1, 3, 1, 1) / 255.0
+    return mean, std
 
 
 class SamConfig(BaseModel):
@@ -160,25 +192,10 @@ class SamSegmenter:
         self._model.vision_encoder.to(self._dtype)
         size = model.config.vision_config.image_size
         self._size = int(size if isinstance(size, int) else size[0])
-        self._mean = torch.tensor(_PIXEL_MEAN, device=self.device).view(1, 3, 1, 1) / 255.0
-        self._std = torch.tensor(_PIXEL_STD, device=self.device).view(1, 3, 1, 1) / 255.0
+        self._mean, self._std = pixel_stats(self.device)
 
     def _preprocess(self, rgb: np.ndarray) -> tuple[torch.Tensor, tuple[int, int]]:
-        """Longest side resized to the encoder's input size, normalised, padded bottom-right to a square.
-
-        Shapes:
-            rgb: (H, W, 3) -> (1, 3, S, S), (h', w') the resized size inside it
-        """
-        import torch.nn.functional as F
-
-        h, w = rgb.shape[:2]
-        scale = self._size / max(h, w)
-        nh, nw = max(1, round(h * scale)), max(1, round(w * scale))
-        x = to_tensor(rgb, self.device)
-        x = F.interpolate(x, size=(nh, nw), mode="bilinear", antialias=True, align_corners=False)
-        x = (x - self._mean) / self._std
-        x = F.pad(x, (0, self._size - nw, 0, self._size - nh))
-        return x, (nh, nw)
+        return sam_input(rgb, self._size, self._mean, self._std)
 
     def segment(self, frame: Frame) -> Masks:
         """Automatic masks of the frame's image at its resolution, scored by predicted IoU.
