@@ -149,7 +149,7 @@ def _serve(settings: Settings, port: int) -> None:
     uvicorn.run(create_app(settings), host="127.0.0.1", port=port, log_level="warning", access_log=False)
 
 
-def _wait_ready(base: str, timeout_s: float = 120.0) -> None:
+def wait_ready(base: str, timeout_s: float = 120.0) -> None:
     import httpx
 
     deadline = time.monotonic() + timeout_s
@@ -279,7 +279,7 @@ def run(
     server = _start_server(settings, port)
     base = f"http://127.0.0.1:{port}"
     try:
-        _wait_ready(base)
+        wait_ready(base)
         rows = _measure(base, maps, queries, figures)
         load = asyncio.run(_load(base, maps, clients, duration_s))
         figures["load"] = load

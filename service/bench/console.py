@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from service.bench.api import wait_ready
 from service.bench.report import print_table, write_json
 from service.config import Settings
 from service.errors import InvalidInput
@@ -82,20 +83,6 @@ def _serve(settings: Settings, port: int) -> None:
     from service.api.app import create_app
 
     uvicorn.run(create_app(settings), host="127.0.0.1", port=port, log_level="warning", access_log=False)
-
-
-def _wait_ready(base: str, timeout_s: float = 120.0) -> None:
-    import httpx
-
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(base + "/ready", timeout=2).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.3)
-    raise RuntimeError(f"the API at {base} did not become ready in {timeout_s:g} s")
 
 
 _SCENE_TIMING = """() => {
@@ -181,7 +168,7 @@ def run(
     base = f"http://127.0.0.1:{port}"
     figures: dict[str, Any] = {"setup_s": setup_s, "viewport": [1280, 800], "sizes": {}}
     try:
-        _wait_ready(base)
+        wait_ready(base)
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=chromium, headless=True, args=CHROMIUM_ARGS)
             figures["chromium"] = browser.version

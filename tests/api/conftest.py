@@ -81,7 +81,8 @@ def _obj(
     )
 
 
-def _seg(map_id: str, frame: int, j: int, o: ObjectState) -> SegmentRecord:
+def segment_of(map_id: str, frame: int, j: int, o: ObjectState, n_points: int | None = None) -> SegmentRecord:
+    """Segment ``j`` of ``frame`` observing ``o`` with its geometry and features (``n_points``: 100 + j)."""
     return SegmentRecord(
         id=f"{map_id}:F{frame}:S{j}",
         object_id=o.id,
@@ -89,7 +90,7 @@ def _seg(map_id: str, frame: int, j: int, o: ObjectState) -> SegmentRecord:
         bbox_min=o.bbox_min,
         bbox_max=o.bbox_max,
         descriptor=o.descriptor,
-        n_points=100 + j,
+        n_points=100 + j if n_points is None else n_points,
         view_score=0.5,
         pixel_box=(0, 0, 10, 10),
         dense=o.dense,
@@ -140,7 +141,7 @@ def seed_map(
         map_id,
         FrameDelta(
             frame=_info(0),
-            segments=(_seg(map_id, 0, 0, mug), _seg(map_id, 0, 1, table)),
+            segments=(segment_of(map_id, 0, 0, mug), segment_of(map_id, 0, 1, table)),
             created=(mug.id, table.id),
             objects=(mug, table),
             predicates=(Predicate(mug.id, "STANDING_ON", table.id, 0.9),),
@@ -152,7 +153,7 @@ def seed_map(
         map_id,
         FrameDelta(
             frame=_info(1),
-            segments=(_seg(map_id, 1, 0, chair), _seg(map_id, 1, 1, dup)),
+            segments=(segment_of(map_id, 1, 0, chair), segment_of(map_id, 1, 1, dup)),
             created=(chair.id, dup.id),
             objects=(chair, dup),
         ),
@@ -164,7 +165,7 @@ def seed_map(
         map_id,
         FrameDelta(
             frame=_info(2),
-            segments=(_seg(map_id, 2, 0, lamp), _seg(map_id, 2, 1, mug2)),
+            segments=(segment_of(map_id, 2, 0, lamp), segment_of(map_id, 2, 1, mug2)),
             created=(lamp.id,),
             objects=(lamp, dup_retired, mug2),
             merges=(Merge(absorbed=dup.id, into=mug.id),),

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from service.records import FrameDelta, FrameInfo, MapSpec, Merge, ObjectState, Predicate, SegmentRecord
-from tests.api.conftest import E, FakeTextEncoder, concept_vectors, make_settings
+from tests.api.conftest import E, FakeTextEncoder, concept_vectors, make_settings, segment_of
 
 VOXEL = 0.05
 D = 16
@@ -80,20 +80,7 @@ def _state(oid: str, frame: int, cells: np.ndarray, emb: np.ndarray, **kw: Any) 
 
 
 def _segment(map_id: str, frame: int, j: int, o: ObjectState) -> SegmentRecord:
-    return SegmentRecord(
-        id=f"{map_id}:F{frame}:S{j}",
-        object_id=o.id,
-        centroid=o.centroid,
-        bbox_min=o.bbox_min,
-        bbox_max=o.bbox_max,
-        descriptor=o.descriptor,
-        n_points=len(o.voxels),
-        view_score=0.5,
-        pixel_box=(0, 0, 10, 10),
-        dense=o.dense,
-        semantic=o.semantic,
-        voxels=o.voxels,
-    )
+    return segment_of(map_id, frame, j, o, n_points=len(o.voxels))
 
 
 def _frame(k: int) -> FrameInfo:
