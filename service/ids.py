@@ -1,8 +1,8 @@
 """The one owner of the graph's deterministic ids: how each is formatted, parsed and sorted.
 
 - an object: ``ObjectId`` -> ``"{map_id}:O{seq}"``, ``seq`` the map's object counter (``MapState.next_object_seq``);
-- a segment: ``SegmentId`` -> ``"{map_id}:F{frame}:S{j}"``, the ``j``-th segment of frame ``frame``;
-- a frame node: ``FrameUid`` -> ``"{map_id}:F{frame}"``, the key of ``(:Frame {uid})``.
+- a segment: ``SegmentId`` -> ``"{map_id}:F{frame_idx}:S{j}"``, the ``j``-th segment of frame ``frame_idx``;
+- a frame node: ``FrameUid`` -> ``"{map_id}:F{frame_idx}"``, the key of ``(:Frame {uid})``.
 
 A map id never contains ``:`` (``MapStore.ensure_map`` refuses one), so every id splits unambiguously. Records
 carry ids as ``str`` (what the graph stores and the API shows); code that needs the parts parses them here.
@@ -61,17 +61,17 @@ class ObjectId:
 
 @dataclass(frozen=True)
 class FrameUid:
-    """The ``:Frame`` node of frame ``frame`` of map ``map_id``."""
+    """The ``:Frame`` node of frame ``frame_idx`` of map ``map_id``."""
 
     map_id: str
-    frame: int
+    frame_idx: int
 
     def __str__(self) -> str:
-        return f"{self.map_id}:F{self.frame}"
+        return f"{self.map_id}:F{self.frame_idx}"
 
     @classmethod
     def parse(cls, text: object) -> FrameUid:
-        """The parts of ``"{map_id}:F{frame}"``.
+        """The parts of ``"{map_id}:F{frame_idx}"``.
 
         Raises:
             InvalidInput: ``text`` is not a frame uid.
@@ -84,33 +84,35 @@ class FrameUid:
 
 @dataclass(frozen=True)
 class SegmentId:
-    """The ``j``-th segment of frame ``frame`` of map ``map_id``."""
+    """The ``j``-th segment of frame ``frame_idx`` of map ``map_id``."""
 
     map_id: str
-    frame: int
+    frame_idx: int
     j: int
 
     def __str__(self) -> str:
-        return f"{self.map_id}:F{self.frame}:S{self.j}"
+        return f"{self.map_id}:F{self.frame_idx}:S{self.j}"
 
     @property
     def frame_uid(self) -> FrameUid:
-        return FrameUid(self.map_id, self.frame)
+        return FrameUid(self.map_id, self.frame_idx)
 
     @classmethod
-    def parse(cls, text: object, map_id: str | None = None, frame: int | None = None) -> SegmentId:
-        """The parts of ``"{map_id}:F{frame}:S{j}"``.
+    def parse(cls, text: object, map_id: str | None = None, frame_idx: int | None = None) -> SegmentId:
+        """The parts of ``"{map_id}:F{frame_idx}:S{j}"``.
 
         Raises:
-            InvalidInput: ``text`` is not a segment id (of ``map_id`` and ``frame``, when given).
+            InvalidInput: ``text`` is not a segment id (of ``map_id`` and ``frame_idx``, when given).
         """
         m = _SEGMENT.fullmatch(text) if isinstance(text, str) else None
         if (
             m is None
             or (map_id is not None and m.group(1) != map_id)
-            or (frame is not None and int(m.group(2)) != frame)
+            or (frame_idx is not None and int(m.group(2)) != frame_idx)
         ):
-            prefix = f"{FrameUid(map_id, frame)}:S" if map_id is not None and frame is not None else None
+            prefix = (
+                f"{FrameUid(map_id, frame_idx)}:S" if map_id is not None and frame_idx is not None else None
+            )
             form = f"'{prefix}<j>'" if prefix else "'<map_id>:F<frame>:S<j>'"
             raise InvalidInput(f"segment id {text!r} is not of the form {form}")
         return cls(m.group(1), int(m.group(2)), int(m.group(3)))
@@ -127,14 +129,14 @@ def object_id(map_id: str, seq: int) -> str:
     return f"{map_id}:O{seq}"
 
 
-def segment_id(map_id: str, frame: int, j: int) -> str:
-    """``str(SegmentId(map_id, frame, j))``."""
-    return f"{map_id}:F{frame}:S{j}"
+def segment_id(map_id: str, frame_idx: int, j: int) -> str:
+    """``str(SegmentId(map_id, frame_idx, j))``."""
+    return f"{map_id}:F{frame_idx}:S{j}"
 
 
-def frame_uid(map_id: str, frame: int) -> str:
-    """``str(FrameUid(map_id, frame))``."""
-    return f"{map_id}:F{frame}"
+def frame_uid(map_id: str, frame_idx: int) -> str:
+    """``str(FrameUid(map_id, frame_idx))``."""
+    return f"{map_id}:F{frame_idx}"
 
 
 def object_seq(text: str) -> int:

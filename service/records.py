@@ -20,12 +20,17 @@ from jaxtyping import Bool, Float, Int, UInt8
 # The geometric descriptor of the paper: [c(3), std(3), l, w, h, L, V] -> 11 values.
 DESCRIPTOR_DIM = 11
 
+TOUCH_PADDING = 0.05
+"""The paper's touch padding (metres): two boxes each padded by it on every side that intersect are touching.
+The configs' ``touch_padding`` (pipeline and mapping) is this quantity; their default is larger (0.1) so that
+candidate pairs reach CLOSE_BY's 0.2 m gap."""
+
 
 @dataclass(frozen=True, eq=False)
 class Frame:
     """One RGB-D frame with its pose, as every ``FrameSource`` yields it."""
 
-    index: int
+    frame_idx: int
     """Position in the sequence (after stride); frames of one map are committed in increasing index."""
     timestamp: float
     """Seconds, from the source's clock."""
@@ -79,7 +84,7 @@ class LocalSegment:
 class LocalGraph:
     """Everything one frame contributes: its segments and the touching pairs among them."""
 
-    frame_index: int
+    frame_idx: int
     timestamp: float
     T_world_cam: Float[np.ndarray, "4 4"]
     K: Float[np.ndarray, "3 3"]
@@ -87,7 +92,7 @@ class LocalGraph:
     height: int
     segments: tuple[LocalSegment, ...]
     touching: Int[np.ndarray, "P 2"]
-    """Index pairs (i < j) into ``segments`` whose boxes padded by 5 cm intersect."""
+    """Index pairs (i < j) into ``segments`` whose boxes padded by the pipeline's ``touch_padding`` intersect."""
     timings_ms: tuple[tuple[str, float], ...] = ()
     """(stage name, milliseconds) in pipeline order."""
 
@@ -107,9 +112,9 @@ class MapSpec:
 
 @dataclass(frozen=True, eq=False)
 class FrameInfo:
-    """The frames-layer node of one frame."""
+    """The frames-layer node of one frame (stored as ``:Frame.idx``)."""
 
-    index: int
+    frame_idx: int
     timestamp: float
     T_world_cam: Float[np.ndarray, "4 4"]
     K: Float[np.ndarray, "3 3"]

@@ -110,10 +110,10 @@ class Spool:
                 )
             existing = pending_indices(d)
             counter = _read_counter(d)
-            index = max(counter, min_index, (existing[-1] + 1) if existing else 0)
-            _write_frame(d, index, frame)
-            _write_counter(d, index + 1)
-        return index
+            frame_idx = max(counter, min_index, (existing[-1] + 1) if existing else 0)
+            _write_frame(d, frame_idx, frame)
+            _write_counter(d, frame_idx + 1)
+        return frame_idx
 
 
 @contextlib.contextmanager
@@ -147,21 +147,21 @@ def _write_counter(d: Path, value: int) -> None:
     _atomic_write(d / "next_index", f"{value}\n".encode())
 
 
-def _write_frame(d: Path, index: int, frame: Frame) -> None:
+def _write_frame(d: Path, frame_idx: int, frame: Frame) -> None:
     import io
 
     buf = io.BytesIO()
     np.savez(
         buf,
         version=np.int64(SPOOL_FORMAT_VERSION),
-        index=np.int64(index),
+        index=np.int64(frame_idx),
         timestamp=np.float64(frame.timestamp),
         rgb=np.ascontiguousarray(frame.rgb, dtype=np.uint8),
         depth=np.ascontiguousarray(frame.depth, dtype=np.float32),
         K=np.asarray(frame.K, dtype=np.float64),
         T_world_cam=np.asarray(frame.T_world_cam, dtype=np.float64),
     )
-    _atomic_write(d / f"{index:010d}.npz", buf.getvalue())
+    _atomic_write(d / f"{frame_idx:010d}.npz", buf.getvalue())
 
 
 def pending_indices(d: Path) -> list[int]:
@@ -183,7 +183,7 @@ def read_frame(path: Path) -> Frame:
             if version != SPOOL_FORMAT_VERSION:
                 raise InvalidInput(f"{path}: spool format version {version}; expected {SPOOL_FORMAT_VERSION}")
             return Frame(
-                index=int(z["index"]),
+                frame_idx=int(z["index"]),
                 timestamp=float(z["timestamp"]),
                 rgb=z["rgb"],
                 depth=z["depth"],
@@ -244,9 +244,9 @@ class SpoolSource:
                     return
                 time.sleep(self.poll_s)
 
-    def ack(self, index: int) -> None:
+    def ack(self, frame_idx: int) -> None:
         """Remove frame ``index`` from the spool; call only after its commit succeeded (idempotent)."""
-        path = self.dir / f"{index:010d}.npz"
+        path = self.dir / f"{frame_idx:010d}.npz"
         with contextlib.suppress(FileNotFoundError):
             path.unlink()
             _fsync_dir(self.dir)

@@ -1,7 +1,8 @@
 """The mapping worker: frames -> pipeline -> mapper -> one Neo4j transaction per frame, crash-safe.
 
-``run_worker`` takes the map's writer lease, rehydrates the mapper from the store (``load_state``), skips the
-frames already committed, and for each further frame runs perception, association and ``commit_frame``.
+A ``Worker`` takes the map's writer lease, rehydrates the mapper from the store (``load_state``), skips the
+frames already committed, and for each further frame runs perception, association and ``commit_frame``;
+``WorkerOptions`` says how (lease, retries, frame limit, progress, commit hook).
 
 Crash safety rests on three facts: the mapper is a pure function of the stored state and the frames it is
 fed (so a restarted worker rebuilds exactly the deltas an uninterrupted one would have made), frames are
@@ -25,7 +26,7 @@ from typing import Any, Protocol, TypeVar
 import numpy as np
 
 from service.errors import Conflict, InvalidInput, LeaseHeld, StoreUnavailable
-from service.mapping.config import MappingConfig, load_mapping_config
+from service.mapping.config import MappingConfig
 from service.mapping.mapper import Mapper
 from service.pipeline.config import PRESETS
 from service.pipeline.thumbnails import BestViews
@@ -240,22 +241,46 @@ def _progress(enabled: bool, total: int | None) -> Any:
     return tqdm(total=total, unit="frame", disable=not enabled, dynamic_ncols=True, leave=True)
 
 
+@dataclass(frozen=True)
+class WorkerOptions:
+    """How a worker runs: everything but what it maps (map, pipeline, mapping settings) and where it writes."""
+
+    name: str = ""
+    """A new map's human-readable name (default: its id)."""
+    owner: str | None = None
+    """The writer's lease owner name (default: ``default_owner()``)."""
+    lease_ttl_s: float = 30.0
+    """Lease lifetime; renewed every third of it."""
+    lease_wait_s: float | None = None
+    """How long to wait for another writer's live lease (default: one ttl plus 5 s, enough for the lease of a
+    killed worker to expire)."""
+    retry: RetryPolicy = field(default_factory=RetryPolicy)
+    """Backoff while the store is away."""
+    frames: int | None = None
+    """Stop after this many frames of the source (counting skipped ones); ``None``: all."""
+    progress: bool = False
+    """Show a progress bar."""
+    on_commit: Callable[[int], None] | None = None
+    """Called with each committed frame index (tests use it to kill the process mid-run)."""
+
+    @property
+    def lease_wait(self) -> float:
+        return self.lease_ttl_s + 5.0 if self.lease_wait_s is None else self.lease_wait_s
+
+
 class Worker:
     """One writer of one map: opened (schema, map, lease, rehydrated mapper), stepped frame by frame, closed.
 
     ``step(frame)`` is the loop body: skip a frame already in the map, else perceive, associate, commit (with
-    retries and lease renewal) and account for it. ``run_worker`` drives it over a source.
+    retries and lease renewal) and account for it. ``run(frames)`` is open, step over a source, close.
 
     Args:
         store: the write side (``MapStore``).
         map_id: the map to write.
         pipeline: the perception pipeline (its encoder and dims make the map's spec).
         mapping: the association settings.
-        name: a new map's human-readable name.
-        owner: the writer's lease owner name.
-        lease_ttl_s: lease lifetime; renewed every third of it.
-        policy: backoff while the store is away.
-        report: where the counts go (default: a new one).
+        options: lease, retries, frame limit, progress bar, commit hook.
+        report: where the counts go (default: a new one; pass one to count the retries of connecting first).
     """
 
     def __init__(
@@ -264,18 +289,16 @@ class Worker:
         map_id: str,
         pipeline: FramePipeline,
         mapping: MappingConfig,
-        *,
-        name: str = "",
-        owner: str | None = None,
-        lease_ttl_s: float = 30.0,
-        policy: RetryPolicy | None = None,
+        options: WorkerOptions | None = None,
         report: WorkerReport | None = None,
     ) -> None:
         self.store, self.map_id, self.pipeline, self.mapping = store, map_id, pipeline, mapping
-        self.name = name or map_id
-        self.policy = policy or RetryPolicy()
+        self.options = options or WorkerOptions()
+        self.name = self.options.name or map_id
+        self.policy = self.options.retry
         self.report = report or WorkerReport(map_id=map_id)
-        self.lease = _Lease(store, map_id, owner or default_owner(), lease_ttl_s, self.policy, self.report)
+        owner = self.options.owner or default_owner()
+        self.lease = _Lease(store, map_id, owner, self.options.lease_ttl_s, self.policy, self.report)
         self.mapper: Mapper | None = None
         self.committed: int | None = None
         self._indexer: EmbeddingIndexer | None = None
@@ -283,6 +306,25 @@ class Worker:
 
     def _retry(self, fn: Callable[[], T], what: str) -> T:
         return with_retry(fn, what, self.policy, self.report)
+
+    def run(self, frames: Iterable[Frame]) -> WorkerReport:
+        """Map ``frames`` into the map, resuming after its last committed frame; returns the report.
+
+        Raises:
+            LeaseHeld: another live writer holds the map.
+            Conflict: the map was made with another spec, or someone else wrote it meanwhile.
+            StoreUnavailable: Neo4j stayed away longer than the retry policy allows.
+        """
+        t_start = time.monotonic()
+        try:
+            self.open(self.options.lease_wait)
+            try:
+                self._drive(frames)
+            finally:
+                self.close()
+        finally:
+            self.report.elapsed_s = time.monotonic() - t_start
+        return self.report
 
     def open(self, lease_wait_s: float) -> None:
         """Apply the schema, create or check the map, take its lease, rehydrate the mapper, start the indexer.
@@ -321,7 +363,7 @@ class Worker:
         assert self.mapper is not None and self._indexer is not None, "open the worker first"
         report = self.report
         report.frames_seen += 1
-        if self.committed is not None and frame.index <= self.committed:
+        if self.committed is not None and frame.frame_idx <= self.committed:
             report.frames_skipped += 1
             return False
         local = self.pipeline.process(frame)
@@ -329,14 +371,14 @@ class Worker:
         delta = self.mapper.integrate(local)
         t1 = time.perf_counter()
         self.lease.keep()
-        result = _commit(self.store, self.map_id, delta, self.lease, self.committed, self.policy, report)
+        result = self._commit(delta)
         t2 = time.perf_counter()
         if result.applied:
             self._indexer.queued(result.embeddings_queued)
         else:
             report.commits_already_applied += 1
         self._keep_thumbnails(frame, delta)
-        self.committed = frame.index
+        self.committed = frame.frame_idx
         report.frames_committed += 1
         report.backend_ms.append((t2 - t0) * 1e3)
         for stage, ms in (*delta.timings_ms, ("mapping", (t1 - t0) * 1e3), ("commit", (t2 - t1) * 1e3)):
@@ -344,6 +386,28 @@ class Worker:
         report.last_frame = self.committed
         report.objects = self.mapper.n_objects
         return True
+
+    def _commit(self, delta: FrameDelta) -> Any:
+        """Commit one delta, retrying through outages; re-takes a lease that expired while Neo4j was away."""
+        store, map_id, lease, committed = self.store, self.map_id, self.lease, self.committed
+
+        def attempt() -> Any:
+            return store.commit_frame(map_id, delta, lease_owner=lease.owner)
+
+        try:
+            return self._retry(attempt, "commit")
+        except LeaseHeld:
+            # Our lease lapsed (a long outage). Take it again unless another writer holds it (then LeaseHeld),
+            # and make sure nobody wrote the map in between: its last frame must still be ours.
+            self._retry(lambda: store.acquire_lease(map_id, lease.owner, lease.ttl_s), "lease")
+            lease.renewed_at = time.monotonic()
+            last = self._retry(lambda: store.last_frame(map_id), "last_frame")
+            if last not in (committed, delta.frame.frame_idx):
+                raise Conflict(
+                    f"map {map_id}: another writer committed up to frame {last} while this worker was at "
+                    f"{committed}; run the worker again to continue from the stored map"
+                ) from None
+            return self._retry(attempt, "commit")
 
     def _keep_thumbnails(self, frame: Frame, delta: FrameDelta) -> None:
         """Store the best-view crops this committed frame improved (``service.pipeline.thumbnails``)."""
@@ -353,6 +417,25 @@ class Worker:
             self._retry(
                 lambda: self.store.keep_thumbnails(self.map_id, kept, lease_owner=owner), "thumbnails"
             )
+
+    def _drive(self, frames: Iterable[Frame]) -> None:
+        """Step over the source (up to ``options.frames``), acknowledging each frame once it is in the map."""
+        limit, on_commit = self.options.frames, self.options.on_commit
+        total = len(frames) if hasattr(frames, "__len__") else None  # type: ignore[arg-type]
+        if limit is not None:
+            total = min(total, limit) if total is not None else limit
+        bar = _progress(self.options.progress, total)
+        try:
+            for frame in _take(frames, limit):
+                committed = self.step(frame)
+                _ack(frames, frame.frame_idx)
+                if committed:
+                    bar.set_postfix(objects=self.report.objects, frame=frame.frame_idx, refresh=False)
+                bar.update(1)
+                if committed and on_commit is not None:
+                    on_commit(frame.frame_idx)
+        finally:
+            bar.close()
 
     def close(self) -> None:
         """Drain the indexer, record the final counts, give the lease back."""
@@ -367,140 +450,6 @@ class Worker:
             self.lease.release()
 
 
-def run_worker(
-    source_spec: str | None,
-    map_id: str,
-    preset: str = "offline",
-    config_file: Path | None = None,
-    *,
-    frames: int | None = None,
-    store: Any = None,
-    pipeline: FramePipeline | None = None,
-    source: Iterable[Frame] | None = None,
-    mapping: MappingConfig | None = None,
-    name: str = "",
-    owner: str | None = None,
-    lease_ttl_s: float = 30.0,
-    lease_wait_s: float | None = None,
-    retry: RetryPolicy | None = None,
-    progress: bool = True,
-    follow: bool = False,
-    spool_dir: Path | None = None,
-    on_commit: Callable[[int], None] | None = None,
-) -> WorkerReport:
-    """Map a source into ``map_id``, resuming after the last committed frame.
-
-    Args:
-        source_spec: ``FORMAT:PATH``, a path, or ``spool:MAP_ID``; ignored when ``source`` is given.
-        map_id: the map to write.
-        preset: perception preset; ignored when ``pipeline`` is given.
-        config_file: TOML/JSON with a ``[mapping]`` section (and the pipeline's sections).
-        frames: stop after this many frames of the source (counting skipped ones), ``None``: all.
-        store: a ``MapStore``; default: the one of a ``Runtime`` opened from the settings.
-        lease_ttl_s: lease lifetime; renewed every third of it.
-        lease_wait_s: how long to wait for another writer's live lease (default: one ttl plus 5 s, enough for the
-            lease of a killed worker to expire).
-        spool_dir: the API's spool directory for ``spool:MAP_ID`` (default: the settings').
-        on_commit: called with each committed frame index (tests use it to kill the process mid-run).
-
-    Raises:
-        LeaseHeld: another live writer holds the map.
-        Conflict: the map was made with another spec, or someone else wrote it meanwhile.
-        StoreUnavailable: Neo4j stayed away longer than the retry policy allows.
-    """
-    policy = retry or RetryPolicy()
-    cfg = mapping or load_mapping_config(config_file)
-    pipe = pipeline or build_pipeline(preset, config_file)
-    frames_iter = (
-        source if source is not None else open_frames(source_spec or "", spool_dir=spool_dir, follow=follow)
-    )
-    report = WorkerReport(map_id=map_id)
-    runtime = None
-    if store is None:
-        from service.runtime import Runtime
-
-        runtime = with_retry(Runtime.open, "connect", policy, report)
-        store = runtime.store()
-    t_start = time.monotonic()
-    worker = Worker(
-        store,
-        map_id,
-        pipe,
-        cfg,
-        name=name,
-        owner=owner,
-        lease_ttl_s=lease_ttl_s,
-        policy=policy,
-        report=report,
-    )
-    try:
-        worker.open(lease_ttl_s + 5.0 if lease_wait_s is None else lease_wait_s)
-        try:
-            _drive(worker, frames_iter, frames, progress, on_commit)
-        finally:
-            worker.close()
-    finally:
-        worker.report.elapsed_s = time.monotonic() - t_start
-        if runtime is not None:
-            runtime.close()
-    return worker.report
-
-
-def _drive(
-    worker: Worker,
-    frames_iter: Iterable[Frame],
-    frames: int | None,
-    progress: bool,
-    on_commit: Callable[[int], None] | None,
-) -> None:
-    """Step the worker over the source (up to ``frames``), acknowledging each frame once it is in the map."""
-    total = len(frames_iter) if hasattr(frames_iter, "__len__") else None  # type: ignore[arg-type]
-    if frames is not None:
-        total = min(total, frames) if total is not None else frames
-    bar = _progress(progress, total)
-    try:
-        for frame in _take(frames_iter, frames):
-            committed = worker.step(frame)
-            _ack(frames_iter, frame.index)
-            if committed:
-                bar.set_postfix(objects=worker.report.objects, frame=frame.index, refresh=False)
-            bar.update(1)
-            if committed and on_commit is not None:
-                on_commit(frame.index)
-    finally:
-        bar.close()
-
-
-def _commit(
-    store: Any,
-    map_id: str,
-    delta: Any,
-    lease: _Lease,
-    committed: int | None,
-    policy: RetryPolicy,
-    report: WorkerReport,
-) -> Any:
-    """Commit one delta, retrying through outages; re-takes a lease that expired while Neo4j was away."""
-
-    def attempt() -> Any:
-        return store.commit_frame(map_id, delta, lease_owner=lease.owner)
-
-    try:
-        return with_retry(attempt, "commit", policy, report)
-    except LeaseHeld:
-        # Our lease lapsed (a long outage). Take it again unless another writer holds it (then LeaseHeld),
-        # and make sure nobody wrote the map in between: its last frame must still be ours.
-        with_retry(lambda: store.acquire_lease(map_id, lease.owner, lease.ttl_s), "lease", policy, report)
-        lease.renewed_at = time.monotonic()
-        last = with_retry(lambda: store.last_frame(map_id), "last_frame", policy, report)
-        if last not in (committed, delta.frame.index):
-            raise Conflict(
-                f"map {map_id}: another writer committed up to frame {last} while this worker was at {committed}; "
-                f"run the worker again to continue from the stored map"
-            ) from None
-        return with_retry(attempt, "commit", policy, report)
-
-
 def _take(it: Iterable[Frame], n: int | None) -> Iterator[Frame]:
     for k, frame in enumerate(it):
         if n is not None and k >= n:
@@ -508,7 +457,7 @@ def _take(it: Iterable[Frame], n: int | None) -> Iterator[Frame]:
         yield frame
 
 
-def _ack(source: Any, index: int) -> None:
+def _ack(source: Any, frame_idx: int) -> None:
     ack = getattr(source, "ack", None)
     if ack is not None:
-        ack(index)
+        ack(frame_idx)

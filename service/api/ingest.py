@@ -234,4 +234,4 @@ def build_frame(
     check_pose(T)
     K = parse_matrix(intrinsics_json, (3, 3), "intrinsics")
     check_intrinsics(K, w, h)
-    return Frame(index=-1, timestamp=float(timestamp), rgb=rgb, depth=depth, K=K, T_world_cam=T)
+    return Frame(frame_idx=-1, timestamp=float(timestamp), rgb=rgb, depth=depth, K=K, T_world_cam=T)

@@ -219,7 +219,7 @@ class SchemaPublic(BaseModel):
 
 class FrameAccepted(BaseModel):
     map_id: str
-    frame_index: int
+    frame_idx: int
     width: int
     height: int
     spooled: int = Field(description="frames of this map waiting for the worker")
@@ -252,7 +252,7 @@ class SegmentRefPublic(BaseModel):
 
 class FrameChangesPublic(BaseModel):
     map_id: str
-    frame_index: int
+    frame_idx: int
     created: list[str]
     updated: list[str]
     merged: list[MergePublic]

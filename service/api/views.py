@@ -118,7 +118,7 @@ def export_public(e: MapExport) -> models.MapExport:
 def frame_changes_public(map_id: str, c: FrameChanges) -> models.FrameChangesPublic:
     return models.FrameChangesPublic(
         map_id=map_id,
-        frame_index=c.frame_index,
+        frame_idx=c.frame_idx,
         created=list(c.created),
         updated=list(c.updated),
         merged=[models.MergePublic(absorbed=m.absorbed, into=m.into) for m in c.merged],

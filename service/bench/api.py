@@ -128,7 +128,7 @@ def ensure_bench_map(runtime: Any, encoder: Any, n_objects: int, seed: int = 0) 
                     voxels=(cell + np.arange(8)[:, None] * np.array([1, 0, 0])).astype(np.int32),
                 )
             )
-        info = FrameInfo(index=f, timestamp=float(f), T_world_cam=np.eye(4), K=K, width=640, height=480)
+        info = FrameInfo(frame_idx=f, timestamp=float(f), T_world_cam=np.eye(4), K=K, width=640, height=480)
         store.commit_frame(
             map_id,
             FrameDelta(frame=info, segments=(), created=tuple(o.id for o in objs), objects=tuple(objs)),

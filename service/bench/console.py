@@ -111,7 +111,7 @@ def _measure(browser: Any, base: str, map_id: str, loads: int, seconds: float) -
     t0 = time.perf_counter()
     page.get_by_test_id("timeline").fill(str(mid))
     page.wait_for_selector(
-        f"body[data-frame='{page.evaluate(f'window.ssgConsole.state.frames[{mid}].idx')}']"
+        f"body[data-frame='{page.evaluate(f'window.ssgConsole.state.frames[{mid}].frame_idx')}']"
     )
     step_ms = (time.perf_counter() - t0) * 1000.0
     page.get_by_test_id("timeline").fill(str(frames))

@@ -178,7 +178,7 @@ def latency(
 def _empty_frame_at_next_full_merge(last: LocalGraph, every: int) -> LocalGraph:
     """A frame without segments at the first index after ``last`` where the full-map merge runs."""
     return LocalGraph(
-        frame_index=(last.frame_index // every + 1) * every,
+        frame_idx=(last.frame_idx // every + 1) * every,
         timestamp=last.timestamp,
         T_world_cam=last.T_world_cam,
         K=last.K,

@@ -94,7 +94,7 @@ def _best_views(deltas: list[Any], alive: set[str]) -> dict[str, tuple[int, tupl
         for s in d.segments:
             r = root(s.object_id)
             if r in alive and (r not in best or s.n_points > best[r][0]):
-                best[r] = (s.n_points, d.frame.index, s.pixel_box)
+                best[r] = (s.n_points, d.frame.frame_idx, s.pixel_box)
     return {o: (f, box) for o, (_, f, box) in best.items()}
 
 
@@ -123,7 +123,7 @@ def _picture(
 ) -> None:
     import cv2
 
-    by_idx = {fr.index: fr for fr in frames}
+    by_idx = {fr.frame_idx: fr for fr in frames}
     head_w = 150
     rows = []
     for j, lab in enumerate(labels):

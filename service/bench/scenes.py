@@ -55,7 +55,7 @@ def perceived(key: SceneKey, preset: str, cache: Path) -> tuple[list[LocalGraph]
         graphs, spec, _fps = perceive(f"sim:{seq}", preset)
         for g in graphs:
             save_local_graph(
-                out / f"{g.frame_index:06d}.npz", g, voxel_size=spec.voxel_size, encoder=spec.encoder
+                out / f"{g.frame_idx:06d}.npz", g, voxel_size=spec.voxel_size, encoder=spec.encoder
             )
         done.write_text(
             json.dumps(

@@ -60,12 +60,12 @@ def _naive(name: str) -> str:
 
 def _naive_commit(session: Any, map_id: str, delta: FrameDelta, prev_idx: int | None) -> None:
     """The same graph as ``commit_frame`` writes, one auto-commit query per node and per relationship."""
-    idx = delta.frame.index
+    frame_idx = delta.frame.frame_idx
     session.run(
         _naive("frame"),
         map_id=map_id,
-        uid=frame_uid(map_id, idx),
-        idx=idx,
+        uid=frame_uid(map_id, frame_idx),
+        idx=frame_idx,
         t=float(delta.frame.timestamp),
         prev_uid=None if prev_idx is None else frame_uid(map_id, prev_idx),
     ).consume()
@@ -94,8 +94,8 @@ def _naive_commit(session: Any, map_id: str, delta: FrameDelta, prev_idx: int | 
             _naive("segment"),
             id=s.id,
             map_id=map_id,
-            frame_uid=frame_uid(map_id, idx),
-            frame_idx=idx,
+            frame_uid=frame_uid(map_id, frame_idx),
+            frame_idx=frame_idx,
             object_id=s.object_id,
             cx=float(c[0]),
             cy=float(c[1]),
@@ -107,7 +107,7 @@ def _naive_commit(session: Any, map_id: str, delta: FrameDelta, prev_idx: int | 
             voxels=codec.voxels_to_bytes(s.voxels),
         ).consume()
     for m in delta.merges:
-        session.run(_naive("merge"), absorbed=m.absorbed, into=m.into, frame_idx=idx).consume()
+        session.run(_naive("merge"), absorbed=m.absorbed, into=m.into, frame_idx=frame_idx).consume()
     for p in delta.predicates:
         session.run(
             _naive("predicate"),
@@ -115,9 +115,9 @@ def _naive_commit(session: Any, map_id: str, delta: FrameDelta, prev_idx: int | 
             predicate=p.predicate,
             object=p.object,
             score=p.score,
-            frame_idx=idx,
+            frame_idx=frame_idx,
         ).consume()
-    session.run(_naive("map"), map_id=map_id, frame_idx=idx).consume()
+    session.run(_naive("map"), map_id=map_id, frame_idx=frame_idx).consume()
 
 
 def _server_process(uri: str | None) -> Any:
@@ -321,7 +321,7 @@ def _naive_vs_batched(
             t0 = time.perf_counter()
             _naive_commit(session, naive_id, delta, prev)
             naive_lat.append(time.perf_counter() - t0)
-            prev = delta.frame.index
+            prev = delta.frame.frame_idx
     naive: dict[str, Any] = {
         "frames": len(naive_lat),
         "objects": ngen.next_seq,

@@ -51,7 +51,7 @@ def frame_info(index: int) -> FrameInfo:
     T = np.eye(4)
     T[:3, 3] = [0.01 * index, 0.0, 1.5]
     K = np.array([[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]])
-    return FrameInfo(index=index, timestamp=index / 30.0, T_world_cam=T, K=K, width=640, height=480)
+    return FrameInfo(frame_idx=index, timestamp=index / 30.0, T_world_cam=T, K=K, width=640, height=480)
 
 
 def segment(
@@ -147,12 +147,12 @@ class SyntheticMap:
     def next_delta(self, *, merge: bool = False) -> FrameDelta:
         """The next frame's delta; with ``merge`` the last two revisited objects are merged."""
         rng = self._rng
-        idx = self.next_frame
+        frame_idx = self.next_frame
         self.next_frame += self.stride
         created: list[str] = []
         touched: list[ObjectState] = []
         for _ in range(min(self.new_per_frame, self.segments_per_frame)):
-            o = self.new_object(idx)
+            o = self.new_object(frame_idx)
             created.append(o.id)
             touched.append(o)
         alive = [oid for oid, o in self.objects.items() if o.retired_frame is None]
@@ -166,7 +166,7 @@ class SyntheticMap:
                 ObjectState(
                     id=o.id,
                     first_frame=o.first_frame,
-                    last_frame=idx,
+                    last_frame=frame_idx,
                     n_obs=o.n_obs + 1,
                     weight=o.weight + 0.5,
                     centroid=o.centroid,
@@ -179,7 +179,7 @@ class SyntheticMap:
                 )
             )
         segs = tuple(
-            segment(self.spec.map_id, idx, j, o.id, o, rng, self.voxels_per_object)
+            segment(self.spec.map_id, frame_idx, j, o.id, o, rng, self.voxels_per_object)
             for j, o in enumerate(touched)
         )
         merges: list[Merge] = []
@@ -187,7 +187,7 @@ class SyntheticMap:
         if merge and n_revisit >= 2:
             a, b = touched[-1], touched[-2]
             merges.append(Merge(absorbed=a.id, into=b.id))
-            states[a.id] = replace(a, retired_frame=idx)
+            states[a.id] = replace(a, retired_frame=frame_idx)
         absorbed = {m.absorbed for m in merges}
         live_ids = [o.id for o in touched if o.id not in absorbed]
         preds = []
@@ -201,7 +201,7 @@ class SyntheticMap:
             preds.append(Predicate(subject=pair[0], predicate="CLOSE_BY", object=pair[1], score=0.8))
         self.objects.update(states)
         return FrameDelta(
-            frame=frame_info(idx),
+            frame=frame_info(frame_idx),
             segments=segs,
             created=tuple(created),
             objects=tuple(states.values()),

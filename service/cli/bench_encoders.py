@@ -180,7 +180,12 @@ def _frame(img: Any) -> Any:
 
     h, w = img.shape[:2]
     return Frame(
-        index=0, timestamp=0.0, rgb=img, depth=np.ones((h, w), np.float32), K=np.eye(3), T_world_cam=np.eye(4)
+        frame_idx=0,
+        timestamp=0.0,
+        rgb=img,
+        depth=np.ones((h, w), np.float32),
+        K=np.eye(3),
+        T_world_cam=np.eye(4),
     )
 
 

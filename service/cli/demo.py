@@ -37,9 +37,10 @@ def demo(
 ) -> None:
     """Generate a sequence, map it into Neo4j, evaluate it, and query it through the API."""
     from service.config import get_settings
+    from service.mapping.config import MappingConfig
     from service.runtime import Runtime
     from service.sources import sim
-    from service.worker import run_worker
+    from service.worker import Worker, WorkerOptions, build_pipeline, open_frames
 
     settings = get_settings()
     seq = settings.state_dir / "demo" / f"seed{seed}-f{frames}-{width}x{height}-n{noise}"
@@ -58,7 +59,8 @@ def demo(
         typer.echo(
             f"[2/4] mapping it into map {map_id!r} with the {preset} preset (one transaction per frame)"
         )
-        report = run_worker(f"sim:{seq}", map_id, preset, store=store)
+        worker = Worker(store, map_id, build_pipeline(preset), MappingConfig(), WorkerOptions(progress=True))
+        report = worker.run(open_frames(f"sim:{seq}"))
         typer.echo("      " + report.summary())
         typer.echo("[3/4] scoring the map against the ground truth")
         from service.cli.eval import print_report, run_eval

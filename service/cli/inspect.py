@@ -34,7 +34,7 @@ def frame_summary(frame: Any) -> dict[str, Any]:
     valid = frame.depth[np.isfinite(frame.depth) & (frame.depth > 0)]
     rng = [round(float(valid.min()), 4), round(float(valid.max()), 4)] if valid.size else None
     return {
-        "index": int(frame.index),
+        "index": int(frame.frame_idx),
         "timestamp": float(frame.timestamp),
         "width": frame.width,
         "height": frame.height,

@@ -42,17 +42,22 @@ def map_command(
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")] = True,
 ) -> None:
     """Map a source into a map, resuming after its last committed frame (safe to kill and run again)."""
-    from service.worker import run_worker
-
-    report = run_worker(
-        source,
-        map_id,
-        preset,
-        config,
-        frames=frames,
-        name=name,
-        follow=follow,
-        lease_ttl_s=lease_ttl,
-        progress=progress,
+    from service.mapping.config import load_mapping_config
+    from service.runtime import Runtime
+    from service.worker import (
+        Worker,
+        WorkerOptions,
+        WorkerReport,
+        build_pipeline,
+        open_frames,
+        with_retry,
     )
+
+    options = WorkerOptions(name=name, lease_ttl_s=lease_ttl, frames=frames, progress=progress)
+    mapping = load_mapping_config(config)
+    pipeline = build_pipeline(preset, config)
+    source_frames = open_frames(source, follow=follow)
+    report = WorkerReport(map_id=map_id)
+    with with_retry(Runtime.open, "connect", options.retry, report) as runtime:
+        Worker(runtime.store(), map_id, pipeline, mapping, options, report).run(source_frames)
     typer.echo(report.summary())

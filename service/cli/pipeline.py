@@ -43,11 +43,11 @@ def pipeline(
         graph = pipe.process(frame)
         stages = " ".join(f"{name}={ms:.0f}" for name, ms in graph.timings_ms)
         typer.echo(
-            f"frame {graph.frame_index:6d}  segments {len(graph.segments):3d}  touching {len(graph.touching):3d}  ms: {stages}"
+            f"frame {graph.frame_idx:6d}  segments {len(graph.segments):3d}  touching {len(graph.touching):3d}  ms: {stages}"
         )
         if out is not None:
             save_local_graph(
-                out / f"frame_{graph.frame_index:06d}.npz",
+                out / f"frame_{graph.frame_idx:06d}.npz",
                 graph,
                 voxel_size=pipe.voxel_size,
                 encoder=pipe.encoder_name,

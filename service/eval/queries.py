@@ -55,7 +55,7 @@ def centroid_under_box(frame: Frame, box: Sequence[int]) -> Float[np.ndarray, "3
     z = np.nan_to_num(np.asarray(frame.depth[v0:v1, u0:u1], np.float64))
     vs, us = np.nonzero(z > 0)
     if len(vs) == 0:
-        raise InvalidInput(f"box {tuple(box)} of frame {frame.index} holds no depth")
+        raise InvalidInput(f"box {tuple(box)} of frame {frame.frame_idx} holds no depth")
     K = np.asarray(frame.K, np.float64)
     zz = z[vs, us]
     x = (us + u0 - K[0, 2]) * zz / K[0, 0]

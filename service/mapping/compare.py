@@ -93,8 +93,8 @@ def _segment_diffs(a: SegmentRecord, b: SegmentRecord) -> list[str]:
 def delta_diffs(a: FrameDelta, b: FrameDelta) -> list[str]:
     """Differences between two frame deltas (timings ignored)."""
     out = []
-    if a.frame.index != b.frame.index:
-        return [f"frame {a.frame.index} != {b.frame.index}"]
+    if a.frame.frame_idx != b.frame.frame_idx:
+        return [f"frame {a.frame.frame_idx} != {b.frame.frame_idx}"]
     if len(a.segments) != len(b.segments):
         out.append(f"{len(a.segments)} != {len(b.segments)} segments")
     else:

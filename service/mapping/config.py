@@ -175,9 +175,10 @@ class MappingConfig(_Strict):
     """The world's up axis (against gravity), along which the predicate rules measure heights: a vector when
     the source knows it (generated scenes and most robot maps: +z; a KinectFusion-style frame: about -y), or
     ``"auto"`` to estimate it from the map's dominant horizontal plane (``service.mapping.up_axis``)."""
-    touch_padding_m: float = Field(default=0.1, ge=0.0)
-    """Padding added to object boxes to decide that two objects are a candidate pair for predicates (the
-    paper's 5 cm finds touching pairs only; 10 cm on each box reaches CLOSE_BY's 0.2 m gap)."""
+    touch_padding: float = Field(default=0.1, ge=0.0)
+    """Padding (metres) added to object boxes to decide that two objects are a candidate pair for predicates
+    (``service.records.TOUCH_PADDING``: the paper's 5 cm finds touching pairs only; 10 cm on each box reaches
+    CLOSE_BY's 0.2 m gap)."""
 
 
 def read_config_file(path: Path) -> dict[str, Any]:

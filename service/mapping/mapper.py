@@ -230,18 +230,18 @@ class Mapper:
         for j, seg in enumerate(local.segments):
             if seg.dense.shape != (self.spec.dense_dim,):
                 raise InvalidInput(
-                    f"frame {local.frame_index} segment {j}: dense feature has shape {seg.dense.shape}, "
+                    f"frame {local.frame_idx} segment {j}: dense feature has shape {seg.dense.shape}, "
                     f"expected ({self.spec.dense_dim},) for map {self.spec.map_id}"
                 )
             if seg.semantic.shape != (self.spec.semantic_dim,):
                 raise InvalidInput(
-                    f"frame {local.frame_index} segment {j}: semantic feature has shape {seg.semantic.shape}, "
+                    f"frame {local.frame_idx} segment {j}: semantic feature has shape {seg.semantic.shape}, "
                     f"expected ({self.spec.semantic_dim},) for map {self.spec.map_id}"
                 )
             vs = float(seg.view_score)
             if not math.isfinite(vs):
                 raise InvalidInput(
-                    f"frame {local.frame_index} segment {j}: view_score is {vs}, expected a number in (0, 1]"
+                    f"frame {local.frame_idx} segment {j}: view_score is {vs}, expected a number in (0, 1]"
                 )
             keys = geo.unique_sorted(packed[starts[j] : starts[j] + cells[j].shape[0]])
             step = max(1, -(-keys.size // self.config.stage1.fit_sample))
@@ -298,11 +298,11 @@ class Mapper:
                 taken.add(s)
         return matches
 
-    def _new_object(self, p: _Prepared, frame: int) -> _Obj:
+    def _new_object(self, p: _Prepared, frame_idx: int) -> _Obj:
         seq = self._next_seq
         self._next_seq += 1
         o = _Obj(seq, object_id(self.spec.map_id, seq))
-        o.first = o.last = frame
+        o.first = o.last = frame_idx
         o.n_obs = 1
         o.weight = p.weight
         o.dense = p.dense.copy()
@@ -312,7 +312,7 @@ class Mapper:
         self._objs[seq] = o
         return o
 
-    def _observe(self, o: _Obj, p: _Prepared, frame: int) -> None:
+    def _observe(self, o: _Obj, p: _Prepared, frame_idx: int) -> None:
         w = p.weight
         o.dense = geo.normalise(o.dense * np.float32(o.weight) + np.float32(w) * p.dense)
         o.semantic = geo.normalise(
@@ -320,7 +320,7 @@ class Mapper:
         )
         o.weight = o.weight + w
         o.n_obs += 1
-        o.last = max(o.last, frame)
+        o.last = max(o.last, frame_idx)
         self._add_keys(o, p.keys, 0)
 
     def _absorb(self, into: _Obj, o: _Obj) -> None:
@@ -364,19 +364,21 @@ class Mapper:
             Conflict: the frame index is not after the last integrated frame.
             InvalidInput: a segment's features do not have the map's dimensions.
         """
-        frame = int(local.frame_index)
-        if self._last_frame is not None and frame <= self._last_frame:
+        frame_idx = int(local.frame_idx)
+        if self._last_frame is not None and frame_idx <= self._last_frame:
             raise Conflict(
-                f"map {self.spec.map_id}: frame {frame} is not after the last integrated frame {self._last_frame}"
+                f"map {self.spec.map_id}: frame {frame_idx} is not after the last integrated frame {self._last_frame}"
             )
         t0 = time.perf_counter()
         prepared = self._prepare(local)
-        created, modified, seg_obj = self._assign(prepared, self._stage1(prepared), frame)
+        created, modified, seg_obj = self._assign(prepared, self._stage1(prepared), frame_idx)
         t1 = time.perf_counter()
         retired: dict[int, ObjectState] = {}
-        merges, survivor = self._merge(self._active(frame, created, modified), frame, retired, modified)
+        merges, survivor = self._merge(
+            self._active(frame_idx, created, modified), frame_idx, retired, modified
+        )
         t2 = time.perf_counter()
-        self._retire_spurious(frame, retired)
+        self._retire_spurious(frame_idx, retired)
         final_obj = [survivor.get(s, s) for s in seg_obj]
         # An object created in this frame and merged away is still "created" (its id appears in history).
         touched = sorted((modified.union(created) - set(retired)) & set(self._objs))
@@ -386,8 +388,8 @@ class Mapper:
             local, final_obj, {st.id for st in retired.values()}, states
         )
         t3 = time.perf_counter()
-        segments = segment_records(self.spec.map_id, frame, prepared, seg_obj)
-        self._end_frame(frame)
+        segments = segment_records(self.spec.map_id, frame_idx, prepared, seg_obj)
+        self._end_frame(frame_idx)
         return FrameDelta(
             frame=frame_info(local),
             segments=segments,
@@ -405,7 +407,7 @@ class Mapper:
         )
 
     def _assign(
-        self, prepared: list[_Prepared], matches: list[int | None], frame: int
+        self, prepared: list[_Prepared], matches: list[int | None], frame_idx: int
     ) -> tuple[list[int], set[int], list[int]]:
         """Stage 1's updates in segment order: a new object or an observation of the matched one.
 
@@ -416,11 +418,11 @@ class Mapper:
         seg_obj: list[int] = []
         for p, m in zip(prepared, matches, strict=True):
             if m is None:
-                o = self._new_object(p, frame)
+                o = self._new_object(p, frame_idx)
                 created.append(o.seq)
             else:
                 o = self._objs[m]
-                self._observe(o, p, frame)
+                self._observe(o, p, frame_idx)
                 modified.add(o.seq)
             seg_obj.append(o.seq)
         changed = [self._objs[s] for s in sorted(modified.union(created))]
@@ -429,7 +431,7 @@ class Mapper:
             self._index(o)
         return created, modified, seg_obj
 
-    def _active(self, frame: int, created: list[int], modified: set[int]) -> list[int]:
+    def _active(self, frame_idx: int, created: list[int], modified: set[int]) -> list[int]:
         """The objects stage 2 compares with their spatial neighbours: this frame's new and modified ones
         (``active``), or the whole map every ``full_every`` frames (the ``full`` baseline)."""
         mode = self.config.refinement
@@ -438,12 +440,12 @@ class Mapper:
         if mode == "full":
             every = self.config.stage2.full_every
             prev = self._last_frame
-            if prev is None or frame // every > prev // every:
+            if prev is None or frame_idx // every > prev // every:
                 return sorted(self._objs)
         return []
 
     def _merge(
-        self, active: list[int], frame: int, retired: dict[int, ObjectState], modified: set[int]
+        self, active: list[int], frame_idx: int, retired: dict[int, ObjectState], modified: set[int]
     ) -> tuple[list[Merge], dict[int, int]]:
         """Stage 2: merge each group of duplicates into its oldest object; the others are retired.
 
@@ -462,7 +464,7 @@ class Mapper:
                 self._absorb(into, o)
                 self._unindex(o)
                 del self._objs[s]
-                retired[s] = o.to_state(retired=frame)
+                retired[s] = o.to_state(retired=frame_idx)
                 merges.append(Merge(absorbed=o.id, into=into.id))
                 survivor[s] = root
             self._refresh_geometry(into)
@@ -470,20 +472,20 @@ class Mapper:
             modified.add(root)
         return merges, survivor
 
-    def _retire_spurious(self, frame: int, retired: dict[int, ObjectState]) -> None:
+    def _retire_spurious(self, frame_idx: int, retired: dict[int, ObjectState]) -> None:
         """Seen at most ``max_obs`` times, tiny, and not seen again within the grace period: retired."""
         sp = self.config.spurious
         if not sp.enabled:
             return
         for s in sorted(self._spurious):
             o = self._objs[s]
-            if o.last <= frame - sp.grace_frames:
+            if o.last <= frame_idx - sp.grace_frames:
                 self._unindex(o)
                 del self._objs[s]
-                retired[s] = o.to_state(retired=frame)
+                retired[s] = o.to_state(retired=frame_idx)
 
-    def _end_frame(self, frame: int) -> None:
-        self._last_frame = frame
+    def _end_frame(self, frame_idx: int) -> None:
+        self._last_frame = frame_idx
         for o in self._frame_vox:
             o.vox = None
         self._frame_vox.clear()
@@ -491,7 +493,7 @@ class Mapper:
     # ------------------------------------------------------------ predicates
 
     def _touching(self, a: _Obj, b: _Obj) -> bool:
-        pad = self.config.touch_padding_m
+        pad = self.config.touch_padding
         return bool(np.all(a.bmin - pad <= b.bmax + pad) and np.all(b.bmin - pad <= a.bmax + pad))
 
     def _predicates(
@@ -529,7 +531,7 @@ class Mapper:
                 elif s in self._objs:
                     objects.append(self._objs[s].to_state())
             ctx = PredicateContext(
-                frame_index=int(local.frame_index),
+                frame_idx=int(local.frame_idx),
                 local=local,
                 segment_objects=tuple(
                     self._objs[s].id if s in self._objs else object_id(self.spec.map_id, s) for s in final_obj
@@ -566,8 +568,8 @@ class Mapper:
             return self.config.up
         from service.mapping import up_axis
 
-        f = int(local.frame_index)
-        if self._up_frame is None or f - self._up_frame >= up_axis.UP_REFRESH_FRAMES:
+        frame_idx = int(local.frame_idx)
+        if self._up_frame is None or frame_idx - self._up_frame >= up_axis.UP_REFRESH_FRAMES:
             cam = up_axis.camera_up(np.asarray(local.T_world_cam))
             clouds = ((o.voxels() + 0.5) * self._vs for o in self._objs.values() if len(o.keys) >= 500)
             est = up_axis.estimate_up(clouds, cam if self._up is None else np.asarray(self._up))
@@ -575,7 +577,7 @@ class Mapper:
                 self._up = (float(est[0]), float(est[1]), float(est[2]))
             elif self._up is None:
                 self._up = (float(cam[0]), float(cam[1]), float(cam[2]))
-            self._up_frame = f
+            self._up_frame = frame_idx
         assert self._up is not None
         return self._up
 

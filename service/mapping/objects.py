@@ -200,7 +200,7 @@ def segment_records(
 def frame_info(local: LocalGraph) -> FrameInfo:
     """The frames-layer record of a local graph's frame."""
     return FrameInfo(
-        index=int(local.frame_index),
+        frame_idx=int(local.frame_idx),
         timestamp=float(local.timestamp),
         T_world_cam=np.asarray(local.T_world_cam, dtype=np.float64),
         K=np.asarray(local.K, dtype=np.float64),

@@ -1,7 +1,7 @@
 """Hand-made local graphs: boxes of voxels with given features, for tests and the mapping benchmark.
 
 They are built exactly like the pipeline's output (voxel cells, points at cell centres, boxes, the
-descriptor, touching pairs from boxes padded by 5 cm), so the mapper cannot tell them from real frames.
+descriptor, touching pairs from boxes padded by ``TOUCH_PADDING``, 5 cm), so the mapper cannot tell them from real frames.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from service.mapping import geometry as geo
-from service.records import Frame, LocalGraph, LocalSegment
+from service.records import TOUCH_PADDING, Frame, LocalGraph, LocalSegment
 
 
 def box_segment(
@@ -51,16 +51,16 @@ def box_segment(
     )
 
 
-def touching_pairs(segments: Sequence[LocalSegment], padding: float = 0.05) -> np.ndarray:
-    """Index pairs (i < j) whose boxes padded by ``padding`` intersect.
+def touching_pairs(segments: Sequence[LocalSegment], touch_padding: float = TOUCH_PADDING) -> np.ndarray:
+    """Index pairs (i < j) whose boxes padded by ``touch_padding`` intersect.
 
     Shapes:
         -> (P, 2) int64.
     """
     if len(segments) < 2:
         return np.zeros((0, 2), dtype=np.int64)
-    lo = np.stack([s.bbox_min for s in segments]) - padding
-    hi = np.stack([s.bbox_max for s in segments]) + padding
+    lo = np.stack([s.bbox_min for s in segments]) - touch_padding
+    hi = np.stack([s.bbox_max for s in segments]) + touch_padding
     ok = np.all((lo[:, None, :] <= hi[None, :, :]) & (lo[None, :, :] <= hi[:, None, :]), axis=2)
     i, j = np.nonzero(np.triu(ok, k=1))
     return np.stack([i, j], axis=1).astype(np.int64)
@@ -72,7 +72,7 @@ def local_graph(
     """A local graph of ``segments`` at frame ``frame`` (identity pose, a 640x480 camera)."""
     K = np.array([[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]])
     return LocalGraph(
-        frame_index=frame,
+        frame_idx=frame,
         timestamp=frame / 30.0,
         T_world_cam=np.eye(4),
         K=K,
@@ -234,9 +234,9 @@ class SyntheticPipeline:
         self.scene.add_objects(n_objects)
 
     def process(self, frame: Frame) -> LocalGraph:
-        rng = np.random.default_rng([self.seed, int(frame.index)])
+        rng = np.random.default_rng([self.seed, int(frame.frame_idx)])
         ids = self.scene.neighbourhood(self.per_frame, rng)
-        return self.scene.observe(int(frame.index), ids, split_prob=self.split_prob, rng=rng)
+        return self.scene.observe(int(frame.frame_idx), ids, split_prob=self.split_prob, rng=rng)
 
 
 def synthetic_frames(n: int, start: int = 0) -> list[Frame]:
@@ -244,7 +244,7 @@ def synthetic_frames(n: int, start: int = 0) -> list[Frame]:
     K = np.array([[1.0, 0.0, 0.5], [0.0, 1.0, 0.5], [0.0, 0.0, 1.0]])
     return [
         Frame(
-            index=i,
+            frame_idx=i,
             timestamp=i / 30.0,
             rgb=np.zeros((1, 1, 3), dtype=np.uint8),
             depth=np.zeros((1, 1), dtype=np.float32),

@@ -106,7 +106,8 @@ class PipelineConfig(BaseModel):
     """Segments with fewer occupied voxels after DBSCAN are dropped."""
     touch_padding: float = Field(default=0.1, ge=0)
     """Boxes padded by this (metres) that intersect make a candidate pair for predicates. The paper pads by
-    5 cm (touching objects only); 10 cm on each box reaches the 0.2 m surface gap of CLOSE_BY."""
+    5 cm (``service.records.TOUCH_PADDING``, touching objects only); 10 cm on each box reaches the 0.2 m surface
+    gap of CLOSE_BY."""
     static_map: StaticMapConfig | None = None
     """Optional mesh of the building; depth on it is dropped before segmentation."""
     device: str = "cpu"

@@ -17,6 +17,7 @@ from torch import Tensor
 
 from service.descriptor import box_descriptor as descriptor  # noqa: F401  (the one descriptor)
 from service.errors import InvalidInput
+from service.records import TOUCH_PADDING
 
 
 def backproject(
@@ -180,9 +181,11 @@ def oriented_box(
 
 
 def touching_pairs(
-    bbox_min: Float[np.ndarray, "S 3"], bbox_max: Float[np.ndarray, "S 3"], padding: float = 0.05
+    bbox_min: Float[np.ndarray, "S 3"],
+    bbox_max: Float[np.ndarray, "S 3"],
+    touch_padding: float = TOUCH_PADDING,
 ) -> Int[np.ndarray, "P 2"]:
-    """Pairs ``(i, j)``, ``i < j``, whose axis-aligned boxes padded by ``padding`` on every side intersect.
+    """Pairs ``(i, j)``, ``i < j``, whose axis-aligned boxes padded by ``touch_padding`` on every side intersect.
 
     Shapes:
         bbox_min, bbox_max: (S, 3); returns (P, 2) int64, sorted lexicographically.
@@ -190,8 +193,8 @@ def touching_pairs(
     s = bbox_min.shape[0]
     if s < 2:
         return np.zeros((0, 2), dtype=np.int64)
-    lo = bbox_min - padding
-    hi = bbox_max + padding
+    lo = bbox_min - touch_padding
+    hi = bbox_max + touch_padding
     overlap = np.all((lo[:, None, :] <= hi[None, :, :]) & (lo[None, :, :] <= hi[:, None, :]), axis=2)
     i, j = np.nonzero(np.triu(overlap, k=1))
     return np.stack([i, j], axis=1).astype(np.int64)

@@ -17,7 +17,7 @@ from service.errors import InvalidInput
 from service.records import LocalGraph, LocalSegment
 
 FORMAT = "ssg-local-graph"
-VERSION = 1
+VERSION = 2
 
 
 def save_local_graph(path: str | Path, graph: LocalGraph, *, voxel_size: float, encoder: str) -> Path:
@@ -28,7 +28,7 @@ def save_local_graph(path: str | Path, graph: LocalGraph, *, voxel_size: float, 
     header = {
         "format": FORMAT,
         "version": VERSION,
-        "frame_index": graph.frame_index,
+        "frame_idx": graph.frame_idx,
         "timestamp": graph.timestamp,
         "width": graph.width,
         "height": graph.height,
@@ -103,7 +103,7 @@ def load_local_graph(path: str | Path) -> tuple[LocalGraph, dict[str, object]]:
             for i in range(n)
         )
         graph = LocalGraph(
-            frame_index=int(header["frame_index"]),
+            frame_idx=int(header["frame_idx"]),
             timestamp=float(header["timestamp"]),
             T_world_cam=z["T_world_cam"],
             K=z["K"],

@@ -123,7 +123,7 @@ class Pipeline:
                 depth[self._static.static_mask(frame)] = 0.0
         depth[(depth < 0) | (depth > cfg.max_depth)] = 0.0
         clean = Frame(
-            index=frame.index,
+            frame_idx=frame.frame_idx,
             timestamp=frame.timestamp,
             rgb=frame.rgb,
             depth=depth,
@@ -260,7 +260,7 @@ class Pipeline:
         depth = np.nan_to_num(frame.depth.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
         depth[(depth < 0) | (depth > self.config.max_depth)] = 0.0
         clean = Frame(
-            frame.index, frame.timestamp, frame.rgb, depth, frame.K, frame.T_world_cam, frame.instances
+            frame.frame_idx, frame.timestamp, frame.rgb, depth, frame.K, frame.T_world_cam, frame.instances
         )
         proposed = self.segmenter.segment(clean)
         keep = filter_bank(proposed, self.config.filters)
@@ -278,7 +278,7 @@ class Pipeline:
     ) -> LocalGraph:
         timer.rows.append(("total", (time.perf_counter() - t_start) * 1000.0))
         return LocalGraph(
-            frame_index=frame.index,
+            frame_idx=frame.frame_idx,
             timestamp=frame.timestamp,
             T_world_cam=np.asarray(frame.T_world_cam, dtype=np.float64),
             K=np.asarray(frame.K, dtype=np.float64),
@@ -293,22 +293,24 @@ class Pipeline:
 def _check_frame(frame: Frame) -> None:
     rgb, depth = frame.rgb, frame.depth
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
-        raise InvalidInput(f"frame {frame.index}: rgb must be (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
+        raise InvalidInput(
+            f"frame {frame.frame_idx}: rgb must be (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}"
+        )
     if depth.shape != rgb.shape[:2]:
-        raise InvalidInput(f"frame {frame.index}: depth {depth.shape} does not match rgb {rgb.shape[:2]}")
+        raise InvalidInput(f"frame {frame.frame_idx}: depth {depth.shape} does not match rgb {rgb.shape[:2]}")
     if not np.issubdtype(depth.dtype, np.floating):
-        raise InvalidInput(f"frame {frame.index}: depth must be float metres, got {depth.dtype}")
+        raise InvalidInput(f"frame {frame.frame_idx}: depth must be float metres, got {depth.dtype}")
     h, w = depth.shape
     if h < MIN_IMAGE_SIDE or w < MIN_IMAGE_SIDE:
         raise InvalidInput(
-            f"frame {frame.index}: image {w}x{h} is too small; expected at least {MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE}"
+            f"frame {frame.frame_idx}: image {w}x{h} is too small; expected at least {MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE}"
         )
     K = np.asarray(frame.K)
     T = np.asarray(frame.T_world_cam)
     if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise InvalidInput(f"frame {frame.index}: K must be a finite 3x3 pinhole matrix with fx, fy > 0")
+        raise InvalidInput(f"frame {frame.frame_idx}: K must be a finite 3x3 pinhole matrix with fx, fy > 0")
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise InvalidInput(f"frame {frame.index}: T_world_cam must be a finite 4x4 matrix")
+        raise InvalidInput(f"frame {frame.frame_idx}: T_world_cam must be a finite 4x4 matrix")
 
 
 def _check_masks(masks: Masks, shape: tuple[int, int]) -> None:

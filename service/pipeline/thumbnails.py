@@ -68,6 +68,6 @@ class BestViews:
                 jpeg = crop_jpeg(frame.rgb, box)
             except ValueError:
                 continue
-            out.append(BestView(oid, jpeg, score, delta.frame.index, seg_id))
+            out.append(BestView(oid, jpeg, score, delta.frame.frame_idx, seg_id))
             self.scores[oid] = score
         return out

@@ -31,7 +31,7 @@ from service.sources.base import (
 class FileFrame:
     """Where one frame's files are, and its pose (already checked)."""
 
-    index: int
+    frame_idx: int
     timestamp: float
     rgb: Path
     depth: Path
@@ -67,7 +67,7 @@ class FileSequenceSource:
                 rgb = register_colour(rgb, self.K_color, self.K, raw.shape[:2])
             depth = metric_depth(raw, self.depth_scale, f"{ff.depth} (colour {ff.rgb})", rgb.shape[:2])
             yield Frame(
-                index=ff.index,
+                frame_idx=ff.frame_idx,
                 timestamp=ff.timestamp,
                 rgb=rgb,
                 depth=depth,

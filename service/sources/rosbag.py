@@ -252,7 +252,7 @@ class RosbagSource:
                 f"colour on {self.color_topic} is {rgb.shape[1]}x{rgb.shape[0]}; expected depth registered to colour"
             )
         return Frame(
-            index=pos, timestamp=match[2], rgb=rgb, depth=depth, K=self.K.copy(), T_world_cam=match[3]
+            frame_idx=pos, timestamp=match[2], rgb=rgb, depth=depth, K=self.K.copy(), T_world_cam=match[3]
         )
 
 

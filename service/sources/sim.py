@@ -215,7 +215,7 @@ class SimSource:
             inst = read_image(self.root / r["instances"], depth=True) if r.get("instances") else None
             depth = metric_depth(raw, self.depth_scale, str(self.root / r["depth"]), rgb.shape[:2])
             yield Frame(
-                index=int(r["index"]),
+                frame_idx=int(r["index"]),
                 timestamp=float(r["timestamp"]),
                 rgb=rgb,
                 depth=depth,

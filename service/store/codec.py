@@ -212,7 +212,7 @@ def _digest(delta: FrameDelta, hasher: hashlib._Hash) -> str:
     put, array, text, num = h.parts.append, h.array, _text, _num
     fr = delta.frame
     put(_TAGS["frame"])
-    for fv in (fr.index, fr.timestamp, fr.width, fr.height):
+    for fv in (fr.frame_idx, fr.timestamp, fr.width, fr.height):
         put(num(fv))
     array(fr.T_world_cam, "<f8")
     array(fr.K, "<f8")

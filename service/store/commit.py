@@ -54,26 +54,26 @@ def plan_commit(map_id: str, spec: MapSpec, delta: FrameDelta) -> CommitPlan:
     Raises:
         InvalidInput: the delta is malformed (the message names the frame, the field and the expected form).
     """
-    idx = int(delta.frame.index)
-    if idx < 0:
-        raise InvalidInput(f"map {map_id}: frame index must be >= 0, got {idx}")
-    where = f"map {map_id} frame {idx}"
-    created_seqs = _check_ids(map_id, idx, where, delta)
+    frame_idx = int(delta.frame.frame_idx)
+    if frame_idx < 0:
+        raise InvalidInput(f"map {map_id}: frame index must be >= 0, got {frame_idx}")
+    where = f"map {map_id} frame {frame_idx}"
+    created_seqs = _check_ids(map_id, frame_idx, where, delta)
     _check_merges(where, delta)
     _check_predicates(where, delta)
     _check_references(map_id, where, delta)
     _check_dims(where, spec, delta)
     return CommitPlan(
         map_id=map_id,
-        frame_idx=idx,
+        frame_idx=frame_idx,
         frame_props=rows.frame_props(map_id, delta),
-        objects=[rows.object_row(map_id, idx, o) for o in delta.objects],
-        segments=[rows.segment_row(map_id, idx, s) for s in delta.segments],
+        objects=[rows.object_row(map_id, frame_idx, o) for o in delta.objects],
+        segments=[rows.segment_row(map_id, frame_idx, s) for s in delta.segments],
         merges=rows.merge_rows(delta),
         predicates=rows.predicate_rows(delta),
         predicates_removed=rows.removed_predicate_rows(delta),
         next_object_seq=max(created_seqs) + 1 if created_seqs else 0,
-        frame_uid=str(FrameUid(map_id, idx)),
+        frame_uid=str(FrameUid(map_id, frame_idx)),
         # Hashed on a thread from here on: while the transaction begins and its first statements run, this
         # thread waits on the socket without the GIL. (Started before the encoding above, it made both slower:
         # the two threads' Python parts took turns at the GIL.)
@@ -81,7 +81,7 @@ def plan_commit(map_id: str, spec: MapSpec, delta: FrameDelta) -> CommitPlan:
     )
 
 
-def _check_ids(map_id: str, idx: int, where: str, delta: FrameDelta) -> list[int]:
+def _check_ids(map_id: str, frame_idx: int, where: str, delta: FrameDelta) -> list[int]:
     """Object and segment ids of this map and frame, each once; returns the created objects' sequence numbers."""
     object_ids = [o.id for o in delta.objects]
     if len(set(object_ids)) != len(object_ids):
@@ -99,7 +99,7 @@ def _check_ids(map_id: str, idx: int, where: str, delta: FrameDelta) -> list[int
         seqs.append(found.seq)
     for s in delta.segments:
         try:
-            SegmentId.parse(s.id, map_id, idx)
+            SegmentId.parse(s.id, map_id, frame_idx)
         except InvalidInput as exc:
             raise InvalidInput(f"{where}: {exc}") from None
     if len({s.id for s in delta.segments}) != len(delta.segments):
@@ -235,7 +235,7 @@ def commit_tx(
     _check_lease(plan, rec, lease_owner)
     if rec["frame_hash"] is not None:
         if rec["frame_hash"] == plan.delta_hash.result():
-            return CommitResult(frame_index=plan.frame_idx, applied=False)
+            return CommitResult(frame_idx=plan.frame_idx, applied=False)
         raise Conflict(
             f"map {plan.map_id}: frame {plan.frame_idx} is already committed with different content; "
             f"a committed frame cannot change (send the identical delta or the next index)"
@@ -261,7 +261,7 @@ def commit_tx(
         fault_hook("relations")
     assert layers is not None
     return CommitResult(
-        frame_index=plan.frame_idx, applied=True, embeddings_queued=int(layers["embeddings_queued"])
+        frame_idx=plan.frame_idx, applied=True, embeddings_queued=int(layers["embeddings_queued"])
     )
 
 

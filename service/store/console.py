@@ -69,7 +69,7 @@ class Scene:
 
 @dataclass(frozen=True)
 class FrameRecord:
-    idx: int
+    frame_idx: int
     t: float | None
     pose: tuple[float, ...] | None
     """16 floats, row-major camera-to-world."""
@@ -158,7 +158,7 @@ class ConsoleReader:
         self.maps.get_map(map_id)
         return [
             FrameRecord(
-                idx=r["idx"],
+                frame_idx=r["frame_idx"],
                 t=r["t"],
                 pose=tuple(r["pose"]) if r["pose"] is not None else None,
                 committed_ms=r["committed_ms"],

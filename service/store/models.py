@@ -21,7 +21,7 @@ from service.records import MapSpec, Merge, Predicate
 class CommitResult:
     """The answer of ``commit_frame``: ``applied`` is False when the same delta was already committed."""
 
-    frame_index: int
+    frame_idx: int
     applied: bool
     embeddings_queued: int = 0
     """Objects this commit queued for the vector index (new, or drifted from their indexed copy): their copy is
@@ -68,7 +68,7 @@ class MergeEvent:
 class FrameChanges:
     """What one committed frame changed."""
 
-    frame_index: int
+    frame_idx: int
     created: tuple[str, ...]
     """Objects first created in this frame."""
     updated: tuple[str, ...]

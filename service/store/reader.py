@@ -424,7 +424,7 @@ def _frame_changes(tx: ManagedTransaction, map_id: str, frame_idx: int) -> Frame
         if r["retired"]:
             retired.append((r["subject"], r["predicate"], r["object"]))
     return FrameChanges(
-        frame_index=frame_idx,
+        frame_idx=frame_idx,
         created=tuple(info["created"] or ()),
         updated=tuple(info["updated"] or ()),
         merged=tuple(merges),

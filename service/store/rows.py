@@ -87,7 +87,7 @@ def frame_props(map_id: str, delta: FrameDelta) -> Row:
     created = set(delta.created)
     return {
         "map_id": map_id,
-        "idx": int(fr.index),
+        "idx": int(fr.frame_idx),
         "t": float(fr.timestamp),
         "pose": np.asarray(fr.T_world_cam, dtype=np.float64).reshape(16).tolist(),
         "K": np.asarray(fr.K, dtype=np.float64).reshape(9).tolist(),

@@ -103,7 +103,7 @@ def _info(frame: int) -> FrameInfo:
     T = np.eye(4)
     T[0, 3] = 0.1 * frame
     K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
-    return FrameInfo(index=frame, timestamp=0.5 * frame, T_world_cam=T, K=K, width=640, height=480)
+    return FrameInfo(frame_idx=frame, timestamp=0.5 * frame, T_world_cam=T, K=K, width=640, height=480)
 
 
 @dataclass(frozen=True)

@@ -11,10 +11,11 @@ import pytest
 from fastapi.testclient import TestClient
 
 from service.api.app import create_app
+from service.mapping.config import MappingConfig
 from service.mapping.synthetic import SyntheticPipeline
 from service.spool import SpoolSource
 from service.store.writer import MapStore
-from service.worker import RetryPolicy, run_worker
+from service.worker import RetryPolicy, Worker, WorkerOptions
 from tests.api.conftest import FakeTextEncoder, make_settings
 
 
@@ -38,7 +39,7 @@ def _post_frame(c: TestClient, map_id: str, k: int, headers: dict[str, str]) -> 
         headers=headers,
     )
     assert r.status_code == 202, r.text
-    return r.json()["frame_index"]
+    return r.json()["frame_idx"]
 
 
 def test_ingest_worker_query(driver, reader, tmp_path: Path, map_id: str, auth) -> None:
@@ -52,10 +53,8 @@ def test_ingest_worker_query(driver, reader, tmp_path: Path, map_id: str, auth) 
 
         store = MapStore(driver)
         source = SpoolSource(settings.api.spool_dir, map_id)
-        report = run_worker(
-            None, map_id, store=store, pipeline=pipeline, source=source, progress=False,
-            retry=RetryPolicy(first_s=0.05, max_s=0.5, give_up_s=30.0),
-        )  # fmt: skip
+        options = WorkerOptions(retry=RetryPolicy(first_s=0.05, max_s=0.5, give_up_s=30.0))
+        report = Worker(store, map_id, pipeline, MappingConfig(), options).run(source)
         assert report.frames_committed == 4
         assert len(SpoolSource(settings.api.spool_dir, map_id)) == 0  # acknowledged after commit
 
@@ -66,7 +65,7 @@ def test_ingest_worker_query(driver, reader, tmp_path: Path, map_id: str, auth) 
         alive = {s.id for s in reader.objects_as_of(map_id)}
         assert {o["id"] for o in objects} == alive and alive
         changes = c.get(f"/maps/{map_id}/frames/3/changes").json()
-        assert changes["frame_index"] == 3 and changes["segments"]
+        assert changes["frame_idx"] == 3 and changes["segments"]
         rows = c.post(
             "/cypher",
             json={

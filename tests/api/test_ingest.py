@@ -67,12 +67,12 @@ def test_ingest_round_trip_png_and_npy(writer, tmp_path: Path, map_id: str, rgb_
         f"/maps/{map_id}/frames", **_parts(_png(rgb[:, :, ::-1]), _png(depth_mm), depth_scale="1000")
     )
     assert r.status_code == 202, r.text
-    assert r.json() == {"map_id": map_id, "frame_index": 0, "width": W, "height": H, "spooled": 1}
+    assert r.json() == {"map_id": map_id, "frame_idx": 0, "width": W, "height": H, "spooled": 1}
     depth_m = (depth_mm / 1000.0).astype(np.float32)
     r = writer.post(f"/maps/{map_id}/frames", **_parts(_png(rgb[:, :, ::-1]), _npy(depth_m), "d.npy"))
-    assert r.status_code == 202 and r.json()["frame_index"] == 1
+    assert r.status_code == 202 and r.json()["frame_idx"] == 1
     frames = list(SpoolSource(tmp_path / "spool", map_id))
-    assert [f.index for f in frames] == [0, 1]
+    assert [f.frame_idx for f in frames] == [0, 1]
     for f in frames:
         assert np.array_equal(f.rgb, rgb)  # decoded as RGB
         np.testing.assert_allclose(f.depth, depth_m, rtol=1e-6)
@@ -86,7 +86,7 @@ def test_ingest_continues_after_the_maps_last_committed_frame(
 ) -> None:
     rgb, depth_mm = rgb_depth
     r = writer.post(f"/maps/{seeded.map_id}/frames", **_parts(_png(rgb), _png(depth_mm), depth_scale="1000"))
-    assert r.status_code == 202 and r.json()["frame_index"] == 3  # the seeded map has frames 0..2
+    assert r.status_code == 202 and r.json()["frame_idx"] == 3  # the seeded map has frames 0..2
 
 
 @pytest.mark.parametrize(

@@ -20,7 +20,7 @@ def _frame(seed: int, h: int = 12, w: int = 16) -> Frame:
     T = np.eye(4)
     T[:3, 3] = rng.standard_normal(3)
     return Frame(
-        index=-1,
+        frame_idx=-1,
         timestamp=float(seed) * 0.1,
         rgb=rng.integers(0, 255, (h, w, 3), dtype=np.uint8),
         depth=rng.random((h, w), dtype=np.float32),
@@ -36,14 +36,14 @@ def test_put_iterate_ack_round_trip(tmp_path: Path) -> None:
     src = SpoolSource(tmp_path, "m1")
     assert len(src) == 3
     got = list(src)
-    assert [f.index for f in got] == [0, 1, 2]
+    assert [f.frame_idx for f in got] == [0, 1, 2]
     for f, g in zip(frames, got, strict=True):
         assert np.array_equal(f.rgb, g.rgb) and np.array_equal(f.depth, g.depth)
         assert np.array_equal(f.T_world_cam, g.T_world_cam) and np.array_equal(f.K, g.K)
         assert g.timestamp == f.timestamp and g.rgb.dtype == np.uint8 and g.depth.dtype == np.float32
     src.ack(0)
     src.ack(0)  # idempotent
-    assert [f.index for f in SpoolSource(tmp_path, "m1")] == [1, 2]
+    assert [f.frame_idx for f in SpoolSource(tmp_path, "m1")] == [1, 2]
 
 
 def test_indices_never_reused_after_ack_and_min_index(tmp_path: Path) -> None:
@@ -73,7 +73,7 @@ def test_partial_writes_are_invisible(tmp_path: Path) -> None:
     spool = Spool(tmp_path)
     spool.put("m", _frame(0))
     (tmp_path / "m" / ".tmp-deadbeef").write_bytes(b"half a frame")
-    assert [f.index for f in SpoolSource(tmp_path, "m")] == [0]
+    assert [f.frame_idx for f in SpoolSource(tmp_path, "m")] == [0]
     assert pending_indices(tmp_path / "m") == [0]
 
 
@@ -106,7 +106,7 @@ def test_follow_waits_for_new_frames(tmp_path: Path) -> None:
 
     t = threading.Thread(target=later)
     t.start()
-    got = [f.index for f in src]
+    got = [f.frame_idx for f in src]
     t.join()
     assert got == [0, 1]
 

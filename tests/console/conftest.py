@@ -94,7 +94,7 @@ def _frame(k: int) -> FrameInfo:
     T = np.eye(4)
     T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = right, down, fwd, eye
     K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
-    return FrameInfo(index=k, timestamp=0.5 * k, T_world_cam=T, K=K, width=640, height=480)
+    return FrameInfo(frame_idx=k, timestamp=0.5 * k, T_world_cam=T, K=K, width=640, height=480)
 
 
 @dataclass(frozen=True)

@@ -96,8 +96,10 @@ def test_frames_status_and_similarity(api: TestClient, driver: Any, console_map:
 
     m = console_map
     frames = api.get(f"/maps/{m.map_id}/frames").json()["frames"]
-    assert [f["idx"] for f in frames] == [0, 1, 2] and len(frames[0]["pose"]) == 16
-    assert [f["idx"] for f in api.get(f"/maps/{m.map_id}/frames", params={"since": 0}).json()["frames"]] == [
+    assert [f["frame_idx"] for f in frames] == [0, 1, 2] and len(frames[0]["pose"]) == 16
+    assert [
+        f["frame_idx"] for f in api.get(f"/maps/{m.map_id}/frames", params={"since": 0}).json()["frames"]
+    ] == [
         1,
         2,
     ]

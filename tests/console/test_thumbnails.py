@@ -57,7 +57,7 @@ def _delta(map_id: str, frame: int, segs: list[tuple[str, float, tuple[int, int,
 def test_best_views_replaces_a_crop_only_by_a_better_view() -> None:
     rgb = _noise(120, 160)
     frame = Frame(
-        index=0,
+        frame_idx=0,
         timestamp=0.0,
         rgb=rgb,
         depth=np.ones((120, 160), np.float32),

@@ -34,7 +34,7 @@ def _commit_perfect_map(driver, map_id: str, encoder: str) -> list[str]:
     store = MapStore(driver)
     store.apply_schema(DIM)
     store.ensure_map(MapSpec(map_id=map_id, encoder=encoder, semantic_dim=DIM, dense_dim=16, voxel_size=VS))
-    frame = FrameInfo(index=0, timestamp=0.0, T_world_cam=np.eye(4), K=np.eye(3), width=320, height=240)
+    frame = FrameInfo(frame_idx=0, timestamp=0.0, T_world_cam=np.eye(4), K=np.eye(3), width=320, height=240)
     store.commit_frame(
         map_id,
         FrameDelta(

@@ -22,7 +22,9 @@ def _frame() -> Frame:
     K = np.array([[50.0, 0, 30.0], [0, 50.0, 20.0], [0, 0, 1]])
     T = np.eye(4)
     T[:3, 3] = (1.0, 2.0, 3.0)
-    return Frame(index=0, timestamp=0.0, rgb=np.zeros((40, 60, 3), np.uint8), depth=depth, K=K, T_world_cam=T)
+    return Frame(
+        frame_idx=0, timestamp=0.0, rgb=np.zeros((40, 60, 3), np.uint8), depth=depth, K=K, T_world_cam=T
+    )
 
 
 def test_centroid_under_box_is_the_median_world_point() -> None:

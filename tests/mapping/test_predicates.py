@@ -43,7 +43,7 @@ def _obj(seq: int, bmin, bmax) -> ObjectState:
 
 def _rules(a: ObjectState, b: ObjectState) -> set[tuple[str, str, str]]:
     ctx = PredicateContext(
-        frame_index=0,
+        frame_idx=0,
         local=syn.local_graph(0, []),
         segment_objects=(),
         pairs=((a.id, b.id),),
@@ -141,7 +141,7 @@ def _predict(objs: list[ObjectState], up=(0.0, 0.0, 1.0), voxel: float = V2) -> 
         if np.all(a.bbox_min - pad <= b.bbox_max + pad) and np.all(b.bbox_min - pad <= a.bbox_max + pad)
     )
     ctx = PredicateContext(
-        frame_index=0,
+        frame_idx=0,
         local=syn.local_graph(0, []),
         segment_objects=(),
         pairs=pairs,
@@ -301,7 +301,7 @@ def test_gnn_prediction_does_not_depend_on_segment_order(tmp_path: Path) -> None
 
     def run(segs, objs) -> dict:
         ctx = PredicateContext(
-            frame_index=0,
+            frame_idx=0,
             local=syn.local_graph(0, segs),
             segment_objects=objs,
             pairs=(("m:O0", "m:O1"),),

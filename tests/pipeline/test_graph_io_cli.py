@@ -27,10 +27,10 @@ def test_local_graph_round_trips_through_npz(tmp_path: Path) -> None:
     g = pipe.process(next(iter(open_source(f"sim:{SAMPLE}"))))
     path = save_local_graph(tmp_path / "g.npz", g, voxel_size=0.02, encoder="fake-vl")
     back, header = load_local_graph(path)
-    assert header["format"] == "ssg-local-graph" and header["version"] == 1 and header["encoder"] == "fake-vl"
+    assert header["format"] == "ssg-local-graph" and header["version"] == 2 and header["encoder"] == "fake-vl"
     assert len(back.segments) == len(g.segments) > 0
     np.testing.assert_array_equal(back.touching, g.touching)
-    assert back.timings_ms == g.timings_ms and back.frame_index == g.frame_index
+    assert back.timings_ms == g.timings_ms and back.frame_idx == g.frame_idx
     for a, b in zip(g.segments, back.segments, strict=True):
         np.testing.assert_array_equal(a.mask, b.mask)
         np.testing.assert_array_equal(a.points, b.points)

@@ -80,7 +80,7 @@ def test_oracle_segments_lie_on_their_ground_truth_surfaces() -> None:
     frame = next(iter(open_source(f"sim:{SAMPLE}")))
     g = pipe.process(frame)
     _check_graph(g, pipe.voxel_size)
-    assert g.frame_index == frame.index and (g.width, g.height) == (320, 240)
+    assert g.frame_idx == frame.frame_idx and (g.width, g.height) == (320, 240)
     assert len(g.segments) >= 5
     for s in g.segments:
         ids, counts = np.unique(frame.instances[s.mask], return_counts=True)

@@ -69,7 +69,7 @@ def _inspect_json(spec: str, *args: str) -> list[dict]:
 
 def _check_inspect(spec: str, frames, *args: str) -> None:
     rows = _inspect_json(spec, *args)
-    assert [r["index"] for r in rows] == [f.index for f in frames]
+    assert [r["index"] for r in rows] == [f.frame_idx for f in frames]
     for r, f in zip(rows, frames, strict=True):
         assert (r["width"], r["height"]) == (f.width, f.height)
         valid = f.depth[f.depth > 0]
@@ -79,14 +79,14 @@ def _check_inspect(spec: str, frames, *args: str) -> None:
 
 
 def _check(frames, rgbs, depths, poses, idx, *, scale: float, rgb_tol: float = 0.0) -> None:
-    assert [f.index for f in frames] == idx
+    assert [f.frame_idx for f in frames] == idx
     for f in frames:
         assert f.rgb.dtype == np.uint8 and f.rgb.shape == (H, W, 3)
         assert f.depth.dtype == np.float32
-        assert np.abs(f.depth - depths[f.index]).max() <= 1.0 / scale + 1e-6
+        assert np.abs(f.depth - depths[f.frame_idx]).max() <= 1.0 / scale + 1e-6
         assert f.depth[0, 0] == 0.0
-        np.testing.assert_allclose(f.T_world_cam, poses[f.index], atol=1e-6)
-        assert np.abs(f.rgb.astype(int) - rgbs[f.index]).mean() <= rgb_tol
+        np.testing.assert_allclose(f.T_world_cam, poses[f.frame_idx], atol=1e-6)
+        assert np.abs(f.rgb.astype(int) - rgbs[f.frame_idx]).mean() <= rgb_tol
 
 
 # ----------------------------------------------------------------------------------------------- formats
@@ -96,11 +96,11 @@ def test_sim_sample_with_stride_keeps_original_indices() -> None:
     src = open_source(f"sim:{SAMPLE}", stride=5)
     assert isinstance(src, FrameSource)
     frames = list(src)
-    assert len(src) == 2 and [f.index for f in frames] == [0, 5]
+    assert len(src) == 2 and [f.frame_idx for f in frames] == [0, 5]
     assert frames[1].timestamp == pytest.approx(0.5)
     assert frames[0].depth.shape == (240, 320) and frames[0].instances is not None
     assert detect_format(SAMPLE) == "sim"
-    assert [f.index for f in open_source(str(SAMPLE), start=2, end=5)] == [2, 3, 4]
+    assert [f.frame_idx for f in open_source(str(SAMPLE), start=2, end=5)] == [2, 3, 4]
     _check_inspect(f"sim:{SAMPLE}", frames, "--stride", "5")
 
 
@@ -130,7 +130,7 @@ def test_tum_associates_by_timestamp(tmp_path: Path) -> None:
     assert frames[1].timestamp == pytest.approx(1305031100.1)
     (root / "calibration.txt").write_text("100 101 15.5 11.5\n")
     assert next(iter(open_source(str(root), stride=2))).K[1, 1] == 101
-    assert [f.index for f in open_source(str(root), stride=2)] == [0, 2]
+    assert [f.frame_idx for f in open_source(str(root), stride=2)] == [0, 2]
     _check_inspect(f"tum:{root}", list(open_source(str(root), stride=2)), "--stride", "2")
 
 
@@ -311,7 +311,7 @@ def test_rosbag2_with_tf_tree(tmp_path: Path) -> None:
     _check(frames, rgbs, depths, poses, [0, 1, 2], scale=1000)
     np.testing.assert_allclose(frames[0].K, [[30, 0, 15.5], [0, 30, 11.5], [0, 0, 1]])
     assert [f.timestamp for f in frames] == [100.0, 101.0, 102.0]
-    assert [f.index for f in open_source(f"rosbag:{bag}", start=1)] == [1, 2]
+    assert [f.frame_idx for f in open_source(f"rosbag:{bag}", start=1)] == [1, 2]
     _check_inspect(f"rosbag:{bag}", frames[1:], "--start", "1", "-o", "world_frame=map")
 
 
@@ -453,7 +453,7 @@ def test_scannet_can_skip_lost_tracking_frames(tmp_path: Path) -> None:
     _png(tmp_path / "depth/2.png", np.full((H, W), 2000, np.uint16))
     (tmp_path / "pose/2.txt").write_text(_mat_txt(np.eye(4)))
     frames = list(open_source(f"scannet:{tmp_path}", skip_invalid_poses=True))
-    assert [f.index for f in frames] == [0, 2]
+    assert [f.frame_idx for f in frames] == [0, 2]
     assert [r["index"] for r in _inspect_json(f"scannet:{tmp_path}", "-o", "skip_invalid_poses=true")] == [
         0,
         2,

@@ -163,7 +163,7 @@ def _reference_digest(delta: FrameDelta, hasher: object) -> str:
     h = _ReferenceHasher(hasher)
     fr = delta.frame
     h.text("frame")
-    for fv in (fr.index, fr.timestamp, fr.width, fr.height):
+    for fv in (fr.frame_idx, fr.timestamp, fr.width, fr.height):
         h.num(fv)
     h.array(fr.T_world_cam, "<f8")
     h.array(fr.K, "<f8")
@@ -216,7 +216,7 @@ def _odd_delta() -> FrameDelta:
     T = np.eye(4)
     T[:3, 3] = (0.25, -1.0 / 3.0, 1.5)
     fr = FrameInfo(
-        index=7, timestamp=np.float32(0.2), T_world_cam=T.T, K=np.eye(3).tolist(), width=640, height=True
+        frame_idx=7, timestamp=np.float32(0.2), T_world_cam=T.T, K=np.eye(3).tolist(), width=640, height=True
     )
     seg = SegmentRecord(
         id="m:F7:S0",

@@ -72,10 +72,10 @@ def test_commit_twice_changes_nothing(store, spec, fingerprint) -> None:
     d0, d1 = gen.next_delta(), gen.next_delta(merge=True)
     assert store.commit_frame(spec.map_id, d0).applied
     r1 = store.commit_frame(spec.map_id, d1)
-    assert (r1.frame_index, r1.applied) == (1, True)
+    assert (r1.frame_idx, r1.applied) == (1, True)
     graph = fingerprint(spec.map_id)
     again = store.commit_frame(spec.map_id, d1)
-    assert (again.frame_index, again.applied) == (1, False)
+    assert (again.frame_idx, again.applied) == (1, False)
     assert store.commit_frame(spec.map_id, d0).applied is False  # an earlier frame re-sent: still a no-op
     assert fingerprint(spec.map_id) == graph
     n_nodes = sum(1 for row in graph if row[0] == "node")

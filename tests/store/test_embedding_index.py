@@ -35,7 +35,7 @@ def _update(delta: FrameDelta, frame: int, **semantics: np.ndarray) -> FrameDelt
     """A frame that rewrites only the given objects' state, with new exact embeddings."""
     objs = {o.id: o for o in delta.objects}
     return FrameDelta(
-        frame=replace(delta.frame, index=frame),
+        frame=replace(delta.frame, frame_idx=frame),
         segments=(),
         created=(),
         objects=tuple(replace(objs[oid], semantic=v, last_frame=frame) for oid, v in semantics.items()),
@@ -135,7 +135,7 @@ def test_queued_objects_are_found_before_their_copy_is_written(store, spec, driv
         c, id=f"{spec.map_id}:O3", first_frame=1, last_frame=1, semantic=_towards(q, c.semantic, 0.85)
     )
     d1 = FrameDelta(
-        frame=replace(d0.frame, index=1),
+        frame=replace(d0.frame, frame_idx=1),
         segments=(),
         created=(c.id,),
         objects=(replace(b, semantic=b_exact, last_frame=1), c),

@@ -148,7 +148,7 @@ def test_frame_changes(reader, history) -> None:
     mid, _ = history
     o = lambda k: f"{mid}:O{k}"  # noqa: E731
     c4 = reader.frame_changes(mid, 4)
-    assert c4.frame_index == 4
+    assert c4.frame_idx == 4
     assert c4.created == ()
     assert c4.updated == (o(2), o(1), o(0))
     assert c4.merged == (Merge(o(2), o(1)),)

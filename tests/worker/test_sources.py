@@ -8,8 +8,9 @@ from typing import Any
 import pytest
 
 from service.errors import InvalidInput
+from service.mapping.config import MappingConfig
 from service.mapping.synthetic import SyntheticPipeline, synthetic_frames
-from service.worker import RetryPolicy, build_pipeline, open_frames, run_worker
+from service.worker import RetryPolicy, Worker, WorkerOptions, build_pipeline, open_frames
 
 
 def test_unknown_preset_is_refused() -> None:
@@ -34,13 +35,15 @@ def test_worker_drains_the_ingest_spool_and_acknowledges_committed_frames(
         spool.put(map_id, f)
     assert spool.status().total == 6
     store = MapStore(driver)
-    common = dict(
-        pipeline=SyntheticPipeline(seed=4), progress=False, retry=RetryPolicy(first_s=0.05), store=store
-    )
-    rep = run_worker(f"spool:{map_id}", map_id, spool_dir=tmp_path / "spool", **common)
+    options = WorkerOptions(retry=RetryPolicy(first_s=0.05))
+
+    def run(map_id: str, frames: Any) -> Any:
+        return Worker(store, map_id, SyntheticPipeline(seed=4), MappingConfig(), options).run(frames)
+
+    rep = run(map_id, open_frames(f"spool:{map_id}", spool_dir=tmp_path / "spool"))
     assert rep.frames_committed == 6 and spool.status().total == 0
     ref = map_id + "-ref"
-    run_worker(None, ref, source=synthetic_frames(6), **common)
+    run(ref, synthetic_frames(6))
     a, b = store.load_state(map_id), store.load_state(ref)
     assert len(a.objects) == len(b.objects) > 0
     assert [o.n_obs for o in a.objects] == [o.n_obs for o in b.objects]

@@ -23,7 +23,7 @@ from service.mapping.config import MappingConfig
 from service.mapping.mapper import Mapper
 from service.mapping.synthetic import SyntheticPipeline, synthetic_frames
 from service.records import MapSpec, MapState, ObjectState, Predicate
-from service.worker import RetryPolicy, run_worker, with_retry
+from service.worker import RetryPolicy, Worker, WorkerOptions, with_retry
 
 N_FRAMES = 14
 FAST = RetryPolicy(first_s=0.05, max_s=0.5, give_up_s=120.0)
@@ -87,16 +87,9 @@ def _frame_count(driver: Any, map_id: str) -> int:
 
 
 def _run(store: Any, map_id: str, frames: int = N_FRAMES, **kw: Any) -> Any:
-    return run_worker(
-        None,
-        map_id,
-        store=store,
-        pipeline=SyntheticPipeline(seed=2),
-        source=synthetic_frames(frames),
-        progress=False,
-        retry=FAST,
-        lease_ttl_s=kw.pop("lease_ttl_s", 5.0),
-        **kw,
+    options = WorkerOptions(retry=FAST, lease_ttl_s=kw.pop("lease_ttl_s", 5.0), **kw)
+    return Worker(store, map_id, SyntheticPipeline(seed=2), MappingConfig(), options).run(
+        synthetic_frames(frames)
     )
 
 
@@ -144,14 +137,15 @@ import sys
 from neo4j import GraphDatabase
 from service.mapping.synthetic import SyntheticPipeline, synthetic_frames
 from service.store.writer import MapStore
-from service.worker import run_worker
+from service.mapping.config import MappingConfig
+from service.worker import Worker, WorkerOptions
 
 uri, map_id, n = sys.argv[1], sys.argv[2], int(sys.argv[3])
 drv = GraphDatabase.driver(uri)
 def hook(i):
     print(f"COMMITTED {i}", flush=True)
-rep = run_worker(None, map_id, store=MapStore(drv), pipeline=SyntheticPipeline(seed=2),
-                 source=synthetic_frames(n), progress=False, lease_ttl_s=2.0, on_commit=hook)
+options = WorkerOptions(lease_ttl_s=2.0, on_commit=hook)
+rep = Worker(MapStore(drv), map_id, SyntheticPipeline(seed=2), MappingConfig(), options).run(synthetic_frames(n))
 print(f"DONE {rep.frames_committed} {rep.frames_skipped}", flush=True)
 """
 
@@ -209,7 +203,7 @@ class _FlakyStore:
     def commit_frame(self, map_id: str, delta: Any, **kw: Any) -> Any:
         from neo4j.exceptions import ServiceUnavailable, SessionExpired
 
-        idx = delta.frame.index
+        idx = delta.frame.frame_idx
         self.calls.append(idx)
         mode = self.fail_at.pop(idx, None)
         if mode == "before":
@@ -287,17 +281,10 @@ def test_neo4j_restart_under_a_running_worker(tmp_path: Path) -> None:
 
         pipe = SyntheticPipeline(seed=2)
         slow = _SlowPipeline(pipe, 0.15)
-        rep = run_worker(
-            None,
-            "restart",
-            store=store,
-            pipeline=slow,
-            source=synthetic_frames(n),
-            progress=False,
-            retry=RetryPolicy(first_s=0.2, max_s=2.0, give_up_s=300.0),
-            lease_ttl_s=60.0,
-            on_commit=hook,
+        options = WorkerOptions(
+            retry=RetryPolicy(first_s=0.2, max_s=2.0, give_up_s=300.0), lease_ttl_s=60.0, on_commit=hook
         )
+        rep = Worker(store, "restart", slow, MappingConfig(), options).run(synthetic_frames(n))
         assert restarted.is_set() and rep.retries > 0
         assert rep.frames_committed == n
         assert _frame_count(drv, "restart") == n

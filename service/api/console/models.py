@@ -57,7 +57,7 @@ class ScenePublic(BaseModel):
 
 
 class FramePublic(BaseModel):
-    idx: int
+    frame_idx: int
     t: float | None = Field(default=None, description="seconds (the source's timestamp)")
     pose: list[float] | None = Field(default=None, description="16 floats, row-major camera-to-world")
     committed_ms: int | None = Field(default=None, description="commit time, epoch ms (server clock)")

@@ -12,7 +12,7 @@ def frames_public(map_id: str, frames: list[FrameRecord]) -> models.FramesPublic
         map_id=map_id,
         frames=[
             models.FramePublic(
-                idx=f.idx,
+                frame_idx=f.frame_idx,
                 t=f.t,
                 pose=list(f.pose) if f.pose is not None else None,
                 committed_ms=f.committed_ms,

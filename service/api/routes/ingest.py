@@ -43,8 +43,8 @@ def post_frame(
         last = reader.last_frame(map_id)
     except NotFound:
         last = None  # the worker creates the map when it first drains the spool
-    index = spool.put(map_id, frame, min_index=0 if last is None else last + 1)
+    frame_idx = spool.put(map_id, frame, min_index=0 if last is None else last + 1)
     pending = dict(spool.status().pending).get(map_id, 0)
     return models.FrameAccepted(
-        map_id=map_id, frame_index=index, width=frame.width, height=frame.height, spooled=pending
+        map_id=map_id, frame_idx=frame_idx, width=frame.width, height=frame.height, spooled=pending
     )

@@ -18,7 +18,7 @@ class PredicateContext:
     paper's local->global edges, from the greedy association).
     """
 
-    frame_index: int
+    frame_idx: int
     local: LocalGraph
     segment_objects: tuple[str, ...]
     """Object id (after this frame's merges) of each local segment."""

@@ -38,7 +38,7 @@ class OracleSegmenter:
         inst = frame.instances
         if inst is None:
             raise InvalidInput(
-                f"frame {frame.index} has no ground-truth instances; the oracle segmenter needs a generated "
+                f"frame {frame.frame_idx} has no ground-truth instances; the oracle segmenter needs a generated "
                 "sequence (sim:DIR) or another source with instance masks"
             )
         if inst.shape != frame.depth.shape:

@@ -30,7 +30,7 @@ def test_tiny_random_checkpoints_load_and_run(tmp_path: Path) -> None:
 
     sam = SamConfig(model_path=str(ckpts.sam), points_per_side=3, pred_iou_thresh=0.0, device="cpu").build()
     frame = Frame(
-        index=0,
+        frame_idx=0,
         timestamp=0.0,
         rgb=rgb,
         depth=np.ones((48, 64), np.float32),

@@ -20,7 +20,12 @@ def _frame(h: int = 48, w: int = 64) -> Frame:
     rgb[10:30, 8:40] = (200, 40, 40)
     rgb[25:45, 35:60] = (30, 160, 220)
     return Frame(
-        index=0, timestamp=0.0, rgb=rgb, depth=np.ones((h, w), np.float32), K=np.eye(3), T_world_cam=np.eye(4)
+        frame_idx=0,
+        timestamp=0.0,
+        rgb=rgb,
+        depth=np.ones((h, w), np.float32),
+        K=np.eye(3),
+        T_world_cam=np.eye(4),
     )
 
 

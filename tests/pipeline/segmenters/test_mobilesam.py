@@ -43,7 +43,7 @@ def _frame(h: int = 48, w: int = 64) -> Frame:
     rgb[20:44, 36:60] = (30, 160, 220)
     depth[20:44, 36:60] = 1.5
     K = np.array([[60.0, 0, w / 2], [0, 60.0, h / 2], [0, 0, 1]])
-    return Frame(index=0, timestamp=0.0, rgb=rgb, depth=depth, K=K, T_world_cam=np.eye(4))
+    return Frame(frame_idx=0, timestamp=0.0, rgb=rgb, depth=depth, K=K, T_world_cam=np.eye(4))
 
 
 @pytest.fixture(scope="module")
@@ -291,7 +291,7 @@ def test_real_checkpoint_where_setup_fetched_it() -> None:
     rgb[80:180, 100:220] = (180, 30, 30)
     depth[80:180, 100:220] = 2.0
     K = np.array([[200.0, 0, 160], [0, 200.0, 120], [0, 0, 1]])
-    frame = Frame(index=0, timestamp=0.0, rgb=rgb, depth=depth, K=K, T_world_cam=np.eye(4))
+    frame = Frame(frame_idx=0, timestamp=0.0, rgb=rgb, depth=depth, K=K, T_world_cam=np.eye(4))
     out = config.build().segment(frame)
     box = np.zeros((h, w), bool)
     box[80:180, 100:220] = True

@@ -109,23 +109,23 @@ async function showPosition(pos) {
   state.pos = Math.max(0, Math.min(pos, state.frames.length - 1));
   $("timeline").value = String(state.pos);
   const frame = state.frames[state.pos];
-  const last = state.frames[state.frames.length - 1].idx;
-  $("frame-label").textContent = `frame ${frame.idx} of ${last}${atEnd() ? " (now)" : ""}` +
+  const last = state.frames[state.frames.length - 1].frame_idx;
+  $("frame-label").textContent = `frame ${frame.frame_idx} of ${last}${atEnd() ? " (now)" : ""}` +
     (frame.t !== null && frame.t !== undefined ? ` · t ${fmt(frame.t)} s` : "");
   const seq = ++state.sceneSeq;
-  const asOf = atEnd() ? null : frame.idx;
+  const asOf = atEnd() ? null : frame.frame_idx;
   const [scene, changes] = await Promise.all([
     api(`/maps/${enc(state.mapId)}/scene${asOf === null ? "" : `?as_of=${asOf}`}`),
-    api(`/maps/${enc(state.mapId)}/frames/${frame.idx}/changes`),
+    api(`/maps/${enc(state.mapId)}/frames/${frame.frame_idx}/changes`),
   ]);
   if (seq !== state.sceneSeq) return; // a later position was asked for meanwhile
   view.setScene(scene);
-  view.setTrajectory(state.frames, frame.idx);
+  view.setTrajectory(state.frames, frame.frame_idx);
   showChanges(changes);
   if (state.heatText) await runTextQuery(state.heatText);
   if (state.selected) view.select(state.selected);
   updateHud(scene);
-  document.body.dataset.frame = String(frame.idx);
+  document.body.dataset.frame = String(frame.frame_idx);
 }
 
 function showChanges(c) {
@@ -156,7 +156,7 @@ function showChanges(c) {
     const chips = items.slice(0, CHIPS).flatMap((x, i) => (i ? [", ", x] : [x]));
     box.append(el("div", { class: `group ${key}`, "data-change": key }, el("b", {}, `${title} ${items.length}`), " ", ...chips, more));
   }
-  if (!box.children.length) box.append(el("span", { class: "none" }, `frame ${c.frame_index} changed nothing`));
+  if (!box.children.length) box.append(el("span", { class: "none" }, `frame ${c.frame_idx} changed nothing`));
 }
 
 function updateHud(scene) {
@@ -180,7 +180,7 @@ function legend() {
 // ------------------------------------------------------------------ text query
 
 async function runTextQuery(text) {
-  const asOf = atEnd() ? null : state.frames[state.pos].idx;
+  const asOf = atEnd() ? null : state.frames[state.pos].frame_idx;
   const res = await api(`/maps/${enc(state.mapId)}/query/similarity`, { method: "POST", body: { text, as_of: asOf } });
   state.heatText = text;
   const scores = new Map(res.scores.map((s) => [s.id, s.score]));
@@ -359,7 +359,7 @@ async function poll() {
     $("live-owner").textContent = s.lease_owner || "none";
     $("live-objects").textContent = String(s.n_objects);
     $("live").classList.toggle("writing", !!s.lease_owner);
-    const known = state.frames.length ? state.frames[state.frames.length - 1].idx : -1;
+    const known = state.frames.length ? state.frames[state.frames.length - 1].frame_idx : -1;
     if (s.last_frame !== null && s.last_frame > known) {
       const { frames } = await api(`/maps/${enc(state.mapId)}/frames?since=${known}`);
       const wasAtEnd = atEnd() || state.pos < 0;

@@ -167,7 +167,7 @@ export class MapView {
       this.layers.trajectory.traverse((o) => o.geometry && o.geometry.dispose());
       this.layers.trajectory = null;
     }
-    const shown = frames.filter((f) => f.pose && f.idx <= uptoIdx);
+    const shown = frames.filter((f) => f.pose && f.frame_idx <= uptoIdx);
     const group = new Group();
     if (shown.length) {
       const path = new Float32Array(shown.length * 3);
