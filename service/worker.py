@@ -31,6 +31,7 @@ from service.mapping.mapper import Mapper
 from service.pipeline.config import PRESETS
 from service.pipeline.thumbnails import BestViews
 from service.records import Frame, FrameDelta, LocalGraph, MapSpec
+from service.sources import SourceOptions
 from service.store.indexer import EmbeddingIndexer
 
 T = TypeVar("T")
@@ -164,17 +165,31 @@ def build_pipeline(preset: str, config_file: Path | None = None) -> FramePipelin
     return Pipeline.from_config(cfg)
 
 
-def open_frames(source_spec: str, *, spool_dir: Path | None = None, follow: bool = False) -> Iterable[Frame]:
-    """A frame source: ``spool:MAP_ID`` (the API's ingest spool) or anything ``service.sources.open_source`` reads."""
+def open_frames(
+    source_spec: str,
+    *,
+    spool_dir: Path | None = None,
+    follow: bool = False,
+    options: SourceOptions | None = None,
+) -> Iterable[Frame]:
+    """A frame source: ``spool:MAP_ID`` (the API's ingest spool) or anything ``service.sources.open_source`` reads.
+
+    Raises:
+        InvalidInput: a bad source, or source ``options`` given for the spool (its frames are mapped as ingested).
+    """
+    options = options or SourceOptions()
     if source_spec.startswith("spool:"):
         from service.config import get_settings
         from service.spool import SpoolSource
 
+        if not options.is_default():
+            raise InvalidInput(
+                f"{source_spec}: the source options (--stride, --start, --end, --depth-scale, -o) apply to "
+                "recordings; spooled frames are mapped as they were ingested"
+            )
         map_id = source_spec.partition(":")[2]
         return SpoolSource(spool_dir or get_settings().api.spool_dir, map_id, follow=follow)
-    from service.sources import open_source
-
-    return open_source(source_spec)
+    return options.open(source_spec)
 
 
 def default_owner() -> str:

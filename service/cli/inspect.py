@@ -1,4 +1,5 @@
-"""``ssg inspect SOURCE``: per-frame index, timestamp, size, depth range and pose; a first check of a dataset."""
+"""``ssg inspect SOURCE``: the intrinsics and depth scale chosen, then per frame index, timestamp, size, depth
+range and pose; a first check of a dataset, warning when its depth looks read at a wrong scale."""
 
 from __future__ import annotations
 
@@ -7,24 +8,10 @@ from typing import Annotated, Any
 
 import typer
 
+from service.cli.source_options import DepthScale, End, FormatOption, Start, Stride
 
-def parse_options(items: list[str]) -> dict[str, object]:
-    """``KEY=VALUE`` pairs: true/false become booleans, comma-separated numbers tuples, numbers floats, the rest strings."""
-    from service.errors import InvalidInput
-
-    out: dict[str, object] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise InvalidInput(f"option {item!r} must be KEY=VALUE, e.g. color_topic=/camera/color/image_raw")
-        if value.lower() in ("true", "false"):
-            out[key] = value.lower() == "true"
-            continue
-        try:
-            out[key] = tuple(float(v) for v in value.split(",")) if "," in value else float(value)
-        except ValueError:
-            out[key] = value
-    return out
+DEPTH_SAMPLES_PER_FRAME = 4096
+"""Valid depth pixels kept per frame for the plausibility check (evenly spaced), bounding its memory."""
 
 
 def frame_summary(frame: Any) -> dict[str, Any]:
@@ -43,34 +30,45 @@ def frame_summary(frame: Any) -> dict[str, Any]:
     }
 
 
+def _depth_sample(frame: Any) -> Any:
+    import numpy as np
+
+    valid = frame.depth[np.isfinite(frame.depth) & (frame.depth > 0)]
+    return valid[:: max(1, valid.size // DEPTH_SAMPLES_PER_FRAME)]
+
+
 def inspect(
     source: Annotated[
         str, typer.Argument(help="FORMAT:PATH (sim, tum, replica, scannet, 3rscan, rosbag) or a path.")
     ],
-    as_json: Annotated[bool, typer.Option("--json", help="One JSON object per frame and line.")] = False,
-    stride: Annotated[int, typer.Option("--stride", help="Every n-th frame.")] = 1,
-    start: Annotated[int, typer.Option("--start", help="First frame (position in the sequence).")] = 0,
-    end: Annotated[int | None, typer.Option("--end", help="Stop before this frame.")] = None,
-    depth_scale: Annotated[
-        float | None, typer.Option("--depth-scale", help="Raw depth units per metre.")
-    ] = None,
-    option: Annotated[
-        list[str] | None,
+    as_json: Annotated[
+        bool,
         typer.Option(
-            "--option", "-o", help="Format option KEY=VALUE, e.g. depth_topic=/d or intrinsics=fx,fy,cx,cy."
+            "--json", help="One JSON object per frame and line (the calibration and warnings go to stderr)."
         ),
-    ] = None,
+    ] = False,
+    stride: Stride = 1,
+    start: Start = 0,
+    end: End = None,
+    depth_scale: DepthScale = None,
+    option: FormatOption = None,
 ) -> None:
-    """Print each frame's index, timestamp, image size, depth range and camera-to-world pose."""
-    from service.sources import open_source
+    """Print the intrinsics and depth scale chosen, then each frame's index, timestamp, image size, depth range
+    and camera-to-world pose; warn when the depth looks implausible."""
+    import numpy as np
 
-    src = open_source(
-        source, stride=stride, start=start, end=end, depth_scale=depth_scale, **parse_options(option or [])
-    )
-    if not as_json:
-        typer.echo(f"{src.name}: {len(src)} frames")
+    from service.sources import SourceOptions
+    from service.sources.base import Calibrated, depth_warnings
+
+    opts = SourceOptions.from_cli(stride=stride, start=start, end=end, depth_scale=depth_scale, option=option)
+    src = opts.open(source)
+    calibration = src.calibration if isinstance(src, Calibrated) else None
+    for line in [f"{src.name}: {len(src)} frames", *(calibration.describe() if calibration else [])]:
+        typer.echo(line, err=as_json)
+    samples = []
     for frame in src:
         rec = frame_summary(frame)
+        samples.append(_depth_sample(frame))
         if as_json:
             typer.echo(json.dumps(rec))
             continue
@@ -82,3 +80,7 @@ def inspect(
             f"position ({T[0, 3]:+.3f}, {T[1, 3]:+.3f}, {T[2, 3]:+.3f})  "
             f"view dir ({T[0, 2]:+.2f}, {T[1, 2]:+.2f}, {T[2, 2]:+.2f})"
         )
+    if samples:
+        scale = calibration.depth_scale if calibration else None
+        for warning in depth_warnings(np.concatenate(samples), scale):
+            typer.echo(f"warning: {warning}", err=True)

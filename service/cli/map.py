@@ -7,6 +7,8 @@ from typing import Annotated
 
 import typer
 
+from service.cli.source_options import DepthScale, End, FormatOption, Start, Stride
+
 
 def map_command(
     source: Annotated[
@@ -40,8 +42,17 @@ def map_command(
         float, typer.Option("--lease-ttl", min=0.5, help="Seconds the writer lease lives between renewals.")
     ] = 30.0,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")] = True,
+    stride: Stride = 1,
+    start: Start = 0,
+    end: End = None,
+    depth_scale: DepthScale = None,
+    option: FormatOption = None,
 ) -> None:
-    """Map a source into a map, resuming after its last committed frame (safe to kill and run again)."""
+    """Map a source into a map, resuming after its last committed frame (safe to kill and run again).
+
+    The source options are those of ``ssg inspect``: check a recording there, then map it with the same ones.
+    """
+    from service.sources import SourceOptions
     from service.mapping.config import load_mapping_config
     from service.runtime import Runtime
     from service.worker import (
@@ -56,7 +67,10 @@ def map_command(
     options = WorkerOptions(name=name, lease_ttl_s=lease_ttl, frames=frames, progress=progress)
     mapping = load_mapping_config(config)
     pipeline = build_pipeline(preset, config)
-    source_frames = open_frames(source, follow=follow)
+    source_options = SourceOptions.from_cli(
+        stride=stride, start=start, end=end, depth_scale=depth_scale, option=option
+    )
+    source_frames = open_frames(source, follow=follow, options=source_options)
     report = WorkerReport(map_id=map_id)
     with with_retry(Runtime.open, "connect", options.retry, report) as runtime:
         Worker(runtime.store(), map_id, pipeline, mapping, options, report).run(source_frames)

@@ -8,7 +8,8 @@ Frame ``index`` is the position in the original sequence, so a stride of 5 yield
 from __future__ import annotations
 
 import inspect
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +18,84 @@ from service.sources.base import FrameSelection, FrameSource
 
 FORMATS: tuple[str, ...] = ("sim", "tum", "replica", "scannet", "3rscan", "rosbag")
 
-__all__ = ["FORMATS", "FrameSelection", "FrameSource", "detect_format", "open_source"]
+__all__ = [
+    "FORMATS",
+    "FrameSelection",
+    "FrameSource",
+    "SourceOptions",
+    "detect_format",
+    "open_source",
+    "parse_options",
+]
+
+
+def parse_options(items: list[str] | tuple[str, ...]) -> dict[str, object]:
+    """``KEY=VALUE`` pairs: true/false become booleans, comma-separated numbers tuples, numbers floats, the rest strings.
+
+    Raises:
+        InvalidInput: an item is not ``KEY=VALUE``.
+    """
+    out: dict[str, object] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise InvalidInput(f"option {item!r} must be KEY=VALUE, e.g. color_topic=/camera/color/image_raw")
+        if value.lower() in ("true", "false"):
+            out[key] = value.lower() == "true"
+            continue
+        try:
+            out[key] = tuple(float(v) for v in value.split(",")) if "," in value else float(value)
+        except ValueError:
+            out[key] = value
+    return out
+
+
+@dataclass(frozen=True)
+class SourceOptions:
+    """How to read a source: which frames, the depth scale and the format's own options.
+
+    One set for every command that reads a source (``ssg inspect``, ``ssg map``), so that what inspects
+    can be mapped.
+    """
+
+    stride: int = 1
+    """Every n-th frame of the original sequence."""
+    start: int = 0
+    """First position in the original sequence."""
+    end: int | None = None
+    """Position to stop before (``None``: to the end)."""
+    depth_scale: float | None = None
+    """Raw depth units per metre, overriding the format's default."""
+    options: Mapping[str, object] = field(default_factory=dict)
+    """Format-specific options (rosbag topics, intrinsics, ScanNet's ``skip_invalid_poses``, ...)."""
+
+    @classmethod
+    def from_cli(
+        cls,
+        *,
+        stride: int = 1,
+        start: int = 0,
+        end: int | None = None,
+        depth_scale: float | None = None,
+        option: list[str] | None = None,
+    ) -> SourceOptions:
+        """From the command line's values (``-o KEY=VALUE`` items parsed by ``parse_options``)."""
+        return cls(stride, start, end, depth_scale, parse_options(option or []))
+
+    def is_default(self) -> bool:
+        """True when these options read every frame as the format reads it by default."""
+        return self == SourceOptions()
+
+    def open(self, spec: str) -> FrameSource:
+        """``open_source(spec)`` with these options."""
+        return open_source(
+            spec,
+            stride=self.stride,
+            start=self.start,
+            end=self.end,
+            depth_scale=self.depth_scale,
+            **dict(self.options),
+        )
 
 
 def detect_format(path: Path) -> str:

@@ -31,6 +31,36 @@ class FrameSource(Protocol):
     def __iter__(self) -> Iterator[Frame]: ...
 
 
+@dataclass(frozen=True, eq=False)
+class Calibration:
+    """The intrinsics and depth scale a reader chose, and where each came from (shown by ``ssg inspect``)."""
+
+    K: Float[np.ndarray, "3 3"]
+    """Pinhole intrinsics of the (depth) camera, pixels."""
+    K_from: str
+    """Where ``K`` came from (an option, a file, a published calibration)."""
+    depth_scale: float | None
+    """Raw depth units per metre; ``None``: decided per image by its encoding (ROS messages)."""
+    depth_scale_from: str
+    """Where ``depth_scale`` came from."""
+
+    def describe(self) -> list[str]:
+        """Two lines for people: the intrinsics and the depth scale, each with its origin."""
+        K = self.K
+        scale = f"{self.depth_scale:g} raw units per metre" if self.depth_scale is not None else "per image"
+        return [
+            f"intrinsics fx={K[0, 0]:g} fy={K[1, 1]:g} cx={K[0, 2]:g} cy={K[1, 2]:g} ({self.K_from})",
+            f"depth scale {scale} ({self.depth_scale_from})",
+        ]
+
+
+@runtime_checkable
+class Calibrated(Protocol):
+    """A reader that says which intrinsics and depth scale it chose (every reader of ``open_source``)."""
+
+    calibration: Calibration
+
+
 @dataclass(frozen=True)
 class FrameSelection:
     """Which frames of the original sequence a reader yields: ``range(start, end, stride)``."""
@@ -182,3 +212,61 @@ def metric_depth(
     d = raw.astype(np.float32) / np.float32(scale)
     d[~np.isfinite(d) | (d < 0)] = 0.0
     return d
+
+
+COMMON_DEPTH_SCALES: dict[float, str] = {
+    1000.0: "millimetres: ScanNet, 3RScan, RealSense, 16-bit ROS depth",
+    5000.0: "TUM RGB-D",
+    6553.5: "Replica as rendered for NICE-SLAM",
+    1.0: "metres: float depth",
+}
+"""Depth scales of common recordings, raw units per metre, offered as the likely fix of an implausible depth."""
+PLAUSIBLE_MEDIAN_DEPTH_M = (0.2, 20.0)
+"""Median depth of an indoor RGB-D recording, metres; outside it the depth scale is most likely wrong."""
+ROOM_SCALE_FAR_M = 1.5
+"""The 99th percentile of depth of a room-scale recording is beyond this (metres); below it everything seen
+lies within arm's reach, as when millimetre depth is read at TUM's 5000 units per metre."""
+
+
+def depth_warnings(depth_m: np.ndarray, depth_scale: float | None) -> list[str]:
+    """Warnings when valid depth samples look read at a wrong scale, each with the likely fix.
+
+    Args:
+        depth_m: valid (finite, > 0) depth samples of the frames looked at, metres.
+        depth_scale: the raw units per metre they were read at (``None``: unknown, no fix is suggested).
+
+    Shapes:
+        depth_m: (N,)
+    """
+    d = np.asarray(depth_m, dtype=np.float64)
+    d = d[np.isfinite(d) & (d > 0)]
+    if d.size == 0:
+        return ["no valid depth in the frames looked at (every pixel is 0, negative or not finite)"]
+    median, far = float(np.median(d)), float(np.percentile(d, 99))
+    lo, hi = PLAUSIBLE_MEDIAN_DEPTH_M
+    problems = []
+    if median < lo:
+        problems.append(f"median depth {median:.3f} m is below {lo:g} m")
+    elif median > hi:
+        problems.append(f"median depth {median:.1f} m is beyond {hi:g} m")
+    elif far < ROOM_SCALE_FAR_M:
+        problems.append(
+            f"99% of the depth is within {far:.3f} m (median {median:.3f} m), unlikely for a room-scale recording"
+        )
+    if not problems:
+        return []
+    fixes = []
+    if depth_scale is not None:
+        for scale, what in COMMON_DEPTH_SCALES.items():
+            if scale == depth_scale:
+                continue
+            r = d * (depth_scale / scale)
+            r_median, r_far = float(np.median(r)), float(np.percentile(r, 99))
+            if 0.5 <= r_median <= 8.0 and r_far >= ROOM_SCALE_FAR_M:
+                fixes.append(
+                    f"--depth-scale {scale:g} ({what}) would give median {r_median:.2f} m, "
+                    f"depth {float(r.min()):.3f}-{float(r.max()):.3f} m"
+                )
+    at = f" at {depth_scale:g} raw units per metre" if depth_scale is not None else ""
+    fix = "; ".join(fixes) if fixes else "check the recording's depth unit and pass it with --depth-scale"
+    return [f"depth looks implausible{at}: {problems[0]}; likely fix: {fix}"]

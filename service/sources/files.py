@@ -18,6 +18,7 @@ import numpy as np
 from service.errors import InvalidInput
 from service.records import Frame
 from service.sources.base import (
+    Calibration,
     FrameSelection,
     check_intrinsics,
     check_pose,
@@ -49,12 +50,15 @@ class FileSequenceSource:
         depth_scale: float,
         *,
         K_color: np.ndarray | None = None,
+        K_from: str,
+        depth_scale_from: str,
     ) -> None:
         self.name = name
         self._frames = frames
         self.K = K
         self.K_color = K_color
         self.depth_scale = depth_scale
+        self.calibration = Calibration(K, K_from, depth_scale, depth_scale_from)
 
     def __len__(self) -> int:
         return len(self._frames)
@@ -123,6 +127,13 @@ def _matrix_file(path: Path, shape: tuple[int, int]) -> np.ndarray:
 
 def _k_from(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+
+def _scale_and_origin(given: float | None, default: float, what: str) -> tuple[float, str]:
+    """The depth scale to use and where it came from."""
+    if given is not None:
+        return given, "--depth-scale"
+    return default, f"{what}'s default"
 
 
 # ----------------------------------------------------------------------------------------------- TUM
@@ -202,6 +213,7 @@ def tum_source(
         vals = _numbers(" ".join(gt[jg][1]), f"{gt_path} at t={gt[jg][0]}")
         T = pose_from_quaternion(vals[:3], vals[3:7], f"{gt_path} at t={gt[jg][0]}")
         frames.append(FileFrame(i, t, root / rgb_file, root / depth_file, T))
+    K_from = "option intrinsics"
     if intrinsics is None:
         calib = root / "calibration.txt"
         if calib.is_file():
@@ -209,12 +221,19 @@ def tum_source(
             if len(vals) < 4:
                 raise InvalidInput(f"{calib}: expected 'fx fy cx cy'")
             intrinsics = (vals[0], vals[1], vals[2], vals[3])
+            K_from = str(calib)
         else:
             name = root.resolve().name.lower()
             key = next((k for k in ("freiburg1", "freiburg2", "freiburg3", "icl") if k in name), "default")
             intrinsics = TUM_INTRINSICS[key]
+            K_from = (
+                f"published {key} calibration, picked by the folder name"
+                if key != "default"
+                else "TUM's default: the folder name names no camera and there is no calibration.txt"
+            )
     K = check_intrinsics(_k_from(*intrinsics), str(root))
-    return FileSequenceSource(f"tum:{root}", frames, K, depth_scale or TUM_DEPTH_SCALE)
+    scale, scale_from = _scale_and_origin(depth_scale, TUM_DEPTH_SCALE, "TUM")
+    return FileSequenceSource(f"tum:{root}", frames, K, scale, K_from=K_from, depth_scale_from=scale_from)
 
 
 # ----------------------------------------------------------------------------------------------- Replica
@@ -263,7 +282,13 @@ def replica_source(
         T = check_pose(np.asarray(vals).reshape(4, 4), f"{traj_path}:{i + 1}")
         frames.append(FileFrame(i, i / fps, colour[i], depth[i], T))
     K = check_intrinsics(_k_from(*(intrinsics or REPLICA_INTRINSICS)), str(root))
-    return FileSequenceSource(f"replica:{root}", frames, K, depth_scale or REPLICA_DEPTH_SCALE)
+    K_from = (
+        "option intrinsics"
+        if intrinsics
+        else "NICE-SLAM's Replica renders (1200x680); set -o intrinsics=fx,fy,cx,cy for other sizes"
+    )
+    scale, scale_from = _scale_and_origin(depth_scale, REPLICA_DEPTH_SCALE, "Replica")
+    return FileSequenceSource(f"replica:{root}", frames, K, scale, K_from=K_from, depth_scale_from=scale_from)
 
 
 # ----------------------------------------------------------------------------------------------- ScanNet
@@ -312,8 +337,15 @@ def scannet_source(
         frames.append(FileFrame(i, i / fps, colour[i], depth[i], T))
     if not frames:
         raise InvalidInput(f"{root}: no frame with a valid pose in the selected range")
+    scale, scale_from = _scale_and_origin(depth_scale, SCANNET_DEPTH_SCALE, "ScanNet")
     return FileSequenceSource(
-        f"scannet:{root}", frames, K, depth_scale or SCANNET_DEPTH_SCALE, K_color=K_color
+        f"scannet:{root}",
+        frames,
+        K,
+        scale,
+        K_color=K_color,
+        K_from=str(intr / "intrinsic_depth.txt"),
+        depth_scale_from=scale_from,
     )
 
 
@@ -372,4 +404,12 @@ def rscan_source(
     for i in selection.indices(len(colour)):
         T = check_pose(_matrix_file(poses[i], (4, 4)), str(poses[i]))
         frames.append(FileFrame(i, i / fps, colour[i], depth[i], T))
-    return FileSequenceSource(f"3rscan:{root}", frames, K, depth_scale or shift, K_color=K_color)
+    return FileSequenceSource(
+        f"3rscan:{root}",
+        frames,
+        K,
+        depth_scale or shift,
+        K_color=K_color,
+        K_from=f"{info_path} m_calibrationDepthIntrinsic",
+        depth_scale_from="--depth-scale" if depth_scale else f"{info_path} m_depthShift",
+    )

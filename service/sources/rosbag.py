@@ -27,7 +27,13 @@ import numpy as np
 
 from service.errors import InvalidInput
 from service.records import Frame
-from service.sources.base import FrameSelection, check_intrinsics, check_pose, pose_from_quaternion
+from service.sources.base import (
+    Calibration,
+    FrameSelection,
+    check_intrinsics,
+    check_pose,
+    pose_from_quaternion,
+)
 
 _IMAGE = ("sensor_msgs/msg/Image", "sensor_msgs/Image")
 _COMPRESSED = ("sensor_msgs/msg/CompressedImage", "sensor_msgs/CompressedImage")
@@ -133,6 +139,7 @@ class RosbagSource:
         color_t: list[float] = []
         depth_t: list[float] = []
         depth_frame = None
+        depth_encoding = None
         K = None
         pose_samples: list[tuple[float, np.ndarray]] = []
         edges: dict[tuple[str, str], list[tuple[float, np.ndarray]]] = defaultdict(list)
@@ -145,6 +152,7 @@ class RosbagSource:
             elif conn.topic == self.depth_topic:
                 depth_t.append(_stamp(msg))
                 depth_frame = depth_frame or msg.header.frame_id
+                depth_encoding = depth_encoding or str(msg.encoding)
             elif conn.topic == self.info_topic:
                 if K is None:
                     k = getattr(msg, "k", None)
@@ -167,6 +175,7 @@ class RosbagSource:
         if not color_t or not depth_t:
             raise InvalidInput(f"{self.path}: no messages on {self.color_topic} or {self.depth_topic}")
         self.K = K
+        self.calibration = self._calibration(K, str(depth_encoding))
         self._color_order = np.argsort(np.asarray(color_t), kind="stable")
         color_sorted = np.asarray(color_t)[self._color_order]
         d_arr = np.asarray(depth_t)
@@ -202,6 +211,14 @@ class RosbagSource:
                 f"{self.path}: no colour message on {self.color_topic} has a depth image and a pose within "
                 f"{self._max_dt} s (pose source: {self.pose_topic or '/tf'})"
             )
+
+    def _calibration(self, K: np.ndarray, encoding: str) -> Calibration:
+        K_from = f"CameraInfo on {self.info_topic}"
+        if self._depth_scale is not None:
+            return Calibration(K, K_from, self._depth_scale, "--depth-scale")
+        scale = _ENCODING_SCALE.get(encoding.lower())
+        where = f"encoding {encoding} on {self.depth_topic}"
+        return Calibration(K, K_from, scale, where if scale is not None else f"{where}, decided per image")
 
     def __len__(self) -> int:
         return len(self._selected)
@@ -357,14 +374,18 @@ def _decode_colour(msg, msgtype: str, where: str) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
+_ENCODING_SCALE = {"16uc1": 1000.0, "mono16": 1000.0, "32fc1": 1.0}
+"""Raw depth units per metre of each depth encoding ROS defines (REP 118: millimetres or metres)."""
+
+
 def _decode_depth(msg, depth_scale: float | None, where: str) -> np.ndarray:
     enc = str(msg.encoding).lower()
     h, w = int(msg.height), int(msg.width)
     if enc in ("16uc1", "mono16"):
         dtype: np.dtype[Any] = np.dtype(np.uint16)
-        scale = 1000.0
+        scale = _ENCODING_SCALE[enc]
     elif enc == "32fc1":
-        dtype, scale = np.dtype(np.float32), 1.0
+        dtype, scale = np.dtype(np.float32), _ENCODING_SCALE[enc]
     else:
         raise InvalidInput(
             f"{where}: unknown depth encoding {msg.encoding!r}; expected 16UC1 (mm), mono16 or 32FC1 (m)"

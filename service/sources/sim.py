@@ -58,7 +58,14 @@ from jaxtyping import Bool, Float
 
 from service.errors import InvalidInput
 from service.records import PREDICATES, Frame
-from service.sources.base import FrameSelection, check_intrinsics, check_pose, metric_depth, read_image
+from service.sources.base import (
+    Calibration,
+    FrameSelection,
+    check_intrinsics,
+    check_pose,
+    metric_depth,
+    read_image,
+)
 
 FORMAT_NAME = "ssg-sim"
 FORMAT_VERSION = 1
@@ -196,6 +203,12 @@ class SimSource:
         self.K = check_intrinsics(np.asarray(meta["K"]), str(meta_path))
         self.depth_scale = float(
             depth_scale if depth_scale is not None else meta.get("depth_scale", DEPTH_SCALE)
+        )
+        self.calibration = Calibration(
+            self.K,
+            f"{meta_path} K",
+            self.depth_scale,
+            "--depth-scale" if depth_scale is not None else f"{meta_path} depth_scale",
         )
         rows = _read_json(frames_path)
         if not isinstance(rows, list) or len(rows) != int(meta.get("frames", len(rows))):

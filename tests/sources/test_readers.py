@@ -60,7 +60,7 @@ def _inspect_json(spec: str, *args: str) -> list[dict]:
 
     result = CliRunner().invoke(app, ["inspect", spec, "--json", *args])
     assert result.exit_code == 0, result.output
-    rows = [json.loads(line) for line in result.output.splitlines() if line.strip()]
+    rows = [json.loads(line) for line in result.stdout.splitlines() if line.strip()]
     for r in rows:
         assert set(r) == {"index", "timestamp", "width", "height", "depth_range", "pose"}
         assert len(r["pose"]) == 4 and all(len(row) == 4 for row in r["pose"])
@@ -311,6 +311,10 @@ def test_rosbag2_with_tf_tree(tmp_path: Path) -> None:
     _check(frames, rgbs, depths, poses, [0, 1, 2], scale=1000)
     np.testing.assert_allclose(frames[0].K, [[30, 0, 15.5], [0, 30, 11.5], [0, 0, 1]])
     assert [f.timestamp for f in frames] == [100.0, 101.0, 102.0]
+    assert src.calibration.describe() == [
+        "intrinsics fx=30 fy=30 cx=15.5 cy=11.5 (CameraInfo on /camera/aligned_depth_to_color/camera_info)",
+        "depth scale 1000 raw units per metre (encoding 16UC1 on /camera/aligned_depth_to_color/image_raw)",
+    ]
     assert [f.frame_idx for f in open_source(f"rosbag:{bag}", start=1)] == [1, 2]
     _check_inspect(f"rosbag:{bag}", frames[1:], "--start", "1", "-o", "world_frame=map")
 
@@ -345,7 +349,11 @@ def test_rosbag1_with_pose_topic_and_float_depth(tmp_path: Path) -> None:
             w.write(c_pose, t, ts.serialize_ros1(ps, "geometry_msgs/msg/PoseStamped"))
             w.write(c_rgb, t, ts.serialize_ros1(img, "sensor_msgs/msg/Image"))
             w.write(c_dep, t, ts.serialize_ros1(dep, "sensor_msgs/msg/Image"))
-    frames = list(open_source(str(bag)))
+    src = open_source(str(bag))
+    frames = list(src)
+    assert src.calibration.depth_scale == 1.0
+    assert src.calibration.depth_scale_from == "encoding 32FC1 on /depth/image"
+    assert open_source(str(bag), depth_scale=2.0).calibration.depth_scale_from == "--depth-scale"
     _check(frames, rgbs, depths, poses, [0, 1], scale=1e6)
     _check_inspect(str(bag), frames, "-o", "pose_topic=/camera_pose")
     # camera_convention="ros" rotates a body-frame pose (x forward) into the optical convention.
