@@ -1,11 +1,22 @@
-"""Map export as a binary PLY point cloud: one point per occupied voxel centre, coloured by instance."""
+"""Map export as a binary PLY point cloud: one point per occupied voxel centre, coloured by instance.
+
+The ``instance`` field of a point is the number of its object (``O12`` -> 12, ``service.ids``), so a point
+names the object in the map, the API and Cypher; the colour is a function of that number alone, so an object
+keeps its colour from one export to the next.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from jaxtyping import Int, UInt8
+
+from service.ids import object_seq
+
+if TYPE_CHECKING:
+    from service.store.reader import MapReader
 
 
 def instance_colours(n: int) -> UInt8[np.ndarray, "n 3"]:
@@ -34,13 +45,27 @@ def instance_colours(n: int) -> UInt8[np.ndarray, "n 3"]:
     return np.round(rgb * 255).astype(np.uint8)
 
 
-def ply_bytes(voxels_per_object: Sequence[Int[np.ndarray, "M 3"]], voxel_size: float) -> bytes:
+def instance_colour(number: int) -> tuple[int, int, int]:
+    """The colour of object number ``number`` in every export (``instance_colours`` at that position)."""
+    r, g, b = instance_colours(number + 1)[number]
+    return int(r), int(g), int(b)
+
+
+def ply_bytes(
+    objects: Sequence[tuple[int, Int[np.ndarray, "M 3"]]], voxel_size: float, comments: Sequence[str] = ()
+) -> bytes:
     """Binary little-endian PLY with x, y, z (float32, metres), red, green, blue (uint8), instance (int32).
 
+    Args:
+        objects: (object number, voxel cells) per object; point = (cell + 0.5) * voxel_size.
+        voxel_size: edge of a voxel cell, metres.
+        comments: header comment lines (what the export holds).
+
     Shapes:
-        voxels_per_object: one (M_i, 3) int array of voxel cells per object; point = (cell + 0.5) * voxel_size.
+        objects[i][1]: (M_i, 3) int
     """
-    colours = instance_colours(len(voxels_per_object))
+    numbers = [n for n, _ in objects]
+    colours = instance_colours(max(numbers) + 1 if numbers else 0)
     dtype = np.dtype(
         [
             ("x", "<f4"),
@@ -53,18 +78,51 @@ def ply_bytes(voxels_per_object: Sequence[Int[np.ndarray, "M 3"]], voxel_size: f
         ]
     )
     parts = []
-    for k, cells in enumerate(voxels_per_object):
+    for number, cells in objects:
         cells = np.asarray(cells).reshape(-1, 3)
         arr = np.empty(len(cells), dtype=dtype)
         pts = (cells.astype(np.float64) + 0.5) * voxel_size
         arr["x"], arr["y"], arr["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
-        arr["red"], arr["green"], arr["blue"] = colours[k]
-        arr["instance"] = k
+        arr["red"], arr["green"], arr["blue"] = colours[number]
+        arr["instance"] = number
         parts.append(arr)
     data = np.concatenate(parts) if parts else np.empty(0, dtype=dtype)
+    lines = ["ssg map export: voxel centres coloured by instance", *comments]
+    if any("\n" in c for c in lines):
+        raise ValueError("a PLY comment cannot hold a line break")
     header = (
-        "ply\nformat binary_little_endian 1.0\ncomment ssg map export: voxel centres coloured by instance\n"
-        f"element vertex {len(data)}\nproperty float x\nproperty float y\nproperty float z\n"
+        "ply\nformat binary_little_endian 1.0\n"
+        + "".join(f"comment {c}\n" for c in lines)
+        + f"element vertex {len(data)}\nproperty float x\nproperty float y\nproperty float z\n"
         "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty int instance\nend_header\n"
     )
     return header.encode("ascii") + data.tobytes()
+
+
+def map_ply(reader: MapReader, map_id: str, *, as_of: int | None = None, uncapped: bool = False) -> bytes:
+    """The PLY export of a map now or as of a committed frame.
+
+    Now and capped (the default), each object's voxels are its stored working state, thinned by the mapper to
+    at most ``mapping.max_voxels`` cells. As of a frame, or ``uncapped``, they are the union of the voxels of
+    every observation (segment) of the object and of the objects merged into it, up to that frame (the last
+    one for ``uncapped`` now): the whole surface seen, not the mapper's sample of it.
+
+    Raises:
+        NotFound: no such map.
+        InvalidInput: ``as_of`` is past the map's last committed frame.
+    """
+    spec = reader.get_map(map_id)
+    frame = as_of if as_of is not None else (reader.last_frame(map_id) if uncapped else None)
+    snaps = reader.objects_as_of(map_id, frame)
+    voxels = (
+        "stored object state (large objects thinned to mapping.max_voxels cells)"
+        if frame is None
+        else "union of the voxels of every observation (uncapped)"
+    )
+    comments = [
+        f"map_id {map_id}",
+        f"as_of {'now' if as_of is None else as_of}",
+        f"voxels {voxels}",
+        f'instance: the object number N of object id "{map_id}:O<N>"',
+    ]
+    return ply_bytes([(object_seq(s.id), s.voxels) for s in snaps], spec.voxel_size, comments)

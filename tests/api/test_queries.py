@@ -187,13 +187,16 @@ def test_maps_and_export(client, seeded) -> None:
         [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("r", "u1"), ("g", "u1"), ("b", "u1"), ("inst", "<i4")]
     )
     pts = np.frombuffer(body, dtype=dtype)
-    assert np.bincount(pts["inst"]).tolist() == [3, 6, 4, 5]
+    # instance is the object's number: O3 was merged into O0, so 0, 1, 2 and 4 are left.
+    assert np.bincount(pts["inst"]).tolist() == [3, 6, 4, 0, 5]
     mug = pts[pts["inst"] == 0]
     cell = np.floor(np.array([1.02, 0.0, 0.8]) / VOXEL)
     np.testing.assert_allclose([mug["x"][0], mug["y"][0], mug["z"][0]], (cell + 0.5) * VOXEL, atol=1e-5)
-    colours = instance_colours(4)
+    colours = instance_colours(5)
     assert (mug["r"][0], mug["g"][0], mug["b"][0]) == tuple(colours[0])
-    assert len({tuple(c) for c in colours}) == 4
+    lamp = pts[pts["inst"] == 4]
+    assert (lamp["r"][0], lamp["g"][0], lamp["b"][0]) == tuple(colours[4])
+    assert len({tuple(c) for c in colours}) == 5
 
 
 def test_ready_and_metrics(client, seeded) -> None:

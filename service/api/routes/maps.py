@@ -8,7 +8,7 @@ from fastapi import APIRouter, Path, Query, Response
 
 from service.api import models, views
 from service.api.deps import ReadAuth, ReaderDep, parse_vec3
-from service.api.export import ply_bytes
+from service.api.export import map_ply
 from service.errors import InvalidInput
 from service.spool import MAP_ID_PATTERN
 from service.store.models import Box, ObjectQuery, Sphere
@@ -124,13 +124,28 @@ def export_json(map_id: MapIdPath, reader: ReaderDep) -> models.MapExport:
 
 @router.get(
     "/maps/{map_id}/export.ply",
-    summary="The map now as a PLY point cloud (voxel centres) coloured by instance",
+    summary="The map now or as of a frame as a PLY point cloud (voxel centres); instance = object number",
     response_class=Response,
     responses={200: {"content": {"application/octet-stream": {}}}, **_ERRORS},
 )
-def export_ply(map_id: MapIdPath, reader: ReaderDep) -> Response:
-    export = reader.export(map_id)
-    body = ply_bytes([o.voxels for o in export.objects], export.info.spec.voxel_size)
+def export_ply(
+    map_id: MapIdPath,
+    reader: ReaderDep,
+    as_of: Annotated[
+        int | None,
+        Query(
+            ge=0, description="A committed frame index: the map as it was after that frame (uncapped voxels)."
+        ),
+    ] = None,
+    uncapped: Annotated[
+        bool,
+        Query(
+            description="Every observed voxel of each object instead of the mapper's stored sample of at most "
+            "mapping.max_voxels cells (slower: read from the segments)."
+        ),
+    ] = False,
+) -> Response:
+    body = map_ply(reader, map_id, as_of=as_of, uncapped=uncapped)
     return Response(
         body,
         media_type="application/octet-stream",
