@@ -52,9 +52,9 @@ def map_command(
 
     The source options are those of ``ssg inspect``: check a recording there, then map it with the same ones.
     """
-    from service.sources import SourceOptions
     from service.mapping.config import load_mapping_config
     from service.runtime import Runtime
+    from service.sources import SourceOptions
     from service.worker import (
         Worker,
         WorkerOptions,
