@@ -4,9 +4,17 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 Vec3 = list[float]
+
+
+class _FromRecord(BaseModel):
+    """A public view read straight from a store record's attributes (``model_validate(record)``): a field added
+    to the record and to the view needs no copying code."""
+
+    model_config = ConfigDict(from_attributes=True)
 
 
 class ErrorBody(BaseModel):
@@ -31,18 +39,21 @@ class MapsPublic(BaseModel):
     count: int
 
 
-class ObjectPublic(BaseModel):
-    """An object's summary; coordinates in metres in the map's world frame."""
+class ObjectPublic(_FromRecord):
+    """An object's summary (``service.store.models.ObjectSummary``); coordinates in metres in the map's world
+    frame."""
 
     id: str
-    first_frame: int | None = None
-    last_frame: int | None = None
-    retired_frame: int | None = None
-    n_obs: int | None = None
-    centroid: Vec3 | None = None
-    bbox_min: Vec3 | None = None
-    bbox_max: Vec3 | None = None
-    n_voxels: int | None = None
+    first_frame: int = Field(description="frame of the first observation")
+    last_frame: int = Field(description="frame of the last observation (as of the listed frame)")
+    retired_frame: int | None = Field(
+        default=None, description="frame in which it was merged into another object; null while alive"
+    )
+    n_obs: int = Field(description="observations (segments) of it and of objects merged into it")
+    centroid: Vec3
+    bbox_min: Vec3
+    bbox_max: Vec3
+    n_voxels: int
     distance: float | None = Field(
         default=None, description="metres from the query point (near queries only)"
     )
@@ -59,50 +70,50 @@ class Relation(BaseModel):
     predicate: str
     direction: Literal["out", "in"]
     other: str
-    score: float | None = None
-    source: str | None = None
-    first_frame: int | None = None
-    last_frame: int | None = None
+    score: float
+    source: str
+    first_frame: int
+    last_frame: int
     retired_frame: int | None = None
 
 
 class MergeRef(BaseModel):
     object_id: str
-    frame: int | None = None
+    frame: int
 
 
 class ObservationPublic(BaseModel):
     segment_id: str
-    frame_idx: int | None = None
-    n_points: int | None = None
-    view_score: float | None = None
-    centroid: Vec3 | None = None
+    frame_idx: int
+    n_points: int
+    view_score: float
+    centroid: Vec3
 
 
-class Geometry(BaseModel):
-    centroid: Vec3 | None = None
-    bbox_min: Vec3 | None = None
-    bbox_max: Vec3 | None = None
-    extent: Vec3 | None = Field(default=None, description="bbox sides, metres")
-    descriptor: list[float] | None = Field(default=None, description="[c(3), std(3), l, w, h, L, V]")
-    n_voxels: int | None = None
-    voxel_size: float | None = None
+class Geometry(_FromRecord):
+    centroid: Vec3
+    bbox_min: Vec3
+    bbox_max: Vec3
+    extent: Vec3 = Field(description="bbox sides, metres")
+    descriptor: list[float] = Field(description="[c(3), std(3), l, w, h, L, V]")
+    n_voxels: int
+    voxel_size: float | None = Field(default=None, description="the map's voxel size, metres")
 
 
-class Features(BaseModel):
-    encoder: str | None = None
-    embedding_dim: int | None = None
-    dense_dim: int | None = None
-    weight: float | None = Field(default=None, description="sum of view scores accumulated")
+class Features(_FromRecord):
+    encoder: str | None = Field(default=None, description="the map's vision-language encoder")
+    embedding_dim: int
+    dense_dim: int
+    weight: float = Field(description="sum of view scores accumulated")
 
 
 class ObjectDetail(BaseModel):
     id: str
     map_id: str
-    first_frame: int | None = None
-    last_frame: int | None = None
+    first_frame: int
+    last_frame: int
     retired_frame: int | None = None
-    n_obs: int | None = None
+    n_obs: int
     geometry: Geometry
     features: Features
     relations: list[Relation]
@@ -283,17 +294,24 @@ class LineagePublic(BaseModel):
     merged_into: MergeEventPublic | None = None
 
 
-class ExportObject(BaseModel):
+class ExportObject(_FromRecord):
+    """An alive object with its voxels (``service.store.models.ExportedObject``)."""
+
     id: str
-    first_frame: int | None = None
-    last_frame: int | None = None
-    n_obs: int | None = None
-    centroid: Vec3 | None = None
-    bbox_min: Vec3 | None = None
-    bbox_max: Vec3 | None = None
-    descriptor: list[float] | None = None
+    first_frame: int
+    last_frame: int
+    n_obs: int
+    centroid: Vec3
+    bbox_min: Vec3
+    bbox_max: Vec3
+    descriptor: list[float]
     voxels: list[list[int]] = Field(description="occupied cells floor(p / voxel_size)")
-    embedding: list[float] | None = None
+    embedding: list[float]
+
+    @field_validator("voxels", mode="before")
+    @classmethod
+    def _cells(cls, v: object) -> object:
+        return v.tolist() if isinstance(v, np.ndarray) else v
 
 
 class MapExport(BaseModel):

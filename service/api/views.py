@@ -40,18 +40,7 @@ def maps_public(maps: list[MapSummary]) -> models.MapsPublic:
 
 
 def object_public(o: ObjectSummary) -> models.ObjectPublic:
-    return models.ObjectPublic(
-        id=o.id,
-        first_frame=o.first_frame,
-        last_frame=o.last_frame,
-        retired_frame=o.retired_frame,
-        n_obs=o.n_obs,
-        centroid=None if o.centroid is None else list(o.centroid),
-        bbox_min=None if o.bbox_min is None else list(o.bbox_min),
-        bbox_max=None if o.bbox_max is None else list(o.bbox_max),
-        n_voxels=o.n_voxels,
-        distance=o.distance,
-    )
+    return models.ObjectPublic.model_validate(o)
 
 
 def objects_public(map_id: str, as_of: int | None, objects: list[ObjectSummary]) -> models.ObjectsPublic:
@@ -68,18 +57,8 @@ def object_detail(d: ObjectDetail) -> models.ObjectDetail:
         last_frame=d.last_frame,
         retired_frame=d.retired_frame,
         n_obs=d.n_obs,
-        geometry=models.Geometry(
-            centroid=list(d.centroid),
-            bbox_min=list(d.bbox_min),
-            bbox_max=list(d.bbox_max),
-            extent=[float(b - a) for a, b in zip(d.bbox_min, d.bbox_max, strict=True)],
-            descriptor=list(d.descriptor),
-            n_voxels=d.n_voxels,
-            voxel_size=d.voxel_size,
-        ),
-        features=models.Features(
-            encoder=d.encoder, embedding_dim=d.embedding_dim, dense_dim=d.dense_dim, weight=d.weight
-        ),
+        geometry=models.Geometry.model_validate(d),
+        features=models.Features.model_validate(d),
         relations=[models.Relation(**x) for x in d.relations],
         merged_into=models.MergeRef(**d.merged_into) if d.merged_into else None,
         merged_from=[models.MergeRef(**x) for x in d.merged_from],
@@ -96,21 +75,7 @@ def predicate_public(p: Predicate) -> models.PredicatePublic:
 def export_public(e: MapExport) -> models.MapExport:
     return models.MapExport(
         map=map_public(e.info),
-        objects=[
-            models.ExportObject(
-                id=o.id,
-                first_frame=o.first_frame,
-                last_frame=o.last_frame,
-                n_obs=o.n_obs,
-                centroid=list(o.centroid),
-                bbox_min=list(o.bbox_min),
-                bbox_max=list(o.bbox_max),
-                descriptor=list(o.descriptor),
-                voxels=o.voxels.tolist(),
-                embedding=list(o.embedding),
-            )
-            for o in e.objects
-        ],
+        objects=[models.ExportObject.model_validate(o) for o in e.objects],
         predicates=[predicate_public(p) for p in e.predicates],
     )
 

@@ -165,10 +165,10 @@ class ObjectSummary:
     first_frame: int
     last_frame: int
     n_obs: int
-    centroid: tuple[float, ...] | None
-    bbox_min: tuple[float, ...] | None
-    bbox_max: tuple[float, ...] | None
-    n_voxels: int | None
+    centroid: tuple[float, ...]
+    bbox_min: tuple[float, ...]
+    bbox_max: tuple[float, ...]
+    n_voxels: int
     retired_frame: int | None = None
     distance: float | None = None
     """Metres from the query point (queries around a point only)."""
@@ -195,9 +195,8 @@ class Box:
     lo: Vec3
     hi: Vec3
 
-    def contains(self, p: tuple[float, ...] | None) -> bool:
-        c = p if p is not None else (float("nan"),) * 3
-        return all(a <= v <= b for v, a, b in zip(c, self.lo, self.hi, strict=True))
+    def contains(self, p: tuple[float, ...]) -> bool:
+        return all(a <= v <= b for v, a, b in zip(p, self.lo, self.hi, strict=True))
 
 
 @dataclass(frozen=True)
@@ -290,9 +289,14 @@ class ObjectDetail:
     n_voxels: int
     voxel_size: float | None
     encoder: str | None
-    embedding_dim: int | None
-    dense_dim: int | None
+    embedding_dim: int
+    dense_dim: int
     relations: tuple[Mapping[str, Any], ...] = ()
     merged_into: Mapping[str, Any] | None = None
     merged_from: tuple[Mapping[str, Any], ...] = ()
     observations: tuple[Mapping[str, Any], ...] = field(default=())
+
+    @property
+    def extent(self) -> tuple[float, ...]:
+        """The box's sides (metres)."""
+        return tuple(float(b - a) for a, b in zip(self.bbox_min, self.bbox_max, strict=True))

@@ -171,16 +171,16 @@ def object_summary(r: Rec) -> ObjectSummary:
         last_frame=r["last_frame"],
         retired_frame=r.get("retired_frame"),
         n_obs=r["n_obs"],
-        centroid=_floats_or_none(r.get("centroid")),
-        bbox_min=_floats_or_none(r.get("bbox_min")),
-        bbox_max=_floats_or_none(r.get("bbox_max")),
-        n_voxels=r.get("n_voxels"),
+        centroid=_floats(r["centroid"]),
+        bbox_min=_floats(r["bbox_min"]),
+        bbox_max=_floats(r["bbox_max"]),
+        n_voxels=int(r["n_voxels"]),
         distance=r.get("distance"),
     )
 
 
-def _floats_or_none(v: Sequence[float] | None) -> tuple[float, ...] | None:
-    return None if v is None else tuple(float(x) for x in v)
+def _floats(v: Sequence[float]) -> tuple[float, ...]:
+    return tuple(float(x) for x in v)
 
 
 def snapshot_now(r: Rec) -> ObjectSnapshot:
