@@ -12,7 +12,7 @@ from collections.abc import Callable
 from typing import Any
 
 from service.api import models, queries, views
-from service.api.schema import build_schema
+from service.api.schema import compact_schema, schema_limits
 from service.errors import SSGError
 from service.runtime import Runtime
 
@@ -29,10 +29,7 @@ class AgentTools:
 
     def get_schema(self) -> dict[str, Any]:
         """The graph model: labels, relationship types, properties with units and meaning, example queries."""
-        api = self.runtime.settings.api
-        limits = {"cypher_timeout_s": api.cypher_timeout_s, "cypher_row_limit": float(api.cypher_row_limit)}
-        with self.runtime.reader() as reader:
-            return build_schema(reader.introspect(), limits).model_dump()
+        return compact_schema(schema_limits(self.runtime.settings)).model_dump()
 
     def read_cypher(self, query: str, params: dict[str, Any] | None = None) -> dict[str, Any]:
         """Run one read-only Cypher query (guarded, READ transaction, timeout, row limit)."""

@@ -179,6 +179,35 @@ class ObjectState:
     """Frame in which the object was merged into another; ``None`` while alive."""
 
 
+OBJECT_KINDS: tuple[str, ...] = ("floor", "wall", "ceiling", "object")
+"""What an object is, structurally: the room's structure (floor, wall, ceiling) or a thing in it."""
+
+
+@dataclass(frozen=True)
+class ObjectDescription:
+    """What agents read of an object, derived from its state whenever a frame writes it.
+
+    Labels rank a vocabulary by the object's embedding; the geometry is measured in the map's up frame (the
+    up axis of the predicate rules), on the voxel cells with the rules' 2nd-98th percentile trimming.
+    """
+
+    object_id: str
+    labels: tuple[str, ...]
+    """The best labels of the map's vocabulary, best first (empty without a vocabulary)."""
+    label_scores: tuple[float, ...]
+    """Their cosine similarities to the object's embedding, in [-1, 1]."""
+    vocabulary: str
+    """The vocabulary's name (``scannet200``, or ``custom``); empty without one."""
+    kind: str
+    """One of ``OBJECT_KINDS``."""
+    size: tuple[float, float, float]
+    """Sides of the gravity-aligned box, metres: longest horizontal, other horizontal, vertical (height)."""
+    bottom: float
+    """Lowest point along the up axis, metres from the world origin."""
+    top: float
+    """Highest point along the up axis, metres from the world origin."""
+
+
 @dataclass(frozen=True)
 class Merge:
     """``absorbed`` was merged into ``into`` during this frame; ``absorbed`` is retired, never deleted."""
@@ -229,6 +258,9 @@ class FrameDelta:
     predicates: tuple[Predicate, ...] = ()
     predicates_removed: tuple[tuple[str, str, str], ...] = ()
     """(subject, predicate, object) triples no longer predicted."""
+    descriptions: tuple[ObjectDescription, ...] = ()
+    """Labels, kind and size of the alive objects in ``objects``: derived from them (and the map's vocabulary),
+    so not part of the delta's content hash."""
     timings_ms: tuple[tuple[str, float], ...] = field(default=())
 
 

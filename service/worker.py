@@ -21,14 +21,16 @@ import uuid
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol, TypeVar
+from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
 from service.errors import Conflict, InvalidInput, LeaseHeld, StoreUnavailable
 from service.mapping.config import MappingConfig
+from service.mapping.labels import Vocabulary, vocabulary_from_config
 from service.mapping.mapper import Mapper
 from service.pipeline.config import PRESETS
+from service.pipeline.protocols import TextEncoder
 from service.pipeline.thumbnails import BestViews
 from service.records import Frame, FrameDelta, LocalGraph, MapSpec
 from service.sources import SourceOptions
@@ -53,6 +55,13 @@ class FramePipeline(Protocol):
     def voxel_size(self) -> float: ...
 
     def process(self, frame: Frame) -> LocalGraph: ...
+
+
+@runtime_checkable
+class HasTextEncoder(Protocol):
+    """A pipeline that gives the text encoder of its embedding space (object labels need it)."""
+
+    def text_encoder(self) -> TextEncoder: ...
 
 
 @dataclass(frozen=True)
@@ -362,7 +371,7 @@ class Worker:
         self.lease.acquire(lease_wait_s)
         try:
             state = self._retry(lambda: self.store.load_state(self.map_id), "load_state")
-            self.mapper = Mapper(spec, self.mapping, state)
+            self.mapper = Mapper(spec, self.mapping, state, vocabulary=self._vocabulary())
             self.committed = state.last_frame
             self._views = BestViews(
                 self._retry(lambda: self.store.thumbnail_scores(self.map_id), "thumbnails")
@@ -372,6 +381,12 @@ class Worker:
         except BaseException:
             self.lease.release()
             raise
+
+    def _vocabulary(self) -> Vocabulary | None:
+        """The map's label vocabulary embedded by the pipeline's text encoder (none for a pipeline without one)."""
+        if not isinstance(self.pipeline, HasTextEncoder):
+            return None
+        return vocabulary_from_config(self.mapping.labels, self.pipeline.text_encoder().encode_text)
 
     def step(self, frame: Frame) -> bool:
         """Map and commit one frame; returns False for a frame already in the map (skipped)."""

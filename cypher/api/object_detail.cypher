@@ -4,7 +4,8 @@ OPTIONAL MATCH (m:Map {id: o.map_id})
 RETURN o.id AS id, o.map_id AS map_id, o.first_frame AS first_frame, o.last_frame AS last_frame,
        o.retired_frame AS retired_frame, o.n_obs AS n_obs, o.weight AS weight,
        [o.centroid.x, o.centroid.y, o.centroid.z] AS centroid, o.bbox_min AS bbox_min, o.bbox_max AS bbox_max,
-       o.descriptor AS descriptor, o.n_voxels AS n_voxels, size(o.embedding) AS embedding_dim,
+       o.descriptor AS descriptor, o.n_voxels AS n_voxels,
+       o {.label, .label_score, .labels, .label_scores, .vocabulary, .kind, .size, .bottom, .top} AS about, size(o.embedding) AS embedding_dim,
        size(o.dense) / 4 AS dense_dim, m.encoder AS encoder, m.voxel_size AS voxel_size,
        COLLECT {
          MATCH (o)-[r]->(b:Object)

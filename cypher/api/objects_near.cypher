@@ -5,6 +5,7 @@ WHERE point.distance(o.centroid, point({x: $center[0], y: $center[1], z: $center
 WITH o, point.distance(o.centroid, point({x: $center[0], y: $center[1], z: $center[2]})) AS distance
 RETURN o.id AS id, o.first_frame AS first_frame, o.last_frame AS last_frame, o.retired_frame AS retired_frame,
        o.n_obs AS n_obs, [o.centroid.x, o.centroid.y, o.centroid.z] AS centroid, o.bbox_min AS bbox_min,
-       o.bbox_max AS bbox_max, o.n_voxels AS n_voxels, distance
-ORDER BY distance, id
+       o.bbox_max AS bbox_max, o.n_voxels AS n_voxels,
+       o {.label, .label_score, .labels, .label_scores, .vocabulary, .kind, .size, .bottom, .top} AS about, distance
+ORDER BY distance, toInteger(substring(id, size($map_id) + 2))
 SKIP $skip LIMIT $limit

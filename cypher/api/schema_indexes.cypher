@@ -1,4 +1,4 @@
-// Names and kinds of the indexes agents can use.
-SHOW INDEXES YIELD name, type, labelsOrTypes, properties, state
-RETURN name, type, labelsOrTypes AS labels, properties, state
+// Names and kinds of the indexes agents can use (entityType: NODE or RELATIONSHIP, for the token lookups).
+SHOW INDEXES YIELD name, type, entityType, labelsOrTypes, properties, state
+RETURN name, type, entityType AS entity, labelsOrTypes AS labels, properties, state
 ORDER BY name

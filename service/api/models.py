@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_validator
 
 Vec3 = list[float]
 
@@ -39,7 +39,35 @@ class MapsPublic(BaseModel):
     count: int
 
 
-class ObjectPublic(_FromRecord):
+class LabelScore(BaseModel):
+    label: str
+    score: float = Field(
+        description="cosine similarity of the label's text embedding to the object's, [-1, 1]"
+    )
+
+
+class ObjectLabels(_FromRecord):
+    """What an object is, for agents: labels from the map's vocabulary, structural kind, gravity-aligned size.
+
+    Derived from the object's latest state (null as of a past frame, or before the worker wrote them)."""
+
+    label: str | None = Field(default=None, description="the best label of the map's vocabulary")
+    label_score: float | None = Field(default=None, description="its cosine similarity, [-1, 1]")
+    labels: list[LabelScore] = Field(default_factory=list, description="the best few labels, best first")
+    vocabulary: str | None = Field(default=None, description="scannet200 (default), nyu40 or custom")
+    kind: Literal["floor", "wall", "ceiling", "object"] | None = Field(
+        default=None, description="structure (floor, wall, ceiling) or a thing in the room"
+    )
+    size: Vec3 | None = Field(
+        default=None,
+        description="metres: sides of the gravity-aligned box, longest horizontal, other horizontal, vertical",
+    )
+    height: float | None = Field(default=None, description="metres: vertical extent (size[2])")
+    bottom: float | None = Field(default=None, description="metres along the up axis: lowest point")
+    top: float | None = Field(default=None, description="metres along the up axis: highest point")
+
+
+class ObjectPublic(ObjectLabels):
     """An object's summary (``service.store.models.ObjectSummary``); coordinates in metres in the map's world
     frame."""
 
@@ -107,7 +135,7 @@ class Features(_FromRecord):
     weight: float = Field(description="sum of view scores accumulated")
 
 
-class ObjectDetail(BaseModel):
+class ObjectDetail(ObjectLabels):
     id: str
     map_id: str
     first_frame: int
@@ -154,8 +182,10 @@ class LabelQuery(BaseModel):
         max_length=1000,
         description="label prompts, e.g. ['chair', 'table', 'floor']",
     )
-    label_set: Literal["nyu40"] | None = Field(
-        default=None, description="a named label set instead of labels"
+    label_set: Literal["scannet200", "nyu40"] | None = Field(
+        default=None,
+        description="a named label set instead of labels: scannet200 (the default vocabulary of object labels) "
+        "or nyu40",
     )
     as_of: int | None = Field(default=None, ge=0, le=2**62)
 
@@ -173,13 +203,48 @@ class LabelResult(BaseModel):
     objects: list[ObjectLabel]
 
 
+EmbedName = Annotated[str, StringConstraints(pattern=r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")]
+EmbedText = Annotated[str, StringConstraints(min_length=1, max_length=1000)]
+MAX_EMBED_TEXTS = 8
+"""Texts one Cypher request may embed."""
+
+
 class CypherRequest(BaseModel):
+    """One read-only Cypher query, its parameters, and texts to embed as parameters."""
+
     model_config = ConfigDict(extra="forbid")
 
     query: str = Field(
-        min_length=1, max_length=20000, examples=["MATCH (o:Object {map_id: $map_id}) RETURN o.id LIMIT 5"]
+        min_length=1,
+        max_length=20000,
+        description="read-only Cypher; pass every value as a $parameter",
+        examples=[
+            "MATCH (o:Object {map_id: $map_id}) WHERE o.retired_frame IS NULL "
+            "RETURN o.id, o.label, vector.similarity.cosine(o.embedding, $q) AS score ORDER BY score DESC LIMIT 5"
+        ],
     )
-    params: dict[str, Any] = Field(default_factory=dict)
+    params: dict[str, Any] = Field(
+        default_factory=dict,
+        description="query parameters ($name -> JSON value)",
+        examples=[{"map_id": "demo"}],
+    )
+    embed: dict[EmbedName, EmbedText] = Field(
+        default_factory=dict,
+        max_length=MAX_EMBED_TEXTS,
+        description=(
+            "parameter name -> text: each $name is bound to the text's embedding (unit-length list of floats) in "
+            "the encoder of the map named by `map` (default: params.map_id), the space of Object.embedding. "
+            "Rank with vector.similarity.cosine(o.embedding, $name), which returns (1 + cos) / 2 in [0, 1]: "
+            "1 same direction, 0.5 unrelated (orthogonal), 0 opposite. A name may not also be in params."
+        ),
+        examples=[{"q": "a red mug"}],
+    )
+    map: str | None = Field(
+        default=None,
+        min_length=1,
+        max_length=200,
+        description="the map whose encoder embeds the `embed` texts; default: params.map_id",
+    )
 
 
 class CypherResponse(BaseModel):
@@ -191,8 +256,13 @@ class CypherResponse(BaseModel):
 
 class SchemaProperty(BaseModel):
     name: str
-    types: list[str] = Field(default_factory=list, description="Neo4j types seen in the live database")
+    type: str = Field(description="Neo4j type (BYTES: a byte array, not readable in Cypher)")
+    unit: str | None = Field(default=None, description="m, s, frame, px, epoch ms; null: none")
     meaning: str = ""
+    internal: bool = Field(default=False, description="the worker's working state, not meant for queries")
+    live_types: list[str] = Field(
+        default_factory=list, description="types seen in the live database (byte arrays show as LIST<INTEGER>)"
+    )
 
 
 class SchemaLabel(BaseModel):
@@ -204,6 +274,7 @@ class SchemaLabel(BaseModel):
 
 class SchemaRelType(BaseModel):
     type: str
+    pattern: str = ""
     meaning: str = ""
     properties: list[SchemaProperty]
 
@@ -212,12 +283,49 @@ class SchemaExample(BaseModel):
     name: str
     description: str
     query: str
-    params: dict[str, Any]
+    params: dict[str, Any] = Field(description="the query's parameters (values are the caller's)")
+    embed: dict[str, str] = Field(
+        default_factory=dict, description="texts to send as `embed` (parameter name -> text)"
+    )
+
+
+class SchemaLimits(BaseModel):
+    """The bounds of ``POST /cypher``."""
+
+    cypher_timeout_s: float = Field(description="server-side transaction timeout, seconds")
+    cypher_row_limit: int = Field(description="rows returned at most (then truncated: true)")
+    cypher_max_bytes: int = Field(description="JSON bytes of rows at most (then 400 AnswerTooLarge)")
+    max_query_chars: int = Field(description="query text length at most")
+    max_embed_texts: int = Field(description="texts in `embed` at most")
+
+
+class CompactLabel(BaseModel):
+    label: str
+    key: str
+    meaning: str
+    properties: list[str]
+
+
+class SchemaCompact(BaseModel):
+    """The compact schema (``GET /schema``): what an LLM agent needs to write Cypher, in a few thousand
+    characters. Properties read ``name TYPE [unit]: meaning``."""
+
+    form: Literal["compact"] = "compact"
+    notes: list[str]
+    labels: list[CompactLabel]
+    relationships: list[str]
+    as_of: str = Field(description="how to read the map as of frame n")
+    examples: list[SchemaExample]
+    limits: SchemaLimits
+    more: str = "GET /schema?full=true: internal properties, live types, indexes, allowed procedures, all examples"
 
 
 class SchemaPublic(BaseModel):
-    """What an LLM agent needs to write Cypher against the graph."""
+    """The full schema (``GET /schema?full=true``): everything in the compact form and the rest."""
 
+    form: Literal["full"] = "full"
+    notes: list[str]
+    as_of: str
     model: str = Field(description="the graph model document (markdown): layers, properties, units, frames")
     labels: list[SchemaLabel]
     relationship_types: list[SchemaRelType]
@@ -225,7 +333,7 @@ class SchemaPublic(BaseModel):
     allowed_procedures: list[str]
     allowed_function_namespaces: list[str]
     examples: list[SchemaExample]
-    limits: dict[str, float]
+    limits: SchemaLimits
 
 
 class FrameAccepted(BaseModel):

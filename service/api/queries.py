@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from service.api import models, views
-from service.api.labels import LABEL_SETS
 from service.errors import Conflict, InvalidInput
+from service.mapping.labels import LABEL_SETS, check_labels, label_set
 from service.pipeline.protocols import TextEncoder
 from service.records import MapSpec
 from service.runtime import TextEncoders
@@ -56,6 +56,38 @@ def text_query(
     )
 
 
+def cypher_params(
+    reader: MapReader, encoders: TextEncoders, request: models.CypherRequest
+) -> dict[str, object]:
+    """The query's parameters with each ``embed`` text bound to its embedding in the map's encoder.
+
+    The map is ``request.map``, else ``params.map_id``; its encoder must be one the API can load (as for a
+    text query), so ``$name`` lives in the space of ``Object.embedding``.
+
+    Raises:
+        InvalidInput: texts to embed without a map, or a name that is also a parameter.
+        NotFound: no such map.
+        Conflict: no text encoder for the map's encoder.
+    """
+    params: dict[str, object] = dict(request.params)
+    if not request.embed:
+        return params
+    clash = sorted(set(request.embed) & set(params))
+    if clash:
+        raise InvalidInput(f"embed names {clash} are also in params; expected each $name in one of the two")
+    map_id = request.map if request.map is not None else params.get("map_id")
+    if not isinstance(map_id, str) or not map_id:
+        raise InvalidInput(
+            "embed needs a map whose encoder embeds the texts; expected `map` or a string params.map_id"
+        )
+    enc = text_encoder_for_map(reader.get_map(map_id), encoders)
+    names = list(request.embed)
+    vecs = np.asarray(enc.encode_text([request.embed[n] for n in names]), dtype=np.float64)
+    for name, vec in zip(names, vecs, strict=True):
+        params[name] = [float(x) for x in vec]
+    return params
+
+
 def label_query(
     reader: MapReader, encoders: TextEncoders, map_id: str, q: models.LabelQuery
 ) -> models.LabelResult:
@@ -91,7 +123,4 @@ def _labels(q: models.LabelQuery) -> list[str]:
         raise InvalidInput(
             f"give exactly one of labels (a list of prompts) or label_set (one of {sorted(LABEL_SETS)})"
         )
-    labels = list(q.labels) if q.labels is not None else list(LABEL_SETS[q.label_set or ""])
-    if any(not s.strip() or len(s) > 200 for s in labels):
-        raise InvalidInput("every label must be non-empty text of at most 200 characters")
-    return labels
+    return list(check_labels(q.labels) if q.labels is not None else label_set(q.label_set or ""))

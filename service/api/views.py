@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from service.api import models
-from service.records import Predicate
+from service.records import ObjectDescription, Predicate
 from service.store.models import (
     FrameChanges,
     Lineage,
@@ -39,8 +41,27 @@ def maps_public(maps: list[MapSummary]) -> models.MapsPublic:
     return models.MapsPublic(maps=out, count=len(out))
 
 
+def labels_public(d: ObjectDescription | None) -> dict[str, Any]:
+    """The ``ObjectLabels`` fields of a stored description (none: all null)."""
+    if d is None:
+        return {}
+    return {
+        "label": d.labels[0] if d.labels else None,
+        "label_score": d.label_scores[0] if d.label_scores else None,
+        "labels": [
+            models.LabelScore(label=a, score=b) for a, b in zip(d.labels, d.label_scores, strict=True)
+        ],
+        "vocabulary": d.vocabulary or None,
+        "kind": d.kind,
+        "size": list(d.size),
+        "height": d.size[2],
+        "bottom": d.bottom,
+        "top": d.top,
+    }
+
+
 def object_public(o: ObjectSummary) -> models.ObjectPublic:
-    return models.ObjectPublic.model_validate(o)
+    return models.ObjectPublic.model_validate(o).model_copy(update=labels_public(o.about))
 
 
 def objects_public(map_id: str, as_of: int | None, objects: list[ObjectSummary]) -> models.ObjectsPublic:
@@ -51,6 +72,7 @@ def objects_public(map_id: str, as_of: int | None, objects: list[ObjectSummary])
 
 def object_detail(d: ObjectDetail) -> models.ObjectDetail:
     return models.ObjectDetail(
+        **labels_public(d.about),
         id=d.id,
         map_id=d.map_id,
         first_frame=d.first_frame,

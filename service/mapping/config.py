@@ -48,6 +48,19 @@ class Stage1Config(_Strict):
     """Cell side of the box grid that finds candidate objects for a segment (never all pairs)."""
 
 
+class LabelsConfig(_Strict):
+    """Object labels: each alive object a frame writes is ranked against a vocabulary by its embedding
+    (``service.mapping.labels``); the best ``top_k`` are stored on the object with their cosines."""
+
+    vocabulary: str | list[str] = "scannet200"
+    """A named set (``scannet200``: the ScanNet200 benchmark's 200 classes, everyday indoor things; ``nyu40``)
+    or the map's own list of labels (stored as vocabulary ``custom``)."""
+    top_k: int = Field(default=5, ge=1, le=20)
+    """Labels kept per object, best first."""
+    enabled: bool = True
+    """``false``: no labels (the worker then embeds no vocabulary)."""
+
+
 class Stage2Config(_Strict):
     """Active refinement: objects created or modified this frame against their spatial neighbours."""
 
@@ -171,6 +184,8 @@ class MappingConfig(_Strict):
     spurious: SpuriousConfig = Field(default_factory=SpuriousConfig)
     predicates: PredicateConfig = Field(default_factory=RulesPredicateConfig)
     """Predicate model for touching pairs; ``type`` = ``rules`` or ``gnn``."""
+    labels: LabelsConfig = Field(default_factory=LabelsConfig)
+    """The vocabulary objects are labelled from (``[mapping.labels]`` in a config file)."""
     up: tuple[float, float, float] | Literal["auto"] = (0.0, 0.0, 1.0)
     """The world's up axis (against gravity), along which the predicate rules measure heights: a vector when
     the source knows it (generated scenes and most robot maps: +z; a KinectFusion-style frame: about -y), or

@@ -30,8 +30,10 @@ import numpy as np
 from service.errors import Conflict, InvalidInput
 from service.ids import object_id, object_seq
 from service.mapping import geometry as geo
-from service.mapping.config import MappingConfig
+from service.mapping.config import MappingConfig, RulesPredicateConfig
+from service.mapping.describe import describe
 from service.mapping.index import BoxGrid, VoxelHash
+from service.mapping.labels import Vocabulary
 from service.mapping.objects import Obj as _Obj
 from service.mapping.objects import Prepared as _Prepared
 from service.mapping.objects import fit as _fit
@@ -39,7 +41,16 @@ from service.mapping.objects import frame_info, merge_groups, segment_records, s
 from service.mapping.objects import starts as _starts
 from service.mapping.predicates import build_predicate_model
 from service.mapping.predicates.base import PredicateContext, PredicateModel
-from service.records import FrameDelta, LocalGraph, MapSpec, MapState, Merge, ObjectState, Predicate
+from service.records import (
+    FrameDelta,
+    LocalGraph,
+    MapSpec,
+    MapState,
+    Merge,
+    ObjectDescription,
+    ObjectState,
+    Predicate,
+)
 
 _MIN_WEIGHT = 1e-3
 
@@ -54,8 +65,11 @@ class Mapper:
         state: MapState | None = None,
         *,
         predicate_model: PredicateModel | None = None,
+        vocabulary: Vocabulary | None = None,
     ) -> None:
         self.spec = spec
+        self.vocabulary = vocabulary
+        """The map's labels and their embeddings: every alive object a frame writes is labelled against them."""
         self.config = config or MappingConfig()
         self._vs = float(spec.voxel_size)
         if not self._vs > 0:
@@ -388,6 +402,8 @@ class Mapper:
             local, final_obj, {st.id for st in retired.values()}, states
         )
         t3 = time.perf_counter()
+        descriptions = self._describe(local, [states[s] for s in sorted(states)])
+        t4 = time.perf_counter()
         segments = segment_records(self.spec.map_id, frame_idx, prepared, seg_obj)
         self._end_frame(frame_idx)
         return FrameDelta(
@@ -398,11 +414,13 @@ class Mapper:
             merges=tuple(merges),
             predicates=preds_up,
             predicates_removed=preds_removed,
+            descriptions=descriptions,
             timings_ms=(
                 *local.timings_ms,
                 ("stage1", (t1 - t0) * 1e3),
                 ("stage2", (t2 - t1) * 1e3),
                 ("predicates", (t3 - t2) * 1e3),
+                ("describe", (t4 - t3) * 1e3),
             ),
         )
 
@@ -556,6 +574,32 @@ class Mapper:
         for p in upserts:
             self._pred_add(p)
         return tuple(upserts), tuple(sorted(removed))
+
+    def _describe(self, local: LocalGraph, states: list[ObjectState]) -> tuple[ObjectDescription, ...]:
+        """Labels, kind and size of the alive objects among ``states`` (``service.mapping.describe``).
+
+        With ``up = "auto"`` the predicates' latest estimate is used (or the camera's up before the first), so
+        describing never moves the estimate the predicates see.
+        """
+        T = np.asarray(local.T_world_cam, dtype=np.float64)
+        if self.config.up != "auto":
+            up = self.config.up
+        elif self._up is not None:
+            up = self._up
+        else:
+            from service.mapping.up_axis import camera_up
+
+            cam = camera_up(T)
+            up = (float(cam[0]), float(cam[1]), float(cam[2]))
+        rules = self.config.predicates
+        return describe(
+            [st for st in states if st.retired_frame is None],
+            vocabulary=self.vocabulary,
+            voxel_size=self._vs,
+            up=up,
+            camera=T[:3, 3],
+            rules=rules if isinstance(rules, RulesPredicateConfig) else RulesPredicateConfig(),
+        )
 
     @property
     def up(self) -> tuple[float, float, float] | None:

@@ -20,7 +20,7 @@ from neo4j import ManagedTransaction, Record
 import cypher
 from service.errors import Conflict, InvalidInput, LeaseHeld, NotFound
 from service.ids import FrameUid, ObjectId, SegmentId
-from service.records import PREDICATES, FrameDelta, MapSpec
+from service.records import OBJECT_KINDS, PREDICATES, FrameDelta, MapSpec, ObjectDescription
 from service.store import codec, rows
 from service.store.models import CommitResult
 from service.store.schema import EMBEDDING_REFRESH_COSINE
@@ -63,11 +63,12 @@ def plan_commit(map_id: str, spec: MapSpec, delta: FrameDelta) -> CommitPlan:
     _check_predicates(where, delta)
     _check_references(map_id, where, delta)
     _check_dims(where, spec, delta)
+    about = _descriptions(where, delta)
     return CommitPlan(
         map_id=map_id,
         frame_idx=frame_idx,
         frame_props=rows.frame_props(map_id, delta),
-        objects=[rows.object_row(map_id, frame_idx, o) for o in delta.objects],
+        objects=[rows.object_row(map_id, frame_idx, o, about.get(o.id)) for o in delta.objects],
         segments=[rows.segment_row(map_id, frame_idx, s) for s in delta.segments],
         merges=rows.merge_rows(delta),
         predicates=rows.predicate_rows(delta),
@@ -157,6 +158,24 @@ def _check_references(map_id: str, where: str, delta: FrameDelta) -> None:
             raise InvalidInput(
                 f"{where}: {what} names object {oid!r}, not an id of the form '{map_id}:O<seq>'"
             )
+
+
+def _descriptions(where: str, delta: FrameDelta) -> dict[str, ObjectDescription]:
+    """The delta's descriptions by object id, each of an alive object the delta writes."""
+    alive = {o.id for o in delta.objects if o.retired_frame is None}
+    out: dict[str, ObjectDescription] = {}
+    for d in delta.descriptions:
+        if d.object_id not in alive or d.object_id in out:
+            raise InvalidInput(
+                f"{where}: description of {d.object_id} must describe an alive object of the delta's objects, once"
+            )
+        if d.kind not in OBJECT_KINDS or len(d.labels) != len(d.label_scores):
+            raise InvalidInput(
+                f"{where}: description of {d.object_id}: kind must be one of {OBJECT_KINDS} (got {d.kind!r}) "
+                f"and labels and label_scores of equal length"
+            )
+        out[d.object_id] = d
+    return out
 
 
 def _check_dims(where: str, spec: MapSpec, delta: FrameDelta) -> None:

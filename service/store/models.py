@@ -14,7 +14,7 @@ from typing import Any, Literal
 import numpy as np
 from jaxtyping import Float, Int
 
-from service.records import MapSpec, Merge, Predicate
+from service.records import MapSpec, Merge, ObjectDescription, Predicate
 
 
 @dataclass(frozen=True)
@@ -172,6 +172,9 @@ class ObjectSummary:
     retired_frame: int | None = None
     distance: float | None = None
     """Metres from the query point (queries around a point only)."""
+    about: ObjectDescription | None = None
+    """Labels, kind and size as the object's latest state has them (none as of a past frame, or before the
+    worker wrote them)."""
 
     @classmethod
     def of(cls, s: ObjectSnapshot, distance: float | None = None) -> ObjectSummary:
@@ -295,6 +298,8 @@ class ObjectDetail:
     merged_into: Mapping[str, Any] | None = None
     merged_from: tuple[Mapping[str, Any], ...] = ()
     observations: tuple[Mapping[str, Any], ...] = field(default=())
+    about: ObjectDescription | None = None
+    """Labels, kind and size of the object's latest state."""
 
     @property
     def extent(self) -> tuple[float, ...]:

@@ -245,6 +245,7 @@ class MapReader:
             merged_into=r["merged_into"][0] if r["merged_into"] else None,
             merged_from=tuple(r["merged_from"]),
             observations=tuple(r["observations"]),
+            about=rows.description(r["id"], r["about"]),
         )
 
     # ------------------------------------------------------------------ text

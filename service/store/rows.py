@@ -13,9 +13,10 @@ from typing import Any
 
 import numpy as np
 from jaxtyping import Int
+from neo4j.spatial import CartesianPoint
 
 from service.ids import ObjectId
-from service.records import FrameDelta, MapSpec, ObjectState, Predicate, SegmentRecord
+from service.records import FrameDelta, MapSpec, ObjectDescription, ObjectState, Predicate, SegmentRecord
 from service.store import codec
 from service.store.models import ObjectSnapshot, ObjectSummary
 
@@ -28,9 +29,35 @@ Rec = Mapping[str, Any]
 # ---------------------------------------------------------------------- records -> rows
 
 
-def object_row(map_id: str, frame_idx: int, o: ObjectState) -> Row:
-    """The ``$commit.objects`` row of an object's new state (written by ``store/commit_layers``)."""
+def object_row(map_id: str, frame_idx: int, o: ObjectState, about: ObjectDescription | None = None) -> Row:
+    """The ``$commit.objects`` row of an object's new state (written by ``store/commit_layers``).
+
+    ``about`` (labels, kind, size) adds its properties; without it the stored ones are kept as they are.
+    """
     c = np.asarray(o.centroid, dtype=np.float32).reshape(3)
+    row = _object_row(map_id, frame_idx, o, c)
+    if about is not None:
+        row["props"].update(description_props(about))
+    return row
+
+
+def description_props(d: ObjectDescription) -> Row:
+    """An object's agent-facing properties: labels with scores, kind, gravity-aligned size."""
+    return {
+        "label": d.labels[0] if d.labels else None,
+        "label_score": float(d.label_scores[0]) if d.label_scores else None,
+        "labels": list(d.labels),
+        "label_scores": [float(x) for x in d.label_scores],
+        "vocabulary": d.vocabulary or None,
+        "kind": d.kind,
+        "size": [float(x) for x in d.size],
+        "height": float(d.size[2]),
+        "bottom": float(d.bottom),
+        "top": float(d.top),
+    }
+
+
+def _object_row(map_id: str, frame_idx: int, o: ObjectState, c: np.ndarray) -> Row:
     return {
         "id": o.id,
         "cx": float(c[0]),
@@ -90,6 +117,7 @@ def frame_props(map_id: str, delta: FrameDelta) -> Row:
         "idx": int(fr.frame_idx),
         "t": float(fr.timestamp),
         "pose": np.asarray(fr.T_world_cam, dtype=np.float64).reshape(16).tolist(),
+        "position": CartesianPoint(np.asarray(fr.T_world_cam, dtype=np.float64)[:3, 3].tolist()),
         "K": np.asarray(fr.K, dtype=np.float64).reshape(9).tolist(),
         "width": int(fr.width),
         "height": int(fr.height),
@@ -176,6 +204,24 @@ def object_summary(r: Rec) -> ObjectSummary:
         bbox_max=_floats(r["bbox_max"]),
         n_voxels=int(r["n_voxels"]),
         distance=r.get("distance"),
+        about=description(r["id"], r.get("about")),
+    )
+
+
+def description(object_id: str, about: Rec | None) -> ObjectDescription | None:
+    """An object's description from its stored properties (``description_props``); None before the first."""
+    if about is None or about.get("kind") is None:
+        return None
+    size = about.get("size") or (0.0, 0.0, 0.0)
+    return ObjectDescription(
+        object_id=object_id,
+        labels=tuple(about.get("labels") or ()),
+        label_scores=tuple(float(x) for x in about.get("label_scores") or ()),
+        vocabulary=about.get("vocabulary") or "",
+        kind=about["kind"],
+        size=(float(size[0]), float(size[1]), float(size[2])),
+        bottom=float(about.get("bottom") or 0.0),
+        top=float(about.get("top") or 0.0),
     )
 
 

@@ -10,7 +10,15 @@ import numpy as np
 import pytest
 
 from service.config import ApiSettings, Settings
-from service.records import FrameDelta, FrameInfo, Merge, ObjectState, Predicate, SegmentRecord
+from service.records import (
+    FrameDelta,
+    FrameInfo,
+    Merge,
+    ObjectDescription,
+    ObjectState,
+    Predicate,
+    SegmentRecord,
+)
 
 E = 384
 D = 16
@@ -99,6 +107,23 @@ def segment_of(map_id: str, frame: int, j: int, o: ObjectState, n_points: int | 
     )
 
 
+def about(o: ObjectState, label: str, kind: str = "object") -> ObjectDescription:
+    """A description of ``o`` as the worker writes it: ``label`` first (cosine 1), then the other concepts (0)."""
+    others = tuple(c for c in CONCEPTS if c != label)
+    lo, hi = o.bbox_min, o.bbox_max
+    side = [float(hi[0] - lo[0]), float(hi[1] - lo[1]), float(hi[2] - lo[2])]
+    return ObjectDescription(
+        object_id=o.id,
+        labels=(label, *others[:2]),
+        label_scores=(1.0, 0.0, 0.0),
+        vocabulary="custom",
+        kind=kind,
+        size=(side[0], side[1], side[2]),
+        bottom=float(lo[2]),
+        top=float(hi[2]),
+    )
+
+
 def _info(frame: int) -> FrameInfo:
     T = np.eye(4)
     T[0, 3] = 0.1 * frame
@@ -145,6 +170,7 @@ def seed_map(
             created=(mug.id, table.id),
             objects=(mug, table),
             predicates=(Predicate(mug.id, "STANDING_ON", table.id, 0.9),),
+            descriptions=(about(mug, "mug"), about(table, "table")),
         ),
     )
     chair = _obj(ids[2], 1, (3.0, 1.0, 0.5), v["chair"], 4)
@@ -156,6 +182,7 @@ def seed_map(
             segments=(segment_of(map_id, 1, 0, chair), segment_of(map_id, 1, 1, dup)),
             created=(chair.id, dup.id),
             objects=(chair, dup),
+            descriptions=(about(chair, "chair"), about(dup, "mug")),
         ),
     )
     lamp = _obj(ids[4], 2, (-2.0, 2.0, 1.5), v["lamp"], 5)
@@ -169,6 +196,7 @@ def seed_map(
             created=(lamp.id,),
             objects=(lamp, dup_retired, mug2),
             merges=(Merge(absorbed=dup.id, into=mug.id),),
+            descriptions=(about(lamp, "lamp"), about(mug2, "mug")),
         ),
     )
     return SeededMap(map_id=map_id, mug=ids[0], table=ids[1], chair=ids[2], mug_dup=ids[3], lamp=ids[4])

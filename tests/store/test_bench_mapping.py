@@ -15,7 +15,7 @@ def test_latency_run_commits_every_frame_and_writes_the_queued_index_copies(
         assert p.frames == 6 and p.objects >= 80  # grown to about 120 minus spurious and merged ones
         assert p.commit_p50_ms is not None and p.total_p95_ms >= p.mapping_p95_ms
         assert set(p.commit_stage_p50_ms) == {"plan", "statements", "commit"}
-        assert set(p.stage_p50_ms) == {"stage1", "stage2", "predicates"}
+        assert set(p.stage_p50_ms) == {"stage1", "stage2", "predicates", "describe"}
         assert p.full_merge_ms is not None and rss_per_k >= 0
         assert store.last_frame(map_id) is not None
         row = index_state(map_id)

@@ -332,7 +332,7 @@ function cell(v) {
 }
 
 async function loadSchema() {
-  const s = await api("/schema");
+  const s = await api("/schema?full=true");
   const body = $("schema-body");
   body.replaceChildren(
     el("h3", {}, "labels"),
