@@ -261,7 +261,8 @@ class SchemaProperty(BaseModel):
     meaning: str = ""
     internal: bool = Field(default=False, description="the worker's working state, not meant for queries")
     live_types: list[str] = Field(
-        default_factory=list, description="types seen in the live database (byte arrays show as LIST<INTEGER>)"
+        default_factory=list,
+        description="types seen in the live database (byte arrays show as LIST<INTEGER>)",
     )
 
 
@@ -317,7 +318,9 @@ class SchemaCompact(BaseModel):
     as_of: str = Field(description="how to read the map as of frame n")
     examples: list[SchemaExample]
     limits: SchemaLimits
-    more: str = "GET /schema?full=true: internal properties, live types, indexes, allowed procedures, all examples"
+    more: str = (
+        "GET /schema?full=true: internal properties, live types, indexes, allowed procedures, all examples"
+    )
 
 
 class SchemaPublic(BaseModel):

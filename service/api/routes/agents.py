@@ -23,7 +23,9 @@ def schema(
     settings: SettingsDep,
     full: Annotated[
         bool,
-        Query(description="the full form: internal properties, live types, indexes, procedures, all examples"),
+        Query(
+            description="the full form: internal properties, live types, indexes, procedures, all examples"
+        ),
     ] = False,
 ) -> models.SchemaCompact | models.SchemaPublic:
     limits = schema_limits(settings)
