@@ -14,7 +14,51 @@ from service.mapping.labels import LABEL_SETS, check_labels, label_set
 from service.pipeline.protocols import TextEncoder
 from service.records import MapSpec
 from service.runtime import TextEncoders
+from service.store.models import Box, ObjectQuery, Sphere
 from service.store.reader import MapReader
+
+Vec3 = tuple[float, float, float]
+
+
+def object_query(
+    as_of: int | None,
+    box_min: Vec3 | None,
+    box_max: Vec3 | None,
+    near: Vec3 | None,
+    radius: float | None,
+    include_retired: bool,
+    skip: int,
+    limit: int,
+) -> ObjectQuery:
+    """An object listing's filters as an ``ObjectQuery`` (the HTTP listing and the MCP tool).
+
+    Raises:
+        InvalidInput: a box corner or a sphere part without the other, an inverted box, both a box and a
+            sphere, or include_retired with as_of.
+    """
+    lo, hi, center = box_min, box_max, near
+    if (lo is None) != (hi is None):
+        raise InvalidInput("box_min and box_max go together; expected both corners 'x,y,z' or neither")
+    if lo is not None and hi is not None and any(a > b for a, b in zip(lo, hi, strict=True)):
+        raise InvalidInput(f"box_min {list(lo)} must be <= box_max {list(hi)} on every axis")
+    if (center is None) != (radius is None):
+        raise InvalidInput(
+            "near and radius go together; expected near='x,y,z' and radius in metres, or neither"
+        )
+    if center is not None and lo is not None:
+        raise InvalidInput("give either a box (box_min, box_max) or a sphere (near, radius), not both")
+    if as_of is not None and include_retired:
+        raise InvalidInput(
+            "include_retired applies to the map now; with as_of the alive objects of that frame are listed"
+        )
+    return ObjectQuery(
+        as_of=as_of,
+        box=Box(lo, hi) if lo is not None and hi is not None else None,
+        near=Sphere(center, float(radius)) if center is not None and radius is not None else None,
+        include_retired=include_retired,
+        skip=skip,
+        limit=limit,
+    )
 
 
 def text_encoder_for_map(spec: MapSpec, encoders: TextEncoders) -> TextEncoder:

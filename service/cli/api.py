@@ -39,7 +39,7 @@ def api_command(
 
 
 def mcp_command() -> None:
-    """Serve the MCP tools get_schema, read_cypher, text_query, get_object on stdio (for LLM agents)."""
+    """Serve the MCP tools (the HTTP API's reads: maps, objects, text and label queries, Cypher, history, schema) on stdio."""
     from service.mcp_server import serve_stdio
     from service.runtime import Runtime
 

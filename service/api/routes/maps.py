@@ -6,12 +6,10 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Path, Query, Response
 
-from service.api import models, views
+from service.api import models, queries, views
 from service.api.deps import ReadAuth, ReaderDep, parse_vec3
 from service.api.export import map_ply
-from service.errors import InvalidInput
 from service.spool import MAP_ID_PATTERN
-from service.store.models import Box, ObjectQuery, Sphere
 
 router = APIRouter(tags=["maps"], dependencies=[ReadAuth])
 _ERRORS: dict[int | str, dict[str, Any]] = {
@@ -31,48 +29,6 @@ def list_maps(reader: ReaderDep) -> models.MapsPublic:
 @router.get("/maps/{map_id}", summary="One map's spec", responses=_ERRORS)
 def get_map(map_id: MapIdPath, reader: ReaderDep) -> models.MapPublic:
     return views.map_public(reader.map_info(map_id))
-
-
-def object_query(
-    as_of: int | None,
-    box_min: str | None,
-    box_max: str | None,
-    near: str | None,
-    radius: float | None,
-    include_retired: bool,
-    skip: int,
-    limit: int,
-) -> ObjectQuery:
-    """The listing's query parameters as an ``ObjectQuery``.
-
-    Raises:
-        InvalidInput: a box corner or a sphere part without the other, an inverted box, both a box and a
-            sphere, or include_retired with as_of.
-    """
-    lo, hi = parse_vec3(box_min, "box_min"), parse_vec3(box_max, "box_max")
-    center = parse_vec3(near, "near")
-    if (lo is None) != (hi is None):
-        raise InvalidInput("box_min and box_max go together; expected both corners 'x,y,z' or neither")
-    if lo is not None and hi is not None and any(a > b for a, b in zip(lo, hi, strict=True)):
-        raise InvalidInput(f"box_min {list(lo)} must be <= box_max {list(hi)} on every axis")
-    if (center is None) != (radius is None):
-        raise InvalidInput(
-            "near and radius go together; expected near='x,y,z' and radius in metres, or neither"
-        )
-    if center is not None and lo is not None:
-        raise InvalidInput("give either a box (box_min, box_max) or a sphere (near, radius), not both")
-    if as_of is not None and include_retired:
-        raise InvalidInput(
-            "include_retired applies to the map now; with as_of the alive objects of that frame are listed"
-        )
-    return ObjectQuery(
-        as_of=as_of,
-        box=Box(lo, hi) if lo is not None and hi is not None else None,
-        near=Sphere(center, float(radius)) if center is not None and radius is not None else None,
-        include_retired=include_retired,
-        skip=skip,
-        limit=limit,
-    )
 
 
 @router.get(
@@ -100,7 +56,16 @@ def list_objects(
     skip: Annotated[int, Query(ge=0, le=1_000_000)] = 0,
     limit: Annotated[int, Query(ge=1, le=10_000)] = 100,
 ) -> models.ObjectsPublic:
-    q = object_query(as_of, box_min, box_max, near, radius, include_retired, skip, limit)
+    q = queries.object_query(
+        as_of,
+        parse_vec3(box_min, "box_min"),
+        parse_vec3(box_max, "box_max"),
+        parse_vec3(near, "near"),
+        radius,
+        include_retired,
+        skip,
+        limit,
+    )
     return views.objects_public(map_id, as_of, reader.objects(map_id, q))
 
 
