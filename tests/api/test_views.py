@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from service.api import models, views
+from service.records import ObjectDescription
 from service.store.models import ExportedObject, ObjectSummary
 
 SUMMARY = ObjectSummary(
@@ -31,7 +34,32 @@ def test_object_public_is_the_summary_field_for_field() -> None:
         "bbox_max": [1.0, 1.5, 0.5],
         "n_voxels": 12,
         "distance": None,
+        "label": None,
+        "label_score": None,
+        "labels": [],
+        "vocabulary": None,
+        "kind": None,
+        "size": None,
+        "height": None,
+        "bottom": None,
+        "top": None,
     }
+
+
+def test_object_public_carries_the_description_flat() -> None:
+    about = ObjectDescription(
+        "m:O3", ("mug", "cup"), (0.5, 0.25), "scannet200", "object", (0.2, 0.1, 0.3), 0.7, 1.0
+    )
+    out = views.object_public(dataclasses.replace(SUMMARY, about=about)).model_dump()
+    assert (out["label"], out["label_score"], out["kind"], out["height"], out["top"]) == (
+        "mug",
+        0.5,
+        "object",
+        0.3,
+        1.0,
+    )
+    assert out["labels"] == [{"label": "mug", "score": 0.5}, {"label": "cup", "score": 0.25}]
+    assert out["size"] == [0.2, 0.1, 0.3] and out["vocabulary"] == "scannet200"
 
 
 def test_export_object_decodes_the_voxel_array_into_cells() -> None:
