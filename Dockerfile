@@ -14,7 +14,13 @@ COPY pyproject.toml README.md ./
 COPY service ./service
 COPY cypher ./cypher
 COPY --from=console /console/static/build ./service/api/console/static/build
-RUN pip install .
+# EXTRAS: "api" (the query service: no open3d or pybullet) or "worker" (perception too; compose builds one image
+# of each). PyTorch comes from its CPU wheel index first, so that no CUDA library is installed.
+ARG EXTRAS=worker
+ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
+RUN pip install --index-url "$TORCH_INDEX" torch \
+    && if [ "$EXTRAS" = worker ]; then pip install --index-url "$TORCH_INDEX" torchvision==0.29.2; fi \
+    && pip install ".[$EXTRAS]"
 RUN useradd --create-home ssg && mkdir -p /spool && chown ssg /spool
 USER ssg
 EXPOSE 8000

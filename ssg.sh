@@ -32,7 +32,8 @@ setup() {
   # Re-install only when the dependency list changed (torch is several GB: installed once, then reused).
   local stamp="$VENV/.ssg-installed"
   if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
-    "$PY" -m pip install -q -e '.[dev]'
+    # Everything: the API's text encoders and the worker's perception (extras api, worker), and the tools.
+    "$PY" -m pip install -q -e '.[all,dev]'
     touch "$stamp"
   fi
   "$PY" -c "from service.store.local_neo4j import build_launcher; build_launcher()"

@@ -21,6 +21,7 @@ from typing import Any
 from neo4j import READ_ACCESS, Driver, Session
 
 from service.config import ModelSettings, Settings, get_settings
+from service.errors import ModelUnavailable
 from service.pipeline.protocols import TextEncoder
 from service.store.cypher_guard import CypherGate, CypherResult
 from service.store.reader import MapReader, ReadLimits, SizeCache
@@ -66,7 +67,14 @@ class TextEncoders:
         options: dict[str, object] = {"device": self._models.device}
         if name.startswith("maskclip-") and self._models.clip_path is not None:
             options["model_path"] = str(self._models.clip_path)
-        return text_encoder_for(name, **options)
+        try:
+            return text_encoder_for(name, **options)
+        except ImportError as exc:
+            # The core install (`pip install ssg-mapping`) serves everything but text queries.
+            raise ModelUnavailable(
+                f"text queries on maps of encoder {name!r} need PyTorch and the sentence encoder, which this "
+                f"installation lacks ({exc}); install the api extra: pip install 'ssg-mapping[api]'"
+            ) from exc
 
 
 class Runtime:
