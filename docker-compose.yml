@@ -16,6 +16,8 @@ services:
       NEO4J_db_memory_transaction_max: "1g"
     ports:
       - "127.0.0.1:7687:7687"
+      # Neo4j Browser (http://127.0.0.1:7474, user neo4j, NEO4J_PASSWORD), loopback only like Bolt.
+      - "127.0.0.1:7474:7474"
     volumes:
       - neo4j-data:/data
     healthcheck:
@@ -26,7 +28,10 @@ services:
       start_period: 20s
 
   api:
-    build: .
+    build:
+      context: .
+      args:
+        EXTRAS: api
     command: ["ssg", "api", "--host", "0.0.0.0", "--port", "8000"]
     environment: &ssg-env
       SSG_ENV: production
@@ -50,7 +55,10 @@ services:
       retries: 10
 
   worker:
-    build: .
+    build:
+      context: .
+      args:
+        EXTRAS: worker
     # Drains the API's ingest spool into the map named by SSG_MAP_ID.
     command: ["ssg", "map", "--source", "spool:${SSG_MAP_ID:-default}", "--map-id", "${SSG_MAP_ID:-default}", "--follow"]
     environment: *ssg-env

@@ -1,8 +1,8 @@
 """One settings object for the whole service, read from the environment through a cached function.
 
 Neo4j connection settings honour the variable names that Neo4j's own tools use (``NEO4J_URI``,
-``NEO4J_USER``, ``NEO4J_PASSWORD``, ``NEO4J_DATABASE``); everything else uses the ``SSG_`` prefix with
-``__`` for nesting (``SSG_API__PORT=9000``). Nothing happens at import time.
+``NEO4J_USER`` or ``NEO4J_USERNAME``, ``NEO4J_PASSWORD``, ``NEO4J_DATABASE``); everything else uses the ``SSG_``
+prefix with ``__`` for nesting (``SSG_API__PORT=9000``). Nothing happens at import time.
 """
 
 from __future__ import annotations

@@ -19,6 +19,12 @@ def test_neo4j_variables_are_honoured(monkeypatch: pytest.MonkeyPatch) -> None:
     assert "s3cret-pass" not in repr(s)
 
 
+def test_neo4j_username_is_the_same_setting_as_neo4j_user(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("NEO4J_USER", raising=False)
+    monkeypatch.setenv("NEO4J_USERNAME", "aura-user")
+    assert Settings().neo4j.user == "aura-user"
+
+
 def test_nested_settings_use_prefix_and_double_underscore(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("SSG_API__PORT", "9123")
     monkeypatch.setenv("SSG_LOCAL_NEO4J__BOLT_PORT", "7999")
