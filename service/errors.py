@@ -22,6 +22,13 @@ class Conflict(SSGError):
 class LeaseHeld(Conflict):
     """Another writer holds the live lease of this map."""
 
+    def __init__(self, message: str, holder: str | None = None, expires_in_s: float | None = None) -> None:
+        super().__init__(message)
+        self.holder = holder
+        """The writer that holds the lease, when known."""
+        self.expires_in_s = expires_in_s
+        """Seconds until that lease expires unless renewed, when known."""
+
 
 class StoreUnavailable(SSGError):
     """The graph database cannot be reached (after the retries the caller allowed)."""

@@ -93,9 +93,12 @@ class Runtime:
         *,
         text_encoder_factory: TextEncoderFactory | None = None,
         owns_driver: bool = False,
+        uri: str | None = None,
     ) -> None:
         self.settings = settings
         self.driver = driver
+        self.uri = uri
+        """The server's Bolt URI without user information (``None`` when the driver was lent)."""
         self._owns_driver = owns_driver
         self.text_encoders = TextEncoders(settings.models, text_encoder_factory)
         self.sizes = SizeCache()
@@ -114,13 +117,21 @@ class Runtime:
         """Create the process's driver from the settings (starting the local Neo4j when none is configured).
 
         Raises:
+            InvalidInput: ``NEO4J_URI`` is malformed or the credentials are refused.
             StoreUnavailable: the server does not answer.
         """
-        from service.store.driver import create_driver
+        from service.store.driver import create_driver, redact_uri, resolve_uri
 
         settings = settings or get_settings()
-        driver = create_driver(settings, start_local=start_local)
-        return cls(settings, driver, text_encoder_factory=text_encoder_factory, owns_driver=True)
+        uri = resolve_uri(settings, start_local=start_local)
+        driver = create_driver(settings, uri=uri)
+        return cls(
+            settings,
+            driver,
+            text_encoder_factory=text_encoder_factory,
+            owns_driver=True,
+            uri=redact_uri(uri),
+        )
 
     @property
     def database(self) -> str:

@@ -14,8 +14,10 @@ exponential backoff and retries the same delta; it never skips a frame.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import socket
+import sys
 import time
 import uuid
 from collections.abc import Callable, Iterable, Iterator
@@ -37,6 +39,7 @@ from service.sources import SourceOptions
 from service.store.indexer import EmbeddingIndexer
 
 T = TypeVar("T")
+log = logging.getLogger(__name__)
 
 
 class FramePipeline(Protocol):
@@ -146,6 +149,13 @@ def with_retry(
                 ) from exc
             if report is not None:
                 report.retries += 1
+            log.warning(
+                "%s: Neo4j unavailable (%s); retrying in %.1f s (giving up %.0f s after the first failure)",
+                what,
+                exc,
+                wait,
+                policy.give_up_s,
+            )
             if on_retry is not None:
                 on_retry(exc, wait)
             sleep(wait)
@@ -218,6 +228,7 @@ class _Lease:
 
     def acquire(self, wait_s: float) -> None:
         deadline = time.monotonic() + wait_s
+        told = None
         while True:
             try:
                 with_retry(
@@ -228,10 +239,20 @@ class _Lease:
                 )
                 self.renewed_at = time.monotonic()
                 return
-            except LeaseHeld:
+            except LeaseHeld as exc:
                 # A writer killed with -9 leaves a live lease behind until its ttl passes.
                 if time.monotonic() > deadline:
                     raise
+                if exc.holder != told:
+                    told = exc.holder
+                    until = time.time() + (exc.expires_in_s or 0.0)
+                    log.warning(
+                        "map %s: waiting for the writer lease held by %s until %s (at most %.0f s more)",
+                        self.map_id,
+                        exc.holder,
+                        time.strftime("%H:%M:%S UTC", time.gmtime(until)),
+                        deadline - time.monotonic(),
+                    )
                 time.sleep(min(1.0, self.ttl_s / 4))
 
     def keep(self) -> None:
@@ -260,9 +281,11 @@ class _Lease:
 
 
 def _progress(enabled: bool, total: int | None) -> Any:
+    """The progress bar, on a terminal only (elsewhere ``WorkerOptions.log_every`` log lines say the same)."""
     from tqdm import tqdm
 
-    return tqdm(total=total, unit="frame", disable=not enabled, dynamic_ncols=True, leave=True)
+    shown = enabled and sys.stderr.isatty()
+    return tqdm(total=total, unit="frame", disable=not shown, dynamic_ncols=True, leave=True)
 
 
 @dataclass(frozen=True)
@@ -283,7 +306,9 @@ class WorkerOptions:
     frames: int | None = None
     """Stop after this many frames of the source (counting skipped ones); ``None``: all."""
     progress: bool = False
-    """Show a progress bar."""
+    """Show a progress bar (when stderr is a terminal)."""
+    log_every: int = 50
+    """When stderr is not a terminal, log a progress line every this many committed frames."""
     on_commit: Callable[[int], None] | None = None
     """Called with each committed frame index (tests use it to kill the process mid-run)."""
 
@@ -381,6 +406,13 @@ class Worker:
         except BaseException:
             self.lease.release()
             raise
+        log.info(
+            "map %s: writer %s holds the lease; %s, %d objects",
+            self.map_id,
+            self.lease.owner,
+            "new map" if self.committed is None else f"resuming after frame {self.committed}",
+            self.mapper.n_objects,
+        )
 
     def _vocabulary(self) -> Vocabulary | None:
         """The map's label vocabulary embedded by the pipeline's text encoder (none for a pipeline without one)."""
@@ -455,17 +487,49 @@ class Worker:
         if limit is not None:
             total = min(total, limit) if total is not None else limit
         bar = _progress(self.options.progress, total)
+        bar_shown = not bar.disable
+        t0 = time.monotonic()
         try:
-            for frame in _take(frames, limit):
+            for frame in _take(self._read(frames), limit):
                 committed = self.step(frame)
                 _ack(frames, frame.frame_idx)
                 if committed:
                     bar.set_postfix(objects=self.report.objects, frame=frame.frame_idx, refresh=False)
                 bar.update(1)
+                if committed and not bar_shown and self.report.frames_committed % self.options.log_every == 0:
+                    self._log_progress(frame.frame_idx, total, time.monotonic() - t0)
                 if committed and on_commit is not None:
                     on_commit(frame.frame_idx)
         finally:
             bar.close()
+
+    def _log_progress(self, frame_idx: int, total: int | None, elapsed_s: float) -> None:
+        r = self.report
+        log.info(
+            "map %s: frame %d committed (%d of %s frames seen), %d objects, %.2f frames/s",
+            self.map_id,
+            frame_idx,
+            r.frames_seen,
+            "?" if total is None else total,
+            r.objects,
+            r.frames_committed / elapsed_s if elapsed_s > 0 else 0.0,
+        )
+
+    def _read(self, frames: Iterable[Frame]) -> Iterator[Frame]:
+        """The source's frames; a frame that cannot be read stops the run with where the map stands."""
+        it = iter(frames)
+        while True:
+            try:
+                frame = next(it)
+            except StopIteration:
+                return
+            except InvalidInput as exc:
+                held = "no frame yet" if self.committed is None else f"every frame up to {self.committed}"
+                raise InvalidInput(
+                    f"reading the source failed: {exc}. Map {self.map_id} holds {held}; rerunning the same "
+                    "command resumes from there (fix the frame's files, or pass --start past it)"
+                ) from exc
+            yield frame
 
     def close(self) -> None:
         """Drain the indexer, record the final counts, give the lease back."""

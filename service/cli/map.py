@@ -2,12 +2,21 @@
 
 from __future__ import annotations
 
+import logging
+import signal
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
 from service.cli.source_options import DepthScale, End, FormatOption, Start, Stride
+
+if TYPE_CHECKING:
+    from service.runtime import Runtime
+    from service.worker import RetryPolicy, WorkerReport
 
 
 def map_command(
@@ -47,31 +56,140 @@ def map_command(
     end: End = None,
     depth_scale: DepthScale = None,
     option: FormatOption = None,
+    log_level: Annotated[
+        str, typer.Option("--log-level", help="Log level on stderr: debug, info, warning or error.")
+    ] = "info",
+    log_every: Annotated[
+        int,
+        typer.Option("--log-every", min=1, help="Without a terminal, log progress every this many frames."),
+    ] = 50,
+    connect_timeout: Annotated[
+        float,
+        typer.Option(
+            "--connect-timeout",
+            min=0.0,
+            help="Seconds to keep trying to reach Neo4j at start before failing.",
+        ),
+    ] = 30.0,
 ) -> None:
     """Map a source into a map, resuming after its last committed frame (safe to kill and run again).
 
     The source options are those of ``ssg inspect``: check a recording there, then map it with the same ones.
+    On SIGTERM (or Ctrl-C) the worker stops, gives its lease back and logs what it did; rerunning resumes.
     """
     from service.mapping.config import load_mapping_config
-    from service.runtime import Runtime
     from service.sources import SourceOptions
-    from service.worker import (
-        Worker,
-        WorkerOptions,
-        WorkerReport,
-        build_pipeline,
-        open_frames,
-        with_retry,
-    )
+    from service.worker import RetryPolicy, Worker, WorkerOptions, WorkerReport, build_pipeline, open_frames
 
-    options = WorkerOptions(name=name, lease_ttl_s=lease_ttl, frames=frames, progress=progress)
+    configure_logging(log_level)
+    options = WorkerOptions(
+        name=name, lease_ttl_s=lease_ttl, frames=frames, progress=progress, log_every=log_every
+    )
     mapping = load_mapping_config(config)
-    pipeline = build_pipeline(preset, config)
     source_options = SourceOptions.from_cli(
         stride=stride, start=start, end=end, depth_scale=depth_scale, option=option
     )
     source_frames = open_frames(source, follow=follow, options=source_options)
     report = WorkerReport(map_id=map_id)
-    with with_retry(Runtime.open, "connect", options.retry, report) as runtime:
+    # A wrong NEO4J_URI should say so within seconds, not after the store-outage budget of a running worker.
+    connect = RetryPolicy(first_s=0.5, max_s=4.0, give_up_s=connect_timeout)
+    with _summary_on_stop(report), _connect(connect, report) as runtime:
+        log.info(
+            "mapping source %s into map %s with preset %s; Neo4j %s, database %s",
+            getattr(source_frames, "name", source),
+            map_id,
+            preset,
+            runtime.uri,
+            runtime.database,
+        )
+        pipeline = build_pipeline(preset, config)
         Worker(runtime.store(), map_id, pipeline, mapping, options, report).run(source_frames)
     typer.echo(report.summary())
+
+
+log = logging.getLogger("service.worker")
+
+
+def _connect(policy: RetryPolicy, report: WorkerReport) -> Runtime:
+    """The runtime, retrying an unreachable Neo4j for ``policy.give_up_s`` (each retry logged).
+
+    Raises:
+        InvalidInput: ``NEO4J_URI`` is malformed or the credentials are refused (no retry).
+        StoreUnavailable: Neo4j did not answer in time; the message names the URI.
+    """
+    from service.errors import StoreUnavailable
+    from service.runtime import Runtime
+    from service.worker import with_retry
+
+    try:
+        return with_retry(Runtime.open, "connect", policy, report)
+    except StoreUnavailable as exc:
+        raise StoreUnavailable(
+            f"{exc.__cause__ or exc}; gave up after {policy.give_up_s:g} s: check NEO4J_URI and that Neo4j "
+            "runs there, or wait longer with --connect-timeout"
+        ) from exc
+
+
+LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
+
+
+def configure_logging(level: str) -> None:
+    """Log the service's records (logger ``service``) to stderr at ``level``, once per process.
+
+    Raises:
+        InvalidInput: an unknown level name.
+    """
+    from service.errors import InvalidInput
+
+    value = logging.getLevelName(level.upper())
+    if not isinstance(value, int):
+        raise InvalidInput(f"--log-level {level!r}: expected debug, info, warning or error")
+    logger = logging.getLogger("service")
+    logger.setLevel(value)
+    if not any(isinstance(h, _StderrHandler) for h in logger.handlers):
+        handler = _StderrHandler()
+        handler.setFormatter(logging.Formatter(LOG_FORMAT))
+        logger.addHandler(handler)
+
+
+class _StderrHandler(logging.StreamHandler):  # type: ignore[type-arg]
+    """Writes to whatever ``sys.stderr`` is when a record is emitted (a test runner swaps it per command)."""
+
+    @property  # type: ignore[override]
+    def stream(self) -> Any:
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value: Any) -> None:
+        pass
+
+
+@contextmanager
+def _summary_on_stop(report: WorkerReport) -> Iterator[None]:
+    """Turn SIGTERM into an orderly stop (the worker's ``finally`` blocks give the lease back), then log the
+    run's summary and exit 143 (130 for Ctrl-C)."""
+
+    def stop(signum: int, _frame: object) -> None:
+        raise _Stopped(signum)
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    except (_Stopped, KeyboardInterrupt) as exc:
+        signum = exc.signum if isinstance(exc, _Stopped) else signal.SIGINT
+        log.warning(
+            "stopped by %s: %s; rerunning the same command resumes after the last committed frame",
+            signal.Signals(signum).name,
+            report.summary(),
+        )
+        raise typer.Exit(128 + signum) from None
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+class _Stopped(BaseException):
+    """SIGTERM arrived (a BaseException, like KeyboardInterrupt, so that no ``except Exception`` swallows it)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum

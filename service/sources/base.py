@@ -8,6 +8,7 @@ poses) and per frame where it is not (image sizes, encodings), and always fails 
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol, runtime_checkable
@@ -270,3 +271,12 @@ def depth_warnings(depth_m: np.ndarray, depth_scale: float | None) -> list[str]:
     at = f" at {depth_scale:g} raw units per metre" if depth_scale is not None else ""
     fix = "; ".join(fixes) if fixes else "check the recording's depth unit and pass it with --depth-scale"
     return [f"depth looks implausible{at}: {problems[0]}; likely fix: {fix}"]
+
+
+@contextmanager
+def frame_errors(frame_idx: int) -> Iterator[None]:
+    """Prefix the ``InvalidInput`` raised while reading one frame with that frame's index."""
+    try:
+        yield
+    except InvalidInput as exc:
+        raise InvalidInput(f"frame {frame_idx}: {exc}") from exc

@@ -22,6 +22,7 @@ from service.sources.base import (
     FrameSelection,
     check_intrinsics,
     check_pose,
+    frame_errors,
     metric_depth,
     pose_from_quaternion,
     read_image,
@@ -65,11 +66,12 @@ class FileSequenceSource:
 
     def __iter__(self) -> Iterator[Frame]:
         for ff in self._frames:
-            rgb = read_image(ff.rgb)
-            raw = read_image(ff.depth, depth=True)
-            if self.K_color is not None and rgb.shape[:2] != raw.shape[:2]:
-                rgb = register_colour(rgb, self.K_color, self.K, raw.shape[:2])
-            depth = metric_depth(raw, self.depth_scale, f"{ff.depth} (colour {ff.rgb})", rgb.shape[:2])
+            with frame_errors(ff.frame_idx):
+                rgb = read_image(ff.rgb)
+                raw = read_image(ff.depth, depth=True)
+                if self.K_color is not None and rgb.shape[:2] != raw.shape[:2]:
+                    rgb = register_colour(rgb, self.K_color, self.K, raw.shape[:2])
+                depth = metric_depth(raw, self.depth_scale, f"{ff.depth} (colour {ff.rgb})", rgb.shape[:2])
             yield Frame(
                 frame_idx=ff.frame_idx,
                 timestamp=ff.timestamp,

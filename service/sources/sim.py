@@ -63,6 +63,7 @@ from service.sources.base import (
     FrameSelection,
     check_intrinsics,
     check_pose,
+    frame_errors,
     metric_depth,
     read_image,
 )
@@ -223,10 +224,11 @@ class SimSource:
     def __iter__(self) -> Iterator[Frame]:
         for i in self._selected:
             r = self._rows[i]
-            rgb = read_image(self.root / r["rgb"])
-            raw = read_image(self.root / r["depth"], depth=True)
-            inst = read_image(self.root / r["instances"], depth=True) if r.get("instances") else None
-            depth = metric_depth(raw, self.depth_scale, str(self.root / r["depth"]), rgb.shape[:2])
+            with frame_errors(int(r["index"])):
+                rgb = read_image(self.root / r["rgb"])
+                raw = read_image(self.root / r["depth"], depth=True)
+                inst = read_image(self.root / r["instances"], depth=True) if r.get("instances") else None
+                depth = metric_depth(raw, self.depth_scale, str(self.root / r["depth"]), rgb.shape[:2])
             yield Frame(
                 frame_idx=int(r["index"]),
                 timestamp=float(r["timestamp"]),

@@ -2,10 +2,23 @@
 
 from __future__ import annotations
 
+from urllib.parse import urlsplit, urlunsplit
+
 from neo4j import Driver, GraphDatabase
+from neo4j.exceptions import AuthError, ConfigurationError
 
 from service.config import Settings, get_settings
-from service.errors import StoreUnavailable
+from service.errors import InvalidInput, StoreUnavailable
+
+
+def redact_uri(uri: str) -> str:
+    """The URI without user information (``bolt://user:secret@host`` -> ``bolt://host``), for logs and errors."""
+    try:
+        parts = urlsplit(uri)
+    except ValueError:
+        return "<unparsable URI>"
+    host = parts.netloc.rpartition("@")[2]
+    return urlunsplit((parts.scheme, host, parts.path, parts.query, parts.fragment))
 
 
 def resolve_uri(settings: Settings | None = None, *, start_local: bool = True) -> str:
@@ -35,25 +48,44 @@ def resolve_uri(settings: Settings | None = None, *, start_local: bool = True) -
     return inst.uri
 
 
-def create_driver(settings: Settings | None = None, *, start_local: bool = True) -> Driver:
+def create_driver(
+    settings: Settings | None = None, *, start_local: bool = True, uri: str | None = None
+) -> Driver:
     """Create the process's driver and check that the server answers.
 
+    Args:
+        settings: the service settings.
+        start_local: start the local Neo4j when no ``NEO4J_URI`` is set and it is not running.
+        uri: the Bolt URI (default: ``resolve_uri(settings)``).
+
     Raises:
-        StoreUnavailable: the server does not answer.
+        InvalidInput: ``NEO4J_URI`` is not a Neo4j URI, or the server refused the credentials (not worth a retry).
+        StoreUnavailable: the server does not answer (worth a retry).
     """
     settings = settings or get_settings()
-    uri = resolve_uri(settings, start_local=start_local)
+    uri = uri or resolve_uri(settings, start_local=start_local)
+    shown = redact_uri(uri)
     auth = None
     if settings.neo4j.password is not None:
         auth = (settings.neo4j.user, settings.neo4j.password.get_secret_value())
     # The service's queries are fixed files; Neo4j's planner notices about them (unknown property keys on a
     # fresh database) are noise in every log, so the server is asked not to send them.
-    driver = GraphDatabase.driver(
-        uri, auth=auth, max_connection_pool_size=64, notifications_min_severity="OFF"
-    )
+    try:
+        driver = GraphDatabase.driver(
+            uri, auth=auth, max_connection_pool_size=64, notifications_min_severity="OFF"
+        )
+    except (ValueError, ConfigurationError) as exc:
+        raise InvalidInput(
+            f"NEO4J_URI {shown!r} is not a Neo4j URI ({exc}); expected bolt://HOST:7687 or neo4j://HOST:7687"
+        ) from exc
     try:
         driver.verify_connectivity()
+    except AuthError as exc:
+        driver.close()
+        raise InvalidInput(
+            f"Neo4j at {shown} refused user {settings.neo4j.user!r}: check NEO4J_USER and NEO4J_PASSWORD"
+        ) from exc
     except Exception as exc:
         driver.close()
-        raise StoreUnavailable(f"Neo4j at {uri} does not answer: {exc}") from exc
+        raise StoreUnavailable(f"Neo4j at {shown} does not answer: {exc}") from exc
     return driver

@@ -256,9 +256,12 @@ class MapStore:
         """
         rec = self._lease("lease_acquire", map_id, owner, _ttl_ms(owner, ttl_s))
         if not rec["granted"]:
+            left_s = (rec["prev_expires"] - rec["now"]) / 1000
             raise LeaseHeld(
                 f"map {map_id}: the writer lease is held by {rec['prev_owner']!r} for "
-                f"{(rec['prev_expires'] - rec['now']) / 1000:.1f} s more; retry after it expires or is released"
+                f"{left_s:.1f} s more; retry after it expires or is released",
+                holder=rec["prev_owner"],
+                expires_in_s=left_s,
             )
         prev = rec["prev_owner"]
         taken_over = prev if prev is not None and prev != owner else None
