@@ -33,28 +33,66 @@ def text_label_fn(encoder: Any):
     return label
 
 
+GT_FORMATS = ("sim", "scannet", "replica")
+"""Ground truths ``ssg eval`` reads: a generated sequence, a ScanNet scan, Replica as ConceptGraphs scores it."""
+
+
+def detect_gt_format(path: Path) -> str:
+    """``scannet`` (an ``*.aggregation.json`` beside the mesh), ``replica`` (``saved-maps-gt/``), else ``sim``."""
+    if path.is_dir() and any(path.glob("*.aggregation.json")):
+        return "scannet"
+    if (path / "saved-maps-gt").is_dir():
+        return "replica"
+    return "sim"
+
+
 def run_eval(
-    runtime: Any, map_id: str, gt_dir: Path, *, text_encoder: Any | None = None, semantic: bool = True
+    runtime: Any,
+    map_id: str,
+    gt_dir: Path,
+    *,
+    text_encoder: Any | None = None,
+    semantic: bool = True,
+    gt_format: str | None = None,
+    classes: Path | None = None,
 ):
     """Load the map from the runtime's database and score it.
 
     Args:
         runtime: a ``service.runtime.Runtime`` (its database and text encoders are the configured ones).
         text_encoder: default: the runtime's text encoder of the map's encoder.
+        gt_format: one of ``GT_FORMATS`` (default: ``detect_gt_format``).
+        classes: Replica's class names, one per line in the ground truth's column order.
 
     Returns:
-        ``service.eval.EvalReport``.
+        ``service.eval.EvalReport``; for Replica a ``service.eval.SemanticMetrics`` (semantics only).
+
+    Raises:
+        InvalidInput: an unknown format, a Replica ground truth without ``classes``, or unreadable files.
     """
-    from service.eval import evaluate_map
+    from service.errors import InvalidInput
+    from service.eval import datasets, evaluate_map
     from service.sources.sim import load_ground_truth
 
-    gt = load_ground_truth(gt_dir)
+    fmt = gt_format or detect_gt_format(gt_dir)
+    if fmt not in GT_FORMATS:
+        raise InvalidInput(f"unknown ground-truth format {fmt!r}; expected one of {', '.join(GT_FORMATS)}")
+    if fmt == "replica" and classes is None:
+        raise InvalidInput(
+            "a Replica ground truth needs --classes FILE: its class names, one per line, in the column order of "
+            "pc_embeddings (ConceptGraphs' REPLICA_CLASSES)"
+        )
     state = runtime.store().load_state(map_id)
     label_fn = None
-    if semantic:
+    if semantic or fmt == "replica":
         if text_encoder is None:
             text_encoder = runtime.text_encoders.get(state.spec.encoder)
         label_fn = text_label_fn(text_encoder)
+    if fmt == "replica":
+        assert classes is not None
+        gt_points = datasets.load_replica_ground_truth(gt_dir, datasets.read_class_names(classes))
+        return datasets.semantic_on_points(state.objects, gt_points, state.spec.voxel_size, label_fn)
+    gt = datasets.load_scannet_ground_truth(gt_dir) if fmt == "scannet" else load_ground_truth(gt_dir)
     return evaluate_map(state.objects, state.predicates, gt, state.spec.voxel_size, label_fn)
 
 
@@ -90,19 +128,43 @@ def print_report(report: Any) -> None:
 
 def eval_map(
     map_id: Annotated[str, typer.Option("--map-id", help="The map to score.")],
-    gt: Annotated[Path, typer.Option("--gt", help="Directory of a sequence written by `ssg sim` (its gt/).")],
+    gt: Annotated[
+        Path,
+        typer.Option(
+            "--gt",
+            help="Ground truth: a sequence written by `ssg sim`, a ScanNet scan directory (mesh, segs.json, "
+            "aggregation.json), or a Replica-semantic sequence (saved-maps-gt/, traj_w_c.txt).",
+        ),
+    ],
     as_json: Annotated[
         bool, typer.Option("--json", help="One JSON object: instances, semantic, predicates.")
     ] = False,
     semantic: Annotated[
         bool, typer.Option("--semantic/--no-semantic", help="Score semantics (loads the map's text encoder).")
     ] = True,
+    gt_format: Annotated[
+        str | None, typer.Option("--gt-format", help="sim, scannet or replica (default: from the files).")
+    ] = None,
+    classes: Annotated[
+        Path | None,
+        typer.Option("--classes", help="Replica: class names, one per line, in pc_embeddings' column order."),
+    ] = None,
 ) -> None:
-    """Instance P/R/F1 at IoU 0.25 and 0.5, mAcc and F-mIoU, predicate recall@k of a stored map."""
+    """Instance P/R/F1 at IoU 0.25 and 0.5, mAcc and F-mIoU, predicate recall@k of a stored map; against
+    Replica (ConceptGraphs' protocol) mAcc and F-mIoU only."""
     from service.runtime import Runtime
 
     with Runtime.open() as runtime:
-        report = run_eval(runtime, map_id, gt, semantic=semantic)
+        report = run_eval(runtime, map_id, gt, semantic=semantic, gt_format=gt_format, classes=classes)
+    if not hasattr(report, "instances"):
+        d = {"semantic": report.as_dict()}
+        if as_json:
+            typer.echo(json.dumps(d))
+            return
+        typer.echo("semantic:")
+        for k, v in d["semantic"].items():
+            typer.echo(f"  {k:<28s} {v:.4f}" if isinstance(v, float) else f"  {k:<28s} {v}")
+        return
     if as_json:
         typer.echo(json.dumps(report.as_dict()))
     else:
