@@ -2,7 +2,9 @@
 
 The ``instance`` field of a point is the number of its object (``O12`` -> 12, ``service.ids``), so a point
 names the object in the map, the API and Cypher; the colour is a function of that number alone, so an object
-keeps its colour from one export to the next.
+keeps its colour from one export to the next. The ``label`` field indexes the header's ``label K NAME`` lines:
+the object's best label of the map's vocabulary as it stands now (labels have no history, so an export as of
+a past frame carries today's label of each object).
 """
 
 from __future__ import annotations
@@ -45,26 +47,23 @@ def instance_colours(n: int) -> UInt8[np.ndarray, "n 3"]:
     return np.round(rgb * 255).astype(np.uint8)
 
 
-def instance_colour(number: int) -> tuple[int, int, int]:
-    """The colour of object number ``number`` in every export (``instance_colours`` at that position)."""
-    r, g, b = instance_colours(number + 1)[number]
-    return int(r), int(g), int(b)
-
-
 def ply_bytes(
-    objects: Sequence[tuple[int, Int[np.ndarray, "M 3"]]], voxel_size: float, comments: Sequence[str] = ()
+    objects: Sequence[tuple[int, Int[np.ndarray, "M 3"], int]],
+    voxel_size: float,
+    comments: Sequence[str] = (),
 ) -> bytes:
-    """Binary little-endian PLY with x, y, z (float32, metres), red, green, blue (uint8), instance (int32).
+    """Binary little-endian PLY with x, y, z (float32, metres), red, green, blue (uint8), instance and label
+    (int32) per point.
 
     Args:
-        objects: (object number, voxel cells) per object; point = (cell + 0.5) * voxel_size.
+        objects: (object number, voxel cells, label index or -1) per object; point = (cell + 0.5) * voxel_size.
         voxel_size: edge of a voxel cell, metres.
-        comments: header comment lines (what the export holds).
+        comments: header comment lines (what the export holds, the label names).
 
     Shapes:
         objects[i][1]: (M_i, 3) int
     """
-    numbers = [n for n, _ in objects]
+    numbers = [n for n, _, _ in objects]
     colours = instance_colours(max(numbers) + 1 if numbers else 0)
     dtype = np.dtype(
         [
@@ -75,16 +74,18 @@ def ply_bytes(
             ("green", "u1"),
             ("blue", "u1"),
             ("instance", "<i4"),
+            ("label", "<i4"),
         ]
     )
     parts = []
-    for number, cells in objects:
+    for number, cells, label in objects:
         cells = np.asarray(cells).reshape(-1, 3)
         arr = np.empty(len(cells), dtype=dtype)
         pts = (cells.astype(np.float64) + 0.5) * voxel_size
         arr["x"], arr["y"], arr["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
         arr["red"], arr["green"], arr["blue"] = colours[number]
         arr["instance"] = number
+        arr["label"] = label
         parts.append(arr)
     data = np.concatenate(parts) if parts else np.empty(0, dtype=dtype)
     lines = ["ssg map export: voxel centres coloured by instance", *comments]
@@ -94,7 +95,8 @@ def ply_bytes(
         "ply\nformat binary_little_endian 1.0\n"
         + "".join(f"comment {c}\n" for c in lines)
         + f"element vertex {len(data)}\nproperty float x\nproperty float y\nproperty float z\n"
-        "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty int instance\nend_header\n"
+        "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty int instance\n"
+        "property int label\nend_header\n"
     )
     return header.encode("ascii") + data.tobytes()
 
@@ -119,10 +121,17 @@ def map_ply(reader: MapReader, map_id: str, *, as_of: int | None = None, uncappe
         if frame is None
         else "union of the voxels of every observation (uncapped)"
     )
+    about = reader.objects_by_ids(map_id, [s.id for s in snaps])
+    best = {oid: o.about.labels[0] for oid, o in about.items() if o.about is not None and o.about.labels}
+    names = sorted(set(best.values()))
+    index = {name: k for k, name in enumerate(names)}
     comments = [
         f"map_id {map_id}",
         f"as_of {'now' if as_of is None else as_of}",
         f"voxels {voxels}",
         f'instance: the object number N of object id "{map_id}:O<N>"',
+        "label: index K of a line 'label K NAME' below, the object's best label now (-1: none yet)",
+        *(f"label {k} {name}" for k, name in enumerate(names)),
     ]
-    return ply_bytes([(object_seq(s.id), s.voxels) for s in snaps], spec.voxel_size, comments)
+    objects = [(object_seq(s.id), s.voxels, index.get(best.get(s.id, ""), -1)) for s in snaps]
+    return ply_bytes(objects, spec.voxel_size, comments)

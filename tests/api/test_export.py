@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from plyfile import PlyData
 
-from tests.api.conftest import VOXEL, E, _info, _obj, concept_vectors, segment_of
+from tests.api.conftest import VOXEL, E, _info, _obj, about, concept_vectors, segment_of
 
 pytestmark = pytest.mark.neo4j
 
@@ -34,6 +34,7 @@ def _seed(driver: Any, map_id: str) -> None:
             segments=(segment_of(map_id, 0, 0, seen0), segment_of(map_id, 0, 1, o1)),
             created=(seen0.id, o1.id),
             objects=(stored0, o1),
+            descriptions=(about(stored0, "table"), about(o1, "mug")),
         ),
     )
     seen1 = _obj(f"{map_id}:O0", 1, (1.0, 0.0, 0.85), v["table"], 10, first=0, n_obs=2)
@@ -46,6 +47,7 @@ def _seed(driver: Any, map_id: str) -> None:
             segments=(segment_of(map_id, 1, 0, seen1), segment_of(map_id, 1, 1, o2)),
             created=(o2.id,),
             objects=(stored1, o2),
+            descriptions=(about(stored1, "table"),),
         ),
     )
     o1_retired = _obj(f"{map_id}:O1", 0, (1.0, 0.5, 0.8), v["mug"], 3, retired=2)
@@ -82,9 +84,15 @@ def test_ply_instance_is_the_object_number_now_as_of_and_uncapped(
 ) -> None:
     _seed(driver, map_id)
     now = _ply(client, map_id)
-    assert [p.name for p in now["vertex"].properties] == ["x", "y", "z", "red", "green", "blue", "instance"]
+    props = [p.name for p in now["vertex"].properties]
+    assert props == ["x", "y", "z", "red", "green", "blue", "instance", "label"]
     assert f"map_id {map_id}" in now.comments and "as_of now" in now.comments
     assert {k: len(c) for k, c in _cells(now).items()} == {0: 4, 2: 2}
+    # O0 is a table; O2 has no description yet (-1). The names are the header's "label K NAME" lines.
+    assert [c for c in now.comments if c.startswith("label ")] == ["label 0 table"]
+    v = now["vertex"]
+    assert set(v["label"][v["instance"] == 0].tolist()) == {0}
+    assert set(v["label"][v["instance"] == 2].tolist()) == {-1}
     # As of frame 1 O1 is not merged yet, and O0 is the union of what frames 0 and 1 saw (uncapped).
     then = _ply(client, map_id, as_of=1)
     assert "as_of 1" in then.comments
@@ -94,6 +102,10 @@ def test_ply_instance_is_the_object_number_now_as_of_and_uncapped(
         (up[0] + i, up[1], up[2]) for i in range(10)
     }
     assert _cells(then)[0] == seen and {k: len(c) for k, c in _cells(then).items()} == {0: 20, 1: 3, 2: 2}
+    # Labels are today's: O1 (merged since) keeps the "mug" it was last given.
+    assert [c for c in then.comments if c.startswith("label ")] == ["label 0 mug", "label 1 table"]
+    tv = then["vertex"]
+    assert set(tv["label"][tv["instance"] == 1].tolist()) == {0}
     as_of_0 = _ply(client, map_id, as_of=0)
     assert {k: len(c) for k, c in _cells(as_of_0).items()} == {0: 10, 1: 3}
     # Uncapped now: every observation, O1's included in O0 since the merge.

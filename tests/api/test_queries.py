@@ -184,7 +184,16 @@ def test_maps_and_export(client, seeded) -> None:
     header, _, body = r.content.partition(b"end_header\n")
     assert int(re.search(rb"element vertex (\d+)", header).group(1)) == 18
     dtype = np.dtype(
-        [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("r", "u1"), ("g", "u1"), ("b", "u1"), ("inst", "<i4")]
+        [
+            ("x", "<f4"),
+            ("y", "<f4"),
+            ("z", "<f4"),
+            ("r", "u1"),
+            ("g", "u1"),
+            ("b", "u1"),
+            ("inst", "<i4"),
+            ("label", "<i4"),
+        ]
     )
     pts = np.frombuffer(body, dtype=dtype)
     # instance is the object's number: O3 was merged into O0, so 0, 1, 2 and 4 are left.
