@@ -18,8 +18,8 @@ COPY --from=console /console/static/build ./service/api/console/static/build
 # of each). PyTorch comes from its CPU wheel index first, so that no CUDA library is installed.
 ARG EXTRAS=worker
 ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
-RUN pip install --index-url "$TORCH_INDEX" torch \
-    && if [ "$EXTRAS" = worker ]; then pip install --index-url "$TORCH_INDEX" torchvision==0.29.2; fi \
+RUN if [ "$EXTRAS" = worker ]; then torch="torch torchvision==0.29.2"; else torch=torch; fi \
+    && pip install --index-url "$TORCH_INDEX" $torch \
     && pip install ".[$EXTRAS]"
 RUN useradd --create-home ssg && mkdir -p /spool && chown ssg /spool
 USER ssg
