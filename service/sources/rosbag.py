@@ -95,15 +95,16 @@ class RosbagSource:
                 topics,
                 [t for t, m in topics.items() if (m in _IMAGE or m in _COMPRESSED) and "depth" not in t],
                 "colour",
+                "color_topic",
             )
             self.depth_topic = depth_topic or self._pick(
-                topics, [t for t, m in topics.items() if m in _IMAGE and "depth" in t], "depth"
+                topics, [t for t, m in topics.items() if m in _IMAGE and "depth" in t], "depth", "depth_topic"
             )
             infos = [t for t, m in topics.items() if m in _INFO]
             ns = self.depth_topic.rsplit("/", 1)[0]
             near = [t for t in infos if t.rsplit("/", 1)[0] == ns]
             self.info_topic = info_topic or self._pick(
-                topics, near if len(near) == 1 else infos, "camera info"
+                topics, near if len(near) == 1 else infos, "camera info", "info_topic"
             )
             poses = [t for t, m in topics.items() if m in _POSE or m in _ODOM]
             if pose_topic is None and len(poses) == 1 and not any(m in _TF for m in topics.values()):
@@ -117,14 +118,17 @@ class RosbagSource:
             reader.close()
         self._selected = (selection or FrameSelection()).indices(len(self._matches))
 
-    def _pick(self, topics: dict[str, str], candidates: list[str], what: str) -> str:
+    def _pick(self, topics: dict[str, str], candidates: list[str], what: str, option: str) -> str:
         if len(candidates) == 1:
             return candidates[0]
         listing = ", ".join(f"{t} ({m})" for t, m in sorted(topics.items()))
         if not candidates:
-            raise InvalidInput(f"{self.path}: no {what} topic found; topics: {listing}")
+            raise InvalidInput(
+                f"{self.path}: no {what} topic found (name it with -o {option}=TOPIC); topics: {listing}"
+            )
         raise InvalidInput(
-            f"{self.path}: several {what} topics {sorted(candidates)}; choose one with its option"
+            f"{self.path}: several {what} topics {sorted(candidates)}; choose one with -o {option}=TOPIC "
+            "(the same option for ssg inspect and ssg map)"
         )
 
     def _scan(self, reader, topics: dict[str, str], world_frame, camera_frame, convention: str) -> None:

@@ -104,3 +104,48 @@ def test_map_refuses_source_options_on_the_spool() -> None:
     out = CliRunner().invoke(app, ["map", "--source", "spool:m", "--map-id", "m", "--stride", "2"])
     assert out.exit_code != 0
     assert "spooled frames are mapped as they were ingested" in str(out.exception)
+
+
+def test_a_bag_with_two_colour_topics_names_the_option_that_chooses(tmp_path: Path) -> None:
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+    from scipy.spatial.transform import Rotation
+
+    from service.errors import InvalidInput
+    from service.sources import open_source
+    from tests.sources.test_readers import _camera_info, _ros_messages, _scene
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    rgbs, depths, poses = _scene(2, seed=4)
+    Pose, PoseStamped = ts.types["geometry_msgs/msg/Pose"], ts.types["geometry_msgs/msg/PoseStamped"]
+    P, Q = ts.types["geometry_msgs/msg/Point"], ts.types["geometry_msgs/msg/Quaternion"]
+    bag = tmp_path / "two.bag"
+    with Writer(bag) as w:
+        c_rgb = w.add_connection("/front/image", "sensor_msgs/msg/Image", typestore=ts)
+        c_rgb2 = w.add_connection("/rear/image", "sensor_msgs/msg/Image", typestore=ts)
+        c_dep = w.add_connection("/depth/image", "sensor_msgs/msg/Image", typestore=ts)
+        c_info = w.add_connection("/depth/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts)
+        c_pose = w.add_connection("/camera_pose", "geometry_msgs/msg/PoseStamped", typestore=ts)
+        msgs = _ros_messages(ts, rgbs, depths, colour_enc="rgb8", depth_enc="16UC1", frame_id="cam")
+        info = ts.serialize_ros1(_camera_info(ts, msgs[0][3]), "sensor_msgs/msg/CameraInfo")
+        w.write(c_info, msgs[0][0], info)
+        for i, (t, img, dep, hdr) in enumerate(msgs):
+            q = Rotation.from_matrix(poses[i][:3, :3]).as_quat()
+            x, y, z = poses[i][:3, 3]
+            pose = Pose(position=P(x=x, y=y, z=z), orientation=Q(x=q[0], y=q[1], z=q[2], w=q[3]))
+            w.write(
+                c_pose,
+                t,
+                ts.serialize_ros1(PoseStamped(header=hdr, pose=pose), "geometry_msgs/msg/PoseStamped"),
+            )
+            w.write(c_rgb, t, ts.serialize_ros1(img, "sensor_msgs/msg/Image"))
+            w.write(c_rgb2, t, ts.serialize_ros1(img, "sensor_msgs/msg/Image"))
+            w.write(c_dep, t, ts.serialize_ros1(dep, "sensor_msgs/msg/Image"))
+    with pytest.raises(
+        InvalidInput,
+        match=r"several colour topics \['/front/image', '/rear/image'\]; choose one with -o color_topic=TOPIC",
+    ):
+        open_source(str(bag))
+    out = CliRunner().invoke(app, ["inspect", str(bag), "-o", "color_topic=/rear/image", "--json"])
+    assert out.exit_code == 0, out.output
+    assert len(out.stdout.splitlines()) == 2
