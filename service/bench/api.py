@@ -3,7 +3,8 @@
 Set-up: two maps of 1,000 and 10,000 objects (random unit embeddings plus a few "planted" objects whose
 embedding is the text embedding of a known phrase) committed through ``MapStore.commit_frame``, kept between
 runs (deterministic ids, reused when complete). The API runs with uvicorn in a child process on 127.0.0.1; the
-clients run in this process. Every text query is checked: its planted object must rank first.
+clients run in this process. Every text query is checked: its planted object must rank first. Then the export of
+the smallest map (all objects with voxels and embeddings) and a load run.
 """
 
 from __future__ import annotations
@@ -63,6 +64,8 @@ QUERIES = (
 OBJECTS_PER_FRAME = 250
 DIM = 384
 DEFAULT_SIZES = (1000, 10000)
+EXPORTS = 10
+"""Timed exports of the smallest map (each reads all its objects with their voxels and embeddings)."""
 
 
 @dataclass(frozen=True)
@@ -322,6 +325,7 @@ def _measure(base: str, maps: list[BenchMap], queries: int, figures: dict[str, A
         for m in maps:
             rows.append(_text_latency(client, m, queries, figures))
         rows.append(_lookup_latency(client, maps[-1], queries, figures))
+        rows.append(_export_latency(client, maps[0], EXPORTS, figures))
     return rows
 
 
@@ -383,6 +387,29 @@ def _lookup_latency(client: Any, m: BenchMap, queries: int, figures: dict[str, A
         percentile_ms(samples, 50),
         percentile_ms(samples, 95),
         "<= 10",
+        errors,
+    ]
+
+
+def _export_latency(client: Any, m: BenchMap, n: int, figures: dict[str, Any]) -> list[Any]:
+    """``GET /maps/{id}/export.json`` of the smallest map: every object with its voxels and embedding."""
+
+    def export(c: Any, i: int) -> bool:
+        r = c.get(f"/maps/{m.map_id}/export.json")
+        return r.status_code == 200 and len(r.json()["objects"]) == m.n_objects
+
+    _latencies(client, 2, export)
+    samples, errors = _latencies(client, n, export)
+    figures[f"export_{m.n_objects}"] = {
+        "p50_ms": percentile_ms(samples, 50),
+        "p95_ms": percentile_ms(samples, 95),
+        "errors": errors,
+    }
+    return [
+        f"export.json, {m.n_objects} objects",
+        percentile_ms(samples, 50),
+        percentile_ms(samples, 95),
+        "-",
         errors,
     ]
 
