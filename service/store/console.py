@@ -17,13 +17,12 @@ import numpy as np
 from jaxtyping import Float, Int
 from neo4j import ManagedTransaction, Session
 
-import cypher
 from service.errors import NotFound
 from service.ids import ObjectId
 from service.records import PREDICATES, MapSpec
 from service.store import codec
 from service.store.models import Scored
-from service.store.reader import MapReader
+from service.store.reader import MapReader, rows_of
 
 T = TypeVar("T")
 
@@ -101,12 +100,7 @@ class ConsoleReader:
         return self._session.execute_read(work)
 
     def _rows(self, name: str, **params: Any) -> list[dict[str, Any]]:
-        # dict(zip(...)), not Record.data(): data() walks every value recursively, voxel bytes byte by byte
-        # (8 of the 9 seconds of a 1,000-object scene).
-        text = cypher.load(name)
-        return self._read(
-            lambda tx: [dict(zip(r.keys(), r.values(), strict=True)) for r in tx.run(text, params)]
-        )
+        return self._read(lambda tx: rows_of(tx, name, params))
 
     def scene(self, map_id: str, as_of: int | None) -> Scene:
         """The map now (``as_of`` None) or as it was after frame ``as_of``. Raises NotFound."""

@@ -77,6 +77,18 @@ class ReadLimits:
     cypher_max_bytes: int = 16_000_000
 
 
+def rows_of(tx: ManagedTransaction, name: str, params: dict[str, Any]) -> list[dict[str, Any]]:
+    """The records of statement ``name`` as dicts of the values the driver decoded.
+
+    Not ``Record.data()``: it walks every value again to convert graph types (which these reads never
+    return), a voxel blob byte by byte and an embedding float by float: 8 of the 9 seconds of a 1,000-object
+    console scene, and most of an export.
+    """
+    result = tx.run(cypher.load(name), params)
+    keys = result.keys()
+    return [dict(zip(keys, r, strict=True)) for r in result]
+
+
 def read_spec(tx: ManagedTransaction, map_id: str) -> tuple[MapSpec, Record]:
     """A map's stored spec and its ``store/get_map`` record. Raises NotFound."""
     rec = tx.run(cypher.load("store/get_map"), map_id=map_id).single()
@@ -112,8 +124,7 @@ class MapReader:
         return self._session.execute_read(work)
 
     def _rows(self, name: str, **params: Any) -> list[dict[str, Any]]:
-        text = cypher.load(name)
-        return self._read(lambda tx: [r.data() for r in tx.run(text, params)])
+        return self._read(lambda tx: rows_of(tx, name, params))
 
     # ------------------------------------------------------------------ maps
 
