@@ -90,89 +90,114 @@ def latency(
     # The background indexer of the vector index's copies, as the worker runs it.
     indexer = EmbeddingIndexer(store, map_id) if store is not None else None
     with indexer if indexer is not None else contextlib.nullcontext():
-        mapper = Mapper(spec, cfg)
-        scene = SyntheticScene(
+        run = _LatencyRun(spec, cfg, store, indexer, seed)
+        gc.collect()
+        rss0, n0 = _rss_mb(), 0
+        points = [run.point(target, segments, timed_frames) for target in sorted(sizes)]
+        n1 = points[-1].objects if points else run.mapper.n_objects
+        # From the RSS read before the last size's full-merge copy (the copy at the previous size is freed).
+        per_k = ((points[-1].rss_mb if points else _rss_mb()) - rss0) / max(n1 - n0, 1) * 1000.0
+        return points, per_k
+
+
+class _LatencyRun:
+    """One growing map of ``latency``: its mapper, synthetic scene and store, frame by frame."""
+
+    def __init__(
+        self, spec: MapSpec, cfg: MappingConfig, store: Any, indexer: EmbeddingIndexer | None, seed: int
+    ) -> None:
+        self.spec, self.cfg, self.store, self.indexer = spec, cfg, store, indexer
+        self.mapper = Mapper(spec, cfg)
+        self.scene = SyntheticScene(
             dense_dim=spec.dense_dim,
             semantic_dim=spec.semantic_dim,
             voxel_size=spec.voxel_size,
             seed=seed,
             row=120,
         )
-        rng = np.random.default_rng(seed)
-        frame = 0
+        self.rng = np.random.default_rng(seed)
+        self.frame = 0
+        self.commit_parts: dict[str, list[float]] = {}
+
+    def commit(self, delta: FrameDelta) -> float:
+        """Commit ``delta`` (when there is a store); its milliseconds."""
+        if self.store is None:
+            return 0.0
+        t = time.perf_counter()
+        result = self.store.commit_frame(self.spec.map_id, delta)
+        ms = (time.perf_counter() - t) * 1e3
+        for k, v in result.timings_ms:
+            self.commit_parts.setdefault(k, []).append(v)
+        if self.indexer is not None:
+            self.indexer.queued(result.embeddings_queued)
+        return ms
+
+    def point(self, target: int, segments: int, timed_frames: int) -> LatencyPoint:
+        """Grow the map to about ``target`` objects (untimed), then time ``timed_frames`` frames."""
+        mapper, scene, rng = self.mapper, self.scene, self.rng
+        while mapper.n_objects < target - 10 * timed_frames // 2:
+            new = scene.add_objects(min(100, target - mapper.n_objects))
+            self.commit(mapper.integrate(scene.observe(self.frame, new, split_prob=0.0, rng=rng)))
+            self.frame += 1
+        maps, cpus, commits, nseg = [], [], [], []
+        stages: dict[str, list[float]] = {}
+        self.commit_parts.clear()
+        passes0 = len(self.indexer.passes) if self.indexer is not None else 0
+        for _ in range(timed_frames):
+            seen = scene.neighbourhood(segments * 2 // 3, rng)
+            new = scene.add_objects(segments - len(seen) - 3)
+            graph: LocalGraph = scene.observe(self.frame, seen + new, split_prob=0.15, rng=rng)
+            t0, c0 = time.perf_counter(), time.process_time()
+            delta = mapper.integrate(graph)
+            maps.append((time.perf_counter() - t0) * 1e3)
+            cpus.append((time.process_time() - c0) * 1e3)
+            commits.append(self.commit(delta))
+            nseg.append(len(graph.segments))
+            for k, v in delta.timings_ms:
+                stages.setdefault(k, []).append(v)
+            self.frame += 1
         gc.collect()
-        rss0, n0 = _rss_mb(), 0
-        points: list[LatencyPoint] = []
+        rss = _rss_mb()  # before the full-merge copy below, which would count as the worker's memory
+        point = self._point(maps, cpus, commits, nseg, stages, rss, timed_frames)
+        if self.indexer is not None:
+            passes = self.indexer.passes[passes0:]
+            point.index_passes = len(passes)
+            if passes:
+                point.index_pass_p50_ms = float(np.percentile([ms for ms, _ in passes], 50))
+                point.index_objects_per_pass = float(np.mean([n for _, n in passes]))
+        point.full_merge_ms = _full_merge_ms(self.spec, self.cfg, mapper, graph)
+        return point
 
-        commit_parts: dict[str, list[float]] = {}
-
-        def commit(delta: FrameDelta) -> float:
-            if store is None:
-                return 0.0
-            t = time.perf_counter()
-            result = store.commit_frame(map_id, delta)
-            ms = (time.perf_counter() - t) * 1e3
-            for k, v in result.timings_ms:
-                commit_parts.setdefault(k, []).append(v)
-            if indexer is not None:
-                indexer.queued(result.embeddings_queued)
-            return ms
-
-        for target in sorted(sizes):
-            while mapper.n_objects < target - 10 * timed_frames // 2:
-                new = scene.add_objects(min(100, target - mapper.n_objects))
-                commit(mapper.integrate(scene.observe(frame, new, split_prob=0.0, rng=rng)))
-                frame += 1
-            maps, cpus, commits, nseg = [], [], [], []
-            stages: dict[str, list[float]] = {}
-            commit_parts.clear()
-            passes0 = len(indexer.passes) if indexer is not None else 0
-            for _ in range(timed_frames):
-                seen = scene.neighbourhood(segments * 2 // 3, rng)
-                new = scene.add_objects(segments - len(seen) - 3)
-                graph: LocalGraph = scene.observe(frame, seen + new, split_prob=0.15, rng=rng)
-                t0, c0 = time.perf_counter(), time.process_time()
-                delta = mapper.integrate(graph)
-                maps.append((time.perf_counter() - t0) * 1e3)
-                cpus.append((time.process_time() - c0) * 1e3)
-                commits.append(commit(delta))
-                nseg.append(len(graph.segments))
-                for k, v in delta.timings_ms:
-                    stages.setdefault(k, []).append(v)
-                frame += 1
-            total = np.asarray(maps) + np.asarray(commits)
-            gc.collect()
-            rss = _rss_mb()  # before the full-merge copy below, which would count as the worker's memory
-            points.append(
-                LatencyPoint(
-                    objects=mapper.n_objects,
-                    frames=timed_frames,
-                    segments_per_frame=float(np.mean(nseg)),
-                    mapping_p50_ms=float(np.percentile(maps, 50)),
-                    mapping_p95_ms=float(np.percentile(maps, 95)),
-                    mapping_cpu_p50_ms=float(np.percentile(cpus, 50)),
-                    mapping_cpu_p95_ms=float(np.percentile(cpus, 95)),
-                    commit_p50_ms=float(np.percentile(commits, 50)) if store is not None else None,
-                    commit_p95_ms=float(np.percentile(commits, 95)) if store is not None else None,
-                    total_p50_ms=float(np.percentile(total, 50)),
-                    total_p95_ms=float(np.percentile(total, 95)),
-                    rss_mb=rss,
-                    stage_p50_ms={k: float(np.percentile(v, 50)) for k, v in stages.items()},
-                    commit_stage_p50_ms={k: float(np.percentile(v, 50)) for k, v in commit_parts.items()},
-                    commit_stage_p95_ms={k: float(np.percentile(v, 95)) for k, v in commit_parts.items()},
-                )
-            )
-            if indexer is not None:
-                passes = indexer.passes[passes0:]
-                points[-1].index_passes = len(passes)
-                if passes:
-                    points[-1].index_pass_p50_ms = float(np.percentile([ms for ms, _ in passes], 50))
-                    points[-1].index_objects_per_pass = float(np.mean([n for _, n in passes]))
-            points[-1].full_merge_ms = _full_merge_ms(spec, cfg, mapper, graph)
-        n1 = points[-1].objects if points else mapper.n_objects
-        # From the RSS read before the last size's full-merge copy (the copy at the previous size is freed).
-        per_k = ((points[-1].rss_mb if points else _rss_mb()) - rss0) / max(n1 - n0, 1) * 1000.0
-        return points, per_k
+    def _point(
+        self,
+        maps: list[float],
+        cpus: list[float],
+        commits: list[float],
+        nseg: list[int],
+        stages: dict[str, list[float]],
+        rss: float,
+        timed_frames: int,
+    ) -> LatencyPoint:
+        total = np.asarray(maps) + np.asarray(commits)
+        stored = self.store is not None
+        parts = self.commit_parts
+        return LatencyPoint(
+            objects=self.mapper.n_objects,
+            frames=timed_frames,
+            segments_per_frame=float(np.mean(nseg)),
+            mapping_p50_ms=float(np.percentile(maps, 50)),
+            mapping_p95_ms=float(np.percentile(maps, 95)),
+            mapping_cpu_p50_ms=float(np.percentile(cpus, 50)),
+            mapping_cpu_p95_ms=float(np.percentile(cpus, 95)),
+            commit_p50_ms=float(np.percentile(commits, 50)) if stored else None,
+            commit_p95_ms=float(np.percentile(commits, 95)) if stored else None,
+            total_p50_ms=float(np.percentile(total, 50)),
+            total_p95_ms=float(np.percentile(total, 95)),
+            rss_mb=rss,
+            stage_p50_ms={k: float(np.percentile(v, 50)) for k, v in stages.items()},
+            commit_stage_p50_ms={k: float(np.percentile(v, 50)) for k, v in parts.items()},
+            commit_stage_p95_ms={k: float(np.percentile(v, 95)) for k, v in parts.items()},
+        )
 
 
 def _empty_frame_at_next_full_merge(last: LocalGraph, every: int) -> LocalGraph:

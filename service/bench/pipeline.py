@@ -49,11 +49,6 @@ def dbscan_comparison(
     device: str = "cpu",
 ) -> dict[str, float]:
     """Seconds per frame (best of ``repeat``) of each implementation on the same per-frame segment points."""
-    import open3d as o3d
-    import torch
-    from sklearn.cluster import DBSCAN
-
-    from service.pipeline.dbscan import cell_dbscan, dbscan, keep_largest_clusters
 
     t: dict[str, float] = {}
 
@@ -64,54 +59,8 @@ def dbscan_comparison(
 
     agree = total = kept_agree = 0
     for pts, seg in batches:
-        order = np.argsort(seg, kind="stable")
-        pts, seg = pts[order], seg[order]
-        bounds = np.searchsorted(seg, np.unique(seg))
-        parts = np.split(np.arange(len(seg)), bounds[1:])
-        p_t = torch.from_numpy(pts).to(device)
-        s_t = torch.from_numpy(seg).to(device)
-
-        def run_ours(p_t: Any = p_t, s_t: Any = s_t) -> Any:
-            out = dbscan(p_t, eps, min_points, s_t)
-            if out.is_cuda:
-                torch.cuda.synchronize()
-            return out
-
-        def run_cells(p_t: Any = p_t, s_t: Any = s_t) -> Any:
-            out = cell_dbscan(p_t, eps, min_points, s_t)
-            if out.is_cuda:
-                torch.cuda.synchronize()
-            return out
-
-        clouds = [
-            o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[ix].astype(np.float64))) for ix in parts
-        ]
-
-        def run_o3d(clouds: list[Any] = clouds) -> None:
-            for c in clouds:
-                c.cluster_dbscan(eps, min_points)
-
-        def run_sk(parts: list[np.ndarray] = parts, pts: np.ndarray = pts) -> list[np.ndarray]:
-            return [DBSCAN(eps=eps, min_samples=min_points).fit(pts[ix]).labels_ for ix in parts]
-
-        def run_grid(p_t: Any = p_t, s_t: Any = s_t) -> Any:
-            return dbscan(p_t, eps, min_points, s_t, neighbours="grid")
-
-        run_ours()  # warm-up (allocations, CUDA context)
-        run_cells()
-        add("cells", run_cells, repeat)
-        add("torch", run_ours, repeat)
-        add("torch_grid", run_grid, repeat)
-        add("open3d", run_o3d, repeat)
-        add("sklearn", run_sk, 1)
-        mine = run_ours().cpu().numpy()
-        for ix, ref in zip(parts, run_sk(), strict=True):
-            agree += int((_canon(mine[ix]) == _canon(ref)).sum())
-            total += len(ix)
-        # The flying-pixel filter's purpose: which points survive, cells against exact point DBSCAN.
-        keep_cells = keep_largest_clusters(run_cells(), s_t).cpu().numpy()
-        keep_exact = keep_largest_clusters(run_ours(), s_t).cpu().numpy()
-        kept_agree += int((keep_cells == keep_exact).sum())
+        a, n_pts, k = _compare_batch(pts, seg, eps, min_points, repeat, device, add)
+        agree, total, kept_agree = agree + a, total + n_pts, kept_agree + k
     n = max(len(batches), 1)
     out = {k: v / n * 1000.0 for k, v in t.items()}
     for name in ("cells", "torch", "torch_grid"):
@@ -128,6 +77,63 @@ def dbscan_comparison(
         "points_per_frame": float(np.mean([len(b[0]) for b in batches])) if batches else 0.0,
         "segments_per_frame": float(np.mean([len(np.unique(b[1])) for b in batches])) if batches else 0.0,
     }
+
+
+def _compare_batch(
+    pts: np.ndarray, seg: np.ndarray, eps: float, min_points: int, repeat: int, device: str, add: Any
+) -> tuple[int, int, int]:
+    """Time each implementation on one frame's points (``add(name, fn, repeat)``); returns the points whose
+    label agrees with sklearn's, the points, and those kept alike by the cell and the exact filter."""
+    import open3d as o3d
+    import torch
+    from sklearn.cluster import DBSCAN
+
+    from service.pipeline.dbscan import cell_dbscan, dbscan, keep_largest_clusters
+
+    order = np.argsort(seg, kind="stable")
+    pts, seg = pts[order], seg[order]
+    bounds = np.searchsorted(seg, np.unique(seg))
+    parts = np.split(np.arange(len(seg)), bounds[1:])
+    p_t = torch.from_numpy(pts).to(device)
+    s_t = torch.from_numpy(seg).to(device)
+
+    def run_ours(p_t: Any = p_t, s_t: Any = s_t) -> Any:
+        out = dbscan(p_t, eps, min_points, s_t)
+        if out.is_cuda:
+            torch.cuda.synchronize()
+        return out
+
+    def run_cells(p_t: Any = p_t, s_t: Any = s_t) -> Any:
+        out = cell_dbscan(p_t, eps, min_points, s_t)
+        if out.is_cuda:
+            torch.cuda.synchronize()
+        return out
+
+    clouds = [o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[ix].astype(np.float64))) for ix in parts]
+
+    def run_o3d(clouds: list[Any] = clouds) -> None:
+        for c in clouds:
+            c.cluster_dbscan(eps, min_points)
+
+    def run_sk(parts: list[np.ndarray] = parts, pts: np.ndarray = pts) -> list[np.ndarray]:
+        return [DBSCAN(eps=eps, min_samples=min_points).fit(pts[ix]).labels_ for ix in parts]
+
+    def run_grid(p_t: Any = p_t, s_t: Any = s_t) -> Any:
+        return dbscan(p_t, eps, min_points, s_t, neighbours="grid")
+
+    run_ours()  # warm-up (allocations, CUDA context)
+    run_cells()
+    add("cells", run_cells, repeat)
+    add("torch", run_ours, repeat)
+    add("torch_grid", run_grid, repeat)
+    add("open3d", run_o3d, repeat)
+    add("sklearn", run_sk, 1)
+    mine = run_ours().cpu().numpy()
+    agree = sum(int((_canon(mine[ix]) == _canon(ref)).sum()) for ix, ref in zip(parts, run_sk(), strict=True))
+    # The flying-pixel filter's purpose: which points survive, cells against exact point DBSCAN.
+    keep_cells = keep_largest_clusters(run_cells(), s_t).cpu().numpy()
+    keep_exact = keep_largest_clusters(run_ours(), s_t).cpu().numpy()
+    return agree, len(seg), int((keep_cells == keep_exact).sum())
 
 
 def _parse_size(text: str) -> tuple[int, int]:

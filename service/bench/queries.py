@@ -191,24 +191,7 @@ def main(
         run["views"] = _best_views(run["deltas"], {o.id for o in objs})
         runs[name] = run
         found = sum(1 for r in results if r.rank is not None and r.rank <= k)
-        figures[name] = {
-            "objects": len(objs),
-            "found_top_k": found,
-            "labels": len(labels),
-            "fps": run["fps"],
-            "backend_p50_ms": run["backend_p50_ms"],
-            "backend_p95_ms": run["backend_p95_ms"],
-            "queries": [
-                {
-                    "name": r.name,
-                    "query": r.query,
-                    "rank": r.rank,
-                    "top_scores": list(r.top_scores),
-                    "nearest_object_m": r.nearest_m,
-                }
-                for r in results
-            ],
-        }
+        figures[name] = _preset_figures(run, len(objs), found, len(labels))
         for r in results:
             rows.append([name, r.name, r.query, r.rank if r.rank is not None else "-", f"{r.nearest_m:.2f}",
                          " ".join(f"{s:.2f}" for s in r.top_scores)])  # fmt: skip
@@ -225,3 +208,25 @@ def main(
         print(f"top-{k} crops written to {picture}")
     write_json(json_path, "queries", figures)
     return figures
+
+
+def _preset_figures(run: dict[str, Any], n_objects: int, found: int, n_labels: int) -> dict[str, Any]:
+    """The JSON figures of one preset's run: counts, speed and every query's rank."""
+    return {
+        "objects": n_objects,
+        "found_top_k": found,
+        "labels": n_labels,
+        "fps": run["fps"],
+        "backend_p50_ms": run["backend_p50_ms"],
+        "backend_p95_ms": run["backend_p95_ms"],
+        "queries": [
+            {
+                "name": r.name,
+                "query": r.query,
+                "rank": r.rank,
+                "top_scores": list(r.top_scores),
+                "nearest_object_m": r.nearest_m,
+            }
+            for r in run["results"]
+        ],
+    }

@@ -5,7 +5,7 @@ from __future__ import annotations
 import tempfile
 import time
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import typer
 
@@ -73,13 +73,6 @@ def bench_encoders(
     import torch
 
     from service.bench.report import print_table, write_json
-    from service.pipeline.encoders import (
-        ConSEConfig,
-        EfficientNetBackboneSpec,
-        EfficientNetConfig,
-        build_encoders,
-        pool_masks,
-    )
 
     torch.set_num_threads(threads)
     images = _frames(frames + 1, height, width)
@@ -93,37 +86,7 @@ def bench_encoders(
         "offline": {},
     }
     for stride in (32, 16):
-        spec = EfficientNetBackboneSpec(output_stride=stride)
-        dense, conse = build_encoders(EfficientNetConfig(backbone=spec), ConSEConfig(backbone=spec))
-        stages: dict[str, list[float]] = {
-            "backbone+dense": [],
-            "conse": [],
-            "pool dense": [],
-            "pool conse": [],
-            "total": [],
-        }
-        for i, img in enumerate(images):
-            t0 = time.perf_counter()
-            dmap = dense.encode(img)
-            t1 = time.perf_counter()
-            smap = conse.encode(img)
-            t2 = time.perf_counter()
-            pool_masks(dmap.features, mask_stack)
-            t3 = time.perf_counter()
-            conse.pool(smap, mask_stack)
-            t4 = time.perf_counter()
-            if i == 0:
-                continue  # warm-up
-            for key, dt in zip(stages, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0), strict=True):
-                stages[key].append(dt)
-        grid = "x".join(str(s) for s in dmap.features.shape[:2])
-        for key, samples in stages.items():
-            rows.append(_row(f"stride {stride} ({grid}) {key}", samples))
-        figures["offline"][f"stride{stride}"] = {
-            key: {"p50_ms": rows[-len(stages) + j][1], "p90_ms": rows[-len(stages) + j][2]}
-            for j, key in enumerate(stages)
-        }
-        figures["offline"][f"stride{stride}"]["fps"] = 1000.0 / rows[-1][1]
+        rows += _bench_offline(stride, images, mask_stack, figures)
     if paper:
         rows += _bench_paper(images, frames, device, checkpoints, figures)
     print_table(
@@ -132,6 +95,50 @@ def bench_encoders(
         rows,
     )
     write_json(json_path, "encoders", figures)
+
+
+def _bench_offline(
+    stride: Literal[32, 16], images: list[Any], mask_stack: Any, figures: dict[str, Any]
+) -> list[list[Any]]:
+    """Time the offline encoders at one output stride (the first image is a warm-up); the table's rows."""
+    from service.pipeline.encoders import (
+        ConSEConfig,
+        EfficientNetBackboneSpec,
+        EfficientNetConfig,
+        build_encoders,
+        pool_masks,
+    )
+
+    spec = EfficientNetBackboneSpec(output_stride=stride)
+    dense, conse = build_encoders(EfficientNetConfig(backbone=spec), ConSEConfig(backbone=spec))
+    stages: dict[str, list[float]] = {
+        "backbone+dense": [],
+        "conse": [],
+        "pool dense": [],
+        "pool conse": [],
+        "total": [],
+    }
+    for i, img in enumerate(images):
+        t0 = time.perf_counter()
+        dmap = dense.encode(img)
+        t1 = time.perf_counter()
+        smap = conse.encode(img)
+        t2 = time.perf_counter()
+        pool_masks(dmap.features, mask_stack)
+        t3 = time.perf_counter()
+        conse.pool(smap, mask_stack)
+        t4 = time.perf_counter()
+        if i == 0:
+            continue  # warm-up
+        for key, dt in zip(stages, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0), strict=True):
+            stages[key].append(dt)
+    grid = "x".join(str(s) for s in dmap.features.shape[:2])
+    rows = [_row(f"stride {stride} ({grid}) {key}", samples) for key, samples in stages.items()]
+    figures["offline"][f"stride{stride}"] = {
+        key: {"p50_ms": rows[j][1], "p90_ms": rows[j][2]} for j, key in enumerate(stages)
+    }
+    figures["offline"][f"stride{stride}"]["fps"] = 1000.0 / rows[-1][1]
+    return rows
 
 
 def _bench_paper(

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -46,18 +46,9 @@ def bench_predicates(
     from service.bench.predicates import HELD_OUT_SEEDS, pool, run_scene
     from service.bench.report import print_table, write_json
     from service.bench.scenes import SceneKey, perceived
-    from service.mapping.config import GnnPredicateConfig, RulesPredicateConfig
-    from service.mapping.predicates.gnn import default_checkpoint
 
     seed_list = _ints(seeds) or list(HELD_OUT_SEEDS)
-    configs: dict[str, RulesPredicateConfig | GnnPredicateConfig] = {}
-    for m in [x.strip() for x in models.split(",") if x.strip()]:
-        if m == "rules":
-            configs[m] = RulesPredicateConfig()
-        elif m == "gnn":
-            configs[m] = GnnPredicateConfig(checkpoint=checkpoint or default_checkpoint())
-        else:
-            raise typer.BadParameter(f"unknown model {m!r}; expected rules or gnn", param_hint="--models")
+    configs = _model_configs(models, checkpoint)
     rows, figures = [], []
     for preset in [p.strip() for p in presets.split(",") if p.strip()]:
         for nz in _ints(noise):
@@ -67,21 +58,7 @@ def bench_predicates(
                 f = pool(res)
                 f.update(preset=preset, noise=nz, model=name, seeds=seed_list)
                 figures.append(f)
-                rows.append(
-                    [
-                        preset,
-                        nz,
-                        name,
-                        f["n_gt"],
-                        f["R@20"],
-                        f["R@50"],
-                        f["mR@50"],
-                        *(f["per_predicate_R@50"].get(p, float("nan")) for p in _PRED_COLS),
-                        f["ms_per_frame_p50"],
-                        f["edges_per_frame_mean"],
-                        f["ms_per_50_edges_p50"],
-                    ]
-                )
+                rows.append(_row(preset, nz, name, f))
     print_table(
         f"predicates on held-out scenes {seed_list} ({frames} frames, {width}x{height}); "
         "per-predicate columns are recall@50",
@@ -101,6 +78,42 @@ def bench_predicates(
         rows,
     )
     write_json(json_path, "predicates", {"runs": figures})
+
+
+def _model_configs(models: str, checkpoint: Path | None) -> dict[str, Any]:
+    """``--models`` as predicate configs by name.
+
+    Raises:
+        typer.BadParameter: a model is neither rules nor gnn.
+    """
+    from service.mapping.config import GnnPredicateConfig, RulesPredicateConfig
+    from service.mapping.predicates.gnn import default_checkpoint
+
+    configs: dict[str, RulesPredicateConfig | GnnPredicateConfig] = {}
+    for m in [x.strip() for x in models.split(",") if x.strip()]:
+        if m == "rules":
+            configs[m] = RulesPredicateConfig()
+        elif m == "gnn":
+            configs[m] = GnnPredicateConfig(checkpoint=checkpoint or default_checkpoint())
+        else:
+            raise typer.BadParameter(f"unknown model {m!r}; expected rules or gnn", param_hint="--models")
+    return configs
+
+
+def _row(preset: str, nz: int, name: str, f: dict[str, Any]) -> list[Any]:
+    return [
+        preset,
+        nz,
+        name,
+        f["n_gt"],
+        f["R@20"],
+        f["R@50"],
+        f["mR@50"],
+        *(f["per_predicate_R@50"].get(p, float("nan")) for p in _PRED_COLS),
+        f["ms_per_frame_p50"],
+        f["edges_per_frame_mean"],
+        f["ms_per_50_edges_p50"],
+    ]
 
 
 _PRED_COLS = ("STANDING_ON", "LYING_ON", "INSIDE", "SUPPORTED_BY", "ATTACHED_TO", "TOUCHING", "CLOSE_BY")

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -51,28 +51,65 @@ def train_predicates(
 
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     import torch
-    from tqdm import tqdm
 
     from service.bench.predicates import HELD_OUT_SEEDS
-    from service.bench.scenes import SceneKey, perceived
-    from service.mapping.predicates.gnn import FrameGraph, GnnArch, default_checkpoint, save_checkpoint
-    from service.mapping.predicates.training import EpochRow, label_vectors, scene_frames, train
+    from service.bench.scenes import SceneKey
+    from service.mapping.predicates.gnn import GnnArch, default_checkpoint
 
     torch.set_num_threads(1)
     keys = [SceneKey(first_scene + k, k % 2, frames, width, height) for k in range(scenes)]
-    clash = sorted({k.seed for k in keys} & set(HELD_OUT_SEEDS))
+    _refuse_held_out(keys, HELD_OUT_SEEDS)
+    n_val = max(1, round(scenes * val_share)) if val_share > 0 else 0
+    val_keys = set(keys[scenes - n_val :])
+    preset_list = [p.strip() for p in presets.split(",") if p.strip()]
+    t0 = time.perf_counter()
+    train_frames, val_frames, dense_dim = _training_data(keys, val_keys, preset_list, cache, seed)
+    n_edges = sum(f.n_edges for f in train_frames)
+    typer.echo(
+        f"data: {len(train_frames)} training frames ({n_edges} directed edges) from "
+        f"{scenes - n_val} scenes, {len(val_frames)} validation frames from {n_val} scenes, "
+        f"{time.perf_counter() - t0:.0f} s"
+    )
+    arch = GnnArch(dense_dim=int(dense_dim or 0), hidden=hidden, point_dim=point_dim)
+    model, rows, per = _train(train_frames, val_frames, arch, epochs, lr, batch_frames, seed, max_minutes)
+    training = {
+        "scenes": scenes,
+        "first_scene": first_scene,
+        "seed": seed,
+        "presets": preset_list,
+        "val_share": val_share,
+        "epochs_run": len(rows),
+        "lr": lr,
+        "batch_frames": batch_frames,
+        "frames": frames,
+        "size": [width, height],
+    }
+    _save(model, out or default_checkpoint(), training, rows, per)
+
+
+def _refuse_held_out(keys: list[Any], held_out: tuple[int, ...]) -> None:
+    """Raises typer.BadParameter when a training scene is one of the benchmark's held-out scenes."""
+    clash = sorted({k.seed for k in keys} & set(held_out))
     if clash:
         raise typer.BadParameter(
             f"scenes {clash} are the benchmark's held-out seeds", param_hint="--first-scene"
         )
-    n_val = max(1, round(scenes * val_share)) if val_share > 0 else 0
-    val_keys = set(keys[scenes - n_val :])
+
+
+def _training_data(
+    keys: list[Any], val_keys: set[Any], preset_list: list[str], cache: Path, seed: int
+) -> tuple[list[Any], list[Any], int | None]:
+    """The per-frame training graphs of every scene and preset: (training, validation, dense dim)."""
+    from tqdm import tqdm
+
+    from service.bench.scenes import perceived
+    from service.mapping.predicates.gnn import FrameGraph
+    from service.mapping.predicates.training import label_vectors, scene_frames
+
     lv = label_vectors()
     train_frames: list[FrameGraph] = []
     val_frames: list[FrameGraph] = []
     dense_dim = None
-    preset_list = [p.strip() for p in presets.split(",") if p.strip()]
-    t0 = time.perf_counter()
     for key in tqdm(keys, desc="scenes", unit="scene"):
         for preset in preset_list:
             graphs, spec, seq = perceived(key, preset, cache)
@@ -85,13 +122,24 @@ def train_predicates(
                 )
             fr = scene_frames(graphs, spec, seq, lv, seed=seed)
             (val_frames if key in val_keys else train_frames).extend(fr)
-    n_edges = sum(f.n_edges for f in train_frames)
-    typer.echo(
-        f"data: {len(train_frames)} training frames ({n_edges} directed edges) from "
-        f"{scenes - n_val} scenes, {len(val_frames)} validation frames from {n_val} scenes, "
-        f"{time.perf_counter() - t0:.0f} s"
-    )
-    arch = GnnArch(dense_dim=int(dense_dim or 0), hidden=hidden, point_dim=point_dim)
+    return train_frames, val_frames, dense_dim
+
+
+def _train(
+    train_frames: list[Any],
+    val_frames: list[Any],
+    arch: Any,
+    epochs: int,
+    lr: float,
+    batch_frames: int,
+    seed: int,
+    max_minutes: float,
+) -> tuple[Any, list[Any], dict[str, float]]:
+    """Train with a progress bar and one line per epoch; (model, epoch rows, per-label validation recall)."""
+    from tqdm import tqdm
+
+    from service.mapping.predicates.training import EpochRow, train
+
     header = f"{'epoch':>5} {'train_loss':>10} {'val_loss':>9} {'val_mR':>7} {'val_acc':>7} {'s':>6}"
     batches = -(-len(train_frames) // batch_frames)
     bar = tqdm(total=batches * epochs, desc="training", unit="batch")
@@ -117,25 +165,19 @@ def train_predicates(
         on_batch=lambda: bar.update(1),
     )
     bar.close()
+    return model, rows, per
+
+
+def _save(model: Any, path: Path, training: dict[str, Any], rows: list[Any], per: dict[str, float]) -> None:
+    """Write the checkpoint with its training settings and best validation epoch, and say so."""
+    from service.mapping.predicates.gnn import save_checkpoint
+
     best = max(rows, key=lambda r: r.val_mean_recall)
-    path = out or default_checkpoint()
     save_checkpoint(
         model,
         path,
         extra={
-            "training": {
-                "scenes": scenes,
-                "first_scene": first_scene,
-                "seed": seed,
-                "presets": preset_list,
-                "val_share": val_share,
-                "epochs_run": len(rows),
-                "best_epoch": best.epoch,
-                "lr": lr,
-                "batch_frames": batch_frames,
-                "frames": frames,
-                "size": [width, height],
-            },
+            "training": {**training, "best_epoch": best.epoch},
             "validation": {
                 "mean_recall": best.val_mean_recall,
                 "pair_accuracy": best.val_pair_accuracy,

@@ -104,25 +104,47 @@ def predicate_recall(
         tr.append((k, r))
         mtr.append((k, m))
         per_k.append((k, tuple((p, len(set(ts) & top) / len(ts)) for p, ts in sorted(by_pred.items()))))
-    # Per object pair: rank its predicates by score (pairs keyed in the predicate's own canonical order).
-    per_pair: dict[tuple[object, object], list[tuple[float, str]]] = defaultdict(list)
-    for (s, p, o), score in best.items():
-        per_pair[(s, o)].append((score, p))
-        if p in SYMMETRIC:
-            # A symmetric predicate is a candidate of the pair in both directions.
-            per_pair[(o, s)].append((score, p))
     pr, mpr = [], []
     for k in predicate_ks:
-        hits = set()
-        for (s, o), items in per_pair.items():
-            for _, p in sorted(items, key=lambda x: (-x[0], x[1]))[:k]:
-                hits.add(_canon(s, p, o))
-        r, m = recall_of(hits)
+        r, m = recall_of(_top_k_per_pair(best, k))
         pr.append((k, r))
         mpr.append((k, m))
     all_hits = set(best)
     per = tuple((p, len(set(ts) & all_hits) / len(ts), len(ts)) for p, ts in sorted(by_pred.items()))
-    # The best prediction of each unordered pair, for the confusion of every ground-truth triplet.
+    confusion = _confusion(gt_set, best)
+    return PredicateMetrics(
+        triplet_recall=tuple(tr),
+        mean_triplet_recall=tuple(mtr),
+        predicate_recall=tuple(pr),
+        mean_predicate_recall=tuple(mpr),
+        per_predicate=per,
+        n_gt=len(gt_set),
+        n_pred=len(best),
+        per_predicate_at=tuple(per_k),
+        confusion=confusion,
+    )
+
+
+def _top_k_per_pair(best: dict[tuple[object, str, object], float], k: int) -> set[tuple[object, str, object]]:
+    """The ``k`` best-scored predicates of every object pair (pairs keyed in the predicate's own canonical
+    order; a symmetric predicate is a candidate of the pair in both directions)."""
+    per_pair: dict[tuple[object, object], list[tuple[float, str]]] = defaultdict(list)
+    for (s, p, o), score in best.items():
+        per_pair[(s, o)].append((score, p))
+        if p in SYMMETRIC:
+            per_pair[(o, s)].append((score, p))
+    hits = set()
+    for (s, o), items in per_pair.items():
+        for _, p in sorted(items, key=lambda x: (-x[0], x[1]))[:k]:
+            hits.add(_canon(s, p, o))
+    return hits
+
+
+def _confusion(
+    gt_set: set[tuple[object, str, object]], best: dict[tuple[object, str, object], float]
+) -> tuple[tuple[str, tuple[tuple[str, int], ...]], ...]:
+    """Per ground-truth predicate: what the best prediction of each of its pairs was (``none``, a predicate,
+    or ``P~reversed`` for an asymmetric one pointing the other way)."""
     top_of_pair: dict[frozenset[object], tuple[float, str, object, object]] = {}
     for (s, p, o), score in best.items():
         pair = frozenset((s, o))
@@ -139,14 +161,4 @@ def predicate_recall(
             _, hp, hs, _ho = hit
             col = hp if hp in SYMMETRIC or hs == s else f"{hp}~reversed"
         confusion[p][col] += 1
-    return PredicateMetrics(
-        triplet_recall=tuple(tr),
-        mean_triplet_recall=tuple(mtr),
-        predicate_recall=tuple(pr),
-        mean_predicate_recall=tuple(mpr),
-        per_predicate=per,
-        n_gt=len(gt_set),
-        n_pred=len(best),
-        per_predicate_at=tuple(per_k),
-        confusion=tuple((p, tuple(sorted(row.items()))) for p, row in sorted(confusion.items())),
-    )
+    return tuple((p, tuple(sorted(row.items()))) for p, row in sorted(confusion.items()))

@@ -258,28 +258,63 @@ def evaluate_map(
     tol = float(voxel_size) if point_tol is None else float(point_tol)
     # Every map object competes for the points (background ones too); only the kept ones are scored.
     every = transfer_to_points(obj_cells, pts, voxel_size, tol)
-    claimed = [every[i] for i in kept]
-    col = np.full(len(gt.objects), -1)
-    col[fg_idx] = np.arange(len(fg_idx))
     # Each point weighs the area it stands for, so a segment bleeding into the sparsely sampled floor pays.
     w_obj = np.array([area_per_point(o.points) for o in gt.objects], np.float64)
     pt_w = np.repeat(w_obj, sizes)
-    p_inter = np.zeros((len(kept), len(fg_idx)), np.float64)
-    for r, idx in enumerate(claimed):
-        c = col[pt_owner[idx]]
-        ok = c >= 0
-        p_inter[r] = np.bincount(c[ok], weights=pt_w[idx][ok], minlength=len(fg_idx))
-    inst = match_counts(
-        p_inter,
-        np.array([pt_w[c].sum() for c in claimed], np.float64),
-        np.array([sizes[k] * w_obj[k] for k in fg_idx], np.float64),
-        cover=cover,
-    )
+    inst = _point_instances([every[i] for i in kept], fg_idx, pt_owner, pt_w, sizes, w_obj, cover)
     # Predicates: every map object (floor and walls too: a table stands on the floor) is matched one to one to
     # every seen ground-truth object, by the same area-weighted surface IoU and Hungarian assignment as the
     # instance metric (``match_counts``), a pair counting from ``predicate_match_iou``.
     rows = predicate_matching(every, pt_owner, pt_w, sizes, w_obj, gt, unseen, predicate_match_iou)
     mapping = {str(objects[r].id): g for r, g in rows.items()}
+    pr = _predicate_scores(objects, predicates, gt, unseen, mapping)
+    sem = None if label_fn is None else _semantic(objects, obj_cells, gt, unseen, voxel_size, label_fn)
+    return EvalReport(
+        instances=inst,
+        voxel_instances=voxel_inst,
+        semantic=sem,
+        predicates=pr,
+        object_to_gt=tuple(sorted(mapping.items())),
+        ignored_objects=int(on_bg.sum()),
+        unseen_gt=len(unseen),
+        voxel_size=float(voxel_size),
+    )
+
+
+def _point_instances(
+    claimed: list[np.ndarray],
+    fg_idx: list[int],
+    pt_owner: np.ndarray,
+    pt_w: np.ndarray,
+    sizes: list[int],
+    w_obj: np.ndarray,
+    cover: float,
+) -> InstanceMetrics:
+    """Instance matching on area-weighted ground-truth surface points: ``claimed[r]`` are the points map
+    object r claims, ``fg_idx`` the ground-truth objects scored."""
+    col = np.full(len(sizes), -1)
+    col[fg_idx] = np.arange(len(fg_idx))
+    p_inter = np.zeros((len(claimed), len(fg_idx)), np.float64)
+    for r, idx in enumerate(claimed):
+        c = col[pt_owner[idx]]
+        ok = c >= 0
+        p_inter[r] = np.bincount(c[ok], weights=pt_w[idx][ok], minlength=len(fg_idx))
+    return match_counts(
+        p_inter,
+        np.array([pt_w[c].sum() for c in claimed], np.float64),
+        np.array([sizes[k] * w_obj[k] for k in fg_idx], np.float64),
+        cover=cover,
+    )
+
+
+def _predicate_scores(
+    objects: Sequence[_MapObject],
+    predicates: Sequence[_MapPredicate],
+    gt: SceneGroundTruth,
+    unseen: set[int],
+    mapping: dict[str, int],
+) -> PredicateMetrics:
+    """Predicate recall of the map's predicates, their objects renamed to the matched ground-truth ids."""
     gt_triplets = [
         (r.subject_id, r.predicate, r.object_id)
         for r in gt.relations
@@ -293,34 +328,33 @@ def evaluate_map(
         for p in predicates
         if p.subject in ids and p.object in ids and p.subject != p.object
     ]
-    pr = predicate_recall(gt_triplets, pred_triplets)
-    sem = None
-    if label_fn is not None:
-        class_names = sorted({o.class_name for o in gt.objects})
-        cidx = {c: i for i, c in enumerate(class_names)}
-        scored = [o for o in gt.objects if o.id not in unseen]
-        gp = np.concatenate([o.points for o in scored]) if scored else np.zeros((0, 3))
-        gl = (
-            np.concatenate([np.full(len(o.points), cidx[o.class_name]) for o in scored])
-            if scored
-            else np.zeros(0, int)
-        )
-        if objects:
-            labels = np.asarray(
-                label_fn(np.stack([np.asarray(o.semantic, np.float32) for o in objects]), class_names)
-            )
-            pp = np.concatenate([(c + 0.5) * voxel_size for c in obj_cells])
-            pl = np.concatenate([np.full(len(c), labels[i]) for i, c in enumerate(obj_cells)])
-        else:
-            pp, pl = np.zeros((0, 3)), np.zeros(0, int)
-        sem = semantic_scores(gp, gl, pp, pl, class_names, background=gt.background_classes)
-    return EvalReport(
-        instances=inst,
-        voxel_instances=voxel_inst,
-        semantic=sem,
-        predicates=pr,
-        object_to_gt=tuple(sorted(mapping.items())),
-        ignored_objects=int(on_bg.sum()),
-        unseen_gt=len(unseen),
-        voxel_size=float(voxel_size),
+    return predicate_recall(gt_triplets, pred_triplets)
+
+
+def _semantic(
+    objects: Sequence[_MapObject],
+    obj_cells: list[np.ndarray],
+    gt: SceneGroundTruth,
+    unseen: set[int],
+    voxel_size: float,
+    label_fn: LabelFn,
+) -> SemanticMetrics:
+    """mAcc / F-mIoU of the objects' labels (``label_fn`` over the ground-truth class names) on the points."""
+    class_names = sorted({o.class_name for o in gt.objects})
+    cidx = {c: i for i, c in enumerate(class_names)}
+    scored = [o for o in gt.objects if o.id not in unseen]
+    gp = np.concatenate([o.points for o in scored]) if scored else np.zeros((0, 3))
+    gl = (
+        np.concatenate([np.full(len(o.points), cidx[o.class_name]) for o in scored])
+        if scored
+        else np.zeros(0, int)
     )
+    if objects:
+        labels = np.asarray(
+            label_fn(np.stack([np.asarray(o.semantic, np.float32) for o in objects]), class_names)
+        )
+        pp = np.concatenate([(c + 0.5) * voxel_size for c in obj_cells])
+        pl = np.concatenate([np.full(len(c), labels[i]) for i, c in enumerate(obj_cells)])
+    else:
+        pp, pl = np.zeros((0, 3)), np.zeros(0, int)
+    return semantic_scores(gp, gl, pp, pl, class_names, background=gt.background_classes)

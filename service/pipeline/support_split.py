@@ -78,81 +78,94 @@ def split_supports(
     same = np.arange(masks.shape[0], dtype=np.int64)
     if not config.enabled or masks.shape[0] == 0:
         return masks, same
+    height = _pixel_heights(depth, K, T_world_cam, config.up)
+    valid = depth > 0
+    assigned: np.ndarray = np.asarray(masks.any(axis=0))
+    out: list[np.ndarray] = []
+    parent: list[int] = []
+    for i, m in enumerate(masks):
+        parts = _split_one(m, height, valid, assigned, config)
+        out.extend(parts)
+        parent.extend([i] * len(parts))
+    if len(out) == masks.shape[0]:
+        return masks, same
+    return np.stack(out), np.asarray(parent, dtype=np.int64)
+
+
+def _pixel_heights(
+    depth: Float[np.ndarray, "H W"],
+    K: Float[np.ndarray, "3 3"],
+    T_world_cam: Float[np.ndarray, "4 4"],
+    up_axis: tuple[float, float, float],
+) -> Float[np.ndarray, "H W"]:
+    """Height of every pixel in the world along ``up_axis``: up . (R @ (z * K^-1 [u v 1]) + t)."""
     h, w = depth.shape
-    up = np.asarray(config.up, np.float64)
+    up = np.asarray(up_axis, np.float64)
     up = up / max(float(np.linalg.norm(up)), 1e-12)
-    # Height of every pixel in the world: up . (R @ (z * K^-1 [u v 1]) + t).
     R, t = T_world_cam[:3, :3].astype(np.float64), T_world_cam[:3, 3].astype(np.float64)
     ray_up = np.linalg.inv(K.astype(np.float64)).T @ (R.T @ up)  # up . R K^-1 [u v 1] = [u v 1] . ray_up
     u = np.arange(w, dtype=np.float64)[None, :]
     v = np.arange(h, dtype=np.float64)[:, None]
-    height = depth * (u * ray_up[0] + v * ray_up[1] + ray_up[2]) + float(up @ t)
-    valid = depth > 0
-    assigned: np.ndarray = np.asarray(masks.any(axis=0))
-    kernel = np.ones((2 * config.ring + 1, 2 * config.ring + 1), np.uint8)
-    out: list[np.ndarray] = []
-    parent: list[int] = []
+    return np.asarray(depth * (u * ray_up[0] + v * ray_up[1] + ray_up[2]) + float(up @ t))
+
+
+def _split_one(
+    m: Bool[np.ndarray, "H W"],
+    height: Float[np.ndarray, "H W"],
+    valid: Bool[np.ndarray, "H W"],
+    assigned: Bool[np.ndarray, "H W"],
+    config: SupportSplitConfig,
+) -> list[np.ndarray]:
+    """``[m]`` when ``m`` is no support with objects on it, else ``[support, object, ...]``: the mask less
+    the objects found standing inside it, then one mask per object."""
+    h, w = m.shape
     r = config.ring
-    for i, m in enumerate(masks):
-        rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
-        if not rows.size:
-            out.append(m)
-            parent.append(i)
+    rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
+    if not rows.size:
+        return [m]
+    # Everything below works in the mask's bounding box plus the ring (masks are small next to a frame).
+    Y0, Y1 = max(int(rows[0]) - r, 0), min(int(rows[-1]) + r + 1, h)
+    X0, X1 = max(int(cols[0]) - r, 0), min(int(cols[-1]) + r + 1, w)
+    mc, hc, ac = m[Y0:Y1, X0:X1], height[Y0:Y1, X0:X1], assigned[Y0:Y1, X0:X1]
+    pix = mc & valid[Y0:Y1, X0:X1]
+    if int(pix.sum()) < config.min_support_pixels:
+        return [m]
+    z = hc[pix]
+    lo = float(z.min())
+    bins = np.floor((z - lo) / 0.01).astype(np.int64)
+    mode = int(np.argmax(np.bincount(bins)))
+    level = lo + (mode + 0.5) * 0.01
+    on_plane = np.abs(z - level) <= config.plane_tol
+    if on_plane.mean() < config.min_plane_fraction:
+        return [m]
+    level = float(np.median(z[on_plane]))
+    above = pix & (hc > level + config.min_height)
+    plane = pix & (np.abs(hc - level) <= config.plane_tol)
+    if not above.any():
+        return [m]
+    kernel = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
+    n_comp, comp, stats, _ = cv2.connectedComponentsWithStats(above.astype(np.uint8), connectivity=8)
+    support = m.copy()
+    found: list[np.ndarray] = []
+    for c in range(1, n_comp):
+        if stats[c, cv2.CC_STAT_AREA] < config.min_pixels:
             continue
-        # Everything below works in the mask's bounding box plus the ring (masks are small next to a frame).
-        Y0, Y1 = max(int(rows[0]) - r, 0), min(int(rows[-1]) + r + 1, h)
-        X0, X1 = max(int(cols[0]) - r, 0), min(int(cols[-1]) + r + 1, w)
-        mc, hc, ac = m[Y0:Y1, X0:X1], height[Y0:Y1, X0:X1], assigned[Y0:Y1, X0:X1]
-        pix = mc & valid[Y0:Y1, X0:X1]
-        n = int(pix.sum())
-        if n < config.min_support_pixels:
-            out.append(m)
-            parent.append(i)
+        x0, y0 = int(stats[c, cv2.CC_STAT_LEFT]), int(stats[c, cv2.CC_STAT_TOP])
+        x1, y1 = x0 + int(stats[c, cv2.CC_STAT_WIDTH]), y0 + int(stats[c, cv2.CC_STAT_HEIGHT])
+        if X0 + x0 < r or Y0 + y0 < r or X0 + x1 > w - r or Y0 + y1 > h - r:
+            continue  # cut by the image border: what surrounds it is unknown
+        # The component's bounding box plus the ring (inside the crop: the crop has the ring too).
+        ys, xs = slice(max(y0 - r, 0), y1 + r), slice(max(x0 - r, 0), x1 + r)
+        part = comp[ys, xs] == c
+        if float(hc[ys, xs][part].max()) - level > config.max_height:
             continue
-        z = hc[pix]
-        lo = float(z.min())
-        bins = np.floor((z - lo) / 0.01).astype(np.int64)
-        mode = int(np.argmax(np.bincount(bins)))
-        level = lo + (mode + 0.5) * 0.01
-        on_plane = np.abs(z - level) <= config.plane_tol
-        if on_plane.mean() < config.min_plane_fraction:
-            out.append(m)
-            parent.append(i)
+        ring = (cv2.dilate(part.astype(np.uint8), kernel) > 0) & ~part
+        flat = plane[ys, xs][ring]
+        around = mc[ys, xs][ring] if config.surround_by == "mask" else flat
+        if flat.mean() < config.min_plane_ring or (around | ~ac[ys, xs][ring]).mean() < config.surround:
             continue
-        level = float(np.median(z[on_plane]))
-        above = pix & (hc > level + config.min_height)
-        plane = pix & (np.abs(hc - level) <= config.plane_tol)
-        if not above.any():
-            out.append(m)
-            parent.append(i)
-            continue
-        n_comp, comp, stats, _ = cv2.connectedComponentsWithStats(above.astype(np.uint8), connectivity=8)
-        support = m.copy()
-        found: list[np.ndarray] = []
-        for c in range(1, n_comp):
-            if stats[c, cv2.CC_STAT_AREA] < config.min_pixels:
-                continue
-            x0, y0 = int(stats[c, cv2.CC_STAT_LEFT]), int(stats[c, cv2.CC_STAT_TOP])
-            x1, y1 = x0 + int(stats[c, cv2.CC_STAT_WIDTH]), y0 + int(stats[c, cv2.CC_STAT_HEIGHT])
-            if X0 + x0 < r or Y0 + y0 < r or X0 + x1 > w - r or Y0 + y1 > h - r:
-                continue  # cut by the image border: what surrounds it is unknown
-            # The component's bounding box plus the ring (inside the crop: the crop has the ring too).
-            ys, xs = slice(max(y0 - r, 0), y1 + r), slice(max(x0 - r, 0), x1 + r)
-            part = comp[ys, xs] == c
-            if float(hc[ys, xs][part].max()) - level > config.max_height:
-                continue
-            ring = (cv2.dilate(part.astype(np.uint8), kernel) > 0) & ~part
-            flat = plane[ys, xs][ring]
-            around = mc[ys, xs][ring] if config.surround_by == "mask" else flat
-            if flat.mean() < config.min_plane_ring or (around | ~ac[ys, xs][ring]).mean() < config.surround:
-                continue
-            obj = np.zeros_like(m)
-            obj[Y0:Y1, X0:X1][ys, xs] = part
-            support &= ~obj
-            found.append(obj)
-        out.append(support)
-        out.extend(found)
-        parent.extend([i] * (1 + len(found)))
-    if len(out) == masks.shape[0]:
-        return masks, same
-    return np.stack(out), np.asarray(parent, dtype=np.int64)
+        obj = np.zeros_like(m)
+        obj[Y0:Y1, X0:X1][ys, xs] = part
+        support &= ~obj
+        found.append(obj)
+    return [support, *found]

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections import defaultdict, deque
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +54,22 @@ def _stamp(msg) -> float:
 def _transform(tr, where: str) -> np.ndarray:
     t, q = tr.translation, tr.rotation
     return pose_from_quaternion((t.x, t.y, t.z), (q.x, q.y, q.z, q.w), where)
+
+
+@dataclass
+class _Messages:
+    """What one pass over a bag's messages collects (``RosbagSource._read``)."""
+
+    color_t: list[float] = field(default_factory=list)
+    depth_t: list[float] = field(default_factory=list)
+    depth_frame: str | None = None
+    depth_encoding: str | None = None
+    K: np.ndarray | None = None
+    pose_samples: list[tuple[float, np.ndarray]] = field(default_factory=list)
+    edges: dict[tuple[str, str], list[tuple[float, np.ndarray]]] = field(
+        default_factory=lambda: defaultdict(list)
+    )
+    static_edges: set[tuple[str, str]] = field(default_factory=set)
 
 
 class RosbagSource:
@@ -131,6 +148,39 @@ class RosbagSource:
             "(the same option for ssg inspect and ssg map)"
         )
 
+    def _read(self, reader: Any, conns: list[Any], tf_topics: set[str]) -> _Messages:
+        """One pass over the bag: image stamps, the first camera info, pose samples and /tf edges."""
+        out = _Messages()
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            where = f"{self.path} topic {conn.topic}"
+            if conn.topic == self.color_topic:
+                out.color_t.append(_stamp(msg))
+            elif conn.topic == self.depth_topic:
+                out.depth_t.append(_stamp(msg))
+                out.depth_frame = out.depth_frame or msg.header.frame_id
+                out.depth_encoding = out.depth_encoding or str(msg.encoding)
+            elif conn.topic == self.info_topic:
+                if out.K is None:
+                    k = getattr(msg, "k", None)
+                    k = getattr(msg, "K", None) if k is None else k
+                    out.K = check_intrinsics(np.asarray(k, dtype=np.float64).reshape(3, 3), where)
+            elif conn.topic == self.pose_topic:
+                pose = msg.pose.pose if conn.msgtype in _ODOM else msg.pose
+                p, q = pose.position, pose.orientation
+                out.pose_samples.append(
+                    (_stamp(msg), pose_from_quaternion((p.x, p.y, p.z), (q.x, q.y, q.z, q.w), where))
+                )
+            elif conn.topic in tf_topics:
+                for tr in msg.transforms:
+                    key = (tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/"))
+                    out.edges[key].append(
+                        (_stamp(tr), _transform(tr.transform, f"{where} {key[0]}->{key[1]}"))
+                    )
+                    if "static" in conn.topic:
+                        out.static_edges.add(key)
+        return out
+
     def _scan(self, reader, topics: dict[str, str], world_frame, camera_frame, convention: str) -> None:
         """Read stamps of all images, the camera info and all poses; associate colour with depth and pose."""
         wanted = {self.color_topic, self.depth_topic, self.info_topic}
@@ -140,46 +190,15 @@ class RosbagSource:
         else:
             wanted |= tf_topics
         conns = [c for c in reader.connections if c.topic in wanted]
-        color_t: list[float] = []
-        depth_t: list[float] = []
-        depth_frame = None
-        depth_encoding = None
-        K = None
-        pose_samples: list[tuple[float, np.ndarray]] = []
-        edges: dict[tuple[str, str], list[tuple[float, np.ndarray]]] = defaultdict(list)
-        static_edges: set[tuple[str, str]] = set()
-        for conn, _, raw in reader.messages(connections=conns):
-            msg = reader.deserialize(raw, conn.msgtype)
-            where = f"{self.path} topic {conn.topic}"
-            if conn.topic == self.color_topic:
-                color_t.append(_stamp(msg))
-            elif conn.topic == self.depth_topic:
-                depth_t.append(_stamp(msg))
-                depth_frame = depth_frame or msg.header.frame_id
-                depth_encoding = depth_encoding or str(msg.encoding)
-            elif conn.topic == self.info_topic:
-                if K is None:
-                    k = getattr(msg, "k", None)
-                    k = getattr(msg, "K", None) if k is None else k
-                    K = check_intrinsics(np.asarray(k, dtype=np.float64).reshape(3, 3), where)
-            elif conn.topic == self.pose_topic:
-                pose = msg.pose.pose if conn.msgtype in _ODOM else msg.pose
-                p, q = pose.position, pose.orientation
-                pose_samples.append(
-                    (_stamp(msg), pose_from_quaternion((p.x, p.y, p.z), (q.x, q.y, q.z, q.w), where))
-                )
-            elif conn.topic in tf_topics:
-                for tr in msg.transforms:
-                    key = (tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/"))
-                    edges[key].append((_stamp(tr), _transform(tr.transform, f"{where} {key[0]}->{key[1]}")))
-                    if "static" in conn.topic:
-                        static_edges.add(key)
+        msgs = self._read(reader, conns, tf_topics)
+        color_t, depth_t, depth_frame, K = msgs.color_t, msgs.depth_t, msgs.depth_frame, msgs.K
+        pose_samples, edges, static_edges = msgs.pose_samples, msgs.edges, msgs.static_edges
         if K is None:
             raise InvalidInput(f"{self.path}: topic {self.info_topic} has no CameraInfo message")
         if not color_t or not depth_t:
             raise InvalidInput(f"{self.path}: no messages on {self.color_topic} or {self.depth_topic}")
         self.K = K
-        self.calibration = self._calibration(K, str(depth_encoding))
+        self.calibration = self._calibration(K, str(msgs.depth_encoding))
         self._color_order = np.argsort(np.asarray(color_t), kind="stable")
         color_sorted = np.asarray(color_t)[self._color_order]
         d_arr = np.asarray(depth_t)

@@ -980,27 +980,7 @@ def generate(
         ids = {b.uid: k + 1 for k, b in enumerate(bodies)}
         relations = _relations(p, bodies, ids)
         pts_rng = np.random.default_rng([seed, 2])
-        objects: list[dict[str, Any]] = []
-        points: dict[str, np.ndarray] = {}
-        for b in bodies:
-            pts = _sample_surface(_body_triangles(p, b.uid), pts_rng, point_density, max_points)
-            lo, hi = p.getAABB(b.uid)
-            pos, orn = p.getBasePositionAndOrientation(b.uid)
-            oid = ids[b.uid]
-            points[f"obj_{oid}"] = pts
-            objects.append(
-                {
-                    "id": oid,
-                    "class_name": b.class_name,
-                    "asset": b.asset,
-                    "background": b.background,
-                    "bbox_min": [round(float(v), 6) for v in lo],
-                    "bbox_max": [round(float(v), 6) for v in hi],
-                    "position": [round(float(v), 6) for v in pos],
-                    "orientation_xyzw": [round(float(v), 6) for v in orn],
-                    "n_points": len(pts),
-                }
-            )
+        objects, points = _ground_truth_objects(p, bodies, ids, pts_rng, point_density, max_points)
         _dump(
             out / "gt" / "relations.json",
             [{"subject": s, "predicate": pr, "object": o, "rule": r} for s, pr, o, r in relations],
@@ -1008,76 +988,155 @@ def generate(
         K = intrinsics(width, height)
         poses = trajectory(frames, np.random.default_rng([seed, 1]), lx, ly)
         noise_rng = np.random.default_rng([seed, 3])
-        lut_size = max(ids) + 2
-        lut = np.zeros(lut_size, dtype=np.uint16)
-        for uid, oid in ids.items():
-            lut[uid + 1] = oid
-        rows, sheet = [], []
-        n_ids = len(bodies) + 1
-        frames_visible = np.zeros(n_ids, np.int64)
-        max_pixels = np.zeros(n_ids, np.int64)
-        all_pts = np.concatenate([points[f"obj_{o['id']}"] for o in objects]).astype(np.float64)
-        all_own = np.concatenate([np.full(len(points[f"obj_{o['id']}"]), o["id"]) for o in objects])
-        seen = np.zeros(len(all_pts), bool)
-        for i, T in enumerate(poses):
-            rgb, depth, seg = render(p, T, K, width, height, shadows=shadows)
-            inst = lut[np.clip(seg + 1, 0, lut_size - 1)]
-            px = np.bincount(inst.ravel(), minlength=n_ids)[:n_ids]
-            frames_visible += px > 0
-            max_pixels = np.maximum(max_pixels, px)
-            seen |= _seen_in(all_pts, all_own, T, K, depth, inst)
-            d_noisy = _noisy_depth(depth, noise, noise_rng)
-            T_rec = _jitter(T, noise, noise_rng)
-            depth_mm = np.clip(np.round(d_noisy * DEPTH_SCALE), 0, 65535).astype(np.uint16)
-            name = f"{i:06d}.png"
-            _write_png(out / "rgb" / name, rgb)
-            _write_png(out / "depth" / name, depth_mm)
-            _write_png(out / "instances" / name, inst)
-            rows.append(
-                {
-                    "index": i,
-                    "timestamp": round(i / _FPS, 6),
-                    "pose": _rows(T_rec),
-                    "rgb": f"rgb/{name}",
-                    "depth": f"depth/{name}",
-                    "instances": f"instances/{name}",
-                }
-            )
-            if preview:
-                sheet.append((rgb, depth_mm, inst))
-        _dump(out / "frames.json", rows)
-        offsets = np.cumsum([0] + [len(points[f"obj_{o['id']}"]) for o in objects])
-        for k, o in enumerate(objects):
-            points[f"vis_{o['id']}"] = seen[offsets[k] : offsets[k + 1]]
-        _write_npz(out / "gt" / "points.npz", points)
-        for o in objects:
-            o["frames_visible"] = int(frames_visible[o["id"]])
-            o["max_pixels"] = int(max_pixels[o["id"]])
-        _dump(out / "gt" / "objects.json", objects)
-        _dump(out / "gt" / "poses.json", [{"index": i, "pose": _rows(T)} for i, T in enumerate(poses)])
-        _dump(
-            out / "meta.json",
-            {
-                "format": FORMAT_NAME,
-                "version": FORMAT_VERSION,
-                "seed": seed,
-                "frames": frames,
-                "width": width,
-                "height": height,
-                "noise": noise,
-                "shadows": shadows,
-                "touching": touching,
-                "depth_scale": DEPTH_SCALE,
-                "K": _rows(K),
-                "background_classes": list(BACKGROUND_CLASSES),
-                "n_objects": len(objects),
-            },
+        rows, sheet, frames_visible, max_pixels, seen = _render_sequence(
+            p, out, poses, K, width, height, ids, bodies, objects, points, noise, noise_rng, shadows, preview
         )
+        _dump(out / "frames.json", rows)
+        _write_ground_truth(out, objects, points, seen, frames_visible, max_pixels)
+        _dump(out / "gt" / "poses.json", [{"index": i, "pose": _rows(T)} for i, T in enumerate(poses)])
+        sizes = {"frames": frames, "width": width, "height": height, "n_objects": len(objects)}
+        _dump(out / "meta.json", _meta(seed, noise, shadows, touching, K, **sizes))
         if preview:
             _write_png(out / "preview.png", contact_sheet(sheet))
     finally:
         p_mod.disconnect(cid)
     return out
+
+
+def _meta(
+    seed: int,
+    noise: int,
+    shadows: bool,
+    touching: float,
+    K: np.ndarray,
+    *,
+    frames: int,
+    width: int,
+    height: int,
+    n_objects: int,
+) -> dict[str, Any]:
+    """``meta.json``: how the sequence was made (keys in this order)."""
+    return {
+        "format": FORMAT_NAME,
+        "version": FORMAT_VERSION,
+        "seed": seed,
+        "frames": frames,
+        "width": width,
+        "height": height,
+        "noise": noise,
+        "shadows": shadows,
+        "touching": touching,
+        "depth_scale": DEPTH_SCALE,
+        "K": _rows(K),
+        "background_classes": list(BACKGROUND_CLASSES),
+        "n_objects": n_objects,
+    }
+
+
+def _write_ground_truth(
+    out: Path,
+    objects: list[dict[str, Any]],
+    points: dict[str, np.ndarray],
+    seen: np.ndarray,
+    frames_visible: np.ndarray,
+    max_pixels: np.ndarray,
+) -> None:
+    """``gt/points.npz`` (surface samples and which a frame sees) and ``gt/objects.json`` with visibility."""
+    offsets = np.cumsum([0] + [len(points[f"obj_{o['id']}"]) for o in objects])
+    for k, o in enumerate(objects):
+        points[f"vis_{o['id']}"] = seen[offsets[k] : offsets[k + 1]]
+    _write_npz(out / "gt" / "points.npz", points)
+    for o in objects:
+        o["frames_visible"] = int(frames_visible[o["id"]])
+        o["max_pixels"] = int(max_pixels[o["id"]])
+    _dump(out / "gt" / "objects.json", objects)
+
+
+def _ground_truth_objects(
+    p: Any, bodies: list[_Body], ids: dict[int, int], rng: np.random.Generator, density: float, cap: int
+) -> tuple[list[dict[str, Any]], dict[str, np.ndarray]]:
+    """Each body's ground-truth record and surface samples (``obj_<id>``), in body order."""
+    objects: list[dict[str, Any]] = []
+    points: dict[str, np.ndarray] = {}
+    for b in bodies:
+        pts = _sample_surface(_body_triangles(p, b.uid), rng, density, cap)
+        lo, hi = p.getAABB(b.uid)
+        pos, orn = p.getBasePositionAndOrientation(b.uid)
+        oid = ids[b.uid]
+        points[f"obj_{oid}"] = pts
+        objects.append(
+            {
+                "id": oid,
+                "class_name": b.class_name,
+                "asset": b.asset,
+                "background": b.background,
+                "bbox_min": [round(float(v), 6) for v in lo],
+                "bbox_max": [round(float(v), 6) for v in hi],
+                "position": [round(float(v), 6) for v in pos],
+                "orientation_xyzw": [round(float(v), 6) for v in orn],
+                "n_points": len(pts),
+            }
+        )
+    return objects, points
+
+
+def _render_sequence(
+    p: Any,
+    out: Path,
+    poses: list[np.ndarray],
+    K: np.ndarray,
+    width: int,
+    height: int,
+    ids: dict[int, int],
+    bodies: list[_Body],
+    objects: list[dict[str, Any]],
+    points: dict[str, np.ndarray],
+    noise: int,
+    noise_rng: np.random.Generator,
+    shadows: bool,
+    preview: bool,
+) -> tuple[list[dict[str, Any]], list[Any], np.ndarray, np.ndarray, np.ndarray]:
+    """Render and write every frame (rgb, noisy depth, instances); returns the frames.json rows, the preview
+    sheet, per object the frames it shows in and its most pixels, and per ground-truth point whether a frame
+    sees it."""
+    lut_size = max(ids) + 2
+    lut = np.zeros(lut_size, dtype=np.uint16)
+    for uid, oid in ids.items():
+        lut[uid + 1] = oid
+    rows, sheet = [], []
+    n_ids = len(bodies) + 1
+    frames_visible = np.zeros(n_ids, np.int64)
+    max_pixels = np.zeros(n_ids, np.int64)
+    all_pts = np.concatenate([points[f"obj_{o['id']}"] for o in objects]).astype(np.float64)
+    all_own = np.concatenate([np.full(len(points[f"obj_{o['id']}"]), o["id"]) for o in objects])
+    seen = np.zeros(len(all_pts), bool)
+    for i, T in enumerate(poses):
+        rgb, depth, seg = render(p, T, K, width, height, shadows=shadows)
+        inst = lut[np.clip(seg + 1, 0, lut_size - 1)]
+        px = np.bincount(inst.ravel(), minlength=n_ids)[:n_ids]
+        frames_visible += px > 0
+        max_pixels = np.maximum(max_pixels, px)
+        seen |= _seen_in(all_pts, all_own, T, K, depth, inst)
+        d_noisy = _noisy_depth(depth, noise, noise_rng)
+        T_rec = _jitter(T, noise, noise_rng)
+        depth_mm = np.clip(np.round(d_noisy * DEPTH_SCALE), 0, 65535).astype(np.uint16)
+        name = f"{i:06d}.png"
+        _write_png(out / "rgb" / name, rgb)
+        _write_png(out / "depth" / name, depth_mm)
+        _write_png(out / "instances" / name, inst)
+        rows.append(
+            {
+                "index": i,
+                "timestamp": round(i / _FPS, 6),
+                "pose": _rows(T_rec),
+                "rgb": f"rgb/{name}",
+                "depth": f"depth/{name}",
+                "instances": f"instances/{name}",
+            }
+        )
+        if preview:
+            sheet.append((rgb, depth_mm, inst))
+    return rows, sheet, frames_visible, max_pixels, seen
 
 
 _CLIENTLESS = frozenset({"getQuaternionFromEuler", "computeProjectionMatrixFOV", "computeViewMatrix"})

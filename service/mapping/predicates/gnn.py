@@ -351,6 +351,46 @@ def collate(frames: list[FrameGraph]) -> FrameGraph:
     )
 
 
+def _node_inputs(
+    voxel_sets: list[np.ndarray],
+    keys: list[str],
+    dense: list[np.ndarray],
+    vs: float,
+    rot: np.ndarray | None,
+    up: object,
+    seed: int,
+    dense_dim: int,
+    cache: dict[tuple, tuple[np.ndarray, np.ndarray]] | None,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Per node: sampled points and descriptor of its voxels in the up frame (``rot``), and its dense feature.
+
+    ``cache`` holds (sample, descriptor) keyed by ``keys[i]`` and the voxels' content (``encode_frame``).
+    """
+    pts, desc = [], []
+    for v, key in zip(voxel_sets, keys, strict=True):
+        arr = np.ascontiguousarray(np.asarray(v).reshape(-1, 3))
+        ck = (key, arr.shape[0], arr.dtype.str, zlib.crc32(arr.tobytes()), up, vs, seed)
+        hit = cache.get(ck) if cache is not None else None
+        if hit is None:
+            c = (arr.astype(np.float64) + 0.5) * vs
+            if rot is not None:
+                c = c @ rot.T
+            d = node_descriptor(c, vs)
+            hit = (sample_points(c, d[0:3], 1.0, key, seed, centres=True), d)
+            if cache is not None:
+                if len(cache) > 20000:
+                    cache.clear()
+                cache[ck] = hit
+        pts.append(hit[0])
+        desc.append(hit[1])
+    n = len(voxel_sets)
+    return (
+        torch.from_numpy(np.stack(pts) if n else np.zeros((0, N_POINTS, 3), np.float32)),
+        torch.from_numpy(np.stack(desc) if n else np.zeros((0, DESCRIPTOR_DIM), np.float32)),
+        torch.from_numpy(np.stack(dense).astype(np.float32) if n else np.zeros((0, dense_dim), np.float32)),
+    )
+
+
 def encode_frame(
     ctx: PredicateContext,
     dense_dim: int,
@@ -389,32 +429,10 @@ def encode_frame(
     vs = ctx.voxel_size
     rot = up_rotation(ctx.up)
 
-    def nodes(voxel_sets: list[np.ndarray], keys: list[str], dense: list[np.ndarray]):
-        pts, desc = [], []
-        for v, key in zip(voxel_sets, keys, strict=True):
-            arr = np.ascontiguousarray(np.asarray(v).reshape(-1, 3))
-            ck = (key, arr.shape[0], arr.dtype.str, zlib.crc32(arr.tobytes()), ctx.up, vs, seed)
-            hit = cache.get(ck) if cache is not None else None
-            if hit is None:
-                c = (arr.astype(np.float64) + 0.5) * vs
-                if rot is not None:
-                    c = c @ rot.T
-                d = node_descriptor(c, vs)
-                hit = (sample_points(c, d[0:3], 1.0, key, seed, centres=True), d)
-                if cache is not None:
-                    if len(cache) > 20000:
-                        cache.clear()
-                    cache[ck] = hit
-            pts.append(hit[0])
-            desc.append(hit[1])
-        n = len(voxel_sets)
-        return (
-            torch.from_numpy(np.stack(pts) if n else np.zeros((0, N_POINTS, 3), np.float32)),
-            torch.from_numpy(np.stack(desc) if n else np.zeros((0, DESCRIPTOR_DIM), np.float32)),
-            torch.from_numpy(
-                np.stack(dense).astype(np.float32) if n else np.zeros((0, dense_dim), np.float32)
-            ),
-        )
+    def nodes(
+        voxel_sets: list[np.ndarray], keys: list[str], dense: list[np.ndarray]
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        return _node_inputs(voxel_sets, keys, dense, vs, rot, ctx.up, seed, dense_dim, cache)
 
     # Local samples are keyed by the segment's content, not its index, so segment order cannot matter.
     local = nodes(

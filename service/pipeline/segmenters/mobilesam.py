@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-from jaxtyping import Bool, Float
+from jaxtyping import Bool, Float, Int
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from service.errors import InvalidInput, ModelUnavailable
@@ -40,15 +40,20 @@ from service.pipeline.encoders.images import check_rgb, resolve_device
 from service.pipeline.protocols import Masks
 from service.pipeline.refine import depth_edges
 from service.pipeline.segmenters.geometric import GeometricConfig, GeometricSegmenter
+from service.pipeline.segmenters.mask_ops import (
+    carved_components,
+    main_pieces,
+    partition,
+    select_masks,
+    uncovered_components,
+)
 from service.pipeline.segmenters.mobilesam_weights import CHECKPOINT_SHA256, default_checkpoint, verify
 from service.pipeline.segmenters.sam import (
     PIXEL_MEAN,
     PIXEL_STD,
-    mask_boxes,
     pixel_stats,
     point_grid,
     sam_input,
-    stability_scores,
 )
 from service.records import Frame
 
@@ -280,145 +285,6 @@ def proposal_prompts(
     return boxes, points
 
 
-def select_masks(
-    logits: torch.Tensor,
-    iou: torch.Tensor,
-    *,
-    valid_hw: tuple[int, int],
-    mask_threshold: float,
-    pred_iou_thresh: float,
-    stability_thresh: float,
-    stability_offset: float,
-    nms_thresh: float,
-    max_masks: int,
-) -> torch.Tensor:
-    """Indices of the masks kept from the decoder's low-resolution logits, highest predicted IoU first.
-
-    A mask is kept when its predicted IoU and its stability score pass the thresholds and it is not empty
-    inside the unpadded part ``valid_hw`` of the square; duplicates are suppressed by box NMS on the
-    thresholded low-resolution masks (torchvision's ``nms``, ordered by predicted IoU).
-
-    Shapes:
-        logits: (N, h, w), iou: (N,) -> (K,) int64
-    """
-    import torch
-    from torchvision.ops import nms
-
-    vh, vw = valid_hw
-    logits = logits[:, :vh, :vw]
-    stable = stability_scores(logits, mask_threshold, stability_offset)
-    binary = logits > mask_threshold
-    ok = (iou >= pred_iou_thresh) & (stable >= stability_thresh) & binary.flatten(1).any(1)
-    idx = torch.nonzero(ok).flatten()
-    if len(idx) == 0:
-        return idx
-    boxes = mask_boxes(binary[idx])
-    # mask_boxes gives inclusive pixel boxes; nms wants (x0, y0, x1, y1) with exclusive far sides.
-    boxes[:, 2:] += 1.0
-    keep = nms(boxes, iou[idx].float(), nms_thresh)
-    return idx[keep[:max_masks]]
-
-
-def main_pieces(mask: Bool[np.ndarray, "H W"], keep_ratio: float) -> Bool[np.ndarray, "H W"]:
-    """The 4-connected pieces of a mask of at least ``keep_ratio`` times its largest piece's size.
-
-    Shapes:
-        mask: (H, W) -> (H, W)
-    """
-    import cv2
-
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=4)
-    if n <= 2:
-        return mask
-    area = stats[1:, cv2.CC_STAT_AREA]
-    keep = np.zeros(n, bool)
-    keep[1:] = area >= keep_ratio * area.max()
-    return keep[lab]
-
-
-def partition(masks: Bool[np.ndarray, "N H W"], min_fraction: float) -> tuple[np.ndarray, np.ndarray]:
-    """Each pixel to the smallest mask that covers it; masks left with less than ``min_fraction`` of their
-    pixels are dropped (their pixels went to smaller ones).
-
-    Returns:
-        (masks, indices): the resolved masks and the index of each in the input, in input order.
-
-    Shapes:
-        masks: (N, H, W) -> (K, H, W), (K,)
-    """
-    n = masks.shape[0]
-    if n == 0:
-        return masks, np.zeros(0, np.int64)
-    area = masks.reshape(n, -1).sum(1)
-    resolved = _paint(masks, area)
-    left = resolved.reshape(n, -1).sum(1)
-    keep = np.nonzero((left > 0) & (left >= min_fraction * np.maximum(area, 1)))[0]
-    if len(keep) < n:
-        # The pixels a dropped mask had taken go back to the next smallest mask that covers them.
-        resolved = _paint(masks[keep], area[keep])
-    return resolved, keep.astype(np.int64)
-
-
-def _paint(masks: Bool[np.ndarray, "N H W"], area: np.ndarray) -> Bool[np.ndarray, "N H W"]:
-    """Masks painted largest first, so that every smaller mask overwrites the larger where they overlap."""
-    n = masks.shape[0]
-    owner = np.full(masks.shape[1:], -1, np.int64)
-    for i in np.argsort(-area, kind="stable").tolist():
-        owner[masks[i]] = i
-    return owner[None] == np.arange(n)[:, None, None]
-
-
-def carved_components(
-    masks: Bool[np.ndarray, "N H W"],
-    labels: np.ndarray,
-    min_pixels: int,
-    max_fraction: float,
-    min_inside: float = 0.8,
-    match_iou: float = 0.5,
-) -> Bool[np.ndarray, "K H W"]:
-    """Labelled components that no mask matches (IoU < ``match_iou``) and that lie at least ``min_inside``
-    inside one mask of at least ``1 / max_fraction`` times their size, in label order.
-
-    Shapes:
-        masks: (N, H, W), labels: (H, W) int (0 = none) -> (K, H, W)
-    """
-    n_lab = int(labels.max()) + 1
-    size = np.bincount(labels.ravel(), minlength=n_lab)
-    area = masks.reshape(len(masks), -1).sum(1)
-    inter = np.stack([np.bincount(labels[m], minlength=n_lab) for m in masks])  # (N, L)
-    iou = inter / np.maximum(size[None] + area[:, None] - inter, 1)
-    host = np.argmax(inter, axis=0)
-    inside = inter[host, np.arange(n_lab)] / np.maximum(size, 1)
-    ok = (
-        (size >= min_pixels)
-        & (iou.max(axis=0) < match_iou)
-        & (inside >= min_inside)
-        & (size <= max_fraction * area[host])
-    )
-    ok[0] = False
-    ids = np.nonzero(ok)[0]
-    return labels[None] == ids[:, None, None]
-
-
-def uncovered_components(
-    masks: Bool[np.ndarray, "N H W"], labels: np.ndarray, min_pixels: int, min_fraction: float
-) -> Bool[np.ndarray, "K H W"]:
-    """The parts outside every mask of the labelled components that are at least ``min_fraction``
-    outside, and at least ``min_pixels`` large, in label order.
-
-    Shapes:
-        masks: (N, H, W), labels: (H, W) int (0 = none) -> (K, H, W)
-    """
-    covered = np.asarray(masks.any(axis=0)) if len(masks) else np.zeros(labels.shape, bool)
-    n = int(labels.max()) + 1
-    total = np.bincount(labels.ravel(), minlength=n)
-    free = np.bincount(labels[~covered], minlength=n)
-    ids = [i for i in range(1, n) if free[i] >= min_pixels and free[i] >= min_fraction * max(total[i], 1)]
-    if not ids:
-        return np.zeros((0, *labels.shape), bool)
-    return (labels[None] == np.array(ids)[:, None, None]) & ~covered[None]
-
-
 class MobileSamSegmenter:
     """``Segmenter``: MobileSAM masks for a frame, scored by the decoder's predicted IoU."""
 
@@ -518,21 +384,9 @@ class MobileSamSegmenter:
             to_input = torch.tensor([nw / width, nh / height] * 2, device=self.device)
             boxes = torch.from_numpy(boxes_np).to(self.device) * to_input
             points = torch.from_numpy(points_np).to(self.device) * to_input[:2]
-            n_box = len(boxes)
-            logit_parts, iou_parts = [], []
-            for start in range(0, len(points), cfg.prompts_per_batch):
-                stop = min(start + cfg.prompts_per_batch, len(points))
-                if start < n_box:  # box prompts (with their interior point) first, one mask each
-                    stop = min(stop, n_box)
-                    out = self._decode(embedding, points[start:stop], boxes[start:stop], False)
-                else:
-                    out = self._decode(embedding, points[start:stop], None, cfg.multimask)
-                logit_parts.append(out[0])
-                iou_parts.append(out[1])
+            logits, iou = self._decode_prompts(embedding, points, boxes)
             t["decoder"] = time.perf_counter()
             low = self._size // 4
-            logits = torch.cat(logit_parts) if logit_parts else torch.zeros((0, low, low), device=self.device)
-            iou = torch.cat(iou_parts) if iou_parts else torch.zeros(0, device=self.device)
             valid_hw = (math.ceil(nh * low / self._size), math.ceil(nw * low / self._size))
             keep = select_masks(
                 logits,
@@ -557,8 +411,53 @@ class MobileSamSegmenter:
             )
             masks = (up[:, 0] > cfg.mask_threshold).cpu().numpy()
             scores_np = scores.clamp(0.0, 1.0).cpu().numpy().astype(np.float32)
+        masks, scores_np = self._refine(frame, masks, scores_np, labels)
+        t["upsample"] = time.perf_counter()
+        prev = t0
+        self.last_timings_ms = {}
+        for k, v in t.items():
+            self.last_timings_ms[k] = (v - prev) * 1000.0
+            prev = v
+        return Masks(masks=masks, scores=scores_np)
+
+    def _decode_prompts(self, embedding: Any, points: Any, boxes: Any) -> tuple[Any, Any]:
+        """Low-res mask logits and predicted IoUs of every prompt, in batches of ``prompts_per_batch``: the
+        box prompts (with their interior point) first, one mask each, then the grid points.
+
+        Shapes:
+            points: (P, 2), boxes: (B, 4), B <= P, in input pixels -> logits (N, S/4, S/4), iou (N,)
+        """
+        import torch
+
+        cfg = self.config
+        n_box = len(boxes)
+        logit_parts, iou_parts = [], []
+        for start in range(0, len(points), cfg.prompts_per_batch):
+            stop = min(start + cfg.prompts_per_batch, len(points))
+            if start < n_box:
+                stop = min(stop, n_box)
+                out = self._decode(embedding, points[start:stop], boxes[start:stop], False)
+            else:
+                out = self._decode(embedding, points[start:stop], None, cfg.multimask)
+            logit_parts.append(out[0])
+            iou_parts.append(out[1])
+        low = self._size // 4
+        logits = torch.cat(logit_parts) if logit_parts else torch.zeros((0, low, low), device=self.device)
+        iou = torch.cat(iou_parts) if iou_parts else torch.zeros(0, device=self.device)
+        return logits, iou
+
+    def _refine(
+        self,
+        frame: Frame,
+        masks: Bool[np.ndarray, "N H W"],
+        scores: Float[np.ndarray, " N"],
+        labels: Int[np.ndarray, "H W"] | None,
+    ) -> tuple[Bool[np.ndarray, "M H W"], Float[np.ndarray, " M"]]:
+        """The frame-resolution masks after the configured clean-up: empty ones dropped, trimmed at depth edges
+        (or to the proposals), small pieces dropped, uncovered proposal parts added, partitioned."""
+        cfg = self.config
         nonempty = masks.any(axis=(1, 2))
-        masks, scores_np = masks[nonempty], scores_np[nonempty]
+        masks, scores = masks[nonempty], scores[nonempty]
         if cfg.edge_trim == "proposals" and labels is not None:
             masks = masks & (labels > 0)[None]
         elif cfg.edge_trim != "off":
@@ -569,18 +468,12 @@ class MobileSamSegmenter:
         if labels is not None and cfg.carve_max_fraction > 0 and len(masks):
             extra = carved_components(masks, labels, cfg.proposal_min_pixels, cfg.carve_max_fraction)
             masks = np.concatenate([masks, extra])
-            scores_np = np.concatenate([scores_np, np.full(len(extra), cfg.uncovered_score, np.float32)])
+            scores = np.concatenate([scores, np.full(len(extra), cfg.uncovered_score, np.float32)])
         if cfg.partition:
             masks, kept = partition(masks, cfg.min_partition_fraction)
-            scores_np = scores_np[kept]
+            scores = scores[kept]
         if labels is not None and cfg.uncovered_proposals > 0:
             extra = uncovered_components(masks, labels, cfg.proposal_min_pixels, cfg.uncovered_proposals)
             masks = np.concatenate([masks, extra])
-            scores_np = np.concatenate([scores_np, np.full(len(extra), cfg.uncovered_score, np.float32)])
-        t["upsample"] = time.perf_counter()
-        prev = t0
-        self.last_timings_ms = {}
-        for k, v in t.items():
-            self.last_timings_ms[k] = (v - prev) * 1000.0
-            prev = v
-        return Masks(masks=masks, scores=scores_np)
+            scores = np.concatenate([scores, np.full(len(extra), cfg.uncovered_score, np.float32)])
+        return masks, scores
