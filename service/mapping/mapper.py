@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Iterable
 
 import numpy as np
 
@@ -34,13 +35,14 @@ from service.mapping.config import MappingConfig, RulesPredicateConfig
 from service.mapping.describe import describe
 from service.mapping.index import BoxGrid, VoxelHash
 from service.mapping.labels import Vocabulary
+from service.mapping.objects import LivePredicates, frame_info, merge_groups, segment_records, set_geometry
 from service.mapping.objects import Obj as _Obj
 from service.mapping.objects import Prepared as _Prepared
 from service.mapping.objects import fit as _fit
-from service.mapping.objects import frame_info, merge_groups, segment_records, set_geometry
 from service.mapping.objects import starts as _starts
 from service.mapping.predicates import build_predicate_model
 from service.mapping.predicates.base import PredicateContext, PredicateModel
+from service.mapping.up_axis import UpTracker
 from service.records import (
     FrameDelta,
     LocalGraph,
@@ -79,16 +81,14 @@ class Mapper:
         self._grid = BoxGrid(self.config.stage1.index_cell_m)
         self._hash = VoxelHash()
         self._spurious: set[int] = set()
-        self._preds: dict[tuple[str, str, str], Predicate] = {}
-        self._pred_of: dict[str, set[tuple[str, str, str]]] = {}
+        self._live = LivePredicates()
         self._next_seq = 0
         self._last_frame: int | None = None
         self._frame_vox: list[_Obj] = []
         self._model = (
             predicate_model if predicate_model is not None else build_predicate_model(self.config.predicates)
         )
-        self._up: tuple[float, float, float] | None = None if self.config.up == "auto" else self.config.up
-        self._up_frame: int | None = None
+        self._upt = UpTracker(self.config.up)
         if state is not None:
             self._load(state)
 
@@ -125,7 +125,7 @@ class Mapper:
             self._index(o)
             self._next_seq = max(self._next_seq, seq + 1)
         for p in state.predicates:
-            self._pred_add(p)
+            self._live.add(p)
 
     def state(self) -> MapState:
         """The working state, equal to what the store's ``load_state`` returns after this mapper's commits."""
@@ -133,7 +133,7 @@ class Mapper:
             spec=self.spec,
             last_frame=self._last_frame,
             objects=tuple(self._objs[s].to_state() for s in sorted(self._objs)),
-            predicates=tuple(self._preds[k] for k in sorted(self._preds)),
+            predicates=self._live.ordered(),
             next_object_seq=self._next_seq,
         )
 
@@ -338,13 +338,7 @@ class Mapper:
         self._add_keys(o, p.keys, 0)
 
     def _absorb(self, into: _Obj, o: _Obj) -> None:
-        wa, wb = np.float32(into.weight), np.float32(o.weight)
-        into.dense = geo.normalise(into.dense * wa + o.dense * wb)
-        into.semantic = geo.normalise(into.semantic * wa + o.semantic * wb)
-        into.weight = into.weight + o.weight
-        into.n_obs += o.n_obs
-        into.first = min(into.first, o.first)
-        into.last = max(into.last, o.last)
+        into.absorb_features(o)
         self._add_keys(into, o.keys, o.level)
 
     def _merge_edges(self, active: list[int]) -> list[tuple[int, int, float]]:
@@ -366,10 +360,6 @@ class Mapper:
                 if ov >= c.min_overlap:
                     edges.append((*pair, ov))
         return edges
-
-    def _merge_groups(self, edges: list[tuple[int, int, float]]) -> dict[int, list[int]]:
-        """The groups to merge (``objects.merge_groups`` with this map's objects and bridge guard)."""
-        return merge_groups(edges, lambda s: self._objs[s].n_obs, self.config.stage2.bridge_min_obs)
 
     def integrate(self, local: LocalGraph) -> FrameDelta:
         """Associate one frame's local graph with the map and return the change to commit.
@@ -473,7 +463,9 @@ class Mapper:
         survivor: dict[int, int] = {}
         if not active:
             return merges, survivor
-        for root, members in self._merge_groups(self._merge_edges(active)).items():
+        guard = self.config.stage2.bridge_min_obs
+        groups = merge_groups(self._merge_edges(active), lambda s: self._objs[s].n_obs, guard)
+        for root, members in groups.items():
             if len(members) < 2:
                 continue
             into = self._objs[root]
@@ -521,7 +513,7 @@ class Mapper:
         gone_ids: set[str],
         states: dict[int, ObjectState],
     ) -> tuple[tuple[Predicate, ...], tuple[tuple[str, str, str], ...]]:
-        removed: set[tuple[str, str, str]] = {k for g in gone_ids for k in self._pred_of.get(g, ())}
+        removed: set[tuple[str, str, str]] = {k for g in gone_ids for k in self._live.of(g)}
         pairs: set[tuple[int, int]] = set()
         for i, j in np.asarray(local.touching, dtype=np.int64).reshape(-1, 2).tolist():
             a, b = final_obj[i], final_obj[j]
@@ -536,8 +528,8 @@ class Mapper:
             involved = {a for a, b in pairs} | {b for a, b in pairs}
             id_to_seq = {self._objs[s].id: s for s in involved}
             # Through the per-object index: the cost follows the objects of this frame, not the map.
-            near = {k for oid in id_to_seq for k in self._pred_of.get(oid, ())} - removed
-            live = [self._preds[k] for k in sorted(near)]
+            near = {k for oid in id_to_seq for k in self._live.of(oid)} - removed
+            live = [self._live.by_key[k] for k in sorted(near)]
             for p in live:
                 for oid in (p.subject, p.object):
                     if oid not in id_to_seq:
@@ -570,9 +562,9 @@ class Mapper:
                     removed.add(k)
             upserts = [predicted[k] for k in sorted(predicted)]
         for k in removed:
-            self._pred_remove(k)
+            self._live.remove(k)
         for p in upserts:
-            self._pred_add(p)
+            self._live.add(p)
         return tuple(upserts), tuple(sorted(removed))
 
     def _describe(self, local: LocalGraph, states: list[ObjectState]) -> tuple[ObjectDescription, ...]:
@@ -582,15 +574,7 @@ class Mapper:
         describing never moves the estimate the predicates see.
         """
         T = np.asarray(local.T_world_cam, dtype=np.float64)
-        if self.config.up != "auto":
-            up = self.config.up
-        elif self._up is not None:
-            up = self._up
-        else:
-            from service.mapping.up_axis import camera_up
-
-            cam = camera_up(T)
-            up = (float(cam[0]), float(cam[1]), float(cam[2]))
+        up = self._upt.without_estimate(T)
         rules = self.config.predicates
         return describe(
             [st for st in states if st.retired_frame is None],
@@ -604,38 +588,12 @@ class Mapper:
     @property
     def up(self) -> tuple[float, float, float] | None:
         """The up axis the predicates are measured along (configured, or the latest estimate)."""
-        return self._up
+        return self._upt.current
 
     def _up_axis(self, local: LocalGraph) -> tuple[float, float, float]:
         """The configured up axis, or with ``up = "auto"`` the estimate, refreshed every few frames."""
-        if self.config.up != "auto":
-            return self.config.up
-        from service.mapping import up_axis
 
-        frame_idx = int(local.frame_idx)
-        if self._up_frame is None or frame_idx - self._up_frame >= up_axis.UP_REFRESH_FRAMES:
-            cam = up_axis.camera_up(np.asarray(local.T_world_cam))
-            clouds = ((o.voxels() + 0.5) * self._vs for o in self._objs.values() if len(o.keys) >= 500)
-            est = up_axis.estimate_up(clouds, cam if self._up is None else np.asarray(self._up))
-            if est is not None:
-                self._up = (float(est[0]), float(est[1]), float(est[2]))
-            elif self._up is None:
-                self._up = (float(cam[0]), float(cam[1]), float(cam[2]))
-            self._up_frame = frame_idx
-        assert self._up is not None
-        return self._up
+        def clouds() -> Iterable[np.ndarray]:
+            return ((o.voxels() + 0.5) * self._vs for o in self._objs.values() if len(o.keys) >= 500)
 
-    def _pred_add(self, p: Predicate) -> None:
-        k = (p.subject, p.predicate, p.object)
-        self._preds[k] = p
-        self._pred_of.setdefault(p.subject, set()).add(k)
-        self._pred_of.setdefault(p.object, set()).add(k)
-
-    def _pred_remove(self, k: tuple[str, str, str]) -> None:
-        self._preds.pop(k, None)
-        for oid in (k[0], k[2]):
-            keys = self._pred_of.get(oid)
-            if keys is not None:
-                keys.discard(k)
-                if not keys:
-                    del self._pred_of[oid]
+        return self._upt.at(int(local.frame_idx), np.asarray(local.T_world_cam), clouds)

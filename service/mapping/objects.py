@@ -14,7 +14,7 @@ import numpy as np
 from service.ids import object_id, segment_id
 from service.mapping import geometry as geo
 from service.mapping.index import UnionFind
-from service.records import FrameInfo, LocalGraph, LocalSegment, ObjectState, SegmentRecord
+from service.records import FrameInfo, LocalGraph, LocalSegment, ObjectState, Predicate, SegmentRecord
 
 GEOMETRY_SAMPLE = 256
 """Cells of an object's (sorted) voxel set its descriptor is computed from, at most (evenly spaced)."""
@@ -94,6 +94,17 @@ class Obj:
     def voxels(self) -> np.ndarray:
         """The cells of ``keys``."""
         return geo.unpack(self.keys) if self.vox is None else self.vox
+
+    def absorb_features(self, o: Obj) -> None:
+        """Take ``o``'s observations into this object's weighted features, counts and frame range (stage 2's
+        merge; the voxels are added by the mapper, which indexes them)."""
+        wa, wb = np.float32(self.weight), np.float32(o.weight)
+        self.dense = geo.normalise(self.dense * wa + o.dense * wb)
+        self.semantic = geo.normalise(self.semantic * wa + o.semantic * wb)
+        self.weight = self.weight + o.weight
+        self.n_obs += o.n_obs
+        self.first = min(self.first, o.first)
+        self.last = max(self.last, o.last)
 
     def to_state(self, retired: int | None = None) -> ObjectState:
         return ObjectState(
@@ -267,3 +278,34 @@ def merge_groups(
         uf.union(a, b)
         established[min(ra, rb)] = ea | eb
     return uf.groups()
+
+
+class LivePredicates:
+    """The map's live predicates, indexed by the objects they relate: a frame's look-ups follow its objects,
+    not the map."""
+
+    def __init__(self) -> None:
+        self.by_key: dict[tuple[str, str, str], Predicate] = {}
+        self._of: dict[str, set[tuple[str, str, str]]] = {}
+
+    def of(self, object_id: str) -> set[tuple[str, str, str]] | tuple[()]:
+        """The (subject, predicate, object) keys of the live predicates ``object_id`` takes part in."""
+        return self._of.get(object_id, ())
+
+    def add(self, p: Predicate) -> None:
+        k = (p.subject, p.predicate, p.object)
+        self.by_key[k] = p
+        self._of.setdefault(p.subject, set()).add(k)
+        self._of.setdefault(p.object, set()).add(k)
+
+    def remove(self, k: tuple[str, str, str]) -> None:
+        self.by_key.pop(k, None)
+        for oid in (k[0], k[2]):
+            keys = self._of.get(oid)
+            if keys is not None:
+                keys.discard(k)
+                if not keys:
+                    del self._of[oid]
+
+    def ordered(self) -> tuple[Predicate, ...]:
+        return tuple(self.by_key[k] for k in sorted(self.by_key))

@@ -16,7 +16,8 @@ world frame is rotated must say where up is:
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from typing import Literal
 
 import numpy as np
 
@@ -87,3 +88,42 @@ def estimate_up(
         if best is None or len(pts) > best[0]:
             best = (len(pts), n)
     return None if best is None else best[1]
+
+
+Up = tuple[float, float, float]
+
+
+class UpTracker:
+    """A map's up axis as the mapper uses it: the configured one, or with ``"auto"`` the estimate from the map's
+    large objects (:func:`estimate_up`), refreshed every ``UP_REFRESH_FRAMES`` frames."""
+
+    def __init__(self, configured: Up | Literal["auto"]) -> None:
+        self.configured = configured
+        self.current: Up | None = None if configured == "auto" else configured
+        """The configured axis, or the latest estimate (None before the first with ``"auto"``)."""
+        self._frame: int | None = None
+
+    def at(self, frame_idx: int, T_world_cam: np.ndarray, clouds: Callable[[], Iterable[np.ndarray]]) -> Up:
+        """The axis for frame ``frame_idx``; ``clouds()`` gives the map's large objects' points when an
+        estimate is due (the camera's up stands in until a plane is found)."""
+        if self.configured != "auto":
+            return self.configured
+        if self._frame is None or frame_idx - self._frame >= UP_REFRESH_FRAMES:
+            cam = camera_up(T_world_cam)
+            est = estimate_up(clouds(), cam if self.current is None else np.asarray(self.current))
+            if est is not None:
+                self.current = (float(est[0]), float(est[1]), float(est[2]))
+            elif self.current is None:
+                self.current = (float(cam[0]), float(cam[1]), float(cam[2]))
+            self._frame = frame_idx
+        assert self.current is not None
+        return self.current
+
+    def without_estimate(self, T_world_cam: np.ndarray) -> Up:
+        """The axis without estimating: configured, else the latest estimate, else the camera's up."""
+        if self.configured != "auto":
+            return self.configured
+        if self.current is not None:
+            return self.current
+        cam = camera_up(T_world_cam)
+        return (float(cam[0]), float(cam[1]), float(cam[2]))
