@@ -79,7 +79,7 @@ def map_command(
     """
     from service.mapping.config import load_mapping_config
     from service.sources import SourceOptions
-    from service.worker import RetryPolicy, Worker, WorkerOptions, WorkerReport, build_pipeline, open_frames
+    from service.worker import WorkerOptions, open_frames
 
     configure_logging(log_level)
     options = WorkerOptions(
@@ -90,6 +90,23 @@ def map_command(
         stride=stride, start=start, end=end, depth_scale=depth_scale, option=option
     )
     source_frames = open_frames(source, follow=follow, options=source_options)
+    report = _run(source, source_frames, map_id, preset, config, mapping, options, connect_timeout)
+    typer.echo(report.summary())
+
+
+def _run(
+    source: str,
+    source_frames: Any,
+    map_id: str,
+    preset: str,
+    config: Path | None,
+    mapping: Any,
+    options: Any,
+    connect_timeout: float,
+) -> Any:
+    """Connect (failing after ``connect_timeout``), build the pipeline, run the worker; its report."""
+    from service.worker import RetryPolicy, Worker, WorkerReport, build_pipeline
+
     report = WorkerReport(map_id=map_id)
     # A wrong NEO4J_URI should say so within seconds, not after the store-outage budget of a running worker.
     connect = RetryPolicy(first_s=0.5, max_s=4.0, give_up_s=connect_timeout)
@@ -104,7 +121,7 @@ def map_command(
         )
         pipeline = build_pipeline(preset, config)
         Worker(runtime.store(), map_id, pipeline, mapping, options, report).run(source_frames)
-    typer.echo(report.summary())
+    return report
 
 
 log = logging.getLogger("service.worker")
