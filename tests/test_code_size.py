@@ -40,7 +40,7 @@ def test_no_function_is_longer_than_80_lines() -> None:
         f"{p.relative_to(SERVICE).as_posix()}:{name}": n for p in _modules() for name, n in _long_functions(p)
     }
     assert {k: v for k, v in found.items() if k not in LONG_FUNCTIONS} == {}
-    assert LONG_FUNCTIONS <= set(found), "an allowed long function got short: take it off LONG_FUNCTIONS"
+    assert set(found) >= LONG_FUNCTIONS, "an allowed long function got short: take it off LONG_FUNCTIONS"
 
 
 def test_no_module_is_longer_than_600_lines() -> None:
