@@ -89,7 +89,7 @@ class AgentTools:
             as_of, vec(box_min), vec(box_max), vec(near), radius, include_retired, skip, limit
         )
         with self.runtime.reader() as reader:
-            return views.objects_public(map_id, as_of, reader.objects(map_id, q))
+            return views.objects_public(map_id, q, reader.objects_page(map_id, q))
 
     def get_object(self, object_id: ObjectId) -> models.ObjectDetail:
         """One object: labels, kind, size, geometry, features, relations both ways, merges, observations."""

@@ -14,7 +14,7 @@ from fastapi import APIRouter, FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from neo4j import Driver
 
-from service.api import handlers, middleware
+from service.api import docs, handlers, middleware
 from service.api.console import routes as console
 from service.api.metrics import Metrics
 from service.api.security import KeyStore, KeyVerifier, check_startup, keys_file, reads_open
@@ -48,9 +48,11 @@ def create_app(
         version="0.1.0",
         description=(
             "Objects, open-vocabulary text queries, safe read-only Cypher for LLM agents, history and ingest "
-            "over a scene graph stored in Neo4j. Send API keys as 'Authorization: Bearer <key>'."
+            "over a scene graph stored in Neo4j. Send API keys as `Authorization: Bearer <key>` (the Authorize button)."
         ),
         lifespan=_lifespan(settings, text_encoder_factory),
+        docs_url=None,  # /docs and /redoc are served with local assets (service.api.docs)
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.runtime = (
@@ -64,6 +66,7 @@ def create_app(
     for router in routers():
         app.include_router(router)
     console.mount_assets(app)
+    docs.install(app)
     _add_middleware(app, settings)
     return app
 

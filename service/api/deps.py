@@ -6,7 +6,8 @@ import math
 from collections.abc import Callable, Iterator
 from typing import Annotated
 
-from fastapi import Depends, Request
+from fastapi import Depends, Request, Security
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from service.api.security import KeyVerifier, Role
 from service.config import Settings
@@ -78,10 +79,24 @@ def _bearer(request: Request) -> str | None:
     return token.strip()
 
 
-def require(role: Role) -> Callable[[Request], Role | None]:
+API_KEY = HTTPBearer(
+    scheme_name="APIKey",
+    bearerFormat="API key",
+    description=(
+        "An API key from `ssg keys add --role read|write|admin`, sent as `Authorization: Bearer <key>`. Reads need "
+        "a read key unless the API is bound to 127.0.0.1 with open reads; ingest needs write, /admin needs admin."
+    ),
+    auto_error=False,
+)
+"""The API-key scheme in the OpenAPI (the Authorize button of /docs); ``require`` checks the key itself."""
+
+
+def require(role: Role) -> Callable[..., Role | None]:
     """A dependency that admits requests carrying a key of at least ``role`` (or open reads)."""
 
-    def check(request: Request) -> Role | None:
+    def check(
+        request: Request, _: Annotated[HTTPAuthorizationCredentials | None, Security(API_KEY)] = None
+    ) -> Role | None:
         verifier: KeyVerifier = request.app.state.verifier
         token = _bearer(request)
         if token is None:

@@ -24,6 +24,24 @@ class ErrorBody(BaseModel):
     detail: str = Field(description="What was wrong and what was expected")
 
 
+_ERROR_MEANINGS: dict[int, str] = {
+    401: "no API key where one is needed, a malformed Authorization header, or an unknown or revoked key",
+    403: "the key's role is below the endpoint's (read < write < admin)",
+    404: "no such map, frame or object",
+    422: "invalid parameters or body (InvalidInput: the detail names each field and what was expected)",
+}
+
+
+def error_responses(*statuses: int, **meanings: str) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` for error statuses, each with the real body (``ErrorBody``).
+
+    ``meanings`` (``s404="no such map"``) replace the default description of a status.
+    """
+    return {
+        s: {"model": ErrorBody, "description": meanings.get(f"s{s}", _ERROR_MEANINGS[s])} for s in statuses
+    }
+
+
 class MapPublic(BaseModel):
     map_id: str
     name: str = ""
@@ -88,9 +106,14 @@ class ObjectPublic(ObjectLabels):
 
 
 class ObjectsPublic(BaseModel):
+    """One page of a map's objects: ``objects[0]`` is match number ``skip`` of ``total``."""
+
     map_id: str
     as_of: int | None = Field(default=None, description="frame index the list describes; null: now")
-    count: int
+    count: int = Field(description="objects on this page")
+    total: int = Field(description="objects the listing matches in all (every page)")
+    skip: int = Field(description="matches skipped before this page")
+    limit: int = Field(description="page size asked for; the next page starts at skip + count")
     objects: list[ObjectPublic]
 
 

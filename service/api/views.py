@@ -14,6 +14,8 @@ from service.store.models import (
     MapSummary,
     MergeEvent,
     ObjectDetail,
+    ObjectPage,
+    ObjectQuery,
     ObjectSummary,
 )
 
@@ -34,7 +36,13 @@ def map_public(info: MapInfo) -> models.MapPublic:
 def maps_public(maps: list[MapSummary]) -> models.MapsPublic:
     out = [
         models.MapPublic(
-            map_id=m.map_id, name=m.name, encoder=m.encoder, last_frame=m.last_frame, n_objects=m.n_objects
+            map_id=m.map_id,
+            name=m.name,
+            encoder=m.encoder,
+            semantic_dim=m.semantic_dim,
+            voxel_size=m.voxel_size,
+            last_frame=m.last_frame,
+            n_objects=m.n_objects,
         )
         for m in maps
     ]
@@ -64,9 +72,15 @@ def object_public(o: ObjectSummary) -> models.ObjectPublic:
     return models.ObjectPublic.model_validate(o).model_copy(update=labels_public(o.about))
 
 
-def objects_public(map_id: str, as_of: int | None, objects: list[ObjectSummary]) -> models.ObjectsPublic:
+def objects_public(map_id: str, q: ObjectQuery, page: ObjectPage) -> models.ObjectsPublic:
     return models.ObjectsPublic(
-        map_id=map_id, as_of=as_of, count=len(objects), objects=[object_public(o) for o in objects]
+        map_id=map_id,
+        as_of=q.as_of,
+        count=len(page.objects),
+        total=page.total,
+        skip=q.skip,
+        limit=q.limit,
+        objects=[object_public(o) for o in page.objects],
     )
 
 

@@ -43,6 +43,8 @@ class MapSummary:
     last_frame: int | None
     n_objects: int
     """Objects alive now (not merged into another)."""
+    semantic_dim: int | None = None
+    voxel_size: float | None = None
 
 
 @dataclass(frozen=True)
@@ -189,6 +191,14 @@ class ObjectSummary:
             n_voxels=len(s.voxels),
             distance=distance,
         )
+
+
+@dataclass(frozen=True)
+class ObjectPage:
+    """One page of an object listing and how many objects the listing matches in all."""
+
+    objects: list[ObjectSummary]
+    total: int
 
 
 @dataclass(frozen=True)

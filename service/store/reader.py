@@ -36,6 +36,7 @@ from service.store.models import (
     MergeEvent,
     ObjectDetail,
     ObjectEmbeddings,
+    ObjectPage,
     ObjectQuery,
     ObjectSnapshot,
     ObjectSummary,
@@ -145,6 +146,8 @@ class MapReader:
                 encoder=r["encoder"],
                 last_frame=r["last_frame"],
                 n_objects=int(r["n_objects"]),
+                semantic_dim=r["semantic_dim"],
+                voxel_size=r["voxel_size"],
             )
             for r in self._rows("store/list_maps")
         ]
@@ -180,6 +183,24 @@ class MapReader:
             found = self._rows("api/objects_list", **common)
         return [rows.object_summary(r) for r in found]
 
+    def objects_page(self, map_id: str, q: ObjectQuery) -> ObjectPage:
+        """``objects`` and how many objects the listing matches before paging (``total``). Raises NotFound."""
+        if q.as_of is not None:
+            matched = self._objects_as_of(map_id, dataclasses.replace(q, skip=0, limit=2**62))
+            return ObjectPage(objects=matched[q.skip : q.skip + q.limit], total=len(matched))
+        page = self.objects(map_id, q)
+        box, near = q.box, q.near
+        found = self._rows(
+            "api/objects_count",
+            map_id=map_id,
+            include_retired=q.include_retired,
+            lo=None if box is None else list(box.lo),
+            hi=None if box is None else list(box.hi),
+            center=None if near is None else list(near.center),
+            radius=None if near is None else float(near.radius),
+        )
+        return ObjectPage(objects=page, total=int(found[0]["n"]))
+
     def _objects_as_of(self, map_id: str, q: ObjectQuery) -> list[ObjectSummary]:
         out = [ObjectSummary.of(s) for s in self.objects_as_of(map_id, q.as_of)]
         if q.box is not None:
@@ -189,7 +210,7 @@ class MapReader:
             with_d = [(float(np.linalg.norm(np.asarray(o.centroid) - c)), o) for o in out]
             out = [
                 dataclasses.replace(o, distance=d)
-                for d, o in sorted(with_d, key=lambda t: (t[0], t[1].id))
+                for d, o in sorted(with_d, key=lambda t: (t[0], ObjectId.sort_key(t[1].id)))
                 if d <= q.near.radius
             ]
         return out[q.skip : q.skip + q.limit]

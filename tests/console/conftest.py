@@ -194,20 +194,24 @@ def console_map(driver: Any) -> ConsoleMap:
 
 
 def ensure_bundle() -> None:
-    """Build the console's script bundle when it is missing or older than its sources (as ./ssg.sh setup does),
-    so that a checkout tested without the set-up still tests the page it holds."""
+    """Build the console's script bundle and the docs' assets when missing or older than their sources (as
+    ./ssg.sh setup does), so that a checkout tested without the set-up still tests the pages it holds."""
     import subprocess
 
     from service.api.console.routes import BUNDLE
+    from service.api.docs import DOCS_ASSETS
 
     root = BUNDLE.parents[2]
     sources = [*root.joinpath("src").glob("*.js"), root / "package-lock.json", root / "build.mjs"]
-    if BUNDLE.is_file() and BUNDLE.stat().st_mtime >= max(p.stat().st_mtime for p in sources):
+    built = [BUNDLE, DOCS_ASSETS / "swagger-ui-bundle.js", DOCS_ASSETS / "redoc.standalone.js"]
+    newest = max(p.stat().st_mtime for p in sources)
+    if all(p.is_file() and p.stat().st_mtime >= newest for p in built):
         return
     npm = shutil.which("npm")
     if npm is None:
         pytest.fail("npm is not installed: run ./ssg.sh setup (it builds the console's bundle with npm)")
-    if not (root / "node_modules" / ".package-lock.json").is_file():
+    installed = root / "node_modules" / ".package-lock.json"
+    if not installed.is_file() or installed.stat().st_mtime < (root / "package-lock.json").stat().st_mtime:
         subprocess.run([npm, "ci", "--no-audit", "--no-fund", "--loglevel=error"], cwd=root, check=True)
     subprocess.run([npm, "run", "--silent", "build"], cwd=root, check=True)
 

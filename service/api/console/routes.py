@@ -37,7 +37,7 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
     422: {"model": api_models.ErrorBody, "description": "invalid parameters"},
 }
 
-router = APIRouter(tags=["console"], dependencies=[ReadAuth])
+router = APIRouter(tags=["console"], dependencies=[ReadAuth], responses=api_models.error_responses(401, 422))
 pages = APIRouter(include_in_schema=False)
 
 

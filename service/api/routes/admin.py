@@ -7,7 +7,9 @@ from fastapi import APIRouter, Request
 from service.api import models
 from service.api.deps import AdminAuth, SpoolDep
 
-router = APIRouter(prefix="/admin", tags=["admin"], dependencies=[AdminAuth])
+router = APIRouter(
+    prefix="/admin", tags=["admin"], dependencies=[AdminAuth], responses=models.error_responses(401, 403)
+)
 
 
 @router.get("/keys", summary="API keys (ids, names, roles; never the keys)")

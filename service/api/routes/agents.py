@@ -10,7 +10,7 @@ from service.api import models, queries
 from service.api.deps import ReadAuth, ReaderDep, RuntimeDep, SettingsDep
 from service.api.schema import compact_schema, full_schema, schema_limits
 
-router = APIRouter(tags=["agents"], dependencies=[ReadAuth])
+router = APIRouter(tags=["agents"], dependencies=[ReadAuth], responses=models.error_responses(401, 422))
 
 
 @router.get(

@@ -10,7 +10,7 @@ from service.api import models, views
 from service.api.deps import ReadAuth, ReaderDep
 from service.api.routes.maps import MapIdPath, ObjectIdPath
 
-router = APIRouter(tags=["history"], dependencies=[ReadAuth])
+router = APIRouter(tags=["history"], dependencies=[ReadAuth], responses=models.error_responses(401, 422))
 _ERRORS: dict[int | str, dict[str, Any]] = {
     404: {"model": models.ErrorBody, "description": "no such map, frame or object"}
 }

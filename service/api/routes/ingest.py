@@ -12,7 +12,7 @@ from service.api.ingest import build_frame
 from service.api.routes.maps import MapIdPath
 from service.errors import NotFound
 
-router = APIRouter(tags=["ingest"], dependencies=[WriteAuth])
+router = APIRouter(tags=["ingest"], dependencies=[WriteAuth], responses=models.error_responses(401, 403, 422))
 
 
 @router.post(

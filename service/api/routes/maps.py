@@ -11,7 +11,7 @@ from service.api.deps import ReadAuth, ReaderDep, parse_vec3
 from service.api.export import map_ply
 from service.spool import MAP_ID_PATTERN
 
-router = APIRouter(tags=["maps"], dependencies=[ReadAuth])
+router = APIRouter(tags=["maps"], dependencies=[ReadAuth], responses=models.error_responses(401, 422))
 _ERRORS: dict[int | str, dict[str, Any]] = {
     404: {"model": models.ErrorBody, "description": "no such map or object"},
     422: {"model": models.ErrorBody, "description": "invalid parameters"},
@@ -66,7 +66,7 @@ def list_objects(
         skip,
         limit,
     )
-    return views.objects_public(map_id, as_of, reader.objects(map_id, q))
+    return views.objects_public(map_id, q, reader.objects_page(map_id, q))
 
 
 @router.get(

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Request, Response
 
 from service.api.deps import ReadAuth, ReaderDep
-from service.api.models import ErrorBody
+from service.api.models import ErrorBody, error_responses
 
 router = APIRouter(tags=["operations"])
 
@@ -30,7 +30,7 @@ def ready(reader: ReaderDep) -> dict[str, str]:
     summary="Prometheus metrics: request latency, frames committed, worker lag",
     dependencies=[ReadAuth],
     response_class=Response,
-    responses={200: {"content": {"text/plain": {}}}},
+    responses={200: {"content": {"text/plain": {}}}, **error_responses(401)},
 )
 def metrics(request: Request) -> Response:
     return Response(request.app.state.metrics.render(), media_type="text/plain; version=0.0.4")

@@ -10,7 +10,7 @@ from service.api import models, queries
 from service.api.deps import EncodersDep, ReadAuth, ReaderDep
 from service.api.routes.maps import MapIdPath
 
-router = APIRouter(tags=["queries"], dependencies=[ReadAuth])
+router = APIRouter(tags=["queries"], dependencies=[ReadAuth], responses=models.error_responses(401, 422))
 _ERRORS: dict[int | str, dict[str, Any]] = {
     404: {"model": models.ErrorBody, "description": "no such map"},
     409: {"model": models.ErrorBody, "description": "the map's encoder has no matching text encoder here"},
