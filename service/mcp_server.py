@@ -12,7 +12,6 @@ loaded on a background thread at start, so the first text query does not pay for
 from __future__ import annotations
 
 import inspect
-import logging
 import threading
 import typing
 from collections.abc import Callable
@@ -25,8 +24,6 @@ from service.api import models, queries, views
 from service.api.schema import compact_schema, full_schema, schema_limits
 from service.errors import SSGError
 from service.runtime import Runtime
-
-log = logging.getLogger(__name__)
 
 MapId = Annotated[str, Field(min_length=1, max_length=200, description="map id, from list_maps")]
 ObjectId = Annotated[
@@ -199,20 +196,9 @@ class AgentTools:
             return full_schema(reader.introspect(), schema_limits(self.runtime.settings))
 
     def warm(self) -> list[str]:
-        """Load the text encoders of the database's maps (and embed one text with each); returns their names.
-
-        An encoder this process cannot load is logged and skipped: its maps' text queries will say why.
-        """
+        """Load the text encoders of the database's maps (``queries.warm_text_encoders``); returns their names."""
         with self.runtime.reader() as reader:
-            names = sorted({m.encoder for m in reader.list_maps() if m.encoder})
-        warmed = []
-        for name in names:
-            try:
-                self.runtime.text_encoders.get(name).encode_text(["warm-up"])
-                warmed.append(name)
-            except SSGError as exc:
-                log.warning("text encoder %s not warmed: %s", name, exc)
-        return warmed
+            return queries.warm_text_encoders(reader, self.runtime.text_encoders)
 
     def tools(self) -> tuple[Callable[..., Any], ...]:
         return (

@@ -14,7 +14,7 @@ from fastapi import APIRouter, FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from neo4j import Driver
 
-from service.api import docs, handlers, middleware
+from service.api import docs, handlers, middleware, queries
 from service.api.console import routes as console
 from service.api.metrics import Metrics
 from service.api.security import KeyStore, KeyVerifier, check_startup, keys_file, reads_open
@@ -90,6 +90,9 @@ def _lifespan(
         if app.state.runtime is None:
             owned = Runtime.open(settings, text_encoder_factory=text_encoder_factory)
             app.state.runtime = owned
+            # Before the first request is served: the first text query then does not wait for a model load.
+            with owned.reader() as reader:
+                queries.warm_text_encoders(reader, owned.text_encoders)
         try:
             yield
         finally:

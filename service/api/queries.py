@@ -6,6 +6,8 @@ Each takes the request's reader (``service.store.reader.MapReader``), the proces
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from service.api import models, views
@@ -16,6 +18,8 @@ from service.records import MapSpec
 from service.runtime import TextEncoders
 from service.store.models import Box, ObjectQuery, Sphere
 from service.store.reader import MapReader
+
+log = logging.getLogger(__name__)
 
 Vec3 = tuple[float, float, float]
 
@@ -85,6 +89,22 @@ def text_encoder_for_map(spec: MapSpec, encoders: TextEncoders) -> TextEncoder:
             f"{enc.dim}-d ones; expected equal dimensions"
         )
     return enc
+
+
+def warm_text_encoders(reader: MapReader, encoders: TextEncoders) -> list[str]:
+    """Load the text encoders of the database's maps and embed one text with each; returns their names.
+
+    An encoder this process cannot load is logged and skipped: its maps' text queries will say why.
+    """
+    names = sorted({m.encoder for m in reader.list_maps() if m.encoder})
+    warmed = []
+    for name in names:
+        try:
+            encoders.get(name).encode_text(["warm-up"])
+            warmed.append(name)
+        except Exception as exc:  # a warm-up never stops the server: the map's text queries will say why
+            log.warning("text encoder %s not warmed: %s", name, exc)
+    return warmed
 
 
 def text_query(
