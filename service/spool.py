@@ -7,12 +7,31 @@ nothing; the index is assigned under an exclusive ``flock`` on ``.lock`` so that
 hand out the same index. The worker reads frames in index order with :class:`SpoolSource` and calls
 :meth:`SpoolSource.ack` only after the frame's transaction committed, so a crash of the worker loses nothing:
 unacknowledged frames are read again on restart (the store's commit is idempotent per frame index).
+
+Dead letter: a frame the worker cannot map (perception or association raise on it, or its file is unreadable) is
+moved with its reason to ``<spool_dir>/<map_id>/dead-letter/`` (``<index:010d>.npz`` and ``<index:010d>.json``)
+by :meth:`SpoolSource.dead_letter`, so that the map goes on with the next frames and nothing is lost: moving the
+``.npz`` back into the map's directory queues it again.
+
+Idempotency: a frame put with an ``idempotency_key`` (the API's ``Idempotency-Key`` header) is stored once per
+(map, key). Under the map's lock the spool records the key in ``keys/<sha256 of the key>.json`` with the index
+it gives the frame and the frame's content digest, then writes the frame, then advances ``next_index``; the
+worker marks the record ``acked`` before it removes the frame. A retry of the same key finds the record and
+returns the first index (a retry with other content is a :class:`~service.errors.Conflict`); only when the first
+request died between the record and the frame is the frame written by the retry, at the same index unless another
+frame took it meanwhile. No index is used up by a crash, so a retried ingest numbers its frames as an
+uninterrupted one.
+Key records are kept for ``key_ttl_s`` (a day by default) and removed, with stale temporary files, by
+:meth:`Spool.clean` at the API's start.
 """
 
 from __future__ import annotations
 
 import contextlib
 import fcntl
+import hashlib
+import json
+import logging
 import os
 import re
 import time
@@ -23,14 +42,26 @@ from pathlib import Path
 
 import numpy as np
 
-from service.errors import InvalidInput, NotFound, Overloaded
+from service.errors import Conflict, InvalidInput, NotFound, Overloaded
 from service.records import Frame
+
+log = logging.getLogger(__name__)
 
 MAP_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,127}$"
 """Map ids the spool accepts: they name a directory, so no separators and no leading dot."""
 _MAP_ID = re.compile(MAP_ID_PATTERN)
 _FRAME_FILE = re.compile(r"^(\d{10})\.npz$")
+_REASON_FILE = re.compile(r"^(\d{10})\.json$")
 SPOOL_FORMAT_VERSION = 1
+DEAD_LETTER = "dead-letter"
+"""Sub-directory of a map's spool directory holding the frames the worker could not map."""
+KEYS = "keys"
+"""Sub-directory of a map's spool directory holding the idempotency-key records."""
+IDEMPOTENCY_KEY_PATTERN = r"^[\x21-\x7e]{1,128}$"
+"""Idempotency keys the spool accepts: 1-128 printable ASCII characters without spaces."""
+_IDEMPOTENCY_KEY = re.compile(IDEMPOTENCY_KEY_PATTERN)
+STALE_TMP_S = 3600.0
+"""A temporary file older than this is the remains of a crashed write (``Spool.clean`` removes it)."""
 
 
 def check_map_id(map_id: str) -> str:
@@ -55,25 +86,69 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+def check_idempotency_key(key: str) -> str:
+    """Return ``key`` when it is a valid idempotency key.
+
+    Raises:
+        InvalidInput: it is not 1-128 printable ASCII characters without spaces.
+    """
+    if not _IDEMPOTENCY_KEY.match(key):
+        raise InvalidInput(
+            f"Idempotency-Key {key[:40]!r} is not valid; expected 1-128 printable ASCII characters without spaces"
+        )
+    return key
+
+
 @dataclass(frozen=True)
 class SpoolStatus:
-    """Frames waiting per map (accepted, not yet acknowledged by the worker)."""
+    """Frames waiting per map (accepted, not yet acknowledged by the worker) and frames in dead letter."""
 
     pending: tuple[tuple[str, int], ...]
     """(map id, frames waiting), sorted by map id."""
+    dead_letter: tuple[tuple[str, int], ...] = ()
+    """(map id, frames in its dead-letter folder), sorted by map id, maps with none left out."""
 
     @property
     def total(self) -> int:
         return sum(n for _, n in self.pending)
 
 
+@dataclass(frozen=True)
+class DeadLetter:
+    """A frame the worker could not map, with why."""
+
+    map_id: str
+    frame_idx: int
+    reason: str
+    """The error's type and message."""
+    at: float
+    """When it was moved (Unix seconds)."""
+    path: Path
+    """The frame's file in the dead-letter folder."""
+
+
+@dataclass(frozen=True)
+class Accepted:
+    """What ``Spool.put`` did: the frame's index, and whether an earlier request with the same key stored it."""
+
+    frame_idx: int
+    duplicate: bool = False
+
+
 class Spool:
     """Writer side of the spool (the API), bounded by ``max_frames`` waiting frames over all maps."""
 
-    def __init__(self, spool_dir: Path, max_frames: int = 256, retry_after_s: float = 2.0) -> None:
+    def __init__(
+        self,
+        spool_dir: Path,
+        max_frames: int = 256,
+        retry_after_s: float = 2.0,
+        key_ttl_s: float = 86_400.0,
+    ) -> None:
         self.spool_dir = Path(spool_dir)
         self.max_frames = max_frames
         self.retry_after_s = retry_after_s
+        self.key_ttl_s = key_ttl_s
 
     def map_dir(self, map_id: str) -> Path:
         return self.spool_dir / check_map_id(map_id)
@@ -82,25 +157,62 @@ class Spool:
         """Frames waiting per map."""
         if not self.spool_dir.is_dir():
             return SpoolStatus(pending=())
-        out = []
+        out, dead = [], []
         for d in sorted(self.spool_dir.iterdir()):
             if d.is_dir() and _MAP_ID.match(d.name):
                 out.append((d.name, len(pending_indices(d))))
-        return SpoolStatus(pending=tuple(out))
+                n_dead = len(_dead_indices(d))
+                if n_dead:
+                    dead.append((d.name, n_dead))
+        return SpoolStatus(pending=tuple(out), dead_letter=tuple(dead))
 
-    def put(self, map_id: str, frame: Frame, *, min_index: int = 0) -> int:
-        """Store ``frame`` durably and return the index it was given (its own ``index`` is ignored).
+    def dead_letters(self, map_id: str | None = None) -> list[DeadLetter]:
+        """The frames in dead letter (of one map, or of all), by map id and frame index."""
+        if map_id is not None:
+            dirs = [self.map_dir(map_id)]
+        elif self.spool_dir.is_dir():
+            dirs = [d for d in sorted(self.spool_dir.iterdir()) if d.is_dir() and _MAP_ID.match(d.name)]
+        else:
+            dirs = []
+        return [entry for d in dirs for entry in _dead_letters(d)]
+
+    def put(
+        self, map_id: str, frame: Frame, *, min_index: int = 0, idempotency_key: str | None = None
+    ) -> Accepted:
+        """Store ``frame`` durably and return the index it was given (its own ``frame_idx`` is ignored).
 
         Indices increase per map and are never reused, also after the worker acknowledged and removed frames;
-        ``min_index`` lifts the next index above frames the map already has in the store.
+        ``min_index`` lifts the next index above frames the map already has in the store. With
+        ``idempotency_key``, a frame already stored under that key is not stored again (the module docstring).
 
         Raises:
             Overloaded: ``max_frames`` frames are already waiting (``retry_after_s`` says when to retry).
-            InvalidInput: the map id is not valid.
+            InvalidInput: the map id or the key is not valid.
+            Conflict: the key was used for a frame with other content.
         """
         d = self.map_dir(map_id)
         d.mkdir(parents=True, exist_ok=True)
+        key = None if idempotency_key is None else check_idempotency_key(idempotency_key)
+        digest = _frame_digest(frame) if key is not None else ""
         with _locked(d):
+            if key is not None:
+                record = _read_key(d, key)
+                if record is not None:
+                    if record["digest"] != digest:
+                        raise Conflict(
+                            f"Idempotency-Key {key[:40]!r} of map {map_id} was used for frame {record['index']} "
+                            "with other content; expected a new key for a new frame"
+                        )
+                    frame_idx = int(record["index"])
+                    written = (
+                        record.get("state") == "acked"
+                        or (d / f"{frame_idx:010d}.npz").exists()
+                        or (d / DEAD_LETTER / f"{frame_idx:010d}.npz").exists()
+                    )
+                    if written:
+                        return Accepted(frame_idx=frame_idx, duplicate=True)
+                    # Else the first request died after recording the key, before the frame: store it now (at
+                    # the same index unless another frame took it meanwhile).
             waiting = self.status().total
             if waiting >= self.max_frames:
                 raise Overloaded(
@@ -109,11 +221,41 @@ class Spool:
                     retry_after_s=self.retry_after_s,
                 )
             existing = pending_indices(d)
-            counter = _read_counter(d)
-            frame_idx = max(counter, min_index, (existing[-1] + 1) if existing else 0)
-            _write_frame(d, frame_idx, frame)
+            frame_idx = max(_read_counter(d), min_index, (existing[-1] + 1) if existing else 0)
+            if key is not None:
+                # The record first: a crash after it leaves a key whose frame is missing, which a retry repairs.
+                _write_key(d, key, {"key": key, "index": frame_idx, "digest": digest, "state": "stored"})
+            _write_frame(d, frame_idx, frame, key or "")
             _write_counter(d, frame_idx + 1)
-        return frame_idx
+        return Accepted(frame_idx=frame_idx)
+
+    def clean(self, now: float | None = None) -> int:
+        """Remove temporary files of crashed writes (older than ``STALE_TMP_S``) and key records older than
+        ``key_ttl_s``; returns how many files went. The API calls it at start."""
+        now = time.time() if now is None else now
+        removed = 0
+        if not self.spool_dir.is_dir():
+            return 0
+        for d in self.spool_dir.iterdir():
+            if not (d.is_dir() and _MAP_ID.match(d.name)):
+                continue
+            for sub in (d, d / KEYS, d / DEAD_LETTER):
+                for p in sub.iterdir() if sub.is_dir() else ():
+                    if p.name.startswith(".tmp-"):
+                        max_age = STALE_TMP_S
+                    elif sub.name == KEYS:
+                        max_age = self.key_ttl_s
+                    else:
+                        continue
+                    with contextlib.suppress(FileNotFoundError):
+                        if p.is_file() and now - p.stat().st_mtime > max_age:
+                            p.unlink()
+                            removed += 1
+        if removed:
+            log.info(
+                "spool %s: removed %d stale temporary files and expired key records", self.spool_dir, removed
+            )
+        return removed
 
 
 @contextlib.contextmanager
@@ -147,7 +289,36 @@ def _write_counter(d: Path, value: int) -> None:
     _atomic_write(d / "next_index", f"{value}\n".encode())
 
 
-def _write_frame(d: Path, frame_idx: int, frame: Frame) -> None:
+def _key_path(d: Path, key: str) -> Path:
+    return d / KEYS / f"{hashlib.sha256(key.encode()).hexdigest()}.json"
+
+
+def _read_key(d: Path, key: str) -> dict | None:
+    try:
+        record = json.loads(_key_path(d, key).read_text())
+    except (FileNotFoundError, ValueError):
+        return None
+    return record if isinstance(record, dict) and record.get("key") == key else None
+
+
+def _write_key(d: Path, key: str, record: dict) -> None:
+    path = _key_path(d, key)
+    path.parent.mkdir(exist_ok=True)
+    _atomic_write(path, json.dumps(record).encode())
+
+
+def _frame_digest(frame: Frame) -> str:
+    """SHA-256 over what a frame holds (images, calibration, pose, timestamp)."""
+    h = hashlib.sha256()
+    for arr in (frame.rgb, frame.depth, frame.K, frame.T_world_cam):
+        a = np.ascontiguousarray(arr)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    h.update(np.float64(frame.timestamp).tobytes())
+    return h.hexdigest()
+
+
+def _write_frame(d: Path, frame_idx: int, frame: Frame, key: str = "") -> None:
     import io
 
     buf = io.BytesIO()
@@ -155,6 +326,7 @@ def _write_frame(d: Path, frame_idx: int, frame: Frame) -> None:
         buf,
         version=np.int64(SPOOL_FORMAT_VERSION),
         index=np.int64(frame_idx),
+        idempotency_key=np.str_(key),
         timestamp=np.float64(frame.timestamp),
         rgb=np.ascontiguousarray(frame.rgb, dtype=np.uint8),
         depth=np.ascontiguousarray(frame.depth, dtype=np.float32),
@@ -169,6 +341,41 @@ def pending_indices(d: Path) -> list[int]:
     if not d.is_dir():
         return []
     return sorted(int(m.group(1)) for p in d.iterdir() if (m := _FRAME_FILE.match(p.name)))
+
+
+def _dead_indices(d: Path) -> list[int]:
+    dl = d / DEAD_LETTER
+    if not dl.is_dir():
+        return []
+    return sorted(int(m.group(1)) for p in dl.iterdir() if (m := _REASON_FILE.match(p.name)))
+
+
+def _dead_letters(d: Path) -> list[DeadLetter]:
+    out = []
+    for i in _dead_indices(d):
+        try:
+            info = json.loads((d / DEAD_LETTER / f"{i:010d}.json").read_text())
+        except (FileNotFoundError, ValueError):
+            continue
+        out.append(
+            DeadLetter(
+                map_id=d.name,
+                frame_idx=i,
+                reason=str(info.get("reason", "")),
+                at=float(info.get("at", 0.0)),
+                path=d / DEAD_LETTER / f"{i:010d}.npz",
+            )
+        )
+    return out
+
+
+def _read_key_of(path: Path) -> str:
+    """The idempotency key a spooled frame was put with ("" for none or an unreadable file)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return str(z["idempotency_key"]) if "idempotency_key" in z.files else ""
+    except (OSError, KeyError, ValueError):
+        return ""
 
 
 def read_frame(path: Path) -> Frame:
@@ -212,6 +419,8 @@ class SpoolSource:
     ) -> None:
         self.dir = Path(spool_dir) / check_map_id(map_id)
         self.map_id = map_id
+        self.dead_lettered = 0
+        """Frames this source moved to dead letter (unreadable files and those the worker gave up on)."""
         self.follow = follow
         self.poll_s = poll_s
         self.idle_timeout_s = idle_timeout_s
@@ -233,7 +442,12 @@ class SpoolSource:
                 path = self.dir / f"{i:010d}.npz"
                 if not path.exists():  # acknowledged meanwhile by another reader
                     continue
-                frame = read_frame(path)
+                try:
+                    frame = read_frame(path)
+                except InvalidInput as exc:
+                    self.dead_letter(i, str(exc))
+                    last = i
+                    continue
                 last = i
                 idle_since = time.monotonic()
                 yield frame
@@ -245,8 +459,36 @@ class SpoolSource:
                 time.sleep(self.poll_s)
 
     def ack(self, frame_idx: int) -> None:
-        """Remove frame ``index`` from the spool; call only after its commit succeeded (idempotent)."""
+        """Remove frame ``frame_idx`` from the spool; call only after its commit succeeded (idempotent).
+
+        A frame put with an idempotency key has its key record marked ``acked`` first, so that a late retry of
+        the same key is still recognised once the frame is gone.
+        """
         path = self.dir / f"{frame_idx:010d}.npz"
+        key = _read_key_of(path) if path.exists() else ""
+        if key:
+            record = _read_key(self.dir, key)
+            if record is not None and record.get("state") != "acked":
+                _write_key(self.dir, key, {**record, "state": "acked"})
         with contextlib.suppress(FileNotFoundError):
             path.unlink()
             _fsync_dir(self.dir)
+
+    def dead_letter(self, frame_idx: int, reason: str) -> Path:
+        """Move frame ``frame_idx`` with ``reason`` to the map's dead-letter folder; returns where it went.
+
+        The reason is written first, then the frame moved by a rename (one file system), so a crash in between
+        leaves the frame in the spool, where it is read and moved again.
+        """
+        dl = self.dir / DEAD_LETTER
+        dl.mkdir(exist_ok=True)
+        info = {"map_id": self.map_id, "index": frame_idx, "reason": reason, "at": time.time()}
+        _atomic_write(dl / f"{frame_idx:010d}.json", json.dumps(info, indent=1).encode())
+        target = dl / f"{frame_idx:010d}.npz"
+        with contextlib.suppress(FileNotFoundError):
+            os.replace(self.dir / f"{frame_idx:010d}.npz", target)
+            _fsync_dir(dl)
+            _fsync_dir(self.dir)
+        self.dead_lettered += 1
+        log.error("map %s: frame %d moved to dead letter %s: %s", self.map_id, frame_idx, target, reason)
+        return target

@@ -41,6 +41,23 @@ from service.store.indexer import EmbeddingIndexer
 T = TypeVar("T")
 log = logging.getLogger(__name__)
 
+MAX_CONSECUTIVE_POISON = 5
+"""Frames in a row that fail in perception or association before the worker stops instead of moving more to
+dead letter: so many in a row point at the worker (a model, a setting), not at the frames."""
+
+
+class PoisonFrame(InvalidInput):
+    """A frame that fails deterministically in the worker (perception, association, or a malformed delta).
+
+    Retrying it gives the same error, so a source with a dead-letter folder (the spool) moves it there and the map
+    goes on; any other source stops with the cause.
+    """
+
+    def __init__(self, frame_idx: int, cause: BaseException) -> None:
+        self.frame_idx = frame_idx
+        self.reason = f"{type(cause).__name__}: {cause}"
+        super().__init__(f"frame {frame_idx} cannot be mapped: {self.reason}")
+
 
 class FramePipeline(Protocol):
     """What the worker needs of the perception pipeline (``service.pipeline.pipeline.Pipeline``)."""
@@ -90,7 +107,11 @@ class WorkerReport:
     """Frames at or before the last committed index (already in the map)."""
     commits_already_applied: int = 0
     """Commits answered "already applied" (a retried commit whose first try had landed)."""
+    frames_dead_lettered: int = 0
+    """Frames moved to the spool's dead-letter folder (``PoisonFrame``)."""
     retries: int = 0
+    """Retries of store calls: the worker's own (backoff while Neo4j is away) and the driver's inside a commit's
+    managed transaction (``CommitResult.attempts`` - 1)."""
     objects: int = 0
     last_frame: int | None = None
     elapsed_s: float = 0.0
@@ -112,7 +133,9 @@ class WorkerReport:
         return (
             f"map {self.map_id}: {self.frames_committed} frames committed, {self.frames_skipped} already in the map, "
             f"{self.objects} objects, last frame {self.last_frame}, {self.frames_per_s():.2f} frames/s, "
-            f"backend p50 {p(50):.1f} ms p95 {p(95):.1f} ms, {self.retries} retries"
+            f"backend p50 {p(50):.1f} ms p95 {p(95):.1f} ms, "
+            + (f"{self.frames_dead_lettered} frames to dead letter, " if self.frames_dead_lettered else "")
+            + f"{self.retries} retries"
         )
 
 
@@ -349,6 +372,8 @@ class Worker:
         owner = self.options.owner or default_owner()
         self.lease = _Lease(store, map_id, owner, self.options.lease_ttl_s, self.policy, self.report)
         self.mapper: Mapper | None = None
+        self._spec: MapSpec | None = None
+        self._vocab: Vocabulary | None = None
         self.committed: int | None = None
         self._indexer: EmbeddingIndexer | None = None
         self._views = BestViews()
@@ -392,12 +417,11 @@ class Worker:
             voxel_size=float(pipe.voxel_size),
             name=self.name,
         )
-        spec = self._retry(lambda: self.store.ensure_map(spec), "ensure_map")
+        self._spec = self._retry(lambda: self.store.ensure_map(spec), "ensure_map")
         self.lease.acquire(lease_wait_s)
         try:
-            state = self._retry(lambda: self.store.load_state(self.map_id), "load_state")
-            self.mapper = Mapper(spec, self.mapping, state, vocabulary=self._vocabulary())
-            self.committed = state.last_frame
+            self._vocab = self._vocabulary()
+            self._rehydrate()
             self._views = BestViews(
                 self._retry(lambda: self.store.thumbnail_scores(self.map_id), "thumbnails")
             )
@@ -420,6 +444,13 @@ class Worker:
             return None
         return vocabulary_from_config(self.mapping.labels, self.pipeline.text_encoder().encode_text)
 
+    def _rehydrate(self) -> None:
+        """The mapper from the stored map alone (its last committed frame)."""
+        assert self._spec is not None
+        state = self._retry(lambda: self.store.load_state(self.map_id), "load_state")
+        self.mapper = Mapper(self._spec, self.mapping, state, vocabulary=self._vocab)
+        self.committed = state.last_frame
+
     def step(self, frame: Frame) -> bool:
         """Map and commit one frame; returns False for a frame already in the map (skipped)."""
         assert self.mapper is not None and self._indexer is not None, "open the worker first"
@@ -428,13 +459,21 @@ class Worker:
         if self.committed is not None and frame.frame_idx <= self.committed:
             report.frames_skipped += 1
             return False
-        local = self.pipeline.process(frame)
-        t0 = time.perf_counter()
-        delta = self.mapper.integrate(local)
-        t1 = time.perf_counter()
-        self.lease.keep()
-        result = self._commit(delta)
+        try:
+            local = self.pipeline.process(frame)
+            t0 = time.perf_counter()
+            delta = self.mapper.integrate(local)
+            t1 = time.perf_counter()
+            self.lease.keep()
+            result = self._commit(delta)
+        except (*_transient_errors(), LeaseHeld, Conflict, MemoryError):
+            raise
+        except (InvalidInput, ValueError, ArithmeticError, IndexError, TypeError, RuntimeError) as exc:
+            # The mapper may hold part of this frame's change: rebuild it from the store, which holds none of it.
+            self._rehydrate()
+            raise PoisonFrame(frame.frame_idx, exc) from exc
         t2 = time.perf_counter()
+        report.retries += max(result.attempts - 1, 0)
         if result.applied:
             self._indexer.queued(result.embeddings_queued)
         else:
@@ -481,7 +520,11 @@ class Worker:
             )
 
     def _drive(self, frames: Iterable[Frame]) -> None:
-        """Step over the source (up to ``options.frames``), acknowledging each frame once it is in the map."""
+        """Step over the source (up to ``options.frames``), acknowledging each frame once it is in the map.
+
+        A ``PoisonFrame`` goes to the source's dead-letter folder when it has one (the spool) and the run goes on;
+        ``MAX_CONSECUTIVE_POISON`` of them in a row, or one from a source without a dead-letter folder, stop it.
+        """
         limit, on_commit = self.options.frames, self.options.on_commit
         total = len(frames) if hasattr(frames, "__len__") else None  # type: ignore[arg-type]
         if limit is not None:
@@ -489,9 +532,17 @@ class Worker:
         bar = _progress(self.options.progress, total)
         bar_shown = not bar.disable
         t0 = time.monotonic()
+        in_a_row = 0
         try:
             for frame in _take(self._read(frames), limit):
-                committed = self.step(frame)
+                try:
+                    committed = self.step(frame)
+                except PoisonFrame as poison:
+                    in_a_row += 1
+                    self._dead_letter(frames, poison, in_a_row)
+                    bar.update(1)
+                    continue
+                in_a_row = 0
                 _ack(frames, frame.frame_idx)
                 if committed:
                     bar.set_postfix(objects=self.report.objects, frame=frame.frame_idx, refresh=False)
@@ -530,6 +581,18 @@ class Worker:
                     "command resumes from there (fix the frame's files, or pass --start past it)"
                 ) from exc
             yield frame
+
+    def _dead_letter(self, frames: Iterable[Frame], poison: PoisonFrame, in_a_row: int) -> None:
+        """Move a poison frame to the source's dead-letter folder, or stop the run (see ``_drive``)."""
+        dead_letter = getattr(frames, "dead_letter", None)
+        if dead_letter is None:
+            # A file the user gave: stop with what is wrong with it (its own traceback).
+            raise (poison.__cause__ or poison) from None
+        if in_a_row >= MAX_CONSECUTIVE_POISON:
+            raise PoisonFrame(poison.frame_idx, poison.__cause__ or poison) from poison.__cause__
+        dead_letter(poison.frame_idx, poison.reason)
+        self.report.frames_dead_lettered += 1
+        log.error("map %s: %s; moved to dead letter, going on", self.map_id, poison)
 
     def close(self) -> None:
         """Drain the indexer, record the final counts, give the lease back."""

@@ -87,6 +87,7 @@ def _lifespan(
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         owned = None
+        app.state.spool.clean()  # temporary files of writes a crash cut short, expired idempotency keys
         if app.state.runtime is None:
             owned = Runtime.open(settings, text_encoder_factory=text_encoder_factory)
             app.state.runtime = owned
@@ -110,7 +111,7 @@ def _add_middleware(app: FastAPI, settings: Settings) -> None:
         app.add_middleware(
             CORSMiddleware,
             allow_origins=settings.api.cors_origins,
-            allow_methods=["GET", "POST"],
-            allow_headers=["Authorization", "Content-Type"],
+            allow_methods=["GET", "POST", "DELETE"],
+            allow_headers=["Authorization", "Content-Type", "Idempotency-Key"],
         )
     middleware.install_timing(app)

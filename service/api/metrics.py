@@ -25,9 +25,18 @@ class _StateCollector(Collector):
             "Frames accepted into the spool and not yet committed by the worker",
             labels=["map_id"],
         )
-        for map_id, n in self.app.state.spool.status().pending:
+        status = self.app.state.spool.status()
+        for map_id, n in status.pending:
             lag.add_metric([map_id], n)
         yield lag
+        dead = GaugeMetricFamily(
+            "ssg_dead_letter_frames",
+            "Frames the worker could not map, moved to the spool's dead-letter folder",
+            labels=["map_id"],
+        )
+        for map_id, n in status.dead_letter:
+            dead.add_metric([map_id], n)
+        yield dead
         committed = GaugeMetricFamily(
             "ssg_frames_committed", "Frames committed to the graph", labels=["map_id"]
         )

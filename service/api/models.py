@@ -368,6 +368,10 @@ class FrameAccepted(BaseModel):
     width: int
     height: int
     spooled: int = Field(description="frames of this map waiting for the worker")
+    duplicate: bool = Field(
+        default=False,
+        description="true when an earlier request with the same Idempotency-Key stored this frame (not stored again)",
+    )
 
 
 class MergePublic(BaseModel):
@@ -464,7 +468,20 @@ class KeyPublic(BaseModel):
     revoked_at: float | None = None
 
 
+class DeadLetterPublic(BaseModel):
+    map_id: str
+    frame_idx: int
+    reason: str = Field(description="why the worker could not map the frame (the error's type and message)")
+    at: float = Field(description="when it was moved, Unix seconds")
+    path: str = Field(
+        description="the frame's file in the dead-letter folder (move it back to queue it again)"
+    )
+
+
 class SpoolPublic(BaseModel):
     pending: dict[str, int]
     total: int
     max_frames: int
+    dead_letter: list[DeadLetterPublic] = Field(
+        default_factory=list, description="frames the worker could not map, with why (the first 1000)"
+    )

@@ -31,6 +31,9 @@ class CommitResult:
     ``statements`` (the commit's Cypher statements, round trips included) and ``commit`` (the rest: the
     session, BEGIN, and COMMIT, in which the server writes its log and applies the change to the store and
     its indexes)."""
+    attempts: int = 1
+    """Times the driver ran the commit's transaction function: more than 1 when it retried a transient failure
+    (a deadlock, a leader switch, a connection lost before the commit) inside ``execute_write``."""
 
 
 @dataclass(frozen=True)

@@ -171,12 +171,14 @@ class MapStore:
         t0 = time.perf_counter()  # after the spec lookup (a read, once per map): not part of the commit
         plan = commit.plan_commit(map_id, spec, delta)
         t1 = time.perf_counter()
+        attempts = [0]
         with self._session() as session:
-            result, statements_ms = session.execute_write(self._timed_commit_tx, plan, lease_owner)
+            result, statements_ms = session.execute_write(self._timed_commit_tx, plan, lease_owner, attempts)
         total_ms = (time.perf_counter() - t0) * 1e3
         plan_ms = (t1 - t0) * 1e3
         return dataclasses.replace(
             result,
+            attempts=attempts[0],
             timings_ms=(
                 ("plan", plan_ms),
                 ("statements", statements_ms),
@@ -185,9 +187,11 @@ class MapStore:
         )
 
     def _timed_commit_tx(
-        self, tx: ManagedTransaction, plan: commit.CommitPlan, lease_owner: str | None
+        self, tx: ManagedTransaction, plan: commit.CommitPlan, lease_owner: str | None, attempts: list[int]
     ) -> tuple[CommitResult, float]:
-        """``commit.commit_tx`` and the time its statements took (of the attempt that committed)."""
+        """``commit.commit_tx`` and the time its statements took (of the attempt that committed); counts the
+        driver's attempts in ``attempts[0]``."""
+        attempts[0] += 1
         t = time.perf_counter()
         result = commit.commit_tx(tx, plan, lease_owner, self._fault_hook)
         return result, (time.perf_counter() - t) * 1e3

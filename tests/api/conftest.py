@@ -203,8 +203,12 @@ def seed_map(
 
 
 @pytest.fixture
-def seeded(driver: object, map_id: str) -> SeededMap:
-    return seed_map(driver, map_id)
+def seeded(driver: object, map_id: str) -> Iterator[SeededMap]:
+    """The seeded map, deleted after the test (it would otherwise stay in the shared database)."""
+    from service.store.writer import MapStore
+
+    yield seed_map(driver, map_id)
+    MapStore(driver).delete_map(map_id)  # type: ignore[arg-type]
 
 
 def make_settings(tmp_path: Path, **api: object) -> Settings:

@@ -67,7 +67,14 @@ def test_ingest_round_trip_png_and_npy(writer, tmp_path: Path, map_id: str, rgb_
         f"/maps/{map_id}/frames", **_parts(_png(rgb[:, :, ::-1]), _png(depth_mm), depth_scale="1000")
     )
     assert r.status_code == 202, r.text
-    assert r.json() == {"map_id": map_id, "frame_idx": 0, "width": W, "height": H, "spooled": 1}
+    assert r.json() == {
+        "map_id": map_id,
+        "frame_idx": 0,
+        "width": W,
+        "height": H,
+        "spooled": 1,
+        "duplicate": False,
+    }
     depth_m = (depth_mm / 1000.0).astype(np.float32)
     r = writer.post(f"/maps/{map_id}/frames", **_parts(_png(rgb[:, :, ::-1]), _npy(depth_m), "d.npy"))
     assert r.status_code == 202 and r.json()["frame_idx"] == 1
@@ -168,3 +175,29 @@ def test_ingest_chunked_upload_over_the_limit_is_413(driver, tmp_path: Path, map
     with TestClient(app) as c:
         r = c.post(f"/maps/{map_id}/frames", content=body(), headers=headers)
     assert r.status_code == 413 and r.json()["error"] == "PayloadTooLarge"
+
+
+def test_a_retried_frame_with_its_idempotency_key_is_stored_once(
+    writer, auth, tmp_path: Path, map_id: str, rgb_depth
+) -> None:
+    rgb, depth_mm = rgb_depth
+    parts = _parts(_png(rgb[:, :, ::-1]), _png(depth_mm), depth_scale="1000")
+    first = writer.post(f"/maps/{map_id}/frames", headers={"Idempotency-Key": "cam0-000001"}, **parts)
+    again = writer.post(f"/maps/{map_id}/frames", headers={"Idempotency-Key": "cam0-000001"}, **parts)
+    assert (first.status_code, again.status_code) == (202, 202)
+    assert (first.json()["frame_idx"], first.json()["duplicate"]) == (0, False)
+    assert (again.json()["frame_idx"], again.json()["duplicate"], again.json()["spooled"]) == (0, True, 1)
+    other = _parts(_png(rgb[:, :, ::-1]), _png(depth_mm), depth_scale="1000", timestamp="9.0")
+    r = writer.post(f"/maps/{map_id}/frames", headers={"Idempotency-Key": "cam0-000001"}, **other)
+    assert r.status_code == 409 and "other content" in r.json()["detail"]
+    r = writer.post(f"/maps/{map_id}/frames", headers={"Idempotency-Key": "a b"}, **parts)
+    assert r.status_code == 422 and "Idempotency-Key" in r.json()["detail"]
+    assert [f.frame_idx for f in SpoolSource(tmp_path / "spool", map_id)] == [0]
+    # A dead-lettered frame is listed by the admin spool endpoint and counted in /metrics.
+    SpoolSource(tmp_path / "spool", map_id).dead_letter(0, "ValueError: poison")
+    body = writer.get("/admin/spool", headers=auth["admin"]).json()
+    assert body["pending"] == {map_id: 0}
+    assert [(e["map_id"], e["frame_idx"], e["reason"]) for e in body["dead_letter"]] == [
+        (map_id, 0, "ValueError: poison")
+    ]
+    assert f'ssg_dead_letter_frames{{map_id="{map_id}"}} 1.0' in writer.get("/metrics").text

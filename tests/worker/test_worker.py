@@ -227,6 +227,26 @@ def test_commit_retries_lose_no_frame_and_commit_none_twice(driver: Any, map_id:
     assert state_diffs(_renamed(_store(driver).load_state(ref), ref, map_id), flaky.load_state(map_id)) == []
 
 
+@pytest.mark.neo4j
+def test_driver_retries_inside_a_commit_are_counted_in_the_summary(driver: Any, map_id: str) -> None:
+    from neo4j.exceptions import SessionExpired
+
+    store = _store(driver)
+    calls = {"n": 0}
+
+    def fail_twice(step: str) -> None:
+        # Mid-commit, the way a lost connection fails a managed transaction: the driver retries it itself.
+        calls["n"] += step == "segments"
+        if step == "segments" and calls["n"] in (2, 4):  # frame 1's first try and frame 2's first try
+            raise SessionExpired("connection lost mid-commit")
+
+    store._fault_hook = fail_twice
+    rep = _run(store, map_id, frames=4)
+    assert (rep.frames_committed, rep.retries) == (4, 2)
+    assert rep.summary().endswith(", 2 retries")
+    assert _frame_count(driver, map_id) == 4
+
+
 def test_with_retry_backs_off_exponentially_then_gives_up() -> None:
     from neo4j.exceptions import ServiceUnavailable
 

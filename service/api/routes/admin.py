@@ -22,7 +22,15 @@ def list_keys(request: Request) -> list[models.KeyPublic]:
     ]
 
 
-@router.get("/spool", summary="Frames waiting in the ingest spool per map")
+@router.get("/spool", summary="Frames waiting in the ingest spool per map, and those in dead letter")
 def spool_status(spool: SpoolDep) -> models.SpoolPublic:
     st = spool.status()
-    return models.SpoolPublic(pending=dict(st.pending), total=st.total, max_frames=spool.max_frames)
+    dead = [
+        models.DeadLetterPublic(
+            map_id=e.map_id, frame_idx=e.frame_idx, reason=e.reason, at=e.at, path=str(e.path)
+        )
+        for e in spool.dead_letters()[:1000]
+    ]
+    return models.SpoolPublic(
+        pending=dict(st.pending), total=st.total, max_frames=spool.max_frames, dead_letter=dead
+    )
