@@ -1,5 +1,5 @@
 # Production-style deployment for machines with a container engine:
-#   NEO4J_PASSWORD=... SSG_API_KEY_FILE=... docker compose up -d
+#   NEO4J_PASSWORD=... docker compose up -d        (keys: ssg keys add --role write -> ./var/api_keys.json)
 # Neo4j is the official 5.26 Community image; the API and the worker are built from the Dockerfile.
 # No default password is accepted: compose refuses to start without NEO4J_PASSWORD, and the service refuses
 # well-known passwords when SSG_ENV=production.
@@ -38,13 +38,15 @@ services:
       NEO4J_URI: bolt://neo4j:7687
       NEO4J_USER: neo4j
       NEO4J_PASSWORD: "${NEO4J_PASSWORD:?set NEO4J_PASSWORD}"
-      SSG_API__API_KEYS_FILE: /run/ssg/keys.json
-      SSG_API__SPOOL_DIR: /spool
+      # The one data directory (spool with its dead-letter folders); the keys file is mounted read-only beside it
+      # under the name `ssg keys add` writes on the host ($SSG_HOME/api_keys.json, ./var by default).
+      SSG_HOME: /var/lib/ssg
+      SSG_API__API_KEYS_FILE: /run/ssg/api_keys.json
     ports:
       - "127.0.0.1:8000:8000"
     volumes:
-      - spool:/spool
-      - ${SSG_API_KEY_FILE:-./var/keys.json}:/run/ssg/keys.json:ro
+      - ssg-home:/var/lib/ssg
+      - ${SSG_API_KEY_FILE:-./var/api_keys.json}:/run/ssg/api_keys.json:ro
     depends_on:
       neo4j:
         condition: service_healthy
@@ -63,11 +65,11 @@ services:
     command: ["ssg", "map", "--source", "spool:${SSG_MAP_ID:-default}", "--map-id", "${SSG_MAP_ID:-default}", "--follow"]
     environment: *ssg-env
     volumes:
-      - spool:/spool
+      - ssg-home:/var/lib/ssg
     depends_on:
       neo4j:
         condition: service_healthy
 
 volumes:
   neo4j-data:
-  spool:
+  ssg-home:

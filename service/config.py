@@ -3,6 +3,11 @@
 Neo4j connection settings honour the variable names that Neo4j's own tools use (``NEO4J_URI``,
 ``NEO4J_USER`` or ``NEO4J_USERNAME``, ``NEO4J_PASSWORD``, ``NEO4J_DATABASE``); everything else uses the ``SSG_``
 prefix with ``__`` for nesting (``SSG_API__PORT=9000``). Nothing happens at import time.
+
+One data directory, ``SSG_HOME`` (default: ``var/`` of the checkout), holds everything the service keeps on
+disk unless a setting moves one part elsewhere: ``api_keys.json`` (``SSG_API__API_KEYS_FILE``), ``spool/``
+with each map's dead-letter folder (``SSG_API__SPOOL_DIR``), ``neo4j/``, the local Neo4j's data
+(``SSG_LOCAL_NEO4J__DATA_DIR``), and ``demo/`` sequences.
 """
 
 from __future__ import annotations
@@ -10,14 +15,14 @@ from __future__ import annotations
 from functools import lru_cache
 from pathlib import Path
 
-from pydantic import AliasChoices, BaseModel, Field, SecretStr
+from pydantic import AliasChoices, BaseModel, Field, SecretStr, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 
 
-def default_state_dir() -> Path:
-    """Where the embedded default keeps its Neo4j data, spool and runs: ``./var`` of the checkout."""
+def default_home() -> Path:
+    """The data directory when ``SSG_HOME`` is not set: ``var/`` of the checkout."""
     return PROJECT_ROOT / "var"
 
 
@@ -48,8 +53,8 @@ class Neo4jSettings(BaseSettings):
 class LocalNeo4jSettings(BaseModel):
     """The project-owned Neo4j launched from Maven Central jars (``ssg neo4j start``)."""
 
-    data_dir: Path = Field(default_factory=lambda: default_state_dir() / "neo4j")
-    """Directory holding the database files, the pid file and the log."""
+    data_dir: Path = Field(default_factory=lambda: default_home() / "neo4j")
+    """Directory holding the database files, the pid file and the log (default: ``$SSG_HOME/neo4j``)."""
     bolt_port: int = 7687
     """Bolt port on 127.0.0.1."""
     heap: str = "2g"
@@ -70,7 +75,7 @@ class ApiSettings(BaseModel):
     open_reads: bool | None = None
     """Reads without a key. Default: true on loopback, false elsewhere."""
     api_keys_file: Path | None = None
-    """JSON file of hashed API keys with roles (written by ``ssg keys add``)."""
+    """JSON file of hashed API keys with roles (written by ``ssg keys add``; default: ``$SSG_HOME/api_keys.json``)."""
     cors_origins: list[str] = Field(default_factory=list)
     """Origins allowed by CORS; empty: CORS off."""
     cypher_timeout_s: float = 5.0
@@ -81,8 +86,9 @@ class ApiSettings(BaseModel):
     """Bytes of JSON rows one Cypher answer holds at most; past it fetching stops and the answer is an error."""
     cypher_concurrency: int = 4
     """Cypher queries running at once at most; more get 429 at once, so that /cypher cannot starve the API."""
-    spool_dir: Path = Field(default_factory=lambda: default_state_dir() / "spool")
-    """Durable ingest spool drained by the worker."""
+    spool_dir: Path = Field(default_factory=lambda: default_home() / "spool")
+    """Durable ingest spool drained by the worker, with each map's dead-letter folder (default:
+    ``$SSG_HOME/spool``)."""
     spool_max_frames: int = 256
     """Frames waiting in the spool at most before ingest answers 429."""
     max_upload_mb: float = 64.0
@@ -101,7 +107,9 @@ class ModelSettings(BaseModel):
 class Settings(BaseSettings):
     """All settings of the service."""
 
-    model_config = SettingsConfigDict(env_prefix="SSG_", env_nested_delimiter="__", extra="ignore")
+    model_config = SettingsConfigDict(
+        env_prefix="SSG_", env_nested_delimiter="__", extra="ignore", populate_by_name=True
+    )
 
     env: str = "development"
     """``development`` or ``production``; production refuses default or missing secrets."""
@@ -109,8 +117,17 @@ class Settings(BaseSettings):
     local_neo4j: LocalNeo4jSettings = Field(default_factory=LocalNeo4jSettings)
     api: ApiSettings = Field(default_factory=ApiSettings)
     models: ModelSettings = Field(default_factory=ModelSettings)
-    state_dir: Path = Field(default_factory=default_state_dir)
-    """Working directory of the embedded default (Neo4j data, spool, generated sequences)."""
+    home: Path = Field(default_factory=default_home, validation_alias="SSG_HOME")
+    """The one data directory (``SSG_HOME``): API keys, spool and dead letter, local Neo4j data, demo runs."""
+
+    @model_validator(mode="after")
+    def _parts_under_home(self) -> Settings:
+        """Put the parts not set on their own under ``home``."""
+        if "data_dir" not in self.local_neo4j.model_fields_set:
+            self.local_neo4j.data_dir = self.home / "neo4j"
+        if "spool_dir" not in self.api.model_fields_set:
+            self.api.spool_dir = self.home / "spool"
+        return self  # the key file: ``service.api.security.keys_file``
 
 
 WEAK_PASSWORDS = frozenset({"neo4j", "password", "changeme", "secret", "admin", "test"})

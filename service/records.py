@@ -110,6 +110,44 @@ class MapSpec:
     name: str = ""
 
 
+@dataclass(frozen=True)
+class SourceIdentity:
+    """The recording a map is made from (``service.sources.identity``), stored on its ``:Map`` node.
+
+    Two sources are the same recording when their format, the fingerprint of their first frames and their
+    intrinsics agree; the path may differ (a moved copy of the same data).
+    """
+
+    format: str
+    """``tum``, ``scannet``, ... (``service.sources.FORMATS``)."""
+    path: str
+    """Where it was read from (absolute)."""
+    fingerprint: str
+    """SHA-256 over the first frames' images, depth, pose and timestamp (``identity.FINGERPRINT_FRAMES``)."""
+    intrinsics: tuple[float, float, float, float]
+    """fx, fy, cx, cy of the first frame, pixels."""
+    size: tuple[int, int]
+    """Width and height of the first frame, pixels."""
+
+    def same_recording(self, other: SourceIdentity) -> bool:
+        return (
+            self.format == other.format
+            and self.fingerprint == other.fingerprint
+            and self.size == other.size
+            and all(
+                abs(a - b) <= 1e-6 * max(1.0, abs(a))
+                for a, b in zip(self.intrinsics, other.intrinsics, strict=True)
+            )
+        )
+
+    def describe(self) -> str:
+        fx, fy, cx, cy = self.intrinsics
+        return (
+            f"{self.format}:{self.path} (first frames {self.fingerprint[:12]}, {self.size[0]}x{self.size[1]}, "
+            f"fx {fx:g} fy {fy:g} cx {cx:g} cy {cy:g})"
+        )
+
+
 @dataclass(frozen=True, eq=False)
 class FrameInfo:
     """The frames-layer node of one frame (stored as ``:Frame.idx``)."""

@@ -34,7 +34,7 @@ from service.mapping.mapper import Mapper
 from service.pipeline.config import PRESETS
 from service.pipeline.protocols import TextEncoder
 from service.pipeline.thumbnails import BestViews
-from service.records import Frame, FrameDelta, LocalGraph, MapSpec
+from service.records import Frame, FrameDelta, LocalGraph, MapSpec, SourceIdentity
 from service.sources import SourceOptions
 from service.store.indexer import EmbeddingIndexer
 
@@ -334,6 +334,9 @@ class WorkerOptions:
     """When stderr is not a terminal, log a progress line every this many committed frames."""
     on_commit: Callable[[int], None] | None = None
     """Called with each committed frame index (tests use it to kill the process mid-run)."""
+    source: SourceIdentity | None = None
+    """The recording the frames come from (``service.sources.identity.identify``): recorded on a new map, and
+    a map made from another recording is refused (Conflict). None: not checked (the ingest spool)."""
 
     @property
     def lease_wait(self) -> float:
@@ -420,6 +423,9 @@ class Worker:
         self._spec = self._retry(lambda: self.store.ensure_map(spec), "ensure_map")
         self.lease.acquire(lease_wait_s)
         try:
+            source = self.options.source
+            if source is not None:
+                self._retry(lambda: self.store.claim_source(self.map_id, source), "source")
             self._vocab = self._vocabulary()
             self._rehydrate()
             self._views = BestViews(

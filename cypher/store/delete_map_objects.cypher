@@ -1,3 +1,5 @@
-// Delete every :Object of a map with its relationships, in batches (needs an auto-commit transaction).
+// Delete every :Object of a map with its relationships, $batch per transaction (needs an auto-commit
+// transaction); returns how many were deleted.
 MATCH (n:Object {map_id: $map_id})
-CALL (n) { DETACH DELETE n } IN TRANSACTIONS OF 2000 ROWS
+CALL (n) { DETACH DELETE n } IN TRANSACTIONS OF $batch ROWS
+RETURN count(*) AS deleted

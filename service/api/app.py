@@ -75,7 +75,7 @@ def routers() -> tuple[APIRouter, ...]:
     """The API's routers, in the order their routes are matched."""
     from service.api.routes import admin, agents, history, ingest, maps, ops, query
 
-    api = tuple(m.router for m in (ops, maps, query, agents, history, ingest, admin))
+    api = (*(m.router for m in (ops, maps, query, agents, history, ingest, admin)), admin.maps_router)
     return (*api, console.router, console.pages)
 
 

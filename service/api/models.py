@@ -468,6 +468,13 @@ class KeyPublic(BaseModel):
     revoked_at: float | None = None
 
 
+class MapDeletedPublic(BaseModel):
+    map_id: str
+    frames: int = Field(description="frames deleted")
+    segments: int = Field(description="segments (observations) deleted")
+    objects: int = Field(description="objects deleted, retired ones included")
+
+
 class DeadLetterPublic(BaseModel):
     map_id: str
     frame_idx: int

@@ -63,8 +63,8 @@ def hash_key(key: str) -> str:
 
 
 def keys_file(settings: Settings) -> Path:
-    """Where the keys live: ``api.api_keys_file`` or ``<state_dir>/api_keys.json``."""
-    return settings.api.api_keys_file or (settings.state_dir / "api_keys.json")
+    """Where the keys live: ``api.api_keys_file`` or ``$SSG_HOME/api_keys.json``."""
+    return settings.api.api_keys_file or (settings.home / "api_keys.json")
 
 
 class KeyStore:

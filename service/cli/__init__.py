@@ -16,6 +16,7 @@ from service.cli import demo as demo_cli
 from service.cli import eval as eval_cli
 from service.cli import inspect as inspect_cli
 from service.cli import map as map_cli
+from service.cli import maps as maps_cli
 from service.cli import neo4j as neo4j_cli
 from service.cli import pipeline as pipeline_cli
 from service.cli import sim as sim_cli
@@ -36,6 +37,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 app.add_typer(neo4j_cli.app, name="neo4j")
+app.add_typer(maps_cli.app, name="maps")
 bench_app = typer.Typer(
     help="Benchmarks: each prints a table and, with --json PATH, writes its figures.", no_args_is_help=True
 )

@@ -43,7 +43,7 @@ def demo(
     from service.worker import Worker, WorkerOptions, build_pipeline, open_frames
 
     settings = get_settings()
-    seq = settings.state_dir / "demo" / f"seed{seed}-f{frames}-{width}x{height}-n{noise}"
+    seq = settings.home / "demo" / f"seed{seed}-f{frames}-{width}x{height}-n{noise}"
     if not (seq / "meta.json").exists():
         typer.echo(f"[1/4] generating {frames} frames of scene {seed} into {seq}")
         t0 = time.monotonic()

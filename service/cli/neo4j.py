@@ -13,7 +13,7 @@ app = typer.Typer(
     help="Run the local Neo4j 5.26 engine on 127.0.0.1 (no container engine needed).", no_args_is_help=True
 )
 
-DataOpt = Annotated[Path | None, typer.Option("--data", help="Data directory (default: ./var/neo4j).")]
+DataOpt = Annotated[Path | None, typer.Option("--data", help="Data directory (default: $SSG_HOME/neo4j).")]
 
 
 @app.command()

@@ -37,6 +37,23 @@ class CommitResult:
 
 
 @dataclass(frozen=True)
+class MapDeletion:
+    """What ``MapStore.delete_map`` deleted."""
+
+    map_id: str
+    existed: bool
+    """Whether the ``:Map`` node was there."""
+    frames: int
+    segments: int
+    objects: int
+
+    def summary(self) -> str:
+        if not self.existed and not (self.frames or self.segments or self.objects):
+            return f"map {self.map_id}: no such map, nothing deleted"
+        return f"map {self.map_id} deleted: {self.frames} frames, {self.segments} segments, {self.objects} objects"
+
+
+@dataclass(frozen=True)
 class MapSummary:
     """One line of ``list_maps``."""
 

@@ -10,8 +10,10 @@ write: a map's spec, its last frame, and the working state a worker resumes from
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
+import uuid
 from collections.abc import Callable, Sequence
 from typing import TypeVar
 
@@ -20,9 +22,9 @@ from neo4j import Driver, ManagedTransaction, Record, Session
 import cypher
 from service.errors import Conflict, InvalidInput, LeaseHeld, NotFound
 from service.ids import ObjectId
-from service.records import PREDICATES, BestView, FrameDelta, MapSpec, MapState
+from service.records import PREDICATES, BestView, FrameDelta, MapSpec, MapState, SourceIdentity
 from service.store import commit, rows, schema
-from service.store.models import CommitResult, Lease
+from service.store.models import CommitResult, Lease, MapDeletion
 from service.store.reader import read_last_frame, read_spec
 
 T = TypeVar("T")
@@ -120,18 +122,71 @@ class MapStore:
         """Index of the last committed frame (None before the first). Raises NotFound."""
         return self._read(lambda tx: read_last_frame(tx, map_id))
 
-    def delete_map(self, map_id: str) -> bool:
-        """Delete a map with all its frames, segments and objects (batched, several transactions).
+    def delete_map(self, map_id: str, *, batch: int = 2000, owner: str | None = None) -> MapDeletion:
+        """Delete a map with all its frames, segments and objects, ``batch`` nodes per transaction.
 
-        Returns:
-            True when the map existed.
+        The deleter first takes the map's writer lease (as ``owner``, default a name of its own), so that a
+        live worker is refused (LeaseHeld) rather than deleted under, and no worker writes during the deletion.
+        An interrupted deletion leaves a part of the map; running it again deletes the rest.
+
+        Raises:
+            InvalidInput: ``batch`` is not a positive integer.
+            LeaseHeld: a live writer holds the map.
         """
+        if not isinstance(batch, int) or batch < 1:
+            raise InvalidInput(f"batch must be a positive integer, got {batch!r}")
+        with contextlib.suppress(NotFound):  # no :Map node: delete what a half-done deletion left
+            self.acquire_lease(map_id, owner or f"delete@{uuid.uuid4().hex[:8]}", ttl_s=600.0)
+        counts: dict[str, int] = {}
         with self._session() as session:
             for layer in ("segments", "objects", "frames"):
-                session.run(cypher.load(f"store/delete_map_{layer}"), map_id=map_id).consume()
+                rec = session.run(
+                    cypher.load(f"store/delete_map_{layer}"), map_id=map_id, batch=batch
+                ).single()
+                counts[layer] = int(rec["deleted"]) if rec is not None else 0
             rec = session.run(cypher.load("store/delete_map_node"), map_id=map_id).single()
         self._specs.pop(map_id, None)
-        return bool(rec and rec["existed"])
+        return MapDeletion(
+            map_id=map_id,
+            existed=bool(rec and rec["existed"]),
+            frames=counts["frames"],
+            segments=counts["segments"],
+            objects=counts["objects"],
+        )
+
+    def claim_source(self, map_id: str, source: SourceIdentity) -> SourceIdentity:
+        """Record the recording the map is made from (the first time) and check that ``source`` is it.
+
+        Raises:
+            NotFound: no such map.
+            Conflict: the map was made from another recording (the message names both).
+        """
+        params = {
+            "map_id": map_id,
+            "format": source.format,
+            "path": source.path,
+            "fingerprint": source.fingerprint,
+            "intrinsics": list(source.intrinsics),
+            "size": list(source.size),
+        }
+        text = cypher.load("store/claim_source")
+        rec = self._write(lambda tx: tx.run(text, params).single())
+        if rec is None:
+            raise NotFound(f"no map with id {map_id!r}")
+        stored = SourceIdentity(
+            format=rec["format"],
+            path=rec["path"],
+            fingerprint=rec["fingerprint"],
+            intrinsics=tuple(float(v) for v in rec["intrinsics"]),  # type: ignore[arg-type]
+            size=tuple(int(v) for v in rec["size"]),  # type: ignore[arg-type]
+        )
+        if not stored.same_recording(source):
+            raise Conflict(
+                f"map {map_id} was made from {stored.describe()}, but this source is {source.describe()}; "
+                f"expected the same recording: use another --map-id, or delete the map first "
+                f"(ssg maps delete {map_id})"
+            )
+        return stored
 
     def index_embeddings(self, map_id: str, limit: int = 1000) -> int:
         """Write the vector index's copy for up to ``limit`` of the map's queued objects; returns how many.

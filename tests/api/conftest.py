@@ -213,7 +213,7 @@ def seeded(driver: object, map_id: str) -> Iterator[SeededMap]:
 
 def make_settings(tmp_path: Path, **api: object) -> Settings:
     return Settings(
-        state_dir=tmp_path,
+        home=tmp_path,
         api=ApiSettings(spool_dir=tmp_path / "spool", api_keys_file=tmp_path / "keys.json", **api),
     )
 

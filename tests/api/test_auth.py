@@ -163,3 +163,18 @@ def test_store_down_is_503_and_health_stays_up(tmp_path: Path, monkeypatch) -> N
         assert r.status_code == 503
         assert "ssg_worker_lag_frames" in c.get("/metrics").text
     dead.close()
+
+
+def test_delete_map_needs_the_admin_role_and_reports_what_it_deleted(driver, client, auth, map_id) -> None:
+    from tests.api.conftest import seed_map
+
+    seed_map(driver, map_id)
+    assert client.delete(f"/maps/{map_id}").status_code == 401
+    for role in ("read", "write"):
+        assert client.delete(f"/maps/{map_id}", headers=auth[role]).status_code == 403
+    r = client.delete(f"/maps/{map_id}", headers=auth["admin"])
+    assert r.status_code == 200, r.text
+    assert r.json() == {"map_id": map_id, "frames": 3, "segments": 6, "objects": 5}
+    assert client.get(f"/maps/{map_id}").status_code == 404
+    r = client.delete(f"/maps/{map_id}", headers=auth["admin"])
+    assert r.status_code == 404 and "no map" in r.json()["detail"]

@@ -55,7 +55,7 @@ def test_a_page_open_during_a_live_ssg_map_run_shows_new_frames_without_reload(
         **os.environ,
         "NEO4J_URI": neo4j_server[0],
         "SSG_API__SPOOL_DIR": str(tmp_path / "spool"),
-        "SSG_STATE_DIR": str(tmp_path / "state"),
+        "SSG_HOME": str(tmp_path / "state"),
         "PYTHONPATH": str(repo_root),
         "OMP_NUM_THREADS": "1",
     }

@@ -64,3 +64,33 @@ def test_production_accepts_a_real_password_and_development_needs_none(
     monkeypatch.setenv("SSG_ENV", "development")
     monkeypatch.delenv("NEO4J_PASSWORD")
     check_production(Settings())
+
+
+def test_ssg_home_holds_keys_spool_and_local_neo4j_data_unless_one_is_moved(
+    monkeypatch: pytest.MonkeyPatch, tmp_path
+) -> None:
+    from service.api.security import keys_file
+    from service.config import PROJECT_ROOT
+
+    default = Settings()
+    assert default.home == PROJECT_ROOT / "var"
+    assert default.api.spool_dir == PROJECT_ROOT / "var" / "spool"
+    assert default.local_neo4j.data_dir == PROJECT_ROOT / "var" / "neo4j"
+    assert Settings(home=tmp_path / "h").api.spool_dir == tmp_path / "h" / "spool"
+    monkeypatch.setenv("SSG_HOME", str(tmp_path))
+    s = Settings()
+    assert (s.home, s.api.spool_dir, s.local_neo4j.data_dir, keys_file(s)) == (
+        tmp_path,
+        tmp_path / "spool",
+        tmp_path / "neo4j",
+        tmp_path / "api_keys.json",
+    )
+    monkeypatch.setenv("SSG_API__SPOOL_DIR", "/elsewhere/spool")
+    monkeypatch.setenv("SSG_LOCAL_NEO4J__DATA_DIR", "/elsewhere/neo4j")
+    monkeypatch.setenv("SSG_API__API_KEYS_FILE", "/elsewhere/keys.json")
+    s = Settings()
+    assert (str(s.api.spool_dir), str(s.local_neo4j.data_dir), str(keys_file(s))) == (
+        "/elsewhere/spool",
+        "/elsewhere/neo4j",
+        "/elsewhere/keys.json",
+    )

@@ -26,7 +26,7 @@ def test_demo_maps_a_generated_sequence_and_answers_queries(
     if auth:
         monkeypatch.setenv("NEO4J_USER", auth[0])
         monkeypatch.setenv("NEO4J_PASSWORD", auth[1])
-    monkeypatch.setenv("SSG_STATE_DIR", str(tmp_path))
+    monkeypatch.setenv("SSG_HOME", str(tmp_path))
     monkeypatch.setenv("SSG_API__SPOOL_DIR", str(tmp_path / "spool"))
     get_settings.cache_clear()
     try:

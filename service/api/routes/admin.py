@@ -5,11 +5,14 @@ from __future__ import annotations
 from fastapi import APIRouter, Request
 
 from service.api import models
-from service.api.deps import AdminAuth, SpoolDep
+from service.api.deps import AdminAuth, RuntimeDep, SpoolDep
+from service.api.routes.maps import MapIdPath
+from service.errors import NotFound
 
 router = APIRouter(
     prefix="/admin", tags=["admin"], dependencies=[AdminAuth], responses=models.error_responses(401, 403)
 )
+maps_router = APIRouter(tags=["admin"], dependencies=[AdminAuth], responses=models.error_responses(401, 403))
 
 
 @router.get("/keys", summary="API keys (ids, names, roles; never the keys)")
@@ -33,4 +36,21 @@ def spool_status(spool: SpoolDep) -> models.SpoolPublic:
     ]
     return models.SpoolPublic(
         pending=dict(st.pending), total=st.total, max_frames=spool.max_frames, dead_letter=dead
+    )
+
+
+@maps_router.delete(
+    "/maps/{map_id}",
+    summary="Delete a map with its frames, segments, objects and history, in batches; says what was deleted",
+    responses={
+        404: {"model": models.ErrorBody, "description": "no such map"},
+        409: {"model": models.ErrorBody, "description": "a live worker holds the map's writer lease"},
+    },
+)
+def delete_map(map_id: MapIdPath, runtime: RuntimeDep) -> models.MapDeletedPublic:
+    deleted = runtime.store().delete_map(map_id)
+    if not deleted.existed and not (deleted.frames or deleted.segments or deleted.objects):
+        raise NotFound(f"no map with id {map_id!r}")
+    return models.MapDeletedPublic(
+        map_id=map_id, frames=deleted.frames, segments=deleted.segments, objects=deleted.objects
     )
