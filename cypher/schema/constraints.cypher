@@ -9,4 +9,6 @@ CREATE INDEX frame_map_idx IF NOT EXISTS FOR (f:Frame) ON (f.map_id, f.idx);
 CREATE INDEX segment_map_frame IF NOT EXISTS FOR (s:Segment) ON (s.map_id, s.frame_idx);
 CREATE INDEX object_map IF NOT EXISTS FOR (o:Object) ON (o.map_id);
 CREATE INDEX object_map_first_frame IF NOT EXISTS FOR (o:Object) ON (o.map_id, o.first_frame);
+CREATE INDEX object_version_frame IF NOT EXISTS FOR (v:ObjectVersion) ON (v.object_id, v.frame_idx);
+CREATE INDEX object_version_map IF NOT EXISTS FOR (v:ObjectVersion) ON (v.map_id);
 CREATE POINT INDEX object_centroid IF NOT EXISTS FOR (o:Object) ON (o.centroid);

@@ -23,6 +23,9 @@ CALL () {
   UNWIND $commit.objects AS row
   MERGE (o:Object {id: row.id})
   SET o += row.props, o.centroid = point({x: row.cx, y: row.cy, z: row.cz})
+  // The object's state as of this frame, for "as of n" reads (store/object_states_as_of).
+  CREATE (v:ObjectVersion {object_id: row.id, frame_idx: row.props.updated_frame})
+  SET v += row.version
   // The vector-indexed copy of the exact embedding needs rewriting only when the object is new or the exact
   // embedding has drifted from it: cosine below EMBEDDING_REFRESH_COSINE, $commit.refresh_score = (1 + that) / 2.
   // The commit does not write it (an HNSW insert at commit time was the largest part of a commit): it queues

@@ -473,6 +473,7 @@ class MapDeletedPublic(BaseModel):
     frames: int = Field(description="frames deleted")
     segments: int = Field(description="segments (observations) deleted")
     objects: int = Field(description="objects deleted, retired ones included")
+    object_versions: int = Field(description="per-frame object states deleted (kept for as-of reads)")
 
 
 class DeadLetterPublic(BaseModel):

@@ -23,6 +23,7 @@ from service.cli import sim as sim_cli
 from service.cli.bench_api import bench_api
 from service.cli.bench_console import bench_console
 from service.cli.bench_encoders import bench_encoders
+from service.cli.bench_history import bench_history
 from service.cli.bench_mapping import bench_mapping
 from service.cli.bench_pipeline import bench_pipeline
 from service.cli.bench_predicates import bench_predicates
@@ -53,6 +54,7 @@ bench_app.command("encoders")(bench_encoders)
 bench_app.command("predicates")(bench_predicates)
 bench_app.command("console")(bench_console)
 bench_app.command("queries")(bench_queries)
+bench_app.command("history")(bench_history)
 app.command(name="demo")(demo_cli.demo)
 app.command(name="sim")(sim_cli.sim)
 app.command(name="inspect")(inspect_cli.inspect)

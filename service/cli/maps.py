@@ -24,6 +24,10 @@ def delete_map(
     map_id: Annotated[str, typer.Argument(help="The map to delete.")],
     yes: Annotated[bool, typer.Option("--yes", "-y", help="Do not ask for confirmation.")] = False,
     batch: Annotated[int, typer.Option("--batch", min=1, help="Nodes deleted per transaction.")] = 2000,
+    force: Annotated[
+        bool,
+        typer.Option("--force", help="Delete even while a writer's lease is live (a worker you stopped)."),
+    ] = False,
 ) -> None:
     """Delete a map: its frames, segments, objects, predicates and history (refused while a worker writes it).
 
@@ -36,7 +40,7 @@ def delete_map(
     if not yes:
         typer.confirm(f"delete map {map_id} with all its frames, objects and history?", abort=True)
     with Runtime.open() as runtime:
-        deleted = runtime.store().delete_map(map_id, batch=batch)
+        deleted = runtime.store().delete_map(map_id, batch=batch, force=force)
     typer.echo(deleted.summary())
     if not deleted.existed:
         raise typer.Exit(1)

@@ -46,11 +46,16 @@ class MapDeletion:
     frames: int
     segments: int
     objects: int
+    object_versions: int = 0
+    """Per-frame states of the objects (``:ObjectVersion``, for "as of" reads)."""
 
     def summary(self) -> str:
         if not self.existed and not (self.frames or self.segments or self.objects):
             return f"map {self.map_id}: no such map, nothing deleted"
-        return f"map {self.map_id} deleted: {self.frames} frames, {self.segments} segments, {self.objects} objects"
+        return (
+            f"map {self.map_id} deleted: {self.frames} frames, {self.segments} segments, {self.objects} objects, "
+            f"{self.object_versions} object versions"
+        )
 
 
 @dataclass(frozen=True)
@@ -127,6 +132,12 @@ class ObjectSnapshot:
     """Normalised vision-language embedding (float32)."""
     absorbed: tuple[str, ...] = ()
     """Objects merged into this one by then (transitively), sorted."""
+    n_voxels: int | None = None
+    """The number of cells when ``voxels`` is not carried (``MapReader.object_states_as_of``); else None."""
+
+    @property
+    def voxel_count(self) -> int:
+        return len(self.voxels) if self.n_voxels is None else self.n_voxels
 
 
 @dataclass(frozen=True)
@@ -208,7 +219,7 @@ class ObjectSummary:
             centroid=tuple(float(v) for v in s.centroid),
             bbox_min=tuple(float(v) for v in s.bbox_min),
             bbox_max=tuple(float(v) for v in s.bbox_max),
-            n_voxels=len(s.voxels),
+            n_voxels=s.voxel_count,
             distance=distance,
         )
 

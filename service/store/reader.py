@@ -202,7 +202,8 @@ class MapReader:
         return ObjectPage(objects=page, total=int(found[0]["n"]))
 
     def _objects_as_of(self, map_id: str, q: ObjectQuery) -> list[ObjectSummary]:
-        out = [ObjectSummary.of(s) for s in self.objects_as_of(map_id, q.as_of)]
+        assert q.as_of is not None
+        out = [ObjectSummary.of(s) for s in self.object_states_as_of(map_id, q.as_of)]
         if q.box is not None:
             out = [o for o in out if q.box.contains(o.centroid)]
         if q.near is not None:
@@ -239,6 +240,31 @@ class MapReader:
             found = self._records("store/objects_as_of", map_id=map_id, n=frame_idx)
             out = [snap for r in found if (snap := rows.snapshot_as_of(r)) is not None]
         return sorted(out, key=lambda s: ObjectId.sort_key(s.id))
+
+    def object_states_as_of(self, map_id: str, frame_idx: int) -> list[ObjectSnapshot]:
+        """The objects alive after frame ``frame_idx`` with the state the mapper had written for each by then,
+        ordered by object sequence number; at the last frame it is exactly the map now.
+
+        Read from the objects' per-frame versions (``store/object_states_as_of``), one index seek per object
+        changed after the frame: the cost follows the objects returned, not the map's history. The snapshots
+        carry ``n_voxels`` and no cells (``objects_as_of`` aggregates the observed cells).
+
+        Raises:
+            NotFound: no such map.
+            InvalidInput: ``frame_idx`` is past the map's last committed frame.
+        """
+        self._check_as_of(map_id, frame_idx)
+        found = self._records("store/object_states_as_of", map_id=map_id, n=frame_idx)
+        return sorted((rows.snapshot_state(r) for r in found), key=lambda s: ObjectId.sort_key(s.id))
+
+    def _check_as_of(self, map_id: str, frame_idx: int) -> None:
+        self.get_map(map_id)
+        last = self.last_frame(map_id)
+        if last is None or frame_idx > last:
+            raise InvalidInput(
+                f"as_of {frame_idx} is past the last committed frame of map {map_id} ({last}); "
+                "expected a committed frame index, or no as_of for the map now"
+            )
 
     def _records(self, name: str, **params: Any) -> list[Record]:
         text = cypher.load(name)
@@ -307,7 +333,7 @@ class MapReader:
 
     def _rank_as_of(self, map_id: str, vector: Float[np.ndarray, "E"], top_k: int, as_of: int) -> TextHits:
         vec = np.asarray(vector, dtype=np.float32)
-        snaps = [s for s in self.objects_as_of(map_id, as_of) if s.embedding.size == vec.size]
+        snaps = [s for s in self.object_states_as_of(map_id, as_of) if s.embedding.size == vec.size]
         if not snaps:
             return TextHits(hits=(), method="exact_scan")
         emb = np.stack([s.embedding for s in snaps]).astype(np.float32)
@@ -346,7 +372,7 @@ class MapReader:
     def embeddings(self, map_id: str, as_of: int | None = None) -> ObjectEmbeddings:
         """Ids and embeddings (rows) of the objects alive now or as of a frame."""
         if as_of is not None:
-            snaps = self.objects_as_of(map_id, as_of)
+            snaps = self.object_states_as_of(map_id, as_of)
             emb = np.stack([s.embedding for s in snaps]).astype(np.float32) if snaps else _no_embeddings()
             return ObjectEmbeddings(ids=tuple(s.id for s in snaps), embeddings=emb)
         found = self._rows("api/object_embeddings", map_id=map_id, as_of=None)

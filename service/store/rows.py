@@ -79,6 +79,18 @@ def _object_row(map_id: str, frame_idx: int, o: ObjectState, c: np.ndarray) -> R
             "n_voxels": _n_cells(o.voxels),
             "updated_frame": frame_idx,
         },
+        # The state as of this frame, kept when later frames change the object (``store/object_states_as_of``).
+        "version": {
+            "map_id": map_id,
+            "first_frame": int(o.first_frame),
+            "last_frame": int(o.last_frame),
+            "n_obs": int(o.n_obs),
+            "centroid": codec.floats(c),
+            "bbox_min": codec.floats(o.bbox_min),
+            "bbox_max": codec.floats(o.bbox_max),
+            "n_voxels": _n_cells(o.voxels),
+            "embedding": codec.f32_to_bytes(o.semantic),
+        },
     }
 
 
@@ -242,6 +254,26 @@ def snapshot_now(r: Rec) -> ObjectSnapshot:
         voxels=sorted_cells(codec.voxels_from_bytes(r["voxels"])),
         embedding=np.asarray(r["embedding"], dtype=np.float32),
         absorbed=tuple(sorted(r["absorbed"], key=ObjectId.sort_key)),
+    )
+
+
+def snapshot_state(r: Rec) -> ObjectSnapshot:
+    """An object's state as of a frame from its version (``store/object_states_as_of``), without its cells."""
+    emb = r["embedding"]
+    return ObjectSnapshot(
+        id=r["id"],
+        first_frame=int(r["first_frame"]),
+        last_frame=int(r["last_frame"]),
+        n_obs=int(r["n_obs"]),
+        centroid=np.asarray(r["centroid"], dtype=np.float32),
+        bbox_min=np.asarray(r["bbox_min"], dtype=np.float32),
+        bbox_max=np.asarray(r["bbox_max"], dtype=np.float32),
+        voxels=np.zeros((0, 3), dtype=np.int32),
+        embedding=np.asarray(emb, dtype=np.float32)
+        if emb is not None
+        else codec.f32_from_bytes(r["embedding_bytes"]),
+        absorbed=tuple(sorted(r["absorbed"], key=ObjectId.sort_key)),
+        n_voxels=int(r["n_voxels"]),
     )
 
 

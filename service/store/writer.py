@@ -122,12 +122,15 @@ class MapStore:
         """Index of the last committed frame (None before the first). Raises NotFound."""
         return self._read(lambda tx: read_last_frame(tx, map_id))
 
-    def delete_map(self, map_id: str, *, batch: int = 2000, owner: str | None = None) -> MapDeletion:
+    def delete_map(
+        self, map_id: str, *, batch: int = 2000, owner: str | None = None, force: bool = False
+    ) -> MapDeletion:
         """Delete a map with all its frames, segments and objects, ``batch`` nodes per transaction.
 
         The deleter first takes the map's writer lease (as ``owner``, default a name of its own), so that a
         live worker is refused (LeaseHeld) rather than deleted under, and no worker writes during the deletion.
-        An interrupted deletion leaves a part of the map; running it again deletes the rest.
+        An interrupted deletion leaves a part of the map; running it again deletes the rest. ``force`` deletes
+        without the lease (a test's or a benchmark's own map, whatever its writers left).
 
         Raises:
             InvalidInput: ``batch`` is not a positive integer.
@@ -136,10 +139,11 @@ class MapStore:
         if not isinstance(batch, int) or batch < 1:
             raise InvalidInput(f"batch must be a positive integer, got {batch!r}")
         with contextlib.suppress(NotFound):  # no :Map node: delete what a half-done deletion left
-            self.acquire_lease(map_id, owner or f"delete@{uuid.uuid4().hex[:8]}", ttl_s=600.0)
+            if not force:
+                self.acquire_lease(map_id, owner or f"delete@{uuid.uuid4().hex[:8]}", ttl_s=600.0)
         counts: dict[str, int] = {}
         with self._session() as session:
-            for layer in ("segments", "objects", "frames"):
+            for layer in ("segments", "versions", "objects", "frames"):
                 rec = session.run(
                     cypher.load(f"store/delete_map_{layer}"), map_id=map_id, batch=batch
                 ).single()
@@ -152,6 +156,7 @@ class MapStore:
             frames=counts["frames"],
             segments=counts["segments"],
             objects=counts["objects"],
+            object_versions=counts["versions"],
         )
 
     def claim_source(self, map_id: str, source: SourceIdentity) -> SourceIdentity:

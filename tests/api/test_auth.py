@@ -174,7 +174,7 @@ def test_delete_map_needs_the_admin_role_and_reports_what_it_deleted(driver, cli
         assert client.delete(f"/maps/{map_id}", headers=auth[role]).status_code == 403
     r = client.delete(f"/maps/{map_id}", headers=auth["admin"])
     assert r.status_code == 200, r.text
-    assert r.json() == {"map_id": map_id, "frames": 3, "segments": 6, "objects": 5}
+    assert r.json() == {"map_id": map_id, "frames": 3, "segments": 6, "objects": 5, "object_versions": 7}
     assert client.get(f"/maps/{map_id}").status_code == 404
     r = client.delete(f"/maps/{map_id}", headers=auth["admin"])
     assert r.status_code == 404 and "no map" in r.json()["detail"]

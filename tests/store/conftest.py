@@ -34,7 +34,7 @@ def spec(store: MapStore, map_id: str) -> Iterator[MapSpec]:
     )
     store.ensure_map(sp)
     yield sp
-    store.delete_map(map_id)
+    store.delete_map(map_id, force=True)  # whatever lease the test left
 
 
 @pytest.fixture

@@ -80,9 +80,11 @@ def test_commit_twice_changes_nothing(store, spec, fingerprint) -> None:
     assert fingerprint(spec.map_id) == graph
     n_nodes = sum(1 for row in graph if row[0] == "node")
     n_rels = sum(1 for row in graph if row[0] == "rel")
-    # map + 2 frames + segments + objects; FIRST_FRAME, NEXT, OBSERVED_IN + ASSIGNED_TO per segment, merges, predicates
+    # map + 2 frames + segments + objects + one version per object state written; FIRST_FRAME, NEXT,
+    # OBSERVED_IN + ASSIGNED_TO per segment, merges, predicates
     n_segments = len(d0.segments) + len(d1.segments)
-    assert n_nodes == 1 + 2 + n_segments + gen.next_seq
+    n_versions = len(d0.objects) + len(d1.objects)
+    assert n_nodes == 1 + 2 + n_segments + gen.next_seq + n_versions
     assert n_rels == 2 + 2 * n_segments + len(d1.merges) + len(d0.predicates) + len(d1.predicates)
 
 

@@ -232,3 +232,53 @@ def test_as_of_past_the_last_frame_is_refused(reader, history) -> None:
     with pytest.raises(InvalidInput, match=r"as_of 7 is past the last committed frame of map .* \(6\)"):
         reader.objects_as_of(mid, 7)
     assert [s.id for s in reader.objects_as_of(mid, 6)] == [s.id for s in reader.objects_as_of(mid)]
+
+
+@pytest.mark.neo4j
+def test_states_as_of_each_frame_are_the_mappers_and_at_the_last_frame_the_map_now(
+    driver, store, map_id
+) -> None:
+    """A worker-made map with merges: as of every frame k, each alive object's centroid, box, observations,
+    voxel count and embedding are what the mapper held after frame k; as of the last frame, exactly now."""
+    from service.mapping.config import MappingConfig
+    from service.mapping.mapper import Mapper
+    from service.mapping.synthetic import SyntheticPipeline, synthetic_frames
+    from service.records import MapSpec
+    from service.store.models import ObjectQuery
+    from service.worker import RetryPolicy, Worker, WorkerOptions
+
+    n = 12
+    pipe = SyntheticPipeline(seed=5)
+    options = WorkerOptions(retry=RetryPolicy(first_s=0.05))
+    Worker(store, map_id, pipe, MappingConfig(), options).run(synthetic_frames(n))
+    mapper = Mapper(
+        MapSpec(map_id, pipe.encoder_name, pipe.semantic_dim, pipe.dense_dim, pipe.voxel_size, map_id)
+    )
+    merges = 0
+    from service.config import Settings
+    from service.runtime import Runtime
+
+    try:
+        with Runtime(Settings(), driver).reader() as reader:
+            for f in synthetic_frames(n):
+                merges += len(mapper.integrate(pipe.process(f)).merges)
+                want = {o.id: o for o in mapper.state().objects}
+                got = reader.object_states_as_of(map_id, f.frame_idx)
+                assert [s.id for s in got] == sorted(want, key=lambda i: int(i.rsplit("O", 1)[1]))
+                for s in got:
+                    o = want[s.id]
+                    assert (s.first_frame, s.last_frame, s.n_obs, s.voxel_count) == (
+                        o.first_frame,
+                        o.last_frame,
+                        o.n_obs,
+                        len(o.voxels),
+                    )
+                    np.testing.assert_array_equal(s.centroid, o.centroid)
+                    np.testing.assert_array_equal(s.bbox_min, o.bbox_min)
+                    np.testing.assert_array_equal(s.embedding, o.semantic)
+            assert merges > 0
+            last = reader.objects(map_id, ObjectQuery(as_of=n - 1, limit=1000))
+            now = reader.objects(map_id, ObjectQuery(limit=1000))
+            assert sorted(last, key=lambda o: o.id) == now  # the listing now is ordered by id, as of by seq
+    finally:
+        store.delete_map(map_id)

@@ -87,8 +87,9 @@ def test_delete_map_reports_what_it_deleted_in_batches_and_refuses_a_live_writer
     assert store.last_frame(map_id) == 2  # nothing deleted
     store.release_lease(map_id, "worker@elsewhere")
     deleted = store.delete_map(map_id, batch=2)
-    assert (deleted.existed, deleted.frames, deleted.segments, deleted.objects) == (True, 3, 6, 5)
-    assert deleted.summary() == f"map {map_id} deleted: 3 frames, 6 segments, 5 objects"
+    counts = (deleted.existed, deleted.frames, deleted.segments, deleted.objects, deleted.object_versions)
+    assert counts == (True, 3, 6, 5, 7)  # frames write 2, 2 and 3 object states
+    assert deleted.summary() == f"map {map_id} deleted: 3 frames, 6 segments, 5 objects, 7 object versions"
     with driver.session() as s:
         left = s.run("MATCH (n) WHERE n.map_id = $m OR n.id = $m RETURN count(n) AS n", m=map_id).single()[
             "n"
@@ -118,7 +119,9 @@ def test_ssg_maps_delete(
         assert listed.exit_code == 0 and f"{map_id}\ttest-encoder\tlast frame 2\t4 objects" in listed.stdout
         done = runner.invoke(app, ["maps", "delete", map_id, "--yes"])
         assert done.exit_code == 0, done.output
-        assert done.stdout.strip() == f"map {map_id} deleted: 3 frames, 6 segments, 5 objects"
+        assert (
+            done.stdout.strip() == f"map {map_id} deleted: 3 frames, 6 segments, 5 objects, 7 object versions"
+        )
         missing = runner.invoke(app, ["maps", "delete", map_id, "--yes"])
         assert missing.exit_code == 1 and "no such map" in missing.stdout
         refused = runner.invoke(app, ["maps", "delete", map_id], input="n\n")

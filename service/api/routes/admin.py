@@ -52,5 +52,9 @@ def delete_map(map_id: MapIdPath, runtime: RuntimeDep) -> models.MapDeletedPubli
     if not deleted.existed and not (deleted.frames or deleted.segments or deleted.objects):
         raise NotFound(f"no map with id {map_id!r}")
     return models.MapDeletedPublic(
-        map_id=map_id, frames=deleted.frames, segments=deleted.segments, objects=deleted.objects
+        map_id=map_id,
+        frames=deleted.frames,
+        segments=deleted.segments,
+        objects=deleted.objects,
+        object_versions=deleted.object_versions,
     )
