@@ -22,6 +22,7 @@ $SSG bench queries --source tum:../shared/data/redkitchen-b --labels tests/data/
   --presets offline,mobilesam --up 0,-1,0 --json "$OUT/queries_redkitchen.json"
 $SSG bench encoders --json "$OUT/encoders.json"
 $SSG bench api --json "$OUT/api.json"
+$SSG bench history --json "$OUT/history.json"
 # Association quality: five seeds at noise 0 and 1 (40 frames, 320x240), both presets, three refinement modes.
 seqs=()
 for seed in 11 13 17 19 23; do

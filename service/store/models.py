@@ -114,8 +114,10 @@ class FrameChanges:
 class ObjectSnapshot:
     """An object as it was after a given frame (or now).
 
-    For a frame index the geometry is aggregated from the segments with ``frame_idx <= n`` assigned to the
-    object or to objects merged into it by then; for "now" it is the object's stored working state.
+    From ``MapReader.objects_as_of`` with a frame index, the geometry is aggregated from the segments with
+    ``frame_idx <= n`` assigned to the object or to objects merged into it by then (the observed cells); from
+    ``MapReader.object_states_as_of`` it is the mapper's state of the object after frame n (``n_voxels``, no
+    cells); for "now" it is the object's stored working state.
     """
 
     id: str

@@ -60,11 +60,18 @@ def test_no_server_errors(driver, tmp_path: Path) -> None:
 
         return check
 
+    # DELETE /maps/{map_id} last: pointed at the real map, it deletes it (and with it the test's map).
+    operations.sort(key=lambda op: op.method.upper() == "DELETE")  # type: ignore[attr-defined]
     for op in operations:
         checker(op)()
     assert failures == []
     # The cases pointed at the real map reached the code behind the 404s.
-    for op in ("GET /maps/{map_id}/objects", "GET /objects/{object_id}", "POST /maps/{map_id}/query/text"):
+    for op in (
+        "GET /maps/{map_id}/objects",
+        "GET /objects/{object_id}",
+        "POST /maps/{map_id}/query/text",
+        "DELETE /maps/{map_id}",
+    ):
         assert 200 in seen[op], (op, seen[op])
     assert max(slow)[0] < 30, sorted(slow, reverse=True)[:3]
     assert len(seen) == len(operations)
