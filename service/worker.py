@@ -465,6 +465,7 @@ class Worker:
         if self.committed is not None and frame.frame_idx <= self.committed:
             report.frames_skipped += 1
             return False
+        not_poison: tuple[type[BaseException], ...] = (*_transient_errors(), LeaseHeld, Conflict, MemoryError)
         try:
             local = self.pipeline.process(frame)
             t0 = time.perf_counter()
@@ -472,7 +473,7 @@ class Worker:
             t1 = time.perf_counter()
             self.lease.keep()
             result = self._commit(delta)
-        except (*_transient_errors(), LeaseHeld, Conflict, MemoryError):
+        except not_poison:
             raise
         except (InvalidInput, ValueError, ArithmeticError, IndexError, TypeError, RuntimeError) as exc:
             # The mapper may hold part of this frame's change: rebuild it from the store, which holds none of it.
