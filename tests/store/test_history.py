@@ -240,6 +240,8 @@ def test_states_as_of_each_frame_are_the_mappers_and_at_the_last_frame_the_map_n
 ) -> None:
     """A worker-made map with merges: as of every frame k, each alive object's centroid, box, observations,
     voxel count and embedding are what the mapper held after frame k; as of the last frame, exactly now."""
+    import dataclasses
+
     from service.mapping.config import MappingConfig
     from service.mapping.mapper import Mapper
     from service.mapping.synthetic import SyntheticPipeline, synthetic_frames
@@ -279,6 +281,8 @@ def test_states_as_of_each_frame_are_the_mappers_and_at_the_last_frame_the_map_n
             assert merges > 0
             last = reader.objects(map_id, ObjectQuery(as_of=n - 1, limit=1000))
             now = reader.objects(map_id, ObjectQuery(limit=1000))
-            assert sorted(last, key=lambda o: o.id) == now  # the listing now is ordered by id, as of by seq
+            # Labels, kind and size (``about``) are the latest state, given with the listing now only.
+            by_id = sorted((dataclasses.replace(o, about=None) for o in now), key=lambda o: o.id)
+            assert sorted(last, key=lambda o: o.id) == by_id
     finally:
         store.delete_map(map_id)
