@@ -441,7 +441,7 @@ class Worker:
             self.map_id,
             self.lease.owner,
             "new map" if self.committed is None else f"resuming after frame {self.committed}",
-            self.mapper.n_objects,
+            0 if self.mapper is None else self.mapper.n_objects,
         )
 
     def _vocabulary(self) -> Vocabulary | None:
