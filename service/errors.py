@@ -11,6 +11,19 @@ class InvalidInput(SSGError):
     """A value given by a user (a file, a request body, a CLI option) is malformed."""
 
 
+class PoisonFrame(InvalidInput):
+    """A frame that fails deterministically in the worker (perception, association, or a malformed delta).
+
+    Retrying it gives the same error, so a source with a dead-letter folder (the spool) moves it there and the map
+    goes on; any other source stops with the cause.
+    """
+
+    def __init__(self, frame_idx: int, cause: BaseException) -> None:
+        self.frame_idx = frame_idx
+        self.reason = f"{type(cause).__name__}: {cause}"
+        super().__init__(f"frame {frame_idx} cannot be mapped: {self.reason}")
+
+
 class NotFound(SSGError):
     """A map, frame or object that was asked for does not exist."""
 

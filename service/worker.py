@@ -27,7 +27,7 @@ from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
-from service.errors import Conflict, InvalidInput, LeaseHeld, StoreUnavailable
+from service.errors import Conflict, InvalidInput, LeaseHeld, PoisonFrame, StoreUnavailable
 from service.mapping.config import MappingConfig
 from service.mapping.labels import Vocabulary, vocabulary_from_config
 from service.mapping.mapper import Mapper
@@ -44,19 +44,6 @@ log = logging.getLogger(__name__)
 MAX_CONSECUTIVE_POISON = 5
 """Frames in a row that fail in perception or association before the worker stops instead of moving more to
 dead letter: so many in a row point at the worker (a model, a setting), not at the frames."""
-
-
-class PoisonFrame(InvalidInput):
-    """A frame that fails deterministically in the worker (perception, association, or a malformed delta).
-
-    Retrying it gives the same error, so a source with a dead-letter folder (the spool) moves it there and the map
-    goes on; any other source stops with the cause.
-    """
-
-    def __init__(self, frame_idx: int, cause: BaseException) -> None:
-        self.frame_idx = frame_idx
-        self.reason = f"{type(cause).__name__}: {cause}"
-        super().__init__(f"frame {frame_idx} cannot be mapped: {self.reason}")
 
 
 class FramePipeline(Protocol):

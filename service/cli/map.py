@@ -80,7 +80,6 @@ def map_command(
     """
     from service.mapping.config import load_mapping_config
     from service.sources import SourceOptions
-    from service.sources.identity import identify
     from service.worker import WorkerOptions, open_frames
 
     configure_logging(log_level)
@@ -89,22 +88,29 @@ def map_command(
         stride=stride, start=start, end=end, depth_scale=depth_scale, option=option
     )
     source_frames = open_frames(source, follow=follow, options=source_options)
-    # The recording's identity: its first frames as the format reads them, whatever frames are selected.
-    recording = None
-    if not source.startswith("spool:"):
-        recording = open_frames(
-            source, options=dataclasses.replace(source_options, stride=1, start=0, end=None)
-        )
     options = WorkerOptions(
         name=name,
         lease_ttl_s=lease_ttl,
         frames=frames,
         progress=progress,
         log_every=log_every,
-        source=identify(source, recording) if recording is not None else None,
+        source=_identity(source, source_options),
     )
     report = _run(source, source_frames, map_id, preset, config, mapping, options, connect_timeout)
     typer.echo(report.summary())
+
+
+def _identity(source: str, options: Any) -> Any:
+    """The recording's identity (``service.sources.identity``): its first frames as the format reads them,
+    whatever frames ``options`` select; None for the spool."""
+    from service.sources.identity import identify
+    from service.worker import open_frames
+
+    if source.startswith("spool:"):
+        return None
+    return identify(
+        source, open_frames(source, options=dataclasses.replace(options, stride=1, start=0, end=None))
+    )
 
 
 def _run(

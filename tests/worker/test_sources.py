@@ -143,9 +143,10 @@ def test_a_poison_frame_goes_to_dead_letter_and_the_frames_after_it_are_mapped(
 def test_poison_from_a_file_source_stops_with_its_error_and_many_in_a_row_stop_a_spool_run(
     driver: Any, map_id: str, tmp_path: Path
 ) -> None:
+    from service.errors import PoisonFrame
     from service.spool import Spool
     from service.store.writer import MapStore
-    from service.worker import MAX_CONSECUTIVE_POISON, PoisonFrame
+    from service.worker import MAX_CONSECUTIVE_POISON
 
     store = MapStore(driver)
     options = WorkerOptions(retry=RetryPolicy(first_s=0.05))

@@ -43,7 +43,7 @@ def spool_status(spool: SpoolDep) -> models.SpoolPublic:
     "/maps/{map_id}",
     summary="Delete a map with its frames, segments, objects and history, in batches; says what was deleted",
     responses={
-        404: {"model": models.ErrorBody, "description": "no such map"},
+        **models.error_responses(404, 422, s404="no such map"),
         409: {"model": models.ErrorBody, "description": "a live worker holds the map's writer lease"},
     },
 )
