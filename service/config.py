@@ -81,6 +81,8 @@ class ApiSettings(BaseModel):
     """Bytes of JSON rows one Cypher answer holds at most; past it fetching stops and the answer is an error."""
     cypher_concurrency: int = 4
     """Cypher queries running at once at most; more get 429 at once, so that /cypher cannot starve the API."""
+    text_cache_size: int = Field(default=4096, ge=0)
+    """Query texts whose embeddings the API keeps (least recently used first out; 0: none)."""
     spool_dir: Path = Field(default_factory=lambda: default_state_dir() / "spool")
     """Durable ingest spool drained by the worker."""
     spool_max_frames: int = 256

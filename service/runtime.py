@@ -7,7 +7,8 @@ every CLI command take what it gives instead of building their own:
 - ``runtime.store()``: the write side (``MapStore``: schema, maps, commits, leases, rehydration);
 - ``runtime.reader()``: the read side (``MapReader``) over one READ session with the short retry budget;
 - ``runtime.text_encoders``: text encoders by encoder name, loaded once per process with the configured
-  checkpoints and device.
+  checkpoints and device, and the embeddings of query texts (``embed``: an LRU cache in front of one batching
+  thread per encoder, ``service.query_embeddings``).
 """
 
 from __future__ import annotations
@@ -18,11 +19,13 @@ from contextlib import contextmanager
 from types import TracebackType
 from typing import Any
 
+import numpy as np
 from neo4j import READ_ACCESS, Driver, Session
 
 from service.config import ModelSettings, Settings, get_settings
 from service.errors import ModelUnavailable
 from service.pipeline.protocols import TextEncoder
+from service.query_embeddings import DEFAULT_CACHE_SIZE, QueryEmbedder
 from service.store.cypher_guard import CypherGate, CypherResult
 from service.store.reader import MapReader, ReadLimits, SizeCache
 from service.store.writer import MapStore
@@ -37,15 +40,22 @@ class TextEncoders:
     Args:
         models: where the checkpoints are and which device to use.
         factory: replaces the settings-driven loader (tests).
+        cache_size: query texts whose embeddings are kept (``api.text_cache_size``).
     """
 
     def __init__(
-        self, models: ModelSettings | None = None, factory: TextEncoderFactory | None = None
+        self,
+        models: ModelSettings | None = None,
+        factory: TextEncoderFactory | None = None,
+        *,
+        cache_size: int = DEFAULT_CACHE_SIZE,
     ) -> None:
         self._factory = factory
         self._models = models or ModelSettings()
         self._encoders: dict[str, TextEncoder] = {}
         self._lock = threading.Lock()
+        self.queries = QueryEmbedder(cache_size)
+        """The query texts' embeddings: LRU cache and batching threads."""
 
     def get(self, name: str) -> TextEncoder:
         """The text encoder of the vision-language encoder ``name``.
@@ -60,6 +70,15 @@ class TextEncoders:
                 enc = self._load(name) if self._factory is None else self._factory(name)
                 self._encoders[name] = enc
             return enc
+
+    def embed(self, encoder: TextEncoder, texts: list[str]) -> np.ndarray:
+        """Query embeddings (one L2-normalised float32 row per text) from the cache or the encoder's batching
+        thread (``QueryEmbedder.embed``); ``encoder`` is one this object gave."""
+        return self.queries.embed(encoder, texts)
+
+    def close(self) -> None:
+        """Stop the encoders' batching threads."""
+        self.queries.close()
 
     def _load(self, name: str) -> TextEncoder:
         from service.pipeline.encoders import text_encoder_for
@@ -100,7 +119,9 @@ class Runtime:
         self.uri = uri
         """The server's Bolt URI without user information (``None`` when the driver was lent)."""
         self._owns_driver = owns_driver
-        self.text_encoders = TextEncoders(settings.models, text_encoder_factory)
+        self.text_encoders = TextEncoders(
+            settings.models, text_encoder_factory, cache_size=settings.api.text_cache_size
+        )
         self.sizes = SizeCache()
         self._store: MapStore | None = None
         self._cypher_gate: CypherGate | None = None
@@ -197,9 +218,10 @@ class Runtime:
         )
 
     def close(self) -> None:
-        """Stop the Cypher gate's threads; close the driver when this runtime created it."""
+        """Stop the Cypher gate's and the encoders' threads; close the driver when this runtime created it."""
         if self._cypher_gate is not None:
             self._cypher_gate.close()
+        self.text_encoders.close()
         if self._owns_driver:
             self.driver.close()
 

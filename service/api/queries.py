@@ -112,7 +112,7 @@ def text_query(
 ) -> models.TextQueryResult:
     """Objects of a map (now or as of a frame) ranked by cosine similarity to a text."""
     enc = text_encoder_for_map(reader.get_map(map_id), encoders)
-    vec = np.asarray(enc.encode_text([q.text])[0], dtype=np.float32)
+    vec = encoders.embed(enc, [q.text])[0]
     ranked = reader.rank_text(map_id, vec, q.top_k, q.as_of)
     hits = [models.TextHit(object=views.object_public(o), score=score) for o, score in ranked.hits]
     return models.TextQueryResult(
@@ -163,7 +163,7 @@ def label_query(
     """
     labels = _labels(q)
     enc = text_encoder_for_map(reader.get_map(map_id), encoders)
-    text_emb = np.asarray(enc.encode_text(labels), dtype=np.float32)
+    text_emb = encoders.embed(enc, labels)
     found = reader.embeddings(map_id, q.as_of)
     if not found.ids:
         return models.LabelResult(map_id=map_id, encoder=enc.name, labels=labels, objects=[])

@@ -184,6 +184,7 @@ async def _load(base: str, maps: list[BenchMap], clients: int, duration_s: float
     error_kinds: dict[str, int] = {}
     lat: list[float] = []
     kinds = ("text", "cypher", "object", "list")
+    by_kind: dict[str, list[float]] = {k: [] for k in kinds}
 
     async def worker(k: int, client: httpx.AsyncClient) -> None:
         i = k
@@ -219,6 +220,7 @@ async def _load(base: str, maps: list[BenchMap], clients: int, duration_s: float
                 key = f"{kind} {type(exc).__name__}"
                 error_kinds[key] = error_kinds.get(key, 0) + 1
             lat.append(time.perf_counter() - t0)
+            by_kind[kind].append(lat[-1])
             counts["ok" if good else "errors"] += 1
             i += clients
 
@@ -237,6 +239,10 @@ async def _load(base: str, maps: list[BenchMap], clients: int, duration_s: float
         "throughput_rps": total / elapsed if elapsed > 0 else 0.0,
         "p50_ms": percentile_ms(lat, 50),
         "p95_ms": percentile_ms(lat, 95),
+        "by_kind": {
+            k: {"requests": len(v), "p50_ms": percentile_ms(v, 50), "p95_ms": percentile_ms(v, 95)}
+            for k, v in by_kind.items()
+        },
     }
 
 
@@ -323,44 +329,62 @@ def _measure(base: str, maps: list[BenchMap], queries: int, figures: dict[str, A
     rows = []
     with httpx.Client(base_url=base, timeout=30.0) as client:
         for m in maps:
-            rows.append(_text_latency(client, m, queries, figures))
+            rows.extend(_text_latency(client, m, queries, figures))
         rows.append(_lookup_latency(client, maps[-1], queries, figures))
         rows.append(_export_latency(client, maps[0], EXPORTS, figures))
     return rows
 
 
-def _text_latency(client: Any, m: BenchMap, queries: int, figures: dict[str, Any]) -> list[Any]:
+def _text_latency(client: Any, m: BenchMap, queries: int, figures: dict[str, Any]) -> list[list[Any]]:
+    """Text queries on one map: repeated texts (the 16 queries, cached after the warm-up) and new ones (each
+    text seen once, so each is encoded); the planted object must rank first in both."""
     wrong: list[str] = []
 
-    def text(c: Any, i: int) -> bool:
-        q = QUERIES[i % len(QUERIES)]
+    def ask(c: Any, q: str, planted: str) -> bool:
         r = c.post(f"/maps/{m.map_id}/query/text", json={"text": q, "top_k": 5})
         if r.status_code != 200:
             return False
-        if r.json()["hits"][0]["object"]["id"] != m.planted[q]:
+        if r.json()["hits"][0]["object"]["id"] != planted:
             wrong.append(q)
         return True
 
-    _latencies(client, 20, text)  # warm-up: encoder load, query plans
+    def repeated(c: Any, i: int) -> bool:
+        q = QUERIES[i % len(QUERIES)]
+        return ask(c, q, m.planted[q])
+
+    def new(c: Any, i: int) -> bool:
+        q = QUERIES[i % len(QUERIES)]
+        return ask(c, f"{q}, please ({m.n_objects}-{i})", m.planted[q])
+
+    _latencies(client, 20, repeated)  # warm-up: encoder load, query plans, the 16 texts cached
     wrong.clear()
-    samples, errors = _latencies(client, queries, text)
-    methods = {
-        client.post(f"/maps/{m.map_id}/query/text", json={"text": "lamp", "top_k": 5}).json()["method"]
-    }
-    figures[f"text_query_{m.n_objects}"] = {
-        "p50_ms": percentile_ms(samples, 50),
-        "p95_ms": percentile_ms(samples, 95),
-        "errors": errors,
-        "wrong_top1": len(wrong),
-        "method": sorted(methods),
-    }
-    return [
-        f"text query, {m.n_objects} objects",
-        percentile_ms(samples, 50),
-        percentile_ms(samples, 95),
-        "<= 20",
-        errors + len(wrong),
-    ]
+    out = []
+    for kind, make in (("repeated", repeated), ("new", new)):
+        samples, errors = _latencies(client, queries, make)
+        wrong_top1 = len(wrong)
+        wrong.clear()
+        methods = {
+            client.post(f"/maps/{m.map_id}/query/text", json={"text": "lamp", "top_k": 5}).json()["method"]
+        }
+        key = f"text_query_{m.n_objects}" if kind == "repeated" else f"text_query_new_{m.n_objects}"
+        figures[key] = {
+            "texts": kind,
+            "p50_ms": percentile_ms(samples, 50),
+            "p95_ms": percentile_ms(samples, 95),
+            "errors": errors,
+            "wrong_top1": wrong_top1,
+            "method": sorted(methods),
+        }
+        out.append(
+            [
+                f"text query, {m.n_objects} objects, {kind} texts",
+                percentile_ms(samples, 50),
+                percentile_ms(samples, 95),
+                "<= 20" if kind == "repeated" else "(stated)",
+                errors + wrong_top1,
+            ]
+        )
+    return out
 
 
 def _lookup_latency(client: Any, m: BenchMap, queries: int, figures: dict[str, Any]) -> list[Any]:
@@ -425,6 +449,10 @@ def _print(rows: list[list[Any]], figures: dict[str, Any]) -> None:
         f"\nload: {load['clients']} clients x {load['duration_s']:.0f} s: {load['requests']} requests, "
         f"{load['errors']} errors, {load['throughput_rps']:.0f} req/s (p50 {load['p50_ms']:.1f} ms, p95 {load['p95_ms']:.1f} ms)"
     )
+    for kind, n in sorted(load["error_kinds"].items(), key=lambda kv: -kv[1])[:5]:
+        print(f"  {n} x {kind}")
+    for kind, lat in load["by_kind"].items():
+        print(f"  {kind}: {lat['requests']} requests, p50 {lat['p50_ms']:.1f} ms, p95 {lat['p95_ms']:.1f} ms")
     print(
         f"text encoding alone (MiniLM, CPU): p50 {figures['encode_text_ms']['p50']:.1f} ms, p95 {figures['encode_text_ms']['p95']:.1f} ms"
     )

@@ -36,4 +36,5 @@ def bench_api(
         clients=clients,
         duration_s=duration,
         json_path=json_path,
+        keep=keep,
     )

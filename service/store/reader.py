@@ -11,10 +11,11 @@ not by callers), text ranking, history, lineage, exports, object detail, guarded
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Literal, TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 from jaxtyping import Float
@@ -41,17 +42,24 @@ from service.store.models import (
     ObjectSnapshot,
     ObjectSummary,
     Observation,
-    Scored,
     SegmentRef,
     TextHits,
 )
 
 T = TypeVar("T")
 
-EXACT_SCAN_MAX = 2000
+EXACT_SCAN_MAX = 256
 """Maps with at most this many objects are ranked by an exact cosine scan: as fast as the index at that size,
 and exact (HNSW can miss a vector, for instance when several maps hold near-duplicates of it)."""
+OVERFETCH = 4
+"""Candidates of the map the vector index should yield per wanted hit (re-scored exactly, then cut to top_k)."""
+MIN_FETCH = 40
+"""Neighbours asked of the index at least: a smaller k costs no less and the HNSW search recalls less."""
+MAX_FETCH = 10_000
+"""Neighbours asked of the index at most; a map whose share needs more is scanned."""
 COUNT_TTL_S = 10.0
+ALL_MAPS = "\x00all"
+"""The size cache's key of the count over every map (no map id holds a NUL)."""
 
 
 class SizeCache:
@@ -244,10 +252,6 @@ class MapReader:
         text = cypher.load(name)
         return self._read(lambda tx: list(tx.run(text, params)))
 
-    def objects_by_ids(self, map_id: str, ids: Sequence[str]) -> dict[str, ObjectSummary]:
-        found = self._rows("api/objects_by_ids", map_id=map_id, ids=list(ids))
-        return {r["id"]: rows.object_summary(r) for r in found}
-
     def object_detail(self, object_id: str) -> ObjectDetail:
         """One object with relations, merges and observations. Raises NotFound."""
         found = self._rows("api/object_detail", object_id=object_id)
@@ -290,20 +294,25 @@ class MapReader:
             self.sizes.put(map_id, n)
         return n
 
+    def n_objects_all(self) -> int:
+        """Objects of every map (the vector index's population), cached like ``n_objects``."""
+        n = self.sizes.get(ALL_MAPS)
+        if n is None:
+            n = int(self._rows("api/count_all_objects")[0]["n"])
+            self.sizes.put(ALL_MAPS, n)
+        return n
+
     def rank_text(
         self, map_id: str, vector: Float[np.ndarray, "E"], top_k: int, as_of: int | None = None
     ) -> TextHits:
         """Objects ranked by cosine to ``vector``, best first (ties by id), with their summaries.
 
-        Now: an exact scan for small maps, else the vector index. As of a frame: the snapshots of that frame
-        (loaded once), scored exactly.
+        Now: the vector index or an exact scan of the map (``nearest``). As of a frame: the snapshots of that
+        frame (loaded once), scored exactly.
         """
         if as_of is not None:
             return self._rank_as_of(map_id, vector, top_k, as_of)
-        scored, method = self.nearest(map_id, vector, top_k)
-        summaries = self.objects_by_ids(map_id, [s.object_id for s in scored])
-        hits = tuple((summaries[s.object_id], s.score) for s in scored if s.object_id in summaries)
-        return TextHits(hits=hits, method=method)
+        return self.nearest(map_id, vector, top_k)
 
     def _rank_as_of(self, map_id: str, vector: Float[np.ndarray, "E"], top_k: int, as_of: int) -> TextHits:
         vec = np.asarray(vector, dtype=np.float32)
@@ -318,30 +327,27 @@ class MapReader:
             hits=tuple((ObjectSummary.of(snaps[i]), float(scores[i])) for i in order), method="exact_scan"
         )
 
-    def nearest(
-        self, map_id: str, vector: Float[np.ndarray, "E"], top_k: int
-    ) -> tuple[list[Scored], Literal["vector_index", "exact_scan"]]:
-        """Objects alive now ranked by cosine to ``vector``: an exact scan for small maps, else the vector index.
+    def nearest(self, map_id: str, vector: Float[np.ndarray, "E"], top_k: int) -> TextHits:
+        """Objects alive now ranked by cosine to ``vector``, with their summaries, in one query.
 
-        The index spans every map, so it is asked for more neighbours than wanted and filtered by map; when
-        fewer than ``top_k`` survive the filter, an exact scan of the map answers instead.
+        The vector index spans every map (Neo4j 5 has no filtered vector search), so it is asked for
+        neighbours in proportion to the map's share of all objects (``candidate_fetch``): enough for about
+        ``OVERFETCH * top_k`` of this map's, and no more, however many other maps the database holds. When
+        fewer than ``top_k`` survive (the map's objects crowded out near the text), it is asked once for 8
+        times as many; small maps, maps whose share would need more neighbours than they hold, and a second
+        shortfall are answered by an exact scan of the map.
         """
         vec = [float(v) for v in vector]
-        if self.n_objects(map_id) > EXACT_SCAN_MAX:
-            # Other maps' objects can crowd the neighbours of a text; widen the net once before scanning.
-            for fetch in (max(top_k * 20, 200), max(top_k * 200, 2000)):
-                found = self._rows(
-                    "api/text_query_index",
-                    map_id=map_id,
-                    vector=vec,
-                    fetch=min(fetch, 10_000),
-                    top_k=top_k,
-                    as_of=None,
-                )
-                if len(found) >= top_k:
-                    return [Scored(r["id"], 2.0 * float(r["score"]) - 1.0) for r in found], "vector_index"
-        found = self._rows("api/text_query_scan", map_id=map_id, vector=vec, top_k=top_k, as_of=None)
-        return [Scored(r["id"], 2.0 * float(r["score"]) - 1.0) for r in found], "exact_scan"
+        n_map = self.n_objects(map_id)
+        fetch = candidate_fetch(n_map, max(self.n_objects_all(), n_map), top_k)
+        for k in (fetch, None if fetch is None else fetch * 8):
+            if k is None or k > MAX_FETCH or k >= n_map:
+                break
+            found = self._rows("api/text_query_index", map_id=map_id, vector=vec, fetch=k, top_k=top_k)
+            if len(found) >= top_k:
+                return TextHits(hits=_scored_summaries(found), method="vector_index")
+        found = self._rows("api/text_query_scan", map_id=map_id, vector=vec, top_k=top_k)
+        return TextHits(hits=_scored_summaries(found), method="exact_scan")
 
     def embeddings(self, map_id: str, as_of: int | None = None) -> ObjectEmbeddings:
         """Ids and embeddings (rows) of the objects alive now or as of a frame."""
@@ -424,6 +430,25 @@ class MapReader:
 
     def ping(self) -> bool:
         return bool(self._rows("api/ping")[0]["ok"])
+
+
+def candidate_fetch(n_map: int, n_all: int, top_k: int) -> int | None:
+    """Neighbours to ask of the all-maps vector index for ``top_k`` hits of a map of ``n_map`` objects among
+    ``n_all``; None: scan the map instead (it is small, or the index would return at least as many nodes as
+    the map holds, which costs as much as the exact scan).
+
+    If the map's objects were spread among the others at random, ``fetch * n_map / n_all`` of the ``fetch``
+    nearest would be the map's; the fetch is sized for ``OVERFETCH * top_k`` of them.
+    """
+    if n_map <= EXACT_SCAN_MAX:
+        return None
+    fetch = max(MIN_FETCH, math.ceil(OVERFETCH * top_k * n_all / n_map))
+    return None if fetch >= n_map or fetch > MAX_FETCH else fetch
+
+
+def _scored_summaries(found: list[dict[str, Any]]) -> tuple[tuple[ObjectSummary, float], ...]:
+    """(summary, cosine) of ``api/text_query_*`` rows (Neo4j's score is (1 + cosine) / 2)."""
+    return tuple((rows.object_summary(r), 2.0 * float(r["score"]) - 1.0) for r in found)
 
 
 def _no_embeddings() -> Float[np.ndarray, "0 0"]:

@@ -10,6 +10,7 @@ from fastapi.testclient import TestClient
 
 from service.api.app import create_app
 from service.api.export import instance_colours
+from service.store.reader import MapReader
 from tests.api.conftest import VOXEL, FakeTextEncoder, make_settings
 
 
@@ -20,21 +21,36 @@ def test_text_query_ranks_the_expected_object_first(client, seeded, monkeypatch)
     assert body["method"] == "exact_scan" and body["encoder"] == "test-encoder"  # a small map: exact
     assert [h["object"]["id"] for h in body["hits"]] == [seeded.mug]
     assert body["hits"][0]["score"] == pytest.approx(1.0, abs=1e-4)
-    # Through the vector index (what maps above EXACT_SCAN_MAX objects use).
+    # Through the vector index (what maps above EXACT_SCAN_MAX objects use), asked for more neighbours than the
+    # map holds so that the index, not the fallback, answers.
     monkeypatch.setattr("service.store.reader.EXACT_SCAN_MAX", 0)
+    monkeypatch.setattr("service.store.reader.candidate_fetch", lambda n_map, n_all, top_k: 1000)
+    monkeypatch.setattr(MapReader, "n_objects", lambda self, map_id: 100_000)
     body = client.post(f"/maps/{seeded.map_id}/query/text", json={"text": "a red mug", "top_k": 1}).json()
     assert body["method"] == "vector_index"
     assert [h["object"]["id"] for h in body["hits"]] == [seeded.mug]
     assert body["hits"][0]["score"] == pytest.approx(1.0, abs=1e-4)  # candidates are re-scored exactly
-    # top_k larger than what the over-fetched index keeps for this map: the exact scan answers, same order.
-    monkeypatch.setattr("service.store.reader.EXACT_SCAN_MAX", 0)
-    r = client.post(f"/maps/{seeded.map_id}/query/text", json={"text": "chair", "top_k": 4})
+    assert body["hits"][0]["object"]["n_voxels"] == 3  # the summary comes with the ranking
+    # top_k larger than the map's alive objects: the index keeps too few, the exact scan answers, same order.
+    r = client.post(f"/maps/{seeded.map_id}/query/text", json={"text": "chair", "top_k": 6})
+    assert r.json()["method"] == "exact_scan"
     hits = r.json()["hits"]
     assert hits[0]["object"]["id"] == seeded.chair and hits[0]["score"] == pytest.approx(1.0, abs=1e-4)
     assert len(hits) == 4 and seeded.mug_dup not in [
         h["object"]["id"] for h in hits
     ]  # retired: not alive now
     assert all(hits[i]["score"] >= hits[i + 1]["score"] for i in range(3))
+
+
+def test_candidate_fetch_scales_with_the_maps_share_of_the_index() -> None:
+    from service.store.reader import EXACT_SCAN_MAX, MIN_FETCH, candidate_fetch
+
+    assert candidate_fetch(EXACT_SCAN_MAX, 10 * EXACT_SCAN_MAX, 5) is None  # small map: exact scan
+    assert candidate_fetch(10_000, 10_000, 5) == MIN_FETCH  # the only map: 4 * 5 = 20 < 40
+    assert candidate_fetch(10_000, 80_000, 5) == 160  # one map of eight: 4 * 5 * 8
+    assert candidate_fetch(10_000, 80_000, 50) == 1600
+    assert candidate_fetch(1_000, 80_000, 5) is None  # 1,600 neighbours for a 1,000-object map: scan it
+    assert candidate_fetch(20_000, 40_000_000, 5) is None  # past MAX_FETCH: scan
 
 
 def test_text_query_as_of_uses_the_map_of_that_frame(client, seeded) -> None:
@@ -69,14 +85,20 @@ def test_text_query_bad_input(client, seeded) -> None:
 def test_encoder_is_loaded_once_per_name(driver, tmp_path, seeded) -> None:
     made: list[str] = []
 
+    encoders: list[FakeTextEncoder] = []
+
     def factory(name: str) -> FakeTextEncoder:
         made.append(name)
-        return FakeTextEncoder(name=name)
+        encoders.append(FakeTextEncoder(name=name))
+        return encoders[-1]
 
     app = create_app(make_settings(tmp_path), driver=driver, text_encoder_factory=factory)
     with TestClient(app) as c:
         for _ in range(3):
             assert c.post(f"/maps/{seeded.map_id}/query/text", json={"text": "mug"}).status_code == 200
+        assert encoders[0].calls == 1  # a repeated text is embedded once (the query-embedding cache)
+        assert c.post(f"/maps/{seeded.map_id}/query/text", json={"text": "chair"}).status_code == 200
+        assert encoders[0].calls == 2
     assert made == ["test-encoder"]
 
 

@@ -10,7 +10,6 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any
 
-import numpy as np
 from fastapi import APIRouter, Depends, FastAPI, Query, Request
 from fastapi.responses import FileResponse, HTMLResponse, PlainTextResponse, Response
 from fastapi.staticfiles import StaticFiles
@@ -101,7 +100,7 @@ def similarity(
     map_id: MapIdPath, body: models.SimilarityQuery, console: ConsoleDep, encoders: EncodersDep
 ) -> models.SimilarityPublic:
     enc = text_encoder_for_map(console.maps.get_map(map_id), encoders)
-    vec = np.asarray(enc.encode_text([body.text])[0], dtype=np.float32)
+    vec = encoders.embed(enc, [body.text])[0]
     scores = console.similarity(map_id, vec, body.as_of)
     return views.similarity_public(map_id, body, enc.name, scores)
 
