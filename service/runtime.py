@@ -6,6 +6,8 @@ every CLI command take what it gives instead of building their own:
 
 - ``runtime.store()``: the write side (``MapStore``: schema, maps, commits, leases, rehydration);
 - ``runtime.reader()``: the read side (``MapReader``) over one READ session with the short retry budget;
+- ``runtime.bookmarks``: the process's one bookmark manager, shared by every session above, so that whatever
+  the process reads starts after the last transaction it committed (causal consistency on a cluster);
 - ``runtime.text_encoders``: text encoders by encoder name, loaded once per process with the configured
   checkpoints and device, and the embeddings of query texts (``embed``: an LRU cache in front of one batching
   thread per encoder, ``service.query_embeddings``).
@@ -20,7 +22,8 @@ from types import TracebackType
 from typing import Any
 
 import numpy as np
-from neo4j import READ_ACCESS, Driver, Session
+from neo4j import READ_ACCESS, Driver, GraphDatabase, Session
+from neo4j.api import BookmarkManager
 
 from service.config import ModelSettings, Settings, get_settings
 from service.errors import ModelUnavailable
@@ -99,6 +102,12 @@ class TextEncoders:
 class Runtime:
     """The process's driver, database, session options and text encoders, from one ``Settings``.
 
+    With a routing URI (``neo4j://``, ``neo4j+s://``) the driver sends READ sessions (the API's, the MCP
+    tools', agents' Cypher) to the cluster's readers and write transactions (commits, leases) to the leader;
+    with ``bolt://`` everything goes to the one server. Either way every session shares ``bookmarks``, so a
+    read that follows a write of this process (a worker reloading its state, the API after a write it made)
+    waits until the server it reads from holds that write.
+
     Args:
         settings: the service settings.
         driver: a driver owned by the caller (tests); ``None``: use :meth:`open`.
@@ -123,6 +132,8 @@ class Runtime:
             settings.models, text_encoder_factory, cache_size=settings.api.text_cache_size
         )
         self.sizes = SizeCache()
+        self.bookmarks: BookmarkManager = GraphDatabase.bookmark_manager()
+        """The process's bookmarks: every session the runtime opens starts after its last commit."""
         self._store: MapStore | None = None
         self._cypher_gate: CypherGate | None = None
         self._gate_lock = threading.Lock()
@@ -162,15 +173,17 @@ class Runtime:
     def store(self) -> MapStore:
         """The write side, one per runtime (it caches map specs and its warm-up)."""
         if self._store is None:
-            self._store = MapStore(self.driver, self.database)
+            self._store = MapStore(self.driver, self.database, bookmarks=self.bookmarks)
         return self._store
 
     def read_session(self) -> Session:
-        """A READ session on the database, retrying a transient failure for ``neo4j.read_retry_s`` at most."""
+        """A READ session on the database (routed to a reader on a cluster, after the process's last commit),
+        retrying a transient failure for ``neo4j.read_retry_s`` at most."""
         return self.driver.session(
             database=self.database,
             default_access_mode=READ_ACCESS,
             max_transaction_retry_time=self.settings.neo4j.read_retry_s,
+            bookmark_manager=self.bookmarks,
         )
 
     @contextmanager

@@ -16,6 +16,7 @@ from collections.abc import Callable, Sequence
 from typing import TypeVar
 
 from neo4j import Driver, ManagedTransaction, Record, Session
+from neo4j.api import BookmarkManager
 
 import cypher
 from service.errors import Conflict, InvalidInput, LeaseHeld, NotFound
@@ -33,14 +34,21 @@ SCHEMA_VERSION = schema.SCHEMA_VERSION
 class MapStore:
     """The write side of the maps in one Neo4j database.
 
+    Writes run in write transactions (``execute_write``: the leader of a cluster); the few reads run in read
+    transactions, after this store's own writes when ``bookmarks`` is given (``Runtime`` gives its manager).
+
     Args:
         driver: the process's driver, owned by the caller.
         database: the database inside the DBMS.
+        bookmarks: the process's bookmark manager (None: each session's own bookmarks only).
     """
 
-    def __init__(self, driver: Driver, database: str = "neo4j") -> None:
+    def __init__(
+        self, driver: Driver, database: str = "neo4j", *, bookmarks: BookmarkManager | None = None
+    ) -> None:
         self._driver = driver
         self._database = database
+        self._bookmarks = bookmarks
         self._fault_hook: commit.FaultHook | None = None
         """Tests set it to inject a failure mid-commit (``commit.FaultHook``); None in production."""
         self._specs: dict[str, MapSpec] = {}
@@ -302,7 +310,7 @@ class MapStore:
     # ------------------------------------------------------------------ plumbing
 
     def _session(self) -> Session:
-        return self._driver.session(database=self._database)
+        return self._driver.session(database=self._database, bookmark_manager=self._bookmarks)
 
     def _read(self, work: Callable[[ManagedTransaction], T]) -> T:
         with self._session() as session:
