@@ -4,6 +4,12 @@ A ``Worker`` takes the map's writer lease, rehydrates the mapper from the store 
 frames already committed, and for each further frame runs perception, association and ``commit_frame``;
 ``WorkerOptions`` says how (lease, retries, frame limit, progress, commit hook).
 
+Perception runs one frame ahead (``WorkerOptions.pipeline_depth``): a thread perceives frame n+1 while frame n
+is associated and committed on the calling thread (``service.prefetch``, a bounded queue: perception waits when
+the commits fall behind). Frames are still associated and committed in source order, and a frame is
+acknowledged (to the spool, ``on_commit``) only once committed, so a result still in the queue when the process
+dies is simply perceived again by the next run.
+
 Crash safety rests on three facts: the mapper is a pure function of the stored state and the frames it is
 fed (so a restarted worker rebuilds exactly the deltas an uninterrupted one would have made), frames are
 committed in index order, one transaction each, and ``commit_frame`` is idempotent per frame index (a delta
@@ -34,6 +40,7 @@ from service.mapping.mapper import Mapper
 from service.pipeline.config import PRESETS
 from service.pipeline.protocols import TextEncoder
 from service.pipeline.thumbnails import BestViews
+from service.prefetch import Prefetch
 from service.records import Frame, FrameDelta, LocalGraph, MapSpec
 from service.sources import SourceOptions
 from service.store.indexer import EmbeddingIndexer
@@ -99,6 +106,8 @@ class WorkerReport:
     stage_ms: dict[str, list[float]] = field(default_factory=dict)
     embeddings_indexed: int = 0
     """Vector-index copies the run's ``EmbeddingIndexer`` wrote (off the commit path)."""
+    freshness_ms: list[float] = field(default_factory=list)
+    """From reading a frame off the source to its commit, per committed frame."""
 
     def frames_per_s(self) -> float:
         return self.frames_committed / self.elapsed_s if self.elapsed_s > 0 else 0.0
@@ -311,6 +320,13 @@ class WorkerOptions:
     """When stderr is not a terminal, log a progress line every this many committed frames."""
     on_commit: Callable[[int], None] | None = None
     """Called with each committed frame index (tests use it to kill the process mid-run)."""
+    pipeline_depth: int = 2
+    """Frames perceived ahead of the commits at most (on a perception thread); 0: perceive, associate and
+    commit one frame after the other on the calling thread."""
+
+    def __post_init__(self) -> None:
+        if self.pipeline_depth < 0:
+            raise InvalidInput(f"pipeline_depth must be >= 0, got {self.pipeline_depth}")
 
     @property
     def lease_wait(self) -> float:
@@ -421,16 +437,31 @@ class Worker:
         return vocabulary_from_config(self.mapping.labels, self.pipeline.text_encoder().encode_text)
 
     def step(self, frame: Frame) -> bool:
-        """Map and commit one frame; returns False for a frame already in the map (skipped)."""
+        """Perceive, map and commit one frame on this thread; returns False for a frame already in the map."""
+        return self._integrate(self._perceive(frame))
+
+    def _perceive(self, frame: Frame) -> _Perceived:
+        """The frame's local graph (None for a frame already in the map), timed from now."""
+        read_at = time.perf_counter()
+        if self._in_map(frame):
+            return _Perceived(frame, None, read_at, 0.0)
+        local = self.pipeline.process(frame)
+        return _Perceived(frame, local, read_at, (time.perf_counter() - read_at) * 1e3)
+
+    def _in_map(self, frame: Frame) -> bool:
+        return self.committed is not None and frame.frame_idx <= self.committed
+
+    def _integrate(self, item: _Perceived) -> bool:
+        """Associate and commit a perceived frame; False for a frame already in the map (skipped)."""
         assert self.mapper is not None and self._indexer is not None, "open the worker first"
         report = self.report
         report.frames_seen += 1
-        if self.committed is not None and frame.frame_idx <= self.committed:
+        frame = item.frame
+        if item.local is None or self._in_map(frame):
             report.frames_skipped += 1
             return False
-        local = self.pipeline.process(frame)
         t0 = time.perf_counter()
-        delta = self.mapper.integrate(local)
+        delta = self.mapper.integrate(item.local)
         t1 = time.perf_counter()
         self.lease.keep()
         result = self._commit(delta)
@@ -443,7 +474,9 @@ class Worker:
         self.committed = frame.frame_idx
         report.frames_committed += 1
         report.backend_ms.append((t2 - t0) * 1e3)
-        for stage, ms in (*delta.timings_ms, ("mapping", (t1 - t0) * 1e3), ("commit", (t2 - t1) * 1e3)):
+        report.freshness_ms.append((time.perf_counter() - item.read_at) * 1e3)
+        stages = (("perception", item.perception_ms), *delta.timings_ms)
+        for stage, ms in (*stages, ("mapping", (t1 - t0) * 1e3), ("commit", (t2 - t1) * 1e3)):
             report.stage_ms.setdefault(stage, []).append(ms)
         report.last_frame = self.committed
         report.objects = self.mapper.n_objects
@@ -481,26 +514,34 @@ class Worker:
             )
 
     def _drive(self, frames: Iterable[Frame]) -> None:
-        """Step over the source (up to ``options.frames``), acknowledging each frame once it is in the map."""
-        limit, on_commit = self.options.frames, self.options.on_commit
+        """Step over the source (up to ``options.frames``), acknowledging each frame once it is in the map.
+
+        With ``pipeline_depth`` > 0 a perception thread reads the source and perceives up to that many
+        frames ahead; association and commits stay on this thread, in source order.
+        """
+        limit, on_commit, depth = self.options.frames, self.options.on_commit, self.options.pipeline_depth
         total = len(frames) if hasattr(frames, "__len__") else None  # type: ignore[arg-type]
         if limit is not None:
             total = min(total, limit) if total is not None else limit
         bar = _progress(self.options.progress, total)
         bar_shown = not bar.disable
         t0 = time.monotonic()
+        source = _take(self._read(frames), limit)
+        ahead = Prefetch(source, self._perceive, depth=depth, name="ssg-perception") if depth else None
         try:
-            for frame in _take(self._read(frames), limit):
-                committed = self.step(frame)
-                _ack(frames, frame.frame_idx)
+            for item in ahead if ahead is not None else map(self._perceive, source):
+                committed = self._integrate(item)
+                _ack(frames, item.frame.frame_idx)
                 if committed:
-                    bar.set_postfix(objects=self.report.objects, frame=frame.frame_idx, refresh=False)
+                    bar.set_postfix(objects=self.report.objects, frame=item.frame.frame_idx, refresh=False)
                 bar.update(1)
                 if committed and not bar_shown and self.report.frames_committed % self.options.log_every == 0:
-                    self._log_progress(frame.frame_idx, total, time.monotonic() - t0)
+                    self._log_progress(item.frame.frame_idx, total, time.monotonic() - t0)
                 if committed and on_commit is not None:
-                    on_commit(frame.frame_idx)
+                    on_commit(item.frame.frame_idx)
         finally:
+            if ahead is not None:
+                ahead.close(timeout_s=5.0)
             bar.close()
 
     def _log_progress(self, frame_idx: int, total: int | None, elapsed_s: float) -> None:
@@ -542,6 +583,17 @@ class Worker:
             self.report.last_frame = self.committed
         finally:
             self.lease.release()
+
+
+@dataclass(frozen=True)
+class _Perceived:
+    """A frame with its local graph (None: already in the map), when it was read and how long perception took."""
+
+    frame: Frame
+    local: LocalGraph | None
+    read_at: float
+    """``time.perf_counter()`` when the worker took the frame from its source."""
+    perception_ms: float
 
 
 def _take(it: Iterable[Frame], n: int | None) -> Iterator[Frame]:
