@@ -27,6 +27,7 @@ from service.cli.bench_pipeline import bench_pipeline
 from service.cli.bench_predicates import bench_predicates
 from service.cli.bench_queries import bench_queries
 from service.cli.bench_store import bench_store
+from service.cli.bench_worker import bench_worker
 from service.cli.train_predicates import train_predicates
 
 app = typer.Typer(
@@ -51,6 +52,7 @@ bench_app.command("encoders")(bench_encoders)
 bench_app.command("predicates")(bench_predicates)
 bench_app.command("console")(bench_console)
 bench_app.command("queries")(bench_queries)
+bench_app.command("worker")(bench_worker)
 app.command(name="demo")(demo_cli.demo)
 app.command(name="sim")(sim_cli.sim)
 app.command(name="inspect")(inspect_cli.inspect)
