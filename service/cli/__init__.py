@@ -22,6 +22,7 @@ from service.cli import sim as sim_cli
 from service.cli.bench_api import bench_api
 from service.cli.bench_console import bench_console
 from service.cli.bench_encoders import bench_encoders
+from service.cli.bench_fleet import bench_fleet
 from service.cli.bench_mapping import bench_mapping
 from service.cli.bench_pipeline import bench_pipeline
 from service.cli.bench_predicates import bench_predicates
@@ -53,6 +54,7 @@ bench_app.command("predicates")(bench_predicates)
 bench_app.command("console")(bench_console)
 bench_app.command("queries")(bench_queries)
 bench_app.command("worker")(bench_worker)
+bench_app.command("fleet")(bench_fleet)
 app.command(name="demo")(demo_cli.demo)
 app.command(name="sim")(sim_cli.sim)
 app.command(name="inspect")(inspect_cli.inspect)
