@@ -1,4 +1,4 @@
-// Nearest objects of one map by cosine through the vector index, with their summaries. The index spans every
+// Nearest objects of one map (alive now, or as of frame $as_of) by cosine through the vector index, with their summaries. The index spans every
 // map, so the caller asks it for $fetch neighbours in proportion to the map's share of all objects
 // (MapReader.nearest): about 4 * $top_k of them are expected to be this map's.
 // The index's scores are approximate (quantised HNSW over embedding_indexed, a copy that may lag the exact
@@ -9,14 +9,18 @@
 // Scores are (1 + cosine) / 2; the service reports the cosine.
 CALL db.index.vector.queryNodes('object_embedding', $fetch, $vector) YIELD node, score
 WITH node AS o, score
-WHERE o.map_id = $map_id AND o.retired_frame IS NULL
+WHERE o.map_id = $map_id
+  AND ($as_of IS NULL OR (o.first_frame <= $as_of AND (o.retired_frame IS NULL OR o.retired_frame > $as_of)))
+  AND ($as_of IS NOT NULL OR o.retired_frame IS NULL)
 WITH o, score
 ORDER BY score DESC
 LIMIT 4 * $top_k
 WITH collect(o) AS indexed
 CALL () {
   MATCH (p:IndexPending)
-  WHERE p.map_id = $map_id AND p.embedding IS NOT NULL AND p.retired_frame IS NULL
+  WHERE p.map_id = $map_id AND p.embedding IS NOT NULL
+    AND ($as_of IS NULL OR (p.first_frame <= $as_of AND (p.retired_frame IS NULL OR p.retired_frame > $as_of)))
+    AND ($as_of IS NOT NULL OR p.retired_frame IS NULL)
   RETURN collect(p) AS pending
 }
 UNWIND indexed + pending AS o

@@ -1,7 +1,9 @@
-// Exact cosine scan over one map's alive objects, with their summaries: small maps, and the fallback when the
-// index's candidates kept too few of this map's objects.
+// Exact cosine scan over one map's objects (alive now, or as of frame $as_of), with their summaries: small
+// maps, and the fallback when the index's candidates kept too few of this map's objects.
 MATCH (o:Object {map_id: $map_id})
-WHERE o.embedding IS NOT NULL AND o.retired_frame IS NULL
+WHERE o.embedding IS NOT NULL
+  AND ($as_of IS NULL OR (o.first_frame <= $as_of AND (o.retired_frame IS NULL OR o.retired_frame > $as_of)))
+  AND ($as_of IS NOT NULL OR o.retired_frame IS NULL)
 WITH o, vector.similarity.cosine(o.embedding, $vector) AS score
 ORDER BY score DESC, o.id
 LIMIT $top_k

@@ -343,10 +343,12 @@ class MapReader:
         for k in (fetch, None if fetch is None else fetch * 8):
             if k is None or k > MAX_FETCH or k >= n_map:
                 break
-            found = self._rows("api/text_query_index", map_id=map_id, vector=vec, fetch=k, top_k=top_k)
+            found = self._rows(
+                "api/text_query_index", map_id=map_id, vector=vec, fetch=k, top_k=top_k, as_of=None
+            )
             if len(found) >= top_k:
                 return TextHits(hits=_scored_summaries(found), method="vector_index")
-        found = self._rows("api/text_query_scan", map_id=map_id, vector=vec, top_k=top_k)
+        found = self._rows("api/text_query_scan", map_id=map_id, vector=vec, top_k=top_k, as_of=None)
         return TextHits(hits=_scored_summaries(found), method="exact_scan")
 
     def embeddings(self, map_id: str, as_of: int | None = None) -> ObjectEmbeddings:

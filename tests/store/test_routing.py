@@ -63,7 +63,7 @@ def _one_object_frame(map_id: str, frame: int) -> FrameDelta:
         voxels=np.array([[10, 0, frame]], np.int32),
     )
     info = FrameInfo(
-        index=frame, timestamp=float(frame), T_world_cam=np.eye(4), K=np.eye(3), width=640, height=480
+        frame_idx=frame, timestamp=float(frame), T_world_cam=np.eye(4), K=np.eye(3), width=640, height=480
     )
     return FrameDelta(frame=info, segments=(), created=(obj.id,), objects=(obj,))
 
