@@ -146,7 +146,7 @@ def cypher_params(
         )
     enc = text_encoder_for_map(reader.get_map(map_id), encoders)
     names = list(request.embed)
-    vecs = np.asarray(enc.encode_text([request.embed[n] for n in names]), dtype=np.float64)
+    vecs = encoders.embed(enc, [request.embed[n] for n in names]).astype(np.float64)
     for name, vec in zip(names, vecs, strict=True):
         params[name] = [float(x) for x in vec]
     return params
