@@ -539,6 +539,8 @@ class Worker:
                     self._log_progress(item.frame.frame_idx, total, time.monotonic() - t0)
                 if committed and on_commit is not None:
                     on_commit(item.frame.frame_idx)
+        except _SourceFailed as failed:
+            raise self._read_error(failed.error) from failed.error
         finally:
             if ahead is not None:
                 ahead.close(timeout_s=5.0)
@@ -557,7 +559,8 @@ class Worker:
         )
 
     def _read(self, frames: Iterable[Frame]) -> Iterator[Frame]:
-        """The source's frames; a frame that cannot be read stops the run with where the map stands."""
+        """The source's frames; a frame that cannot be read raises ``_SourceFailed`` (on the perception thread,
+        before the frames ahead of it are committed: ``_drive`` says where the map stands once they are)."""
         it = iter(frames)
         while True:
             try:
@@ -565,12 +568,15 @@ class Worker:
             except StopIteration:
                 return
             except InvalidInput as exc:
-                held = "no frame yet" if self.committed is None else f"every frame up to {self.committed}"
-                raise InvalidInput(
-                    f"reading the source failed: {exc}. Map {self.map_id} holds {held}; rerunning the same "
-                    "command resumes from there (fix the frame's files, or pass --start past it)"
-                ) from exc
+                raise _SourceFailed(exc) from exc
             yield frame
+
+    def _read_error(self, exc: InvalidInput) -> InvalidInput:
+        held = "no frame yet" if self.committed is None else f"every frame up to {self.committed}"
+        return InvalidInput(
+            f"reading the source failed: {exc}. Map {self.map_id} holds {held}; rerunning the same "
+            "command resumes from there (fix the frame's files, or pass --start past it)"
+        )
 
     def close(self) -> None:
         """Drain the indexer, record the final counts, give the lease back."""
@@ -583,6 +589,14 @@ class Worker:
             self.report.last_frame = self.committed
         finally:
             self.lease.release()
+
+
+class _SourceFailed(Exception):
+    """A frame of the source could not be read (``error`` says why)."""
+
+    def __init__(self, error: InvalidInput) -> None:
+        super().__init__(str(error))
+        self.error = error
 
 
 @dataclass(frozen=True)

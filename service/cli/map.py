@@ -63,6 +63,14 @@ def map_command(
         int,
         typer.Option("--log-every", min=1, help="Without a terminal, log progress every this many frames."),
     ] = 50,
+    pipeline_depth: Annotated[
+        int,
+        typer.Option(
+            "--pipeline-depth",
+            min=0,
+            help="Frames perceived ahead of the commits (on a perception thread); 0: one frame at a time.",
+        ),
+    ] = 2,
     connect_timeout: Annotated[
         float,
         typer.Option(
@@ -83,7 +91,12 @@ def map_command(
 
     configure_logging(log_level)
     options = WorkerOptions(
-        name=name, lease_ttl_s=lease_ttl, frames=frames, progress=progress, log_every=log_every
+        name=name,
+        lease_ttl_s=lease_ttl,
+        frames=frames,
+        progress=progress,
+        log_every=log_every,
+        pipeline_depth=pipeline_depth,
     )
     mapping = load_mapping_config(config)
     source_options = SourceOptions.from_cli(

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -251,6 +251,10 @@ class MapReader:
     def _records(self, name: str, **params: Any) -> list[Record]:
         text = cypher.load(name)
         return self._read(lambda tx: list(tx.run(text, params)))
+
+    def objects_by_ids(self, map_id: str, ids: Sequence[str]) -> dict[str, ObjectSummary]:
+        found = self._rows("api/objects_by_ids", map_id=map_id, ids=list(ids))
+        return {r["id"]: rows.object_summary(r) for r in found}
 
     def object_detail(self, object_id: str) -> ObjectDetail:
         """One object with relations, merges and observations. Raises NotFound."""

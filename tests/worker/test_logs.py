@@ -103,7 +103,11 @@ def test_start_progress_lease_wait_and_summary_on_sigterm(
     assert first.stderr == ""
     store = MapStore(driver)
     store.acquire_lease(map_id, "other-writer", 1.5)
-    out = _map("--map-id", map_id, "--log-every", "1", "--lease-ttl", "2", "--no-progress")
+    # SIGTERM lands while frame 4 is perceived: a frame boundary only for the serial worker (pipelined, frame 4
+    # is perceived while frame 2 or 3 commits; tests/worker/test_pipelined.py stops that one mid-run).
+    out = _map(
+        "--map-id", map_id, "--log-every", "1", "--lease-ttl", "2", "--no-progress", "--pipeline-depth", "0"
+    )
     assert out.exit_code == 128 + signal.SIGTERM, out.output
     lines = out.stderr.splitlines()
     assert lines[0].endswith(

@@ -232,3 +232,28 @@ def test_pipeline_depth_must_not_be_negative() -> None:
 
     with pytest.raises(InvalidInput, match="pipeline_depth"):
         WorkerOptions(pipeline_depth=-1)
+
+
+class _Stop(BaseException):
+    """What ``ssg map``'s SIGTERM handler raises (a BaseException, like KeyboardInterrupt)."""
+
+
+@pytest.mark.neo4j
+def test_a_stop_mid_run_gives_the_lease_back_and_stops_perception(driver: Any, map_id: str) -> None:
+    log: list[tuple[str, int]] = []
+    store = _Recording(_store(driver), log)
+
+    def stop_after(frame_idx: int) -> None:
+        if frame_idx == 3:
+            raise _Stop
+
+    options = WorkerOptions(retry=FAST, lease_ttl_s=30.0, pipeline_depth=2, on_commit=stop_after)
+    worker = Worker(store, map_id, _LoggingPipeline(log), MappingConfig(), options)
+    with pytest.raises(_Stop):
+        worker.run(_AckedFrames(synthetic_frames(N), log))
+    assert _events(log, "commit") == [0, 1, 2, 3] and _events(log, "ack") == [0, 1, 2, 3]
+    assert max(_events(log, "perceive")) <= 3 + 2 + 1  # never more than the bound ahead of the last commit
+    assert not any(t.name == "ssg-perception" and t.is_alive() for t in threading.enumerate())
+    plain = _store(driver)
+    assert plain.acquire_lease(map_id, "next-writer", 5.0).taken_over_from is None  # given back, not expired
+    assert plain.last_frame(map_id) == 3
