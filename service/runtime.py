@@ -6,8 +6,11 @@ every CLI command take what it gives instead of building their own:
 
 - ``runtime.store()``: the write side (``MapStore``: schema, maps, commits, leases, rehydration);
 - ``runtime.reader()``: the read side (``MapReader``) over one READ session with the short retry budget;
+- ``runtime.bookmarks``: the process's one bookmark manager, shared by every session above, so that whatever
+  the process reads starts after the last transaction it committed (causal consistency on a cluster);
 - ``runtime.text_encoders``: text encoders by encoder name, loaded once per process with the configured
-  checkpoints and device.
+  checkpoints and device, and the embeddings of query texts (``embed``: an LRU cache in front of one batching
+  thread per encoder, ``service.query_embeddings``).
 """
 
 from __future__ import annotations
@@ -18,11 +21,14 @@ from contextlib import contextmanager
 from types import TracebackType
 from typing import Any
 
-from neo4j import READ_ACCESS, Driver, Session
+import numpy as np
+from neo4j import READ_ACCESS, Driver, GraphDatabase, Session
+from neo4j.api import BookmarkManager
 
 from service.config import ModelSettings, Settings, get_settings
 from service.errors import ModelUnavailable
 from service.pipeline.protocols import TextEncoder
+from service.query_embeddings import DEFAULT_CACHE_SIZE, QueryEmbedder
 from service.store.cypher_guard import CypherGate, CypherResult
 from service.store.reader import MapReader, ReadLimits, SizeCache
 from service.store.writer import MapStore
@@ -37,15 +43,22 @@ class TextEncoders:
     Args:
         models: where the checkpoints are and which device to use.
         factory: replaces the settings-driven loader (tests).
+        cache_size: query texts whose embeddings are kept (``api.text_cache_size``).
     """
 
     def __init__(
-        self, models: ModelSettings | None = None, factory: TextEncoderFactory | None = None
+        self,
+        models: ModelSettings | None = None,
+        factory: TextEncoderFactory | None = None,
+        *,
+        cache_size: int = DEFAULT_CACHE_SIZE,
     ) -> None:
         self._factory = factory
         self._models = models or ModelSettings()
         self._encoders: dict[str, TextEncoder] = {}
         self._lock = threading.Lock()
+        self.queries = QueryEmbedder(cache_size)
+        """The query texts' embeddings: LRU cache and batching threads."""
 
     def get(self, name: str) -> TextEncoder:
         """The text encoder of the vision-language encoder ``name``.
@@ -60,6 +73,15 @@ class TextEncoders:
                 enc = self._load(name) if self._factory is None else self._factory(name)
                 self._encoders[name] = enc
             return enc
+
+    def embed(self, encoder: TextEncoder, texts: list[str]) -> np.ndarray:
+        """Query embeddings (one L2-normalised float32 row per text) from the cache or the encoder's batching
+        thread (``QueryEmbedder.embed``); ``encoder`` is one this object gave."""
+        return self.queries.embed(encoder, texts)
+
+    def close(self) -> None:
+        """Stop the encoders' batching threads."""
+        self.queries.close()
 
     def _load(self, name: str) -> TextEncoder:
         from service.pipeline.encoders import text_encoder_for
@@ -79,6 +101,12 @@ class TextEncoders:
 
 class Runtime:
     """The process's driver, database, session options and text encoders, from one ``Settings``.
+
+    With a routing URI (``neo4j://``, ``neo4j+s://``) the driver sends READ sessions (the API's, the MCP
+    tools', agents' Cypher) to the cluster's readers and write transactions (commits, leases) to the leader;
+    with ``bolt://`` everything goes to the one server. Either way every session shares ``bookmarks``, so a
+    read that follows a write of this process (a worker reloading its state, the API after a write it made)
+    waits until the server it reads from holds that write.
 
     Args:
         settings: the service settings.
@@ -100,8 +128,12 @@ class Runtime:
         self.uri = uri
         """The server's Bolt URI without user information (``None`` when the driver was lent)."""
         self._owns_driver = owns_driver
-        self.text_encoders = TextEncoders(settings.models, text_encoder_factory)
+        self.text_encoders = TextEncoders(
+            settings.models, text_encoder_factory, cache_size=settings.api.text_cache_size
+        )
         self.sizes = SizeCache()
+        self.bookmarks: BookmarkManager = GraphDatabase.bookmark_manager()
+        """The process's bookmarks: every session the runtime opens starts after its last commit."""
         self._store: MapStore | None = None
         self._cypher_gate: CypherGate | None = None
         self._gate_lock = threading.Lock()
@@ -141,15 +173,17 @@ class Runtime:
     def store(self) -> MapStore:
         """The write side, one per runtime (it caches map specs and its warm-up)."""
         if self._store is None:
-            self._store = MapStore(self.driver, self.database)
+            self._store = MapStore(self.driver, self.database, bookmarks=self.bookmarks)
         return self._store
 
     def read_session(self) -> Session:
-        """A READ session on the database, retrying a transient failure for ``neo4j.read_retry_s`` at most."""
+        """A READ session on the database (routed to a reader on a cluster, after the process's last commit),
+        retrying a transient failure for ``neo4j.read_retry_s`` at most."""
         return self.driver.session(
             database=self.database,
             default_access_mode=READ_ACCESS,
             max_transaction_retry_time=self.settings.neo4j.read_retry_s,
+            bookmark_manager=self.bookmarks,
         )
 
     @contextmanager
@@ -197,9 +231,10 @@ class Runtime:
         )
 
     def close(self) -> None:
-        """Stop the Cypher gate's threads; close the driver when this runtime created it."""
+        """Stop the Cypher gate's and the encoders' threads; close the driver when this runtime created it."""
         if self._cypher_gate is not None:
             self._cypher_gate.close()
+        self.text_encoders.close()
         if self._owns_driver:
             self.driver.close()
 

@@ -112,7 +112,7 @@ def text_query(
 ) -> models.TextQueryResult:
     """Objects of a map (now or as of a frame) ranked by cosine similarity to a text."""
     enc = text_encoder_for_map(reader.get_map(map_id), encoders)
-    vec = np.asarray(enc.encode_text([q.text])[0], dtype=np.float32)
+    vec = encoders.embed(enc, [q.text])[0]
     ranked = reader.rank_text(map_id, vec, q.top_k, q.as_of)
     hits = [models.TextHit(object=views.object_public(o), score=score) for o, score in ranked.hits]
     return models.TextQueryResult(
@@ -146,7 +146,7 @@ def cypher_params(
         )
     enc = text_encoder_for_map(reader.get_map(map_id), encoders)
     names = list(request.embed)
-    vecs = np.asarray(enc.encode_text([request.embed[n] for n in names]), dtype=np.float64)
+    vecs = encoders.embed(enc, [request.embed[n] for n in names]).astype(np.float64)
     for name, vec in zip(names, vecs, strict=True):
         params[name] = [float(x) for x in vec]
     return params
@@ -163,7 +163,7 @@ def label_query(
     """
     labels = _labels(q)
     enc = text_encoder_for_map(reader.get_map(map_id), encoders)
-    text_emb = np.asarray(enc.encode_text(labels), dtype=np.float32)
+    text_emb = encoders.embed(enc, labels)
     found = reader.embeddings(map_id, q.as_of)
     if not found.ids:
         return models.LabelResult(map_id=map_id, encoder=enc.name, labels=labels, objects=[])

@@ -23,12 +23,14 @@ from service.cli import sim as sim_cli
 from service.cli.bench_api import bench_api
 from service.cli.bench_console import bench_console
 from service.cli.bench_encoders import bench_encoders
+from service.cli.bench_fleet import bench_fleet
 from service.cli.bench_history import bench_history
 from service.cli.bench_mapping import bench_mapping
 from service.cli.bench_pipeline import bench_pipeline
 from service.cli.bench_predicates import bench_predicates
 from service.cli.bench_queries import bench_queries
 from service.cli.bench_store import bench_store
+from service.cli.bench_worker import bench_worker
 from service.cli.train_predicates import train_predicates
 
 app = typer.Typer(
@@ -55,6 +57,8 @@ bench_app.command("predicates")(bench_predicates)
 bench_app.command("console")(bench_console)
 bench_app.command("queries")(bench_queries)
 bench_app.command("history")(bench_history)
+bench_app.command("worker")(bench_worker)
+bench_app.command("fleet")(bench_fleet)
 app.command(name="demo")(demo_cli.demo)
 app.command(name="sim")(sim_cli.sim)
 app.command(name="inspect")(inspect_cli.inspect)

@@ -64,6 +64,14 @@ def map_command(
         int,
         typer.Option("--log-every", min=1, help="Without a terminal, log progress every this many frames."),
     ] = 50,
+    pipeline_depth: Annotated[
+        int,
+        typer.Option(
+            "--pipeline-depth",
+            min=0,
+            help="Frames perceived ahead of the commits (on a perception thread); 0: one frame at a time.",
+        ),
+    ] = 2,
     connect_timeout: Annotated[
         float,
         typer.Option(
@@ -94,6 +102,7 @@ def map_command(
         frames=frames,
         progress=progress,
         log_every=log_every,
+        pipeline_depth=pipeline_depth,
         source=_identity(source, source_options),
     )
     report = _run(source, source_frames, map_id, preset, config, mapping, options, connect_timeout)
