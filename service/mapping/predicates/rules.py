@@ -83,7 +83,7 @@ def up_rotation(up: tuple[float, float, float] | np.ndarray) -> np.ndarray | Non
     return np.stack([x, y, u])
 
 
-class Shape:
+class _Shape:
     """What the rules read of one object, in the up frame (computed once per ``predict`` call)."""
 
     __slots__ = (
@@ -178,7 +178,7 @@ class _Contact:
         """Mean height of the support points under a (under b)."""
 
 
-def _zone(sh: Shape, other: Shape, reach: float) -> np.ndarray:
+def _zone(sh: _Shape, other: _Shape, reach: float) -> np.ndarray:
     """The points of ``sh`` within ``reach`` of ``other``'s (raw) box, regularly sub-sampled to a cap."""
     lo, hi = other.raw_lo - reach, other.raw_hi + reach
     p = sh.pts
@@ -199,7 +199,7 @@ class RulesPredicateModel:
 
     # ------------------------------------------------------------------ measurements
 
-    def _contact(self, a: Shape, b: Shape, voxel: float) -> _Contact:
+    def _contact(self, a: _Shape, b: _Shape, voxel: float) -> _Contact:
         c = self.config
         gap = float(np.max(np.maximum(a.raw_lo - b.raw_hi, b.raw_lo - a.raw_hi)))
         reach = c.close_by_m + 2 * voxel
@@ -244,7 +244,7 @@ class RulesPredicateModel:
 
     # ------------------------------------------------------------------ rules
 
-    def _attached(self, s: Shape, o: Shape, ct: _Contact, voxel: float) -> float:
+    def _attached(self, s: _Shape, o: _Shape, ct: _Contact, voxel: float) -> float:
         c = self.config
         if o.structure != "wall" or s.structure is not None or ct.d > c.contact_cells * voxel:
             return 0.0
@@ -257,7 +257,7 @@ class RulesPredicateModel:
             return 0.0
         return self._contact_score(ct.d, voxel)
 
-    def _container(self, o: Shape, s: Shape, voxel: float) -> bool:
+    def _container(self, o: _Shape, s: _Shape, voxel: float) -> bool:
         c = self.config
         if not (o.h <= c.container_max_h_m and o.flat):
             return False
@@ -265,7 +265,7 @@ class RulesPredicateModel:
             return False
         return bool(np.all(s.centre[:2] >= o.lo[:2]) and np.all(s.centre[:2] <= o.hi[:2]))
 
-    def _pair(self, a: Shape, b: Shape, voxel: float) -> Predicate | None:
+    def _pair(self, a: _Shape, b: _Shape, voxel: float) -> Predicate | None:
         c = self.config
         if a.structure is not None and b.structure is not None:
             return None
@@ -322,14 +322,14 @@ class RulesPredicateModel:
     def predict(self, ctx: PredicateContext) -> tuple[Predicate, ...]:
         """One predicate (or none) per pair of ``ctx``, sorted by (subject, predicate, object)."""
         rot = up_rotation(ctx.up)
-        shapes: dict[str, Shape] = {}
+        shapes: dict[str, _Shape] = {}
         out: list[Predicate] = []
         for a_id, b_id in ctx.pairs:
             if _seq(a_id) > _seq(b_id):
                 a_id, b_id = b_id, a_id
             for oid in (a_id, b_id):
                 if oid not in shapes:
-                    shapes[oid] = Shape(ctx.object(oid), ctx.voxel_size, rot, self.config)
+                    shapes[oid] = _Shape(ctx.object(oid), ctx.voxel_size, rot, self.config)
             p = self._pair(shapes[a_id], shapes[b_id], ctx.voxel_size)
             if p is not None and p.score >= self.config.min_score:
                 out.append(p)
