@@ -21,7 +21,10 @@ $SSG bench pipeline --preset mobilesam --size 320x240 --frames 4 --no-dbscan --s
 $SSG bench queries --source tum:../shared/data/redkitchen-b --labels tests/data/redkitchen_labels.json \
   --presets offline,mobilesam --up 0,-1,0 --json "$OUT/queries_redkitchen.json"
 $SSG bench encoders --json "$OUT/encoders.json"
-$SSG bench api --json "$OUT/api.json"
+$SSG bench api --keep --json "$OUT/api.json"
+# Perception alone against the pipelined worker; 8 writers against 1 under API load (it reuses bench-api-10000).
+$SSG bench worker --preset offline --frames 16 --json "$OUT/worker.json"
+$SSG bench fleet --writers 8 --frames 30 --json "$OUT/fleet.json"
 # Association quality: five seeds at noise 0 and 1 (40 frames, 320x240), both presets, three refinement modes.
 seqs=()
 for seed in 11 13 17 19 23; do
