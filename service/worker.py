@@ -33,7 +33,7 @@ from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
-from service.errors import Conflict, InvalidInput, LeaseHeld, StoreUnavailable
+from service.errors import Conflict, InvalidInput, LeaseHeld
 from service.mapping.config import MappingConfig
 from service.mapping.labels import Vocabulary, vocabulary_from_config
 from service.mapping.mapper import Mapper
@@ -42,6 +42,7 @@ from service.pipeline.protocols import TextEncoder
 from service.pipeline.thumbnails import BestViews
 from service.prefetch import Prefetch
 from service.records import Frame, FrameDelta, LocalGraph, MapSpec
+from service.retry import RetryPolicy, with_retry
 from service.sources import SourceOptions
 from service.store.indexer import EmbeddingIndexer
 
@@ -72,18 +73,6 @@ class HasTextEncoder(Protocol):
     """A pipeline that gives the text encoder of its embedding space (object labels need it)."""
 
     def text_encoder(self) -> TextEncoder: ...
-
-
-@dataclass(frozen=True)
-class RetryPolicy:
-    """Exponential backoff while the store is unavailable."""
-
-    first_s: float = 0.5
-    """First wait."""
-    max_s: float = 8.0
-    """Longest single wait."""
-    give_up_s: float = 600.0
-    """Total time without the store after which the worker stops (StoreUnavailable)."""
 
 
 @dataclass
@@ -123,52 +112,6 @@ class WorkerReport:
             f"{self.objects} objects, last frame {self.last_frame}, {self.frames_per_s():.2f} frames/s, "
             f"backend p50 {p(50):.1f} ms p95 {p(95):.1f} ms, {self.retries} retries"
         )
-
-
-def _transient_errors() -> tuple[type[BaseException], ...]:
-    from neo4j.exceptions import ServiceUnavailable, SessionExpired, TransientError
-
-    return (ServiceUnavailable, SessionExpired, TransientError, StoreUnavailable, ConnectionError)
-
-
-def with_retry(
-    fn: Callable[[], T],
-    what: str,
-    policy: RetryPolicy,
-    report: WorkerReport | None = None,
-    sleep: Callable[[float], None] = time.sleep,
-    on_retry: Callable[[BaseException, float], None] | None = None,
-) -> T:
-    """Call ``fn`` until it succeeds, waiting with exponential backoff on store-unavailable errors.
-
-    Raises:
-        StoreUnavailable: the store stayed unreachable for ``policy.give_up_s``.
-    """
-    errors = _transient_errors()
-    wait = policy.first_s
-    started = time.monotonic()
-    while True:
-        try:
-            return fn()
-        except errors as exc:
-            if time.monotonic() - started > policy.give_up_s:
-                raise StoreUnavailable(
-                    f"{what}: Neo4j stayed unavailable for {policy.give_up_s:.0f} s ({exc}); "
-                    f"the map is intact up to its last committed frame, run the same command again"
-                ) from exc
-            if report is not None:
-                report.retries += 1
-            log.warning(
-                "%s: Neo4j unavailable (%s); retrying in %.1f s (giving up %.0f s after the first failure)",
-                what,
-                exc,
-                wait,
-                policy.give_up_s,
-            )
-            if on_retry is not None:
-                on_retry(exc, wait)
-            sleep(wait)
-            wait = min(wait * 2, policy.max_s)
 
 
 def build_pipeline(preset: str, config_file: Path | None = None) -> FramePipeline:

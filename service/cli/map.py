@@ -85,9 +85,8 @@ def map_command(
     The source options are those of ``ssg inspect``: check a recording there, then map it with the same ones.
     On SIGTERM (or Ctrl-C) the worker stops, gives its lease back and logs what it did; rerunning resumes.
     """
-    from service.mapping.config import load_mapping_config
     from service.sources import SourceOptions
-    from service.worker import WorkerOptions, open_frames
+    from service.worker import WorkerOptions
 
     configure_logging(log_level)
     options = WorkerOptions(
@@ -98,28 +97,27 @@ def map_command(
         log_every=log_every,
         pipeline_depth=pipeline_depth,
     )
-    mapping = load_mapping_config(config)
-    source_options = SourceOptions.from_cli(
-        stride=stride, start=start, end=end, depth_scale=depth_scale, option=option
-    )
-    source_frames = open_frames(source, follow=follow, options=source_options)
-    report = _run(source, source_frames, map_id, preset, config, mapping, options, connect_timeout)
-    typer.echo(report.summary())
+    cli = SourceOptions.from_cli(stride=stride, start=start, end=end, depth_scale=depth_scale, option=option)
+    _run(source, follow, cli, map_id, preset, config, options, connect_timeout)
 
 
 def _run(
     source: str,
-    source_frames: Any,
+    follow: bool,
+    source_options: Any,
     map_id: str,
     preset: str,
     config: Path | None,
-    mapping: Any,
     options: Any,
     connect_timeout: float,
-) -> Any:
-    """Connect (failing after ``connect_timeout``), build the pipeline, run the worker; its report."""
-    from service.worker import RetryPolicy, Worker, WorkerReport, build_pipeline
+) -> None:
+    """Open the source, connect (failing after ``connect_timeout``), build the pipeline, run the worker, print
+    its summary."""
+    from service.mapping.config import load_mapping_config
+    from service.worker import RetryPolicy, Worker, WorkerReport, build_pipeline, open_frames
 
+    mapping = load_mapping_config(config)
+    source_frames = open_frames(source, follow=follow, options=source_options)
     report = WorkerReport(map_id=map_id)
     # A wrong NEO4J_URI should say so within seconds, not after the store-outage budget of a running worker.
     connect = RetryPolicy(first_s=0.5, max_s=4.0, give_up_s=connect_timeout)
@@ -134,7 +132,7 @@ def _run(
         )
         pipeline = build_pipeline(preset, config)
         Worker(runtime.store(), map_id, pipeline, mapping, options, report).run(source_frames)
-    return report
+    typer.echo(report.summary())
 
 
 log = logging.getLogger("service.worker")
