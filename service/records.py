@@ -187,8 +187,8 @@ OBJECT_KINDS: tuple[str, ...] = ("floor", "wall", "ceiling", "object")
 class ObjectDescription:
     """What agents read of an object, derived from its state whenever a frame writes it.
 
-    Labels rank a vocabulary by the object's embedding; the geometry is the box descriptor of an even sample of
-    the object's voxel cells, taken in the map's up frame (the up axis of the predicate rules).
+    Labels rank a vocabulary by the object's embedding; the geometry is the predicate rules' trimmed
+    gravity-aligned box of a sample of the object's voxel cells, in the map's up frame.
     """
 
     object_id: str

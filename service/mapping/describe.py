@@ -1,10 +1,10 @@
 """Object descriptions for agents: labels from the map's vocabulary, structural kind, gravity-aligned size.
 
 ``describe`` runs in the mapper on every alive object a frame writes (so descriptions follow the objects'
-embeddings and geometry), for all of them in one vectorised pass. The geometry is the paper's box descriptor
-(``service.descriptor``, the one the objects carry) of an evenly spaced sample of at most ``SAMPLE`` cells,
-taken in the map's up frame: ``size`` is its long and short horizontal side and its height, ``bottom`` and
-``top`` its extent along the up axis. The kind uses the predicate rules' thresholds
+embeddings and geometry). The geometry is the predicate rules' measure of an object (``rules._Shape``) on an
+fixed scattered sample of at most ``SAMPLE`` of its cells, in the map's up frame: ``size`` is the trimmed
+gravity-aligned box's long and short horizontal side and its height, ``bottom`` and ``top`` its extent along
+the up axis. The kind uses the predicate rules' thresholds
 (``RulesPredicateConfig``): a floor is at least ``structure_min_m`` along both horizontal sides and at most
 ``structure_thin_m`` tall, a wall at least ``structure_min_m`` tall and long but at most ``structure_thin_m``
 thick; a floor-like plane above the frame's camera is the ceiling.
@@ -16,14 +16,13 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from service.descriptor import box_descriptors
 from service.mapping.config import RulesPredicateConfig
 from service.mapping.labels import Vocabulary
 from service.mapping.predicates.rules import up_rotation
 from service.records import ObjectDescription, ObjectState
 
-SAMPLE = 256
-"""Cells of an object's voxel set its size is measured on, at most (evenly spaced; as its descriptor)."""
+SAMPLE = 512
+"""Cells of an object's voxel set its size is measured on, at most (a fixed scattered sample)."""
 
 
 def describe(
@@ -80,24 +79,41 @@ def _boxes(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(K, 3) sides (long, short, vertical), (K,) bottom and (K,) top of the objects' up-frame boxes, metres.
 
+    The predicate rules' measure (``rules._Shape``) on a sample, for all objects at once: yaw from the
+    principal horizontal axis, extents between the 2nd and 98th percentiles (nearest rank) along each axis (all
+    cells below 100), so a few stray cells (flying pixels, a fragment merged in) do not make a wall thick.
+
     Shapes:
         -> (K, 3), (K,), (K,) float64.
     """
-    samples = []
-    for s in states:
+    k = len(states)
+    pts = np.full((k, SAMPLE, 3), np.nan)
+    n = np.zeros(k, dtype=np.int64)
+    for i, s in enumerate(states):
         cells = np.asarray(s.voxels).reshape(-1, 3)
-        samples.append(cells[:: max(1, len(cells) // SAMPLE)])
-    pts = (np.concatenate(samples).astype(np.float64) + 0.5) * vs
+        if len(cells) > SAMPLE:
+            # Every 7919th cell modulo the count: a plain stride aliases with the sorted cells' layers.
+            cells = cells[(np.arange(SAMPLE, dtype=np.int64) * 7919) % len(cells)]
+        pts[i, : len(cells)] = (cells.astype(np.float64) + 0.5) * vs
+        n[i] = len(cells)
     rot = up_rotation(up)
     if rot is not None:
         pts = pts @ rot.T
-    st = np.cumsum([0, *(len(x) for x in samples[:-1])])
-    d = box_descriptors(pts, st).astype(np.float64)
-    # Voxel centres span one cell less than the surfaces they sample.
-    side = d[:, 6:9] + vs
-    lo = np.minimum.reduceat(pts[:, 2], st) - vs / 2
-    hi = np.maximum.reduceat(pts[:, 2], st) + vs / 2
-    return side, lo, hi
+    d = pts[:, :, :2] - np.nanmean(pts[:, :, :2], axis=1, keepdims=True)
+    cxx, cyy = np.nansum(d[..., 0] ** 2, axis=1), np.nansum(d[..., 1] ** 2, axis=1)
+    cxy = np.nansum(d[..., 0] * d[..., 1], axis=1)
+    theta = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)  # the principal axis of the horizontal spread
+    c, sn = np.cos(theta)[:, None], np.sin(theta)[:, None]
+    local = np.stack([d[..., 0] * c + d[..., 1] * sn, d[..., 1] * c - d[..., 0] * sn, pts[..., 2]], axis=2)
+    local.sort(axis=1)  # NaN padding sorts last
+    few = n < 100
+    i_lo = np.where(few, 0, np.floor(0.02 * (n - 1))).astype(np.int64)
+    i_hi = np.where(few, n - 1, np.ceil(0.98 * (n - 1))).astype(np.int64)
+    a = np.take_along_axis(local, i_lo[:, None, None], axis=1)[:, 0]
+    b = np.take_along_axis(local, i_hi[:, None, None], axis=1)[:, 0]
+    ext = b - a + vs  # voxel centres span one cell less than the surfaces they sample
+    side = np.stack([ext[:, :2].max(axis=1), ext[:, :2].min(axis=1), ext[:, 2]], axis=1)
+    return side, a[:, 2] - vs / 2, b[:, 2] + vs / 2
 
 
 def _kind(long_: float, short: float, h: float, c: RulesPredicateConfig) -> str:

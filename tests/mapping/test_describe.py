@@ -89,7 +89,7 @@ def test_kind_size_and_labels_of_structure_and_objects() -> None:
     table = about["m:O3"]
     assert table.labels == ("table", "mug", "floor") and table.label_scores[0] == pytest.approx(1.0)
     assert table.vocabulary == "custom"
-    # Gravity-aligned sides (longest horizontal first) and height, measured on an even sample of the cells.
+    # Gravity-aligned sides (longest horizontal first) and height, trimmed at the 2nd and 98th percentiles.
     assert table.size == pytest.approx((1.0, 0.6, 0.75), rel=0.08)
     assert table.bottom == pytest.approx(0.0, abs=0.03) and table.top == pytest.approx(0.75, abs=0.03)
     assert about["m:O0"].size[2] == pytest.approx(VS, abs=1e-6) and about["m:O0"].size[0] > 2.8
