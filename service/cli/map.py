@@ -98,7 +98,6 @@ def map_command(
         progress=progress,
         log_every=log_every,
         pipeline_depth=pipeline_depth,
-        source=_identity(source, cli),
     )
     _run(source, follow, cli, map_id, preset, config, options, connect_timeout)
 
@@ -133,6 +132,7 @@ def _run(
 
     mapping = load_mapping_config(config)
     source_frames = open_frames(source, follow=follow, options=source_options)
+    options = dataclasses.replace(options, source=_identity(source, source_options))
     report = WorkerReport(map_id=map_id)
     # A wrong NEO4J_URI should say so within seconds, not after the store-outage budget of a running worker.
     connect = RetryPolicy(first_s=0.5, max_s=4.0, give_up_s=connect_timeout)
