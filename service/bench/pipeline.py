@@ -155,12 +155,21 @@ def override(config: Any, assignments: list[str]) -> Any:
     Raises:
         InvalidInput: an assignment without ``=``, a key that does not exist, or a value the config refuses.
     """
+    from service.pipeline.config import PipelineConfig
+
+    return PipelineConfig.parse(assign(config.model_dump(mode="json"), assignments), where="--set")
+
+
+def assign(data: dict[str, Any], assignments: list[str], what: str = "pipeline") -> dict[str, Any]:
+    """``data`` (a config dumped as JSON types) with ``dotted.key=value`` assignments applied in place.
+
+    Raises:
+        InvalidInput: an assignment without ``=`` or a key that does not exist.
+    """
     import json
 
     from service.errors import InvalidInput
-    from service.pipeline.config import PipelineConfig
 
-    data = config.model_dump(mode="json")
     for a in assignments:
         key, eq, raw = a.partition("=")
         if not eq or not key:
@@ -173,12 +182,12 @@ def override(config: Any, assignments: list[str]) -> Any:
         parts = key.split(".")
         for part in parts[:-1]:
             if not isinstance(node.get(part), dict):
-                raise InvalidInput(f"--set {a!r}: {part!r} is not a section of the pipeline config")
+                raise InvalidInput(f"--set {a!r}: {part!r} is not a section of the {what} config")
             node = node[part]
         if parts[-1] not in node:
             raise InvalidInput(f"--set {a!r}: no key {parts[-1]!r} there; expected one of {sorted(node)}")
         node[parts[-1]] = value
-    return PipelineConfig.parse(data, where="--set")
+    return data
 
 
 def time_presets(

@@ -37,6 +37,32 @@ def _check_labels(frames: list[Any], labels: list[Any], tol: float = 0.01) -> No
             )
 
 
+def mapping_override(assignments: list[str]) -> Any:
+    """The bench's mapping config (active refinement) with ``mapping.dotted.key=value`` assignments applied:
+    ``mapping.stage2.min_near=0.9``.
+
+    Raises:
+        InvalidInput: an assignment without the ``mapping.`` prefix or ``=``, an unknown key, a refused value.
+    """
+    from pydantic import ValidationError
+
+    from service.bench.pipeline import assign
+    from service.mapping.config import MappingConfig
+
+    bad = [a for a in assignments if not a.startswith("mapping.")]
+    if bad:
+        raise InvalidInput(f"--set {bad[0]!r}: a mapping assignment starts with 'mapping.'")
+    data = assign(
+        MappingConfig(refinement="active").model_dump(mode="json"),
+        [a.removeprefix("mapping.") for a in assignments],
+        "mapping",
+    )
+    try:
+        return MappingConfig.model_validate(data)
+    except ValidationError as exc:
+        raise InvalidInput(f"--set {assignments}: the mapping config refuses it: {exc}") from exc
+
+
 def _map(
     frames: list[Any],
     name: str,
@@ -45,20 +71,22 @@ def _map(
     assignments: list[str] | None = None,
 ) -> dict[str, Any]:
     from service.bench.pipeline import override
-    from service.mapping.config import MappingConfig
     from service.mapping.mapper import Mapper
     from service.pipeline.config import preset
     from service.pipeline.pipeline import Pipeline
     from service.records import MapSpec
 
-    cfg = override(preset(name), assignments or []).model_copy(update={"torch_threads": threads})
+    sets = assignments or []
+    cfg = override(preset(name), [a for a in sets if not a.startswith("mapping.")])
+    cfg = cfg.model_copy(update={"torch_threads": threads})
+    mapping = mapping_override([a for a in sets if a.startswith("mapping.")])
     if up is not None:
         cfg = cfg.model_copy(update={"support_split": cfg.support_split.model_copy(update={"up": up})})
     pipe = Pipeline.from_config(cfg)
     spec = MapSpec(
         f"bench-queries-{name}", pipe.encoder_name, pipe.semantic_dim, pipe.dense_dim, pipe.voxel_size
     )
-    mapper = Mapper(spec, MappingConfig(refinement="active"))
+    mapper = Mapper(spec, mapping)
     deltas, backend_ms = [], []
     t0 = time.perf_counter()
     for fr in frames:

@@ -22,7 +22,10 @@ def bench_queries(
     ] = None,
     set_: Annotated[
         list[str] | None,
-        typer.Option("--set", help="Config override KEY=VALUE, dotted (semantic.features=crop); repeatable"),
+        typer.Option(
+            "--set",
+            help="Config override KEY=VALUE, dotted (semantic.features=crop; mapping.stage2.min_near=0.9 for the mapper); repeatable",
+        ),
     ] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="Write the figures as JSON here.")] = None,
 ) -> None:

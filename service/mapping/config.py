@@ -66,6 +66,16 @@ class Stage2Config(_Strict):
 
     min_overlap: float = Field(default=0.55, ge=0.0, le=1.0)
     """Voxel overlap |A ∩ B| / min(|A|, |B|) needed to merge two objects."""
+    min_near: float | None = Field(default=None, ge=0.0, le=1.0)
+    """Or (off by default): the share of the smaller object's cells that have a cell of the other within one
+    voxel (stage 1's ``fit``, on an even sample of ``stage1.fit_sample`` cells) needed to merge them. Two
+    noisy samplings of one surface share only about half their cells: on the real kitchen frames (offline
+    preset) 97 pairs of objects had at least 55 % of the smaller one's cells within one voxel of the other,
+    and only 7 of them an exact overlap of 0.55 (most 0.43-0.53), so fragments of one surface stayed apart.
+    0.9 (nearly all cells: an object standing on a support has only its bottom band that near it) took the
+    kitchen map from 125 to 93 objects, but on generated scenes it merges small objects into their supports:
+    offline F1@0.5 at noise 1, seeds 11 / 13 / 17, 0.857 / 0.586 / 0.714 -> 0.824 / 0.615 / 0.615
+    (``ssg bench mapping --quality``), so it stays off. ``None``: the exact overlap only."""
     min_cosine: float = Field(default=0.3, ge=-1.0, le=1.0)
     """Feature stability: dense-feature cosine of the two running means needed to merge them."""
     bridge_min_obs: int | None = Field(default=3, ge=1)

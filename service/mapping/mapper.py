@@ -39,6 +39,7 @@ from service.mapping.objects import LivePredicates, frame_info, merge_groups, se
 from service.mapping.objects import Obj as _Obj
 from service.mapping.objects import Prepared as _Prepared
 from service.mapping.objects import fit as _fit
+from service.mapping.objects import merge_overlap as _merge_overlap
 from service.mapping.objects import starts as _starts
 from service.mapping.predicates import build_predicate_model
 from service.mapping.predicates.base import PredicateContext, PredicateModel
@@ -356,8 +357,8 @@ class Mapper:
                 ob = self._objs[b]
                 if float(oa.dense @ ob.dense) < c.min_cosine:
                     continue
-                ov = geo.overlap(oa.keys, oa.level, ob.keys, ob.level)
-                if ov >= c.min_overlap:
+                ov = _merge_overlap(oa, ob, c.min_overlap, c.min_near, self.config.stage1.fit_sample)
+                if ov is not None:
                     edges.append((*pair, ov))
         return edges
 

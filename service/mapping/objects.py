@@ -179,6 +179,30 @@ def fit(sample: np.ndarray, keys: np.ndarray) -> float:
     return float(hit.mean())
 
 
+def near_overlap(a: np.ndarray, b: np.ndarray, sample: int) -> float:
+    """Share of the smaller of two sorted key sets whose cells have a cell of the other within one voxel.
+
+    ``fit`` of an even sample of at most ``sample`` cells of the smaller set against the larger: the overlap
+    of two objects with the one voxel of slack that stage 1 grants a segment (ties: ``a`` is the smaller).
+    """
+    small, big = (a, b) if a.size <= b.size else (b, a)
+    step = max(1, -(-small.size // sample))
+    return fit(small[::step], big)
+
+
+def merge_overlap(a: Obj, b: Obj, min_overlap: float, min_near: float | None, sample: int) -> float | None:
+    """Stage 2's overlap of two objects when it is enough to merge them, else None: the exact overlap
+    (``geometry.overlap``) from ``min_overlap``, or else the ``near_overlap`` share from ``min_near``."""
+    ov = geo.overlap(a.keys, a.level, b.keys, b.level)
+    if ov >= min_overlap:
+        return ov
+    if min_near is not None:
+        near = near_overlap(a.keys, b.keys, sample)
+        if near >= min_near:
+            return near
+    return None
+
+
 def segment_records(
     map_id: str, frame: int, prepared: Sequence[Prepared], seg_obj: Sequence[int]
 ) -> tuple[SegmentRecord, ...]:

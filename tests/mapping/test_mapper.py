@@ -394,3 +394,47 @@ def test_voxel_fit_keeps_a_look_alike_neighbour_apart_where_box_iou_merges_it() 
 
     assert run("box_iou") == ["m:O0"]
     assert run("fit") == ["m:O1"]
+
+
+def test_near_overlap_grants_one_voxel_of_slack_and_measures_the_smaller_set() -> None:
+    from service.mapping.objects import near_overlap
+
+    sheet = geo.pack(_seg([0, 0, 0], [0.4, 0.4, 0.05], syn.unit(D, 1)).voxels)  # 8 x 8 x 1 cells
+    above = geo.pack(_seg([0.1, 0.1, 0.05], [0.3, 0.3, 0.1], syn.unit(D, 1)).voxels)  # 4 x 4, one cell up
+    two_up = geo.pack(_seg([0.1, 0.1, 0.1], [0.3, 0.3, 0.15], syn.unit(D, 1)).voxels)
+    assert geo.overlap(sheet, 0, above, 0) == 0.0
+    assert near_overlap(sheet, above, 256) == 1.0
+    assert near_overlap(above, sheet, 256) == 1.0
+    assert near_overlap(sheet, two_up, 256) == 0.0
+    # Half of the smaller set within one voxel: 0.5, on the full set and on an even sample of it.
+    half = geo.pack(_seg([0.35, 0.1, 0.05], [0.55, 0.3, 0.1], syn.unit(D, 1)).voxels)
+    assert near_overlap(half, sheet, 256) == 0.5
+    assert near_overlap(half, sheet, 8) == 0.5
+
+
+def _sheet_and(second: object, min_near: float | None) -> tuple[Mapper, object]:
+    """A sheet seen whole, then again beside a second segment of like features (which cannot take the sheet
+    in stage 1: the whole view does)."""
+    f = syn.unit(D, 1)
+    m = Mapper(_spec(), MappingConfig(stage2={"min_near": min_near}))
+    m.integrate(syn.local_graph(0, [_seg([0, 0, 0], [0.4, 0.4, 0.05], f)]))
+    return m, m.integrate(syn.local_graph(1, [_seg([0, 0, 0], [0.4, 0.4, 0.05], f), second]))
+
+
+def test_a_fragment_one_voxel_off_its_object_merges_by_the_near_share() -> None:
+    # A patch of the sheet one voxel off it (depth noise): no cell shared, every cell within one voxel.
+    patch = _seg([0.1, 0.1, 0.05], [0.3, 0.3, 0.1], syn.jitter(syn.unit(D, 1), 0.05, 2))
+    m, d = _sheet_and(patch, 0.9)
+    assert d.created == ("m:O1",)
+    assert [(x.absorbed, x.into) for x in d.merges] == [("m:O1", "m:O0")]
+    assert [(o.id, o.n_obs) for o in m.state().objects] == [("m:O0", 3)]
+    m, d = _sheet_and(patch, None)
+    assert d.merges == () and [o.id for o in m.state().objects] == ["m:O0", "m:O1"]
+
+
+def test_an_object_standing_on_a_surface_is_not_merged_by_the_near_share() -> None:
+    # A 3-cell cube on the sheet: only its bottom layer (9 of 27 cells) lies within one voxel of the sheet.
+    cube = _seg([0.1, 0.1, 0.05], [0.25, 0.25, 0.2], syn.jitter(syn.unit(D, 1), 0.05, 2))
+    m, d = _sheet_and(cube, 0.9)
+    assert d.created == ("m:O1",) and d.merges == ()
+    assert [o.id for o in m.state().objects] == ["m:O0", "m:O1"]

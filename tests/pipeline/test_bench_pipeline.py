@@ -45,3 +45,18 @@ def test_set_overrides_dotted_keys_and_refuses_unknown_ones() -> None:
     ):
         with pytest.raises(InvalidInput, match=msg):
             override(preset("mobilesam"), [bad])
+
+
+def test_mapping_set_reaches_the_mapper_config_and_refuses_unknown_keys() -> None:
+    from service.bench.queries import mapping_override
+
+    cfg = mapping_override(["mapping.stage2.min_near=0.9", "mapping.stage1.threshold=0.4"])
+    assert cfg.stage2.min_near == 0.9 and cfg.stage1.threshold == 0.4 and cfg.refinement == "active"
+    assert mapping_override([]).stage2.min_near is None
+    for bad, msg in (
+        ("mapping.stage2.min_neer=0.9", "no key 'min_neer'"),
+        ("mapping.stage2.min_near=2", "refuses"),
+        ("stage2.min_near=0.9", "starts with 'mapping.'"),
+    ):
+        with pytest.raises(InvalidInput, match=msg):
+            mapping_override([bad])
