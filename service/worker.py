@@ -19,13 +19,9 @@ exponential backoff and retries the same delta; it never skips a frame.
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import os
-import socket
 import sys
 import time
-import uuid
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +30,7 @@ from typing import Any, Protocol, TypeVar, runtime_checkable
 import numpy as np
 
 from service.errors import Conflict, InvalidInput, LeaseHeld, PoisonFrame
+from service.lease import WriterLease, default_owner
 from service.mapping.config import MappingConfig
 from service.mapping.labels import Vocabulary, vocabulary_from_config
 from service.mapping.mapper import Mapper
@@ -175,75 +172,6 @@ def open_frames(
     return options.open(source_spec)
 
 
-def default_owner() -> str:
-    """A writer name unique to this process: host, pid and a random tag."""
-    return f"worker@{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}"
-
-
-class _Lease:
-    """The writer lease: taken at start (waiting for a dead writer's lease to expire), renewed as frames go."""
-
-    def __init__(
-        self, store: Any, map_id: str, owner: str, ttl_s: float, policy: RetryPolicy, report: WorkerReport
-    ):
-        self.store, self.map_id, self.owner, self.ttl_s = store, map_id, owner, ttl_s
-        self.policy, self.report = policy, report
-        self.renewed_at = 0.0
-
-    def acquire(self, wait_s: float) -> None:
-        deadline = time.monotonic() + wait_s
-        told = None
-        while True:
-            try:
-                with_retry(
-                    lambda: self.store.acquire_lease(self.map_id, self.owner, self.ttl_s),
-                    "lease",
-                    self.policy,
-                    self.report,
-                )
-                self.renewed_at = time.monotonic()
-                return
-            except LeaseHeld as exc:
-                # A writer killed with -9 leaves a live lease behind until its ttl passes.
-                if time.monotonic() > deadline:
-                    raise
-                if exc.holder != told:
-                    told = exc.holder
-                    until = time.time() + (exc.expires_in_s or 0.0)
-                    log.warning(
-                        "map %s: waiting for the writer lease held by %s until %s (at most %.0f s more)",
-                        self.map_id,
-                        exc.holder,
-                        time.strftime("%H:%M:%S UTC", time.gmtime(until)),
-                        deadline - time.monotonic(),
-                    )
-                time.sleep(min(1.0, self.ttl_s / 4))
-
-    def keep(self) -> None:
-        if time.monotonic() - self.renewed_at < self.ttl_s / 3:
-            return
-        try:
-            with_retry(
-                lambda: self.store.renew_lease(self.map_id, self.owner, self.ttl_s),
-                "lease",
-                self.policy,
-                self.report,
-            )
-        except LeaseHeld:
-            # Expired while the store was away; take it again if nobody else did.
-            with_retry(
-                lambda: self.store.acquire_lease(self.map_id, self.owner, self.ttl_s),
-                "lease",
-                self.policy,
-                self.report,
-            )
-        self.renewed_at = time.monotonic()
-
-    def release(self) -> None:
-        with contextlib.suppress(Exception):
-            self.store.release_lease(self.map_id, self.owner)
-
-
 def _progress(enabled: bool, total: int | None) -> Any:
     """The progress bar, on a terminal only (elsewhere ``WorkerOptions.log_every`` log lines say the same)."""
     from tqdm import tqdm
@@ -321,7 +249,7 @@ class Worker:
         self.policy = self.options.retry
         self.report = report or WorkerReport(map_id=map_id)
         owner = self.options.owner or default_owner()
-        self.lease = _Lease(store, map_id, owner, self.options.lease_ttl_s, self.policy, self.report)
+        self.lease = WriterLease(store, map_id, owner, self.options.lease_ttl_s, self.policy, self.report)
         self.mapper: Mapper | None = None
         self._spec: MapSpec | None = None
         self._vocab: Vocabulary | None = None
