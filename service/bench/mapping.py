@@ -12,7 +12,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -226,22 +226,25 @@ def _full_merge_ms(spec: MapSpec, cfg: MappingConfig, mapper: Mapper, last: Loca
 # ---------------------------------------------------------------------------------------------- quality
 
 
-def history_voxels(deltas: Sequence[FrameDelta], alive: Sequence[str]) -> dict[str, np.ndarray]:
-    """Each alive object's cells aggregated from all its segments and those of objects merged into it.
-
-    This is the map's geometry as the store serves it (``cypher/README.md``: aggregated from segments), not
-    the capped working voxel set.
-    """
-    into: dict[str, str] = {}
-    for d in deltas:
-        for m in d.merges:
-            into[m.absorbed] = m.into
+def merge_roots(deltas: Iterable[FrameDelta]) -> Callable[[str], str]:
+    """The object each object id ended up in, following the deltas' merges (itself when never absorbed)."""
+    into = {m.absorbed: m.into for d in deltas for m in d.merges}
 
     def root(o: str) -> str:
         while o in into:
             o = into[o]
         return o
 
+    return root
+
+
+def history_voxels(deltas: Sequence[FrameDelta], alive: Sequence[str]) -> dict[str, np.ndarray]:
+    """Each alive object's cells aggregated from all its segments and those of objects merged into it.
+
+    This is the map's geometry as the store serves it (``cypher/README.md``: aggregated from segments), not
+    the capped working voxel set.
+    """
+    root = merge_roots(deltas)
     cells: dict[str, list[np.ndarray]] = {o: [] for o in alive}
     for d in deltas:
         for s in d.segments:

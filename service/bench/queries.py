@@ -107,16 +107,9 @@ def _map(
 
 def _best_views(deltas: list[Any], alive: set[str]) -> dict[str, tuple[int, tuple[int, int, int, int]]]:
     """Each alive object's largest observation (most points): (frame index, pixel box)."""
-    into: dict[str, str] = {}
-    for d in deltas:
-        for m in d.merges:
-            into[m.absorbed] = m.into
+    from service.bench.mapping import merge_roots
 
-    def root(o: str) -> str:
-        while o in into:
-            o = into[o]
-        return o
-
+    root = merge_roots(deltas)
     best: dict[str, tuple[int, int, tuple[int, int, int, int]]] = {}
     for d in deltas:
         for s in d.segments:

@@ -76,7 +76,7 @@ def scene_frames(
     seed: int = 0,
 ) -> list[FrameGraph]:
     """The labelled training frames of one perceived sequence (module docstring)."""
-    from service.bench.mapping import _Obj, history_voxels
+    from service.bench.mapping import _Obj, history_voxels, merge_roots
     from service.eval.report import evaluate_map
     from service.mapping.config import MappingConfig
     from service.mapping.mapper import Mapper
@@ -87,13 +87,7 @@ def scene_frames(
     rec = _Recorder(RulesPredicateModel(), dense_dim, label_vec, seed)
     mapper = Mapper(spec, MappingConfig(), predicate_model=rec)
     deltas = [mapper.integrate(g) for g in graphs]
-    into = {m.absorbed: m.into for d in deltas for m in d.merges}
-
-    def root(o: str) -> str:
-        while o in into:
-            o = into[o]
-        return o
-
+    root = merge_roots(deltas)
     state = mapper.state()
     vox = history_voxels(deltas, [o.id for o in state.objects])
     objs = [_Obj(o.id, vox[o.id], o.semantic) for o in state.objects]
