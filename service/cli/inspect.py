@@ -15,13 +15,13 @@ DEPTH_SAMPLES_PER_FRAME = 4096
 
 
 def frame_summary(frame: Any) -> dict[str, Any]:
-    """The JSON record of one frame (keys ``index``, ``timestamp``, ``width``, ``height``, ``depth_range``, ``pose``)."""
+    """The JSON record of one frame (keys ``frame_idx``, ``timestamp``, ``width``, ``height``, ``depth_range``, ``pose``)."""
     import numpy as np
 
     valid = frame.depth[np.isfinite(frame.depth) & (frame.depth > 0)]
     rng = [round(float(valid.min()), 4), round(float(valid.max()), 4)] if valid.size else None
     return {
-        "index": int(frame.frame_idx),
+        "frame_idx": int(frame.frame_idx),
         "timestamp": float(frame.timestamp),
         "width": frame.width,
         "height": frame.height,

@@ -62,14 +62,14 @@ def _inspect_json(spec: str, *args: str) -> list[dict]:
     assert result.exit_code == 0, result.output
     rows = [json.loads(line) for line in result.stdout.splitlines() if line.strip()]
     for r in rows:
-        assert set(r) == {"index", "timestamp", "width", "height", "depth_range", "pose"}
+        assert set(r) == {"frame_idx", "timestamp", "width", "height", "depth_range", "pose"}
         assert len(r["pose"]) == 4 and all(len(row) == 4 for row in r["pose"])
     return rows
 
 
 def _check_inspect(spec: str, frames, *args: str) -> None:
     rows = _inspect_json(spec, *args)
-    assert [r["index"] for r in rows] == [f.frame_idx for f in frames]
+    assert [r["frame_idx"] for r in rows] == [f.frame_idx for f in frames]
     for r, f in zip(rows, frames, strict=True):
         assert (r["width"], r["height"]) == (f.width, f.height)
         valid = f.depth[f.depth > 0]
@@ -462,7 +462,7 @@ def test_scannet_can_skip_lost_tracking_frames(tmp_path: Path) -> None:
     (tmp_path / "pose/2.txt").write_text(_mat_txt(np.eye(4)))
     frames = list(open_source(f"scannet:{tmp_path}", skip_invalid_poses=True))
     assert [f.frame_idx for f in frames] == [0, 2]
-    assert [r["index"] for r in _inspect_json(f"scannet:{tmp_path}", "-o", "skip_invalid_poses=true")] == [
+    assert [r["frame_idx"] for r in _inspect_json(f"scannet:{tmp_path}", "-o", "skip_invalid_poses=true")] == [
         0,
         2,
     ]
