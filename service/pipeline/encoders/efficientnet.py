@@ -11,6 +11,8 @@ dense encoder and ConSE built with the same backbone object share it (``build_en
 
 from __future__ import annotations
 
+import pickle
+
 import threading
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -82,13 +84,27 @@ def load_efficientnet_lite0(weights_path: Path | None, output_stride: int = 32) 
     # image_size=None selects dynamic padding; the packaged default pads statically for 224 x 224 inputs.
     model = EfficientNet.from_name("efficientnet-lite0", image_size=None)
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        state = _load_state(path, weights_path is None)
         model.load_state_dict(state, strict=True)
-    except (RuntimeError, OSError, ValueError, KeyError) as exc:
+    except (RuntimeError, OSError, ValueError, KeyError, pickle.UnpicklingError) as exc:
         raise ModelUnavailable(f"{path} is not an EfficientNet-Lite0 state dict: {exc}") from exc
     if output_stride == 16:
         _dilate_last_stage(model)
     return model.eval()
+
+
+def _load_state(path: Path, shipped: bool) -> Any:
+    """The state dict at ``path``, unpickled with ``weights_only``. The file the package ships is in torch's
+    legacy (pre-1.6) format, which torch >= 2.16 no longer reads with ``weights_only``: that file alone (the
+    installed package's own, not a user's path) is read with the full unpickler."""
+    import torch
+
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        if not shipped:
+            raise
+        return torch.load(path, map_location="cpu", weights_only=False)
 
 
 def _dilate_last_stage(model: Any) -> None:

@@ -235,6 +235,11 @@ def test_missing_weights_say_what_to_configure(tmp_path: Path) -> None:
     torch.save({"not": torch.zeros(1)}, bad)
     with pytest.raises(ModelUnavailable, match="not an EfficientNet-Lite0 state dict"):
         EfficientNetBackbone(EfficientNetBackboneSpec(weights_path=bad))
+    # A user's file in torch's legacy format is not read with the full unpickler (only the shipped one is).
+    legacy = tmp_path / "legacy.pth"
+    torch.save({"x": torch.zeros(1)}, legacy, _use_new_zipfile_serialization=False)
+    with pytest.raises(ModelUnavailable, match="not an EfficientNet-Lite0 state dict"):
+        EfficientNetBackbone(EfficientNetBackboneSpec(weights_path=legacy))
 
 
 def test_configs_are_chosen_by_type() -> None:
