@@ -279,6 +279,23 @@ PREDICATES: tuple[str, ...] = (
 """The closed set of predicate relationship types the graph may hold."""
 
 
+UP_SOURCES: tuple[str, ...] = ("given", "estimated")
+"""How a map's up axis was obtained (``MapUp.source``, ``:Map.up_source``)."""
+
+
+@dataclass(frozen=True)
+class MapUp:
+    """A map's up axis (against gravity) as stored on its ``:Map`` node (``up``, ``up_source``, ``up_frame``)."""
+
+    axis: tuple[float, float, float]
+    """Unit vector in the world frame."""
+    source: str
+    """``given`` (configured, or the source's known up) or ``estimated`` (``mapping.up = "auto"``: the dominant
+    horizontal plane, or the first camera's up until one is seen)."""
+    frame_idx: int
+    """The frame that set it (with ``estimated``: the frame of the latest estimate)."""
+
+
 @dataclass(frozen=True, eq=False)
 class FrameDelta:
     """One frame's change to the global graph: committed to Neo4j as one transaction.
@@ -299,6 +316,9 @@ class FrameDelta:
     descriptions: tuple[ObjectDescription, ...] = ()
     """Labels, kind and size of the alive objects in ``objects``: derived from them (and the map's vocabulary),
     so not part of the delta's content hash."""
+    up: MapUp | None = None
+    """The map's up axis when this frame set or changed it (``None``: unchanged); derived from the configuration
+    and the objects, so not part of the delta's content hash."""
     timings_ms: tuple[tuple[str, float], ...] = field(default=())
 
 
@@ -315,3 +335,5 @@ class MapState:
     """Live predicates between alive objects."""
     next_object_seq: int
     """Sequence number for the next object id (ids are ``{map}:O{seq}``), so ids stay deterministic."""
+    up: MapUp | None = None
+    """The up axis stored on the map (``None``: none yet, or a map made before it was stored)."""

@@ -123,8 +123,11 @@ class WorkerReport:
         )
 
 
-def build_pipeline(preset: str, config_file: Path | None = None) -> FramePipeline:
-    """The perception pipeline of a preset (``service.pipeline.config.PRESETS``).
+def build_pipeline(
+    preset: str, config_file: Path | None = None, up: tuple[float, float, float] | str | None = None
+) -> FramePipeline:
+    """The perception pipeline of a preset (``service.pipeline.config.PRESETS``); ``up`` (the map's resolved
+    ``mapping.up``) is the support split's where its config leaves it unset.
 
     Raises:
         InvalidInput: unknown preset.
@@ -142,6 +145,8 @@ def build_pipeline(preset: str, config_file: Path | None = None) -> FramePipelin
         section = read_config_file(config_file).get("pipeline")
         if section is not None:
             cfg = PipelineConfig.parse(section, where=f"{config_file} [pipeline]")
+    if up is not None and cfg.support_split.up is None:
+        cfg = cfg.model_copy(update={"support_split": cfg.support_split.model_copy(update={"up": up})})
     return Pipeline.from_config(cfg)
 
 

@@ -2,8 +2,8 @@ CYPHER replan=skip
 // Third statement of a frame commit, in this order: the frame's delta_hash; merges (the absorbed object is retired, never deleted,
 // and its live predicates are retired with it); predicates predicted again (the live relationship is
 // refreshed); new predicates (a new relationship; a retired one stays as history); predicates no longer
-// predicted (retired_frame; a triple that is not live is ignored); last, the map's frame pointer and id
-// sequence. Plans must not depend on the statistics (one that did scanned every object of the map, or every
+// predicted (retired_frame; a triple that is not live is ignored); last, the map's frame pointer, id
+// sequence and up axis (written only by a frame that set or changed it: $commit.up is null otherwise). Plans must not depend on the statistics (one that did scanned every object of the map, or every
 // relationship of the database, per row): an object is found by its id alone, so the uniqueness index on
 // Object.id is the only index that applies (MapStore checked that every id is "<map_id>:O<seq>" of this map,
 // so no map_id filter is needed, and one would let the planner pick the map_id index instead), relationships
@@ -61,5 +61,8 @@ CALL () {
 }
 SET m.last_frame = $commit.frame_idx,
     m.next_object_seq = CASE WHEN $commit.next_object_seq > m.next_object_seq THEN $commit.next_object_seq ELSE m.next_object_seq END,
-    m.updated_at = datetime()
+    m.updated_at = datetime(),
+    m.up = coalesce($commit.up, m.up),
+    m.up_source = coalesce($commit.up_source, m.up_source),
+    m.up_frame = coalesce($commit.up_frame, m.up_frame)
 RETURN merges_written, predicates_updated, predicates_created, predicates_retired

@@ -63,7 +63,10 @@ def inspect(
     opts = SourceOptions.from_cli(stride=stride, start=start, end=end, depth_scale=depth_scale, option=option)
     src = opts.open(source)
     calibration = src.calibration if isinstance(src, Calibrated) else None
-    for line in [f"{src.name}: {len(src)} frames", *(calibration.describe() if calibration else [])]:
+    from service.mapping.up_axis import describe_up, resolve_up
+
+    up = describe_up(resolve_up(None, src), src)
+    for line in [f"{src.name}: {len(src)} frames", *(calibration.describe() if calibration else []), up]:
         typer.echo(line, err=as_json)
     samples = []
     for frame in src:

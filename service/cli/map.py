@@ -128,10 +128,13 @@ def _run(
     """Open the source, connect (failing after ``connect_timeout``), build the pipeline, run the worker, print
     its summary."""
     from service.mapping.config import load_mapping_config
+    from service.mapping.up_axis import resolve_up
     from service.worker import RetryPolicy, Worker, WorkerReport, build_pipeline, open_frames
 
     mapping = load_mapping_config(config)
     source_frames = open_frames(source, follow=follow, options=source_options)
+    # mapping.up unset: the source's up (a generated sequence's own, auto for TUM, +z otherwise).
+    mapping = mapping.model_copy(update={"up": resolve_up(mapping.up, source_frames)})
     options = dataclasses.replace(options, source=_identity(source, source_options))
     report = WorkerReport(map_id=map_id)
     # A wrong NEO4J_URI should say so within seconds, not after the store-outage budget of a running worker.
@@ -145,7 +148,7 @@ def _run(
             runtime.uri,
             runtime.database,
         )
-        pipeline = build_pipeline(preset, config)
+        pipeline = build_pipeline(preset, config, up=mapping.up)
         Worker(runtime.store(), map_id, pipeline, mapping, options, report).run(source_frames)
     typer.echo(report.summary())
 

@@ -70,6 +70,8 @@ def state_diffs(a: MapState, b: MapState) -> list[str]:
         out.append(f"last_frame {a.last_frame} != {b.last_frame}")
     if a.next_object_seq != b.next_object_seq:
         out.append(f"next_object_seq {a.next_object_seq} != {b.next_object_seq}")
+    if a.up != b.up:
+        out.append(f"up {a.up} != {b.up}")
     oa = {o.id: o for o in a.objects}
     ob = {o.id: o for o in b.objects}
     out += [f"object {k} only on the left" for k in sorted(set(oa) - set(ob))]
@@ -112,4 +114,6 @@ def delta_diffs(a: FrameDelta, b: FrameDelta) -> list[str]:
     out += predicate_diffs(a.predicates, b.predicates)
     if tuple(sorted(a.predicates_removed)) != tuple(sorted(b.predicates_removed)):
         out.append("predicates_removed differ")
+    if a.up != b.up:
+        out.append(f"up {a.up} != {b.up}")
     return out

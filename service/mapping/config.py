@@ -196,10 +196,12 @@ class MappingConfig(_Strict):
     """Predicate model for touching pairs; ``type`` = ``rules`` or ``gnn``."""
     labels: LabelsConfig = Field(default_factory=LabelsConfig)
     """The vocabulary objects are labelled from (``[mapping.labels]`` in a config file)."""
-    up: tuple[float, float, float] | Literal["auto"] = (0.0, 0.0, 1.0)
-    """The world's up axis (against gravity), along which the predicate rules measure heights: a vector when
-    the source knows it (generated scenes and most robot maps: +z; a KinectFusion-style frame: about -y), or
-    ``"auto"`` to estimate it from the map's dominant horizontal plane (``service.mapping.up_axis``)."""
+    up: tuple[float, float, float] | Literal["auto"] | None = None
+    """The world's up axis (against gravity), along which the predicate rules measure heights: a vector (the
+    source's convention is known: generated scenes and most robot maps +z, a KinectFusion-style frame about -y),
+    ``"auto"`` to estimate it from the map's dominant horizontal plane, or ``None`` (the default): the source's
+    (``service.mapping.up_axis.resolve_up``: a generated sequence's own, ``auto`` for TUM, else +z; +z for a
+    mapper without a source). Stored on the map with how it was obtained (``:Map.up``, ``up_source``)."""
     touch_padding: float = Field(default=0.1, ge=0.0)
     """Padding (metres) added to object boxes to decide that two objects are a candidate pair for predicates
     (``service.records.TOUCH_PADDING``: the paper's 5 cm finds touching pairs only; 10 cm on each box reaches

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterable
 
 import numpy as np
 
@@ -43,7 +42,7 @@ from service.mapping.objects import merge_overlap as _merge_overlap
 from service.mapping.objects import starts as _starts
 from service.mapping.predicates import build_predicate_model
 from service.mapping.predicates.base import PredicateContext, PredicateModel
-from service.mapping.up_axis import UpTracker
+from service.mapping.up_axis import UpTracker, object_clouds
 from service.records import (
     FrameDelta,
     LocalGraph,
@@ -89,7 +88,7 @@ class Mapper:
         self._model = (
             predicate_model if predicate_model is not None else build_predicate_model(self.config.predicates)
         )
-        self._upt = UpTracker(self.config.up)
+        self._upt = UpTracker(self.config.up, None if state is None else state.up)
         if state is not None:
             self._load(state)
 
@@ -136,6 +135,7 @@ class Mapper:
             objects=tuple(self._objs[s].to_state() for s in sorted(self._objs)),
             predicates=self._live.ordered(),
             next_object_seq=self._next_seq,
+            up=self._upt.stored,
         )
 
     @property
@@ -406,6 +406,7 @@ class Mapper:
             predicates=preds_up,
             predicates_removed=preds_removed,
             descriptions=descriptions,
+            up=self._upt.take(frame_idx),
             timings_ms=(
                 *local.timings_ms,
                 ("stage1", (t1 - t0) * 1e3),
@@ -593,8 +594,5 @@ class Mapper:
 
     def _up_axis(self, local: LocalGraph) -> tuple[float, float, float]:
         """The configured up axis, or with ``up = "auto"`` the estimate, refreshed every few frames."""
-
-        def clouds() -> Iterable[np.ndarray]:
-            return ((o.voxels() + 0.5) * self._vs for o in self._objs.values() if len(o.keys) >= 500)
-
+        clouds = object_clouds(self._objs.values(), self._vs)
         return self._upt.at(int(local.frame_idx), np.asarray(local.T_world_cam), clouds)

@@ -15,11 +15,17 @@ world frame is rotated must say where up is:
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable, Iterable
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
+
+from service.errors import InvalidInput
+from service.records import MapUp
+
+log = logging.getLogger(__name__)
 
 UP_REFRESH_FRAMES = 10
 """With ``up = "auto"``: frames between two estimates (the floor grows as the camera moves)."""
@@ -92,16 +98,110 @@ def estimate_up(
 
 Up = tuple[float, float, float]
 
+Z_UP: Up = (0.0, 0.0, 1.0)
+"""The up axis of a map whose configuration leaves it to a source that does not know it (and of a mapper
+without a source): generated scenes, ScanNet, Replica and most robot maps are +z up."""
+
+
+FORMAT_UP: dict[str, Up | Literal["auto"]] = {"tum": "auto"}
+"""The up axis of a format whose reader does not say it (``FORMAT:PATH`` names the format): a TUM RGB-D or
+other KinectFusion-style recording is posed in its first camera's (or a motion-capture) frame, up near ``-y``
+of the first camera but not exactly, so it is estimated. ScanNet, Replica and the generated sequences are +z
+up (a generated sequence says its own, ``SimSource.up``); a rosbag's or 3RScan's unknown one is taken as +z."""
+
+
+def resolve_up(configured: Up | Literal["auto"] | None, source: object = None) -> Up | Literal["auto"]:
+    """The up axis a map uses: the configured one, else the source's (its ``up`` attribute, else its format's in
+    :data:`FORMAT_UP`), else :data:`Z_UP`.
+
+    ``None`` (the default of ``mapping.up``) means "the source's": a generated sequence says its own (+z, or its
+    rotated world's), a TUM recording ``"auto"``.
+    """
+    if configured is not None:
+        return configured if configured == "auto" else _unit(configured)
+    found = getattr(source, "up", None)
+    if found is None:
+        fmt = str(getattr(source, "name", "")).partition(":")[0].lower()
+        found = FORMAT_UP.get(fmt)
+    if found is None:
+        return Z_UP
+    if found == "auto":
+        return "auto"
+    return _unit(found)
+
+
+def describe_up(up: Up | Literal["auto"], source: object = None) -> str:
+    """One line for people: the up axis ``ssg map`` uses for ``source`` without ``mapping.up``, and why."""
+    if getattr(source, "up", None) is not None:
+        why = "the source says so"
+    elif str(getattr(source, "name", "")).partition(":")[0].lower() in FORMAT_UP:
+        why = "the format's default"
+    else:
+        why = "unknown for this source; the default"
+    what = "auto (estimated from the map's dominant horizontal plane)" if up == "auto" else _fmt(up)
+    return f"up axis: {what}: {why}; set mapping.up to override"
+
+
+def _fmt(v: Up) -> str:
+    return "(" + ", ".join(f"{x:+.3f}" for x in v) + ")"
+
+
+def _unit(v: Iterable[float]) -> Up:
+    a = np.asarray(tuple(v), np.float64).reshape(3)
+    n = float(np.linalg.norm(a))
+    if not n > 0:
+        raise InvalidInput(f"up axis {tuple(a)} has no direction")
+    a = a / n
+    return (float(a[0]), float(a[1]), float(a[2]))
+
+
+def object_clouds(
+    objects: Iterable[Any], voxel_size: float, min_cells: int = 500
+) -> Callable[[], Iterable[np.ndarray]]:
+    """The voxel-centre clouds (world frame) of the objects of at least ``min_cells`` cells, computed when called
+    (``UpTracker.at`` asks only when an estimate is due). ``objects``: the mapper's, with ``keys`` and
+    ``voxels()``."""
+
+    def clouds() -> Iterable[np.ndarray]:
+        return ((o.voxels() + 0.5) * voxel_size for o in objects if len(o.keys) >= min_cells)
+
+    return clouds
+
 
 class UpTracker:
     """A map's up axis as the mapper uses it: the configured one, or with ``"auto"`` the estimate from the map's
-    large objects (:func:`estimate_up`), refreshed every ``UP_REFRESH_FRAMES`` frames."""
+    large objects (:func:`estimate_up`), refreshed every ``UP_REFRESH_FRAMES`` frames; and what of it the next
+    frame's delta stores on the map (:meth:`take`).
 
-    def __init__(self, configured: Up | Literal["auto"]) -> None:
+    A resumed map continues from the axis stored on it (``stored``, ``MapState.up``): with ``"auto"`` a stored
+    estimate is the current one and is refreshed on the same schedule (from its ``frame_idx``), so the resumed
+    run measures along the axis an uninterrupted run would; a stored *given* axis stays (the map was made with a
+    known up). A configured vector is used as it is; when it differs from the stored one, the next frame stores
+    it (and a warning says so).
+    """
+
+    def __init__(self, configured: Up | Literal["auto"] | None, stored: MapUp | None = None) -> None:
+        configured = resolve_up(configured)
+        self.stored = stored
+        """What the map holds: as loaded, then as the latest :meth:`take` returned."""
+        self._frame: int | None = None
+        self._due = False
+        if configured == "auto" and stored is not None and stored.source == "given":
+            configured = stored.axis
         self.configured = configured
         self.current: Up | None = None if configured == "auto" else configured
         """The configured axis, or the latest estimate (None before the first with ``"auto"``)."""
-        self._frame: int | None = None
+        if configured == "auto" and stored is not None:
+            self.current, self._frame = stored.axis, stored.frame_idx
+        elif configured != "auto":
+            self._due = stored is None or stored.source != "given" or not np.allclose(stored.axis, configured)
+            if stored is not None and self._due:
+                log.warning(
+                    "the map's stored up axis %s (%s) is replaced by the configured %s",
+                    stored.axis,
+                    stored.source,
+                    configured,
+                )
 
     def at(self, frame_idx: int, T_world_cam: np.ndarray, clouds: Callable[[], Iterable[np.ndarray]]) -> Up:
         """The axis for frame ``frame_idx``; ``clouds()`` gives the map's large objects' points when an
@@ -116,8 +216,22 @@ class UpTracker:
             elif self.current is None:
                 self.current = (float(cam[0]), float(cam[1]), float(cam[2]))
             self._frame = frame_idx
+            self._due = True
         assert self.current is not None
         return self.current
+
+    def take(self, frame_idx: int) -> MapUp | None:
+        """What frame ``frame_idx``'s delta stores on the map: the axis when it was set or re-estimated since
+        the last delta, else ``None``. Call once per integrated frame."""
+        if not self._due or self.current is None:
+            return None
+        self._due = False
+        if self.configured == "auto":
+            assert self._frame is not None
+            self.stored = MapUp(self.current, "estimated", self._frame)
+        else:
+            self.stored = MapUp(self.current, "given", int(frame_idx))
+        return self.stored
 
     def without_estimate(self, T_world_cam: np.ndarray) -> Up:
         """The axis without estimating: configured, else the latest estimate, else the camera's up."""

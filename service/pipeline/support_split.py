@@ -15,7 +15,10 @@ shelf board, tray or floor it stands on; the mapper then grows the support over 
    of a shelf rise above its bottom board too, but they meet other masks, the image border or the mask's
    non-horizontal parts, so they stay.
 
-World up is ``up`` (the generated sequences, ScanNet and Replica use +z; set it for other conventions).
+World up is ``up``: by default the map's (``mapping.up``, which ``ssg map`` resolves from the source: +z for
+the generated sequences, ScanNet and Replica, ``auto`` for TUM and KinectFusion-style recordings; +z where
+nothing sets it); ``"auto"`` estimates it per frame from this frame's masks (``service.mapping.up_axis``: the
+normal of the largest near-horizontal planar mask, else the camera's up), so it needs no state across frames.
 """
 
 from __future__ import annotations
@@ -34,8 +37,9 @@ class SupportSplitConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     enabled: bool = True
-    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
-    """World up direction (unit after normalisation)."""
+    up: tuple[float, float, float] | Literal["auto"] | None = None
+    """World up direction (unit after normalisation), ``"auto"`` (estimated per frame), or ``None``: the map's
+    ``mapping.up`` where the worker sets it (``service.worker.build_pipeline``), else +z."""
     min_support_pixels: int = Field(default=300, ge=1)
     """Masks smaller than this are not searched for supports."""
     min_plane_fraction: float = Field(default=0.3, gt=0, le=1)
@@ -78,7 +82,7 @@ def split_supports(
     same = np.arange(masks.shape[0], dtype=np.int64)
     if not config.enabled or masks.shape[0] == 0:
         return masks, same
-    height = _pixel_heights(depth, K, T_world_cam, config.up)
+    height = _pixel_heights(depth, K, T_world_cam, _up(masks, depth, K, T_world_cam, config))
     valid = depth > 0
     assigned: np.ndarray = np.asarray(masks.any(axis=0))
     out: list[np.ndarray] = []
@@ -90,6 +94,32 @@ def split_supports(
     if len(out) == masks.shape[0]:
         return masks, same
     return np.stack(out), np.asarray(parent, dtype=np.int64)
+
+
+def _up(
+    masks: Bool[np.ndarray, "N H W"],
+    depth: Float[np.ndarray, "H W"],
+    K: Float[np.ndarray, "3 3"],
+    T_world_cam: Float[np.ndarray, "4 4"],
+    config: SupportSplitConfig,
+) -> tuple[float, float, float]:
+    """The configured up, or with ``"auto"`` this frame's: the largest near-horizontal planar mask's normal."""
+    from service.mapping.up_axis import Z_UP, camera_up, estimate_up
+
+    if config.up is None:
+        return Z_UP
+    if config.up != "auto":
+        return config.up
+    cam = camera_up(T_world_cam)
+    v, u = np.nonzero(depth > 0)
+    z = depth[v, u].astype(np.float64)
+    Kinv = np.linalg.inv(K.astype(np.float64))
+    rays = np.stack([u, v, np.ones_like(u)], axis=1).astype(np.float64) @ Kinv.T
+    pts = (rays * z[:, None]) @ T_world_cam[:3, :3].astype(np.float64).T + T_world_cam[:3, 3]
+    big = [m[v, u] for m in masks if int(m.sum()) >= config.min_support_pixels]
+    est = estimate_up((pts[sel] for sel in big), cam)
+    up = cam if est is None else est
+    return (float(up[0]), float(up[1]), float(up[2]))
 
 
 def _pixel_heights(

@@ -211,6 +211,9 @@ class SimSource:
             self.depth_scale,
             "--depth-scale" if depth_scale is not None else f"{meta_path} depth_scale",
         )
+        up = np.asarray(meta.get("up", (0.0, 0.0, 1.0)), np.float64).reshape(3)
+        self.up: tuple[float, float, float] = tuple(float(v) for v in up / np.linalg.norm(up))  # type: ignore[assignment]
+        """The world's up axis: +z as generated, moved with the world by ``transform_world``."""
         rows = _read_json(frames_path)
         if not isinstance(rows, list) or len(rows) != int(meta.get("frames", len(rows))):
             raise InvalidInput(f"{frames_path}: expected {meta.get('frames')} frames as a list")
@@ -1187,3 +1190,73 @@ def contact_sheet(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]], max_r
         cm[~valid] = 0
         rows.append(np.concatenate([rgb, cm, _instance_colours(inst)], axis=1))
     return np.concatenate(rows, axis=0)
+
+
+# ----------------------------------------------------------------------------------------------- rotated world
+
+
+def kinect_fusion_world(sequence: str | Path) -> Float[np.ndarray, "4 4"]:
+    """The rigid transform that re-expresses a sequence in the frame of its first camera (a KinectFusion-style
+    world: origin at the first camera, up near its ``-y``): ``inv(T_world_cam of frame 0)``."""
+    rows = _read_json(Path(sequence) / "frames.json")
+    return np.linalg.inv(np.asarray(rows[0]["pose"], np.float64))
+
+
+def transform_world(src: str | Path, dst: str | Path, T_new_old: Float[np.ndarray, "4 4"]) -> Path:
+    """Write a generated sequence whose world frame is moved by the rigid ``T_new_old`` (new <- old world).
+
+    Every pose (``frames.json``, ``gt/poses.json``) becomes ``T_new_old @ pose`` and the ground truth (surface
+    samples, boxes, positions and orientations) is moved with it; images, instance masks, visibility and
+    relations are the same (the camera sees the same scene). ``meta.json`` records ``world_transform`` (the
+    composition with any earlier one) and ``up`` (the old world's up moved, +z for a fresh sequence), which
+    ``SimSource.up`` reports, so ``mapping.up``'s default (the source's) follows the rotation. The image folders
+    of ``dst`` link to ``src``'s. Boxes are the axis-aligned boxes of the moved boxes' corners (equal to the
+    moved boxes for rotations that permute axes, a little larger otherwise).
+
+    Raises:
+        InvalidInput: ``T_new_old`` is not a rigid transform, or ``src`` is not a generated sequence.
+    """
+    from scipy.spatial.transform import Rotation
+
+    T = check_pose(np.asarray(T_new_old, np.float64), "world transform")
+    R, t = T[:3, :3], T[:3, 3]
+    src, out = Path(src), Path(dst)
+    meta = _read_json(src / "meta.json")
+    if meta.get("format") != FORMAT_NAME:
+        raise InvalidInput(f"{src}/meta.json: not a sequence written by `ssg sim`")
+    (out / "gt").mkdir(parents=True, exist_ok=True)
+    for sub in ("rgb", "depth", "instances"):
+        link = out / sub
+        if link.is_symlink() or link.exists():
+            link.unlink()
+        link.symlink_to((src / sub).resolve(), target_is_directory=True)
+    frames = _read_json(src / "frames.json")
+    for r in frames:
+        r["pose"] = _rows(T @ np.asarray(r["pose"], np.float64))
+    _dump(out / "frames.json", frames)
+    poses = _read_json(src / "gt" / "poses.json")
+    for r in poses:
+        r["pose"] = _rows(T @ np.asarray(r["pose"], np.float64))
+    _dump(out / "gt" / "poses.json", poses)
+    with np.load(src / "gt" / "points.npz") as npz:
+        arrays = {k: np.asarray(npz[k]) for k in npz.files}
+    for k, v in arrays.items():
+        if k.startswith("obj_"):
+            arrays[k] = (v.astype(np.float64) @ R.T + t).astype(np.float32)
+    _write_npz(out / "gt" / "points.npz", arrays)
+    objects = _read_json(src / "gt" / "objects.json")
+    for o in objects:
+        lo, hi = np.asarray(o["bbox_min"], np.float64), np.asarray(o["bbox_max"], np.float64)
+        corners = np.array([[(lo, hi)[(k >> d) & 1][d] for d in range(3)] for k in range(8)]) @ R.T + t
+        o["bbox_min"] = [round(float(v), 6) for v in corners.min(axis=0)]
+        o["bbox_max"] = [round(float(v), 6) for v in corners.max(axis=0)]
+        o["position"] = [round(float(v), 6) for v in R @ np.asarray(o["position"], np.float64) + t]
+        q = (Rotation.from_matrix(R) * Rotation.from_quat(o["orientation_xyzw"])).as_quat()
+        o["orientation_xyzw"] = [round(float(v), 6) for v in q]
+    _dump(out / "gt" / "objects.json", objects)
+    _dump(out / "gt" / "relations.json", _read_json(src / "gt" / "relations.json"))
+    before = np.asarray(meta.get("world_transform", np.eye(4)), np.float64)
+    meta["world_transform"] = _rows(T @ before)
+    meta["up"] = [round(float(v), 7) for v in R @ np.asarray(meta.get("up", (0.0, 0.0, 1.0)), np.float64)]
+    _dump(out / "meta.json", meta)
+    return out

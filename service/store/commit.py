@@ -20,7 +20,15 @@ from neo4j import ManagedTransaction, Record
 import cypher
 from service.errors import Conflict, InvalidInput, LeaseHeld, NotFound
 from service.ids import FrameUid, ObjectId, SegmentId
-from service.records import OBJECT_KINDS, PREDICATES, FrameDelta, MapSpec, ObjectDescription
+from service.records import (
+    OBJECT_KINDS,
+    PREDICATES,
+    UP_SOURCES,
+    FrameDelta,
+    MapSpec,
+    MapUp,
+    ObjectDescription,
+)
 from service.store import codec, rows
 from service.store.models import CommitResult
 from service.store.schema import EMBEDDING_REFRESH_COSINE
@@ -44,6 +52,8 @@ class CommitPlan:
     predicates: list[rows.Row]
     predicates_removed: list[rows.Row]
     next_object_seq: int
+    up: MapUp | None
+    """The map's up axis when the frame set or changed it."""
     frame_uid: str
     """The key of the frame's node (``FrameUid``)."""
 
@@ -74,6 +84,7 @@ def plan_commit(map_id: str, spec: MapSpec, delta: FrameDelta) -> CommitPlan:
         predicates=rows.predicate_rows(delta),
         predicates_removed=rows.removed_predicate_rows(delta),
         next_object_seq=max(created_seqs) + 1 if created_seqs else 0,
+        up=_check_up(where, delta.up),
         frame_uid=str(FrameUid(map_id, frame_idx)),
         # Hashed on a thread from here on: while the transaction begins and its first statements run, this
         # thread waits on the socket without the GIL. (Started before the encoding above, it made both slower:
@@ -178,6 +189,17 @@ def _descriptions(where: str, delta: FrameDelta) -> dict[str, ObjectDescription]
     return out
 
 
+def _check_up(where: str, up: MapUp | None) -> MapUp | None:
+    if up is None:
+        return None
+    ax = np.asarray(up.axis, np.float64)
+    if ax.shape != (3,) or not np.isfinite(ax).all() or abs(float(np.linalg.norm(ax)) - 1.0) > 1e-3:
+        raise InvalidInput(f"{where}: up axis {up.axis!r} must be a unit 3-vector")
+    if up.source not in UP_SOURCES or up.frame_idx < 0:
+        raise InvalidInput(f"{where}: up source must be one of {UP_SOURCES} with a frame >= 0, got {up!r}")
+    return up
+
+
 def _check_dims(where: str, spec: MapSpec, delta: FrameDelta) -> None:
     for kind, items in (("object", delta.objects), ("segment", delta.segments)):
         for x in items:
@@ -231,6 +253,9 @@ def relations_params(plan: CommitPlan, delta_hash: str) -> Params:
         "predicate_types": list(PREDICATES),
         "next_object_seq": plan.next_object_seq,
         "delta_hash": delta_hash,
+        "up": None if plan.up is None else [float(v) for v in plan.up.axis],
+        "up_source": None if plan.up is None else plan.up.source,
+        "up_frame": None if plan.up is None else int(plan.up.frame_idx),
     }
 
 
@@ -339,6 +364,7 @@ def dry_run_plan(map_id: str) -> CommitPlan:
         predicates=[],
         predicates_removed=[],
         next_object_seq=0,
+        up=None,
         # Frame uids end in a number, so the dry run never meets a committed frame.
         frame_uid=f"{map_id}:warm-up",
     )

@@ -16,7 +16,15 @@ from jaxtyping import Int
 from neo4j.spatial import CartesianPoint
 
 from service.ids import ObjectId
-from service.records import FrameDelta, MapSpec, ObjectDescription, ObjectState, Predicate, SegmentRecord
+from service.records import (
+    FrameDelta,
+    MapSpec,
+    MapUp,
+    ObjectDescription,
+    ObjectState,
+    Predicate,
+    SegmentRecord,
+)
 from service.store import codec
 from service.store.models import ObjectSnapshot, ObjectSummary
 
@@ -178,6 +186,14 @@ def map_spec(r: Rec) -> MapSpec:
         voxel_size=float(r["voxel_size"]),
         name=r["name"] or "",
     )
+
+
+def map_up(r: Rec) -> MapUp | None:
+    """The up axis stored on a map (``store/get_map``), or ``None`` before a frame set it."""
+    if r["up"] is None:
+        return None
+    ax = [float(v) for v in r["up"]]
+    return MapUp((ax[0], ax[1], ax[2]), str(r["up_source"]), int(r["up_frame"]))
 
 
 def object_state(r: Rec) -> ObjectState:

@@ -286,6 +286,7 @@ class MapStore:
             objects=tuple(objects),
             predicates=tuple(predicates),
             next_object_seq=int(m["next_object_seq"] or 0),
+            up=rows.map_up(m),
         )
 
     # ------------------------------------------------------------------ thumbnails

@@ -315,6 +315,7 @@ def _round_trip(state: MapState, rng: np.random.Generator) -> MapState:
             for p in state.predicates[::-1]
         ),
         next_object_seq=state.next_object_seq,
+        up=state.up,
     )
 
 
