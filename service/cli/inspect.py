@@ -79,7 +79,7 @@ def inspect(
         dr = rec["depth_range"]
         drs = f"{dr[0]:.3f}-{dr[1]:.3f} m" if dr else "no valid depth"
         typer.echo(
-            f"#{rec['index']:<6d} t={rec['timestamp']:.3f}  {rec['width']}x{rec['height']}  depth {drs}  "
+            f"#{rec['frame_idx']:<6d} t={rec['timestamp']:.3f}  {rec['width']}x{rec['height']}  depth {drs}  "
             f"position ({T[0, 3]:+.3f}, {T[1, 3]:+.3f}, {T[2, 3]:+.3f})  "
             f"view dir ({T[0, 2]:+.2f}, {T[1, 2]:+.2f}, {T[2, 2]:+.2f})"
         )

@@ -44,6 +44,7 @@ def test_inspect_shows_the_calibration_it_chose(tmp_path: Path) -> None:
         "intrinsics fx=520.9 fy=521 cx=325.1 cy=249.7 (published freiburg2 calibration, picked by the folder name)"
     )
     assert lines[2] == "depth scale 1000 raw units per metre (--depth-scale)"
+    assert lines[3].startswith("up axis: auto (estimated") and "the format's default" in lines[3]
     assert "warning" not in out.output
     sim = CliRunner().invoke(app, ["inspect", f"sim:{SAMPLE}", "--end", "1"])
     assert sim.exit_code == 0, sim.output
@@ -51,6 +52,8 @@ def test_inspect_shows_the_calibration_it_chose(tmp_path: Path) -> None:
         sim.stdout.splitlines()[2]
         == f"depth scale 1000 raw units per metre ({SAMPLE / 'meta.json'} depth_scale)"
     )
+    assert sim.stdout.splitlines()[3].startswith("up axis: (+0.000, +0.000, +1.000): the source says so")
+    assert sim.stdout.splitlines()[4].startswith("#0 ")
     assert "warning" not in sim.output
 
 
