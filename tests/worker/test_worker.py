@@ -58,7 +58,7 @@ def _renamed(state: MapState, old: str, new: str) -> MapState:
     spec = MapSpec(
         new, state.spec.encoder, state.spec.semantic_dim, state.spec.dense_dim, state.spec.voxel_size
     )
-    return MapState(spec, state.last_frame, objs, preds, state.next_object_seq)
+    return MapState(spec, state.last_frame, objs, preds, state.next_object_seq, state.up)
 
 
 def _history(driver: Any, map_id: str, frames: int) -> list[tuple]:
