@@ -22,14 +22,17 @@ from service.errors import InvalidInput
 _CROP = 96
 
 
-def _check_labels(frames: list[Any], labels: list[Any], tol: float = 0.01) -> None:
+def _check_labels(
+    frames: list[Any], labels: list[Any], options: dict[str, object], tol: float = 0.01
+) -> None:
     """Each label's stored centroid must come back from its box on this source (the right sequence)."""
-    from service.eval.queries import centroid_under_box
+    from service.eval.queries import centroid_under_box, colour_camera
 
+    cam = colour_camera(options)
     for lab in labels:
         if not 0 <= lab.frame < len(frames):
             raise InvalidInput(f"label {lab.name!r} is on frame {lab.frame}; the source has {len(frames)}")
-        c = centroid_under_box(frames[lab.frame], lab.box)
+        c = centroid_under_box(frames[lab.frame], lab.box, cam)
         if np.linalg.norm(c - np.asarray(lab.centroid)) > tol:
             raise InvalidInput(
                 f"label {lab.name!r}: its box gives centroid {np.round(c, 3).tolist()} on this source, the file "
@@ -176,16 +179,19 @@ def main(
     json_path: Path | None = None,
     picture: Path | None = None,
     assignments: list[str] | None = None,
+    source_options: dict[str, object] | None = None,
 ) -> dict[str, Any]:
     import torch
 
-    from service.eval.queries import load_labels, rank_queries
+    from service.eval.queries import label_source_options, load_labels, rank_queries
     from service.sources import open_source
 
     torch.set_num_threads(threads or 1)
     _, labels = load_labels(labels_path)
-    frames = list(open_source(source))
-    _check_labels(frames, labels)
+    # The labels' own source options (the colour camera of an unregistered sequence), then the caller's.
+    source_options = {**label_source_options(labels_path), **(source_options or {})}
+    frames = list(open_source(source, **source_options))
+    _check_labels(frames, labels, source_options)
     figures: dict[str, Any] = {
         "source": source,
         "labels": str(labels_path),
@@ -193,6 +199,7 @@ def main(
         "frames": len(frames),
         "up": list(up) if up else None,
         "set": assignments or [],
+        "source_options": {k: list(v) if isinstance(v, tuple) else v for k, v in source_options.items()},
     }
     runs: dict[str, dict[str, Any]] = {}
     rows = []

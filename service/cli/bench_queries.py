@@ -7,6 +7,8 @@ from typing import Annotated
 
 import typer
 
+from service.cli.source_options import FormatOption
+
 
 def bench_queries(
     source: Annotated[str, typer.Option("--source", help="Frames, e.g. tum:../shared/data/redkitchen-b")],
@@ -28,6 +30,7 @@ def bench_queries(
         ),
     ] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="Write the figures as JSON here.")] = None,
+    option: FormatOption = None,
 ) -> None:
     """Plain text queries for labelled objects: rank of the first hit, objects in the map, frames/s."""
     import os
@@ -35,6 +38,7 @@ def bench_queries(
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from service.bench.queries import main
     from service.errors import InvalidInput
+    from service.sources import parse_options
 
     up_vec = None
     if up is not None:
@@ -54,4 +58,5 @@ def bench_queries(
         json_path=json_path,
         picture=picture,
         assignments=set_,
+        source_options=parse_options(option or []),
     )

@@ -42,8 +42,14 @@ class LabelledObject:
     """World-frame centroid: the median depth point under ``box`` (``centroid_under_box``)."""
 
 
-def centroid_under_box(frame: Frame, box: Sequence[int]) -> Float[np.ndarray, "3"]:
+def centroid_under_box(
+    frame: Frame, box: Sequence[int], colour_camera: tuple[np.ndarray, float] | None = None
+) -> Float[np.ndarray, "3"]:
     """The median of the world points of the pixels with depth inside ``box`` (u0, v0, u1, v1).
+
+    With ``colour_camera`` = (K_color, baseline), the box is drawn on the colour camera's own image, not
+    registered with the depth (``service.sources.files.register_colour_by_depth``): the pixels taken are
+    those with depth whose colour pixel lies in the box.
 
     Raises:
         InvalidInput: the box is empty, outside the image, or holds no depth.
@@ -52,17 +58,50 @@ def centroid_under_box(frame: Frame, box: Sequence[int]) -> Float[np.ndarray, "3
     h, w = frame.depth.shape
     if not (0 <= u0 < u1 <= w and 0 <= v0 < v1 <= h):
         raise InvalidInput(f"box {tuple(box)} is empty or outside the {w}x{h} image")
-    z = np.nan_to_num(np.asarray(frame.depth[v0:v1, u0:u1], np.float64))
-    vs, us = np.nonzero(z > 0)
-    if len(vs) == 0:
-        raise InvalidInput(f"box {tuple(box)} of frame {frame.frame_idx} holds no depth")
     K = np.asarray(frame.K, np.float64)
+    z = np.nan_to_num(np.asarray(frame.depth, np.float64))
+    vs, us = np.nonzero(z > 0)
     zz = z[vs, us]
-    x = (us + u0 - K[0, 2]) * zz / K[0, 0]
-    y = (vs + v0 - K[1, 2]) * zz / K[1, 1]
+    if colour_camera is None:
+        uc, vc = us.astype(np.float64), vs.astype(np.float64)
+    else:
+        Kc, baseline = np.asarray(colour_camera[0], np.float64), float(colour_camera[1])
+        uc = Kc[0, 0] * ((us - K[0, 2]) / K[0, 0] + baseline / zz) + Kc[0, 2]
+        vc = Kc[1, 1] * (vs - K[1, 2]) / K[1, 1] + Kc[1, 2]
+    inside = (uc >= u0) & (uc < u1) & (vc >= v0) & (vc < v1)
+    if not inside.any():
+        raise InvalidInput(f"box {tuple(box)} of frame {frame.frame_idx} holds no depth")
+    us, vs, zz = us[inside], vs[inside], zz[inside]
+    x = (us - K[0, 2]) * zz / K[0, 0]
+    y = (vs - K[1, 2]) * zz / K[1, 1]
     cam = np.stack([x, y, zz, np.ones_like(zz)], axis=1)
     world = (np.asarray(frame.T_world_cam, np.float64) @ cam.T).T[:, :3]
     return np.median(world, axis=0)
+
+
+def label_source_options(path: Path) -> dict[str, object]:
+    """The source options the labels were drawn with (``source_options`` of the file; empty when none):
+    for a sequence whose colour and depth are not registered, the colour camera (``color_intrinsics``,
+    ``color_baseline``) with which the boxes, drawn on the colour images, find their depth.
+
+    Raises:
+        InvalidInput: ``source_options`` is not an object.
+    """
+    data = json.loads(Path(path).read_text())
+    opts = data.get("source_options", {}) if isinstance(data, dict) else {}
+    if not isinstance(opts, dict):
+        raise InvalidInput(f"labels file {path}: source_options must be an object")
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in opts.items()}
+
+
+def colour_camera(options: dict[str, object]) -> tuple[np.ndarray, float] | None:
+    """(K_color, baseline) from source options with ``color_intrinsics`` (None without)."""
+    ci = options.get("color_intrinsics")
+    if ci is None:
+        return None
+    fx, fy, cx, cy = (float(v) for v in ci)  # type: ignore[union-attr]
+    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    return K, float(options.get("color_baseline", 0.0))  # type: ignore[arg-type]
 
 
 def load_labels(path: Path) -> tuple[str, list[LabelledObject]]:

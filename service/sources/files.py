@@ -51,6 +51,7 @@ class FileSequenceSource:
         depth_scale: float,
         *,
         K_color: np.ndarray | None = None,
+        colour_baseline: float | None = None,
         K_from: str,
         depth_scale_from: str,
     ) -> None:
@@ -58,6 +59,7 @@ class FileSequenceSource:
         self._frames = frames
         self.K = K
         self.K_color = K_color
+        self.colour_baseline = colour_baseline
         self.depth_scale = depth_scale
         self.calibration = Calibration(K, K_from, depth_scale, depth_scale_from)
 
@@ -69,9 +71,15 @@ class FileSequenceSource:
             with frame_errors(ff.frame_idx):
                 rgb = read_image(ff.rgb)
                 raw = read_image(ff.depth, depth=True)
-                if self.K_color is not None and rgb.shape[:2] != raw.shape[:2]:
-                    rgb = register_colour(rgb, self.K_color, self.K, raw.shape[:2])
-                depth = metric_depth(raw, self.depth_scale, f"{ff.depth} (colour {ff.rgb})", rgb.shape[:2])
+                if self.K_color is not None and self.colour_baseline is not None:
+                    depth = metric_depth(raw, self.depth_scale, f"{ff.depth}", raw.shape[:2])
+                    rgb = register_colour_by_depth(rgb, depth, self.K, self.K_color, self.colour_baseline)
+                else:
+                    if self.K_color is not None and rgb.shape[:2] != raw.shape[:2]:
+                        rgb = register_colour(rgb, self.K_color, self.K, raw.shape[:2])
+                    depth = metric_depth(
+                        raw, self.depth_scale, f"{ff.depth} (colour {ff.rgb})", rgb.shape[:2]
+                    )
             yield Frame(
                 frame_idx=ff.frame_idx,
                 timestamp=ff.timestamp,
@@ -97,6 +105,41 @@ def register_colour(
     map_u = (K_color[0, 0] * (u - K_depth[0, 2]) / K_depth[0, 0] + K_color[0, 2]).astype(np.float32)
     map_v = (K_color[1, 1] * (v - K_depth[1, 2]) / K_depth[1, 1] + K_color[1, 2]).astype(np.float32)
     return cv2.remap(rgb, map_u, map_v, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+
+
+def register_colour_by_depth(
+    rgb: np.ndarray,
+    depth: np.ndarray,
+    K_depth: np.ndarray,
+    K_color: np.ndarray,
+    baseline: float,
+    fallback_depth: float = 2.0,
+) -> np.ndarray:
+    """Resample colour onto the depth image's pixel grid through each pixel's depth: a depth pixel's point
+    is seen by a colour camera with intrinsics ``K_color``, displaced by ``baseline`` metres along x from
+    the depth camera (Kinect-style side by side, parallel axes), so the colour pixel is
+    ``u_c = fx_c * ((u - cx) / fx + baseline / z) + cx_c``, ``v_c = fy_c * (v - cy) / fy + cy_c``. Pixels
+    without depth use the median depth of the frame (``fallback_depth`` when it has none).
+
+    Shapes:
+        rgb: (Hc, Wc, 3), depth: (H, W) metres (0 or NaN: none) -> (H, W, 3)
+    """
+    import cv2
+
+    h, w = depth.shape
+    z = np.nan_to_num(depth.astype(np.float32), nan=0.0)
+    valid = z > 0
+    z = np.where(valid, z, np.float32(np.median(z[valid]) if valid.any() else fallback_depth))
+    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    map_u = K_color[0, 0] * ((u - K_depth[0, 2]) / K_depth[0, 0] + baseline / z) + K_color[0, 2]
+    map_v = K_color[1, 1] * (v - K_depth[1, 2]) / K_depth[1, 1] + K_color[1, 2]
+    return cv2.remap(
+        rgb,
+        map_u.astype(np.float32),
+        map_v.astype(np.float32),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
 
 
 def _require_file(path: Path, what: str) -> Path:
@@ -184,12 +227,18 @@ def tum_source(
     selection: FrameSelection,
     depth_scale: float | None = None,
     intrinsics: tuple[float, float, float, float] | None = None,
+    color_intrinsics: tuple[float, float, float, float] | None = None,
+    color_baseline: float = 0.0,
     max_dt: float = 0.02,
 ) -> FileSequenceSource:
     """TUM RGB-D layout: ``rgb.txt``, ``depth.txt``, ``groundtruth.txt`` associated by nearest timestamp.
 
     Intrinsics: ``intrinsics`` (fx, fy, cx, cy), else ``calibration.txt`` (one line ``fx fy cx cy``), else
-    the published calibration picked by the folder name (freiburg1/2/3, ICL), else TUM's default.
+    the published calibration picked by the folder name (freiburg1/2/3, ICL), else TUM's default. TUM's own
+    sequences are registered (colour and depth share one pixel grid). Where they are not (raw Kinect
+    recordings such as 7-Scenes), ``color_intrinsics`` (fx, fy, cx, cy of the colour camera) and
+    ``color_baseline`` (metres along x from the depth camera to the colour camera) resample colour onto the
+    depth grid through each pixel's depth (``register_colour_by_depth``).
     """
     rgb = sorted(_tum_list(root / "rgb.txt", 1))
     depth = sorted(_tum_list(root / "depth.txt", 1))
@@ -235,7 +284,21 @@ def tum_source(
             )
     K = check_intrinsics(_k_from(*intrinsics), str(root))
     scale, scale_from = _scale_and_origin(depth_scale, TUM_DEPTH_SCALE, "TUM")
-    return FileSequenceSource(f"tum:{root}", frames, K, scale, K_from=K_from, depth_scale_from=scale_from)
+    K_color = None
+    if color_intrinsics is not None:
+        if len(color_intrinsics) != 4:
+            raise InvalidInput(f"color_intrinsics: expected (fx, fy, cx, cy), got {color_intrinsics}")
+        K_color = check_intrinsics(_k_from(*color_intrinsics), "option color_intrinsics")
+    return FileSequenceSource(
+        f"tum:{root}",
+        frames,
+        K,
+        scale,
+        K_color=K_color,
+        colour_baseline=float(color_baseline) if K_color is not None else None,
+        K_from=K_from,
+        depth_scale_from=scale_from,
+    )
 
 
 # ----------------------------------------------------------------------------------------------- Replica

@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 
 from service.errors import InvalidInput
-from service.eval.queries import LabelledObject, centroid_under_box, load_labels, rank_queries
+from service.eval.queries import (
+    LabelledObject,
+    centroid_under_box,
+    colour_camera,
+    label_source_options,
+    load_labels,
+    rank_queries,
+)
 from service.records import Frame
 
 FIXTURE = Path(__file__).resolve().parents[1] / "data" / "redkitchen_labels.json"
@@ -36,6 +43,19 @@ def test_centroid_under_box_is_the_median_world_point() -> None:
         centroid_under_box(_frame(), (0, 0, 10, 10))
     with pytest.raises(InvalidInput, match="outside"):
         centroid_under_box(_frame(), (50, 0, 70, 10))
+
+
+def test_a_box_drawn_on_unregistered_colour_finds_its_depth_through_the_colour_camera() -> None:
+    f = _frame()
+    # A colour camera of focal 50 at cx 30 - 5, no baseline: the patch (u 20..29) is at u_c 15..24 there.
+    cam = colour_camera({"color_intrinsics": (50.0, 50.0, 25.0, 20.0), "color_baseline": 0.0})
+    assert cam is not None and cam[1] == 0.0
+    np.testing.assert_allclose(
+        centroid_under_box(f, (13, 8, 27, 22), cam), centroid_under_box(f, (18, 8, 32, 22))
+    )
+    with pytest.raises(InvalidInput, match="holds no depth"):
+        centroid_under_box(f, (18, 8, 32, 22), (cam[0], 1.0))  # a 1 m baseline moves it 25 px away
+    assert colour_camera({}) is None
 
 
 def _label(name: str, centroid: tuple[float, float, float], radius: float = 0.2) -> LabelledObject:
@@ -95,3 +115,9 @@ def test_the_kitchen_fixture_labels_nine_objects_on_two_frames() -> None:
     # World up is about -y: the mugs stand above (more negative y than) the table top they stand on.
     by = {lab.name: lab.centroid for lab in labels}
     assert by["mug-white"][1] < by["table"][1] and by["mug-patterned"][1] < by["table"][1] + 0.05
+
+
+def test_the_kitchen_fixture_carries_its_colour_camera() -> None:
+    opts = label_source_options(FIXTURE)
+    assert set(opts) == {"color_intrinsics", "color_baseline"}
+    assert len(opts["color_intrinsics"]) == 4 and -0.05 < float(opts["color_baseline"]) < 0  # type: ignore[arg-type]

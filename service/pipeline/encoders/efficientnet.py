@@ -12,7 +12,6 @@ dense encoder and ConSE built with the same backbone object share it (``build_en
 from __future__ import annotations
 
 import pickle
-
 import threading
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -70,7 +69,6 @@ def shipped_weights_path() -> Path:
 
 def load_efficientnet_lite0(weights_path: Path | None, output_stride: int = 32) -> Any:
     """The network in eval mode with the given (or shipped) weights, dynamic "same" padding for any size."""
-    import torch
 
     try:
         from efficientnet_lite_pytorch import EfficientNet
