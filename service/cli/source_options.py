@@ -40,6 +40,7 @@ FormatOption = Annotated[
         "--option",
         "-o",
         help="Format option KEY=VALUE, repeatable: intrinsics=fx,fy,cx,cy (tum, replica), "
+        "color_intrinsics=fx,fy,cx,cy and color_baseline=m (tum, colour not registered with depth), "
         "skip_invalid_poses=true (scannet), color_topic=/c, depth_topic=/d, info_topic=/i, pose_topic=/p, "
         "world_frame=map, camera_frame=cam (rosbag).",
         rich_help_panel=PANEL,
