@@ -32,6 +32,7 @@ import numpy as np
 from service.errors import Conflict, InvalidInput, LeaseHeld, PoisonFrame
 from service.lease import WriterLease, default_owner
 from service.mapping.config import MappingConfig
+from service.mapping.eviction import StoreLoader
 from service.mapping.labels import Vocabulary, vocabulary_from_config
 from service.mapping.mapper import Mapper
 from service.pipeline.config import PRESETS
@@ -335,7 +336,8 @@ class Worker:
         """The mapper from the stored map alone (its last committed frame)."""
         assert self._spec is not None
         state = self._retry(lambda: self.store.load_state(self.map_id), "load_state")
-        self.mapper = Mapper(self._spec, self.mapping, state, vocabulary=self._vocab)
+        loader = StoreLoader(self.store, self.map_id)  # evicted objects come back from the store
+        self.mapper = Mapper(self._spec, self.mapping, state, vocabulary=self._vocab, loader=loader)
         self.committed = state.last_frame
 
     def step(self, frame: Frame) -> bool:

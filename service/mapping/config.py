@@ -113,6 +113,18 @@ class SpuriousConfig(_Strict):
     """Frames the object gets to be observed again before it is retired."""
 
 
+class EvictionConfig(_Strict):
+    """Memory flat in map size (``service.mapping.eviction``): objects out of view leave the mapper's memory and
+    are read back from the store when a frame's segments come near them again. Association results are the
+    same as with every object in memory; only the memory and the reads change."""
+
+    after_frames: int | None = Field(default=None, ge=1)
+    """Objects neither observed nor read back for this many frames are evicted (a compact summary of their
+    boxes stays, so the mapper knows which region holds them). ``None``: every object stays in memory. Needs a
+    region loader (the worker gives the store's) and refuses ``refinement = "full"`` and ``up = "auto"``,
+    which read the whole map."""
+
+
 class RulesPredicateConfig(_Strict):
     """Geometric rules on voxels relative to the up axis (``service.mapping.predicates.rules``): no weights.
 
@@ -202,6 +214,8 @@ class MappingConfig(_Strict):
     ``"auto"`` to estimate it from the map's dominant horizontal plane, or ``None`` (the default): the source's
     (``service.mapping.up_axis.resolve_up``: a generated sequence's own, ``auto`` for TUM, else +z; +z for a
     mapper without a source). Stored on the map with how it was obtained (``:Map.up``, ``up_source``)."""
+    eviction: EvictionConfig = Field(default_factory=EvictionConfig)
+    """Objects out of view leave the worker's memory (``[mapping.eviction]``; off by default)."""
     touch_padding: float = Field(default=0.1, ge=0.0)
     """Padding (metres) added to object boxes to decide that two objects are a candidate pair for predicates
     (``service.records.TOUCH_PADDING``: the paper's 5 cm finds touching pairs only; 10 cm on each box reaches

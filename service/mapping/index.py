@@ -11,6 +11,13 @@ import math
 import numpy as np
 
 
+def cell_range(bmin: np.ndarray, bmax: np.ndarray, cell: float) -> tuple[int, int, int, int, int, int]:
+    """The grid cells (lowest x, y, z, then highest) a box [bmin, bmax] covers, at cell side ``cell``."""
+    lo = [math.floor(float(x) / cell) for x in bmin]
+    hi = [math.floor(float(x) / cell) for x in bmax]
+    return (lo[0], lo[1], lo[2], hi[0], hi[1], hi[2])
+
+
 class BoxGrid:
     """Axis-aligned boxes registered in every grid cell they cover."""
 
@@ -20,10 +27,7 @@ class BoxGrid:
         self._of: dict[int, tuple[int, int, int, int, int, int]] = {}
 
     def _range(self, bmin: np.ndarray, bmax: np.ndarray) -> tuple[int, int, int, int, int, int]:
-        c = self._cell
-        lo = [math.floor(float(x) / c) for x in bmin]
-        hi = [math.floor(float(x) / c) for x in bmax]
-        return (lo[0], lo[1], lo[2], hi[0], hi[1], hi[2])
+        return cell_range(bmin, bmax, self._cell)
 
     @staticmethod
     def _iter(r: tuple[int, int, int, int, int, int]):

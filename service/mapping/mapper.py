@@ -15,14 +15,15 @@
    their observations stay in history (see ``SpuriousConfig``).
 4. **Predicates** for touching pairs from the configured model; changes become upserts and removals.
 
-All state lives in memory and is a pure function of the ``MapState`` it started from and the local graphs
-it was fed, so ``Mapper(spec, cfg, store.load_state(map_id))`` continues a map exactly. Determinism: every
+All state is a pure function of the ``MapState`` it started from and the local graphs it was fed, so
+``Mapper(spec, cfg, store.load_state(map_id))`` continues a map exactly. It lives in memory, except that with
+``eviction.after_frames`` objects out of view leave memory and are read back from the store before a frame
+could look at them (``service.mapping.eviction``), with the same results. Determinism: every
 set is visited in sorted order and ties go to the oldest object.
 """
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
@@ -32,14 +33,23 @@ from service.ids import object_id, object_seq
 from service.mapping import geometry as geo
 from service.mapping.config import MappingConfig, RulesPredicateConfig
 from service.mapping.describe import describe
+from service.mapping.eviction import Eviction, RegionLoader, reach
+from service.mapping.eviction import build as build_eviction
 from service.mapping.index import BoxGrid, VoxelHash
 from service.mapping.labels import Vocabulary
-from service.mapping.objects import LivePredicates, frame_info, merge_groups, segment_records, set_geometry
+from service.mapping.objects import (
+    LivePredicates,
+    frame_info,
+    from_state,
+    merge_groups,
+    prepare,
+    refresh,
+    segment_records,
+)
 from service.mapping.objects import Obj as _Obj
 from service.mapping.objects import Prepared as _Prepared
 from service.mapping.objects import fit as _fit
 from service.mapping.objects import merge_overlap as _merge_overlap
-from service.mapping.objects import starts as _starts
 from service.mapping.predicates import build_predicate_model
 from service.mapping.predicates.base import PredicateContext, PredicateModel
 from service.mapping.up_axis import UpTracker, object_clouds
@@ -54,8 +64,6 @@ from service.records import (
     Predicate,
 )
 
-_MIN_WEIGHT = 1e-3
-
 
 class Mapper:
     """The mapping backend of one map: stage 1, stage 2, spurious rule and predicates, frame by frame."""
@@ -68,6 +76,7 @@ class Mapper:
         *,
         predicate_model: PredicateModel | None = None,
         vocabulary: Vocabulary | None = None,
+        loader: RegionLoader | None = None,
     ) -> None:
         self.spec = spec
         self.vocabulary = vocabulary
@@ -89,8 +98,12 @@ class Mapper:
             predicate_model if predicate_model is not None else build_predicate_model(self.config.predicates)
         )
         self._upt = UpTracker(self.config.up, None if state is None else state.up)
+        self._ev = build_eviction(self.config, loader, self._block, self._vs)
+        """Objects out of view leave memory (``service.mapping.eviction``); None: all stay."""
         if state is not None:
             self._load(state)
+            if self._ev is not None and self._last_frame is not None:
+                self._evict(self._last_frame, force=True)
 
     # ------------------------------------------------------------------ state
 
@@ -105,22 +118,7 @@ class Mapper:
             if st.retired_frame is not None:
                 continue
             seq = object_seq(st.id)
-            o = _Obj(seq, st.id)
-            o.first, o.last, o.n_obs, o.weight = (
-                int(st.first_frame),
-                int(st.last_frame),
-                int(st.n_obs),
-                float(st.weight),
-            )
-            o.dense = np.asarray(st.dense, dtype=np.float32).copy()
-            o.semantic = np.asarray(st.semantic, dtype=np.float32).copy()
-            o.set_keys(geo.pack(st.voxels))
-            o.level = geo.level_of(o.keys, self.config.max_voxels)
-            o.blocks = geo.unique_sorted(geo.pack_raw(np.floor_divide(o.voxels(), self._block)))
-            o.centroid = np.asarray(st.centroid, dtype=np.float32).copy()
-            o.bmin = np.asarray(st.bbox_min, dtype=np.float32).copy()
-            o.bmax = np.asarray(st.bbox_max, dtype=np.float32).copy()
-            o.descriptor = np.asarray(st.descriptor, dtype=np.float32).copy()
+            o = from_state(st, seq, self.config.max_voxels, self._block)
             self._objs[seq] = o
             self._index(o)
             self._next_seq = max(self._next_seq, seq + 1)
@@ -128,20 +126,67 @@ class Mapper:
             self._live.add(p)
 
     def state(self) -> MapState:
-        """The working state, equal to what the store's ``load_state`` returns after this mapper's commits."""
+        """The working state, equal to what the store's ``load_state`` returns after this mapper's commits
+        (evicted objects and their predicates as the region loader gives them back, not read into memory)."""
+        objects = {s: o.to_state() for s, o in self._objs.items()}
+        preds = dict(self._live.by_key)
+        if self._ev is not None and len(self._ev):
+            states, more = self._ev.loader.load_objects(self._ev.ids(self.spec.map_id))
+            objects.update((object_seq(o.id), o) for o in states)
+            preds.update(((p.subject, p.predicate, p.object), p) for p in more)
         return MapState(
             spec=self.spec,
             last_frame=self._last_frame,
-            objects=tuple(self._objs[s].to_state() for s in sorted(self._objs)),
-            predicates=self._live.ordered(),
+            objects=tuple(objects[s] for s in sorted(objects)),
+            predicates=tuple(preds[k] for k in sorted(preds)),
             next_object_seq=self._next_seq,
             up=self._upt.stored,
         )
 
     @property
     def n_objects(self) -> int:
-        """Alive objects in the map."""
+        """Alive objects in the map (evicted ones included)."""
+        return len(self._objs) + (len(self._ev) if self._ev is not None else 0)
+
+    @property
+    def n_in_memory(self) -> int:
+        """Alive objects held in memory (all of them without eviction)."""
         return len(self._objs)
+
+    @property
+    def eviction(self) -> Eviction | None:
+        """The eviction of objects out of view, with its counts (None when off)."""
+        return self._ev
+
+    def _read_back(self, seqs: np.ndarray, frame_idx: int) -> None:
+        """Evicted objects (sorted sequence numbers) back into memory from the loader, with their predicates."""
+        if self._ev is None or not seqs.size:
+            return
+        ids = [object_id(self.spec.map_id, s) for s in seqs.tolist()]
+        states, preds = self._ev.read_back_states(seqs, ids, frame_idx)
+        for st in states:
+            o = from_state(st, object_seq(st.id), self.config.max_voxels, self._block)
+            self._objs[o.seq] = o
+            self._index(o)
+        for p in preds:
+            if (p.subject, p.predicate, p.object) not in self._live.by_key:
+                self._live.add(p)
+
+    def _evict(self, frame_idx: int, *, force: bool = False) -> None:
+        """Objects idle for ``eviction.after_frames`` frames leave memory (never one the spurious rule may still
+        retire); a predicate leaves with the last of its two ends."""
+        ev = self._ev
+        if ev is None or not (force or ev.due(frame_idx)):
+            return
+        gone = [o for s, o in self._objs.items() if s not in self._spurious and ev.idle(o, frame_idx)]
+        for o in gone:
+            self._unindex(o)
+            del self._objs[o.seq]
+        for o in gone:
+            for k in list(self._live.of(o.id)):
+                if object_seq(k[2] if k[0] == o.id else k[0]) not in self._objs:
+                    self._live.remove(k)
+        ev.put(gone)
 
     @property
     def last_frame(self) -> int | None:
@@ -154,57 +199,9 @@ class Mapper:
         self._refresh_many([o])
 
     def _refresh_many(self, objs: list[_Obj]) -> None:
-        """Box, centroid, descriptor, thinning level and hash blocks of objects whose voxels changed.
-
-        One vectorised pass over all their cells (per-object reductions over the concatenation), because
-        per-object numpy calls dominate the frame time otherwise. Every value is a function of the object's
-        voxel set alone (and of the cells it gained since its last refresh, which fold in exactly).
-        """
-        vs, cap = self._vs, self.config.max_voxels
-        todo: list[_Obj] = []
-        cells: list[np.ndarray] = []
-        grown: list[bool] = []
-        for o in objs:
-            if not o.keys.size:
-                zero = np.zeros(3, dtype=np.float32)
-                o.centroid, o.bmin, o.bmax = zero, zero.copy(), zero.copy()
-                o.descriptor = np.zeros(11, dtype=np.float32)
-                o.level, o.blocks = 0, np.zeros(0, dtype=np.int64)
-                o.pending = None
-                continue
-            if o.pending is not None and not o.pending:
-                continue  # the voxel set has not changed since its last refresh
-            if o.pending is None:
-                o.vox = geo.unpack(o.keys)  # for its state at the end of the frame
-                self._frame_vox.append(o)
-                cells.append(o.vox)
-            else:
-                cells.append(geo.unpack(o.pending[0] if len(o.pending) == 1 else np.concatenate(o.pending)))
-            todo.append(o)
-            grown.append(o.pending is not None)
-        if not todo:
-            return
-        counts = np.array([c.shape[0] for c in cells], dtype=np.int64)
-        starts = _starts(counts)
-        allc = np.concatenate(cells)
-        # Integer extremes and sums are exact, so these equal float64 reductions over all the cells.
-        cmin = np.minimum.reduceat(allc, starts, axis=0).astype(np.int64)
-        cmax = np.maximum.reduceat(allc, starts, axis=0).astype(np.int64)
-        csum = np.add.reduceat(allc.astype(np.int64), starts, axis=0)
-        block_keys = geo.pack_raw(np.floor_divide(allc, self._block))
-        ends = starts + counts
-        for i, o in enumerate(todo):
-            cell_blocks = geo.unique_sorted(block_keys[starts[i] : ends[i]])
-            if grown[i]:  # the set only grew: fold the added cells in
-                o.cmin = np.minimum(o.cmin, cmin[i])
-                o.cmax = np.maximum(o.cmax, cmax[i])
-                o.csum = o.csum + csum[i]
-                o.blocks = geo.union(o.blocks, cell_blocks)
-            else:
-                o.cmin, o.cmax, o.csum, o.blocks = cmin[i], cmax[i], csum[i], cell_blocks
-            o.pending = []
-            o.level = geo.level_of(o.keys, cap)
-        set_geometry(todo, vs)
+        """Box, centroid, descriptor, thinning level and hash blocks of objects whose voxels changed
+        (``objects.refresh``)."""
+        refresh(objs, self._vs, self.config.max_voxels, self._block, self._frame_vox)
 
     def _index(self, o: _Obj) -> None:
         self._grid.insert(o.seq, o.bmin, o.bmax)
@@ -219,6 +216,8 @@ class Mapper:
         self._grid.remove(o.seq)
         self._hash.remove(o.seq)
         self._spurious.discard(o.seq)
+        if self._ev is not None:
+            self._ev.forget(o.seq)
 
     def _add_keys(self, o: _Obj, keys: np.ndarray, level: int) -> None:
         lv = max(o.level, level)
@@ -237,31 +236,7 @@ class Mapper:
     # ------------------------------------------------------------- integrate
 
     def _prepare(self, local: LocalGraph) -> list[_Prepared]:
-        out = []
-        # The cells of all segments packed in one pass; each segment's keys are then a sorted slice.
-        cells = [np.asarray(seg.voxels).reshape(-1, 3) for seg in local.segments]
-        starts = _starts([c.shape[0] for c in cells])
-        packed = geo.pack_raw(np.concatenate(cells)) if cells else np.zeros(0, dtype=np.int64)
-        for j, seg in enumerate(local.segments):
-            if seg.dense.shape != (self.spec.dense_dim,):
-                raise InvalidInput(
-                    f"frame {local.frame_idx} segment {j}: dense feature has shape {seg.dense.shape}, "
-                    f"expected ({self.spec.dense_dim},) for map {self.spec.map_id}"
-                )
-            if seg.semantic.shape != (self.spec.semantic_dim,):
-                raise InvalidInput(
-                    f"frame {local.frame_idx} segment {j}: semantic feature has shape {seg.semantic.shape}, "
-                    f"expected ({self.spec.semantic_dim},) for map {self.spec.map_id}"
-                )
-            vs = float(seg.view_score)
-            if not math.isfinite(vs):
-                raise InvalidInput(
-                    f"frame {local.frame_idx} segment {j}: view_score is {vs}, expected a number in (0, 1]"
-                )
-            keys = geo.unique_sorted(packed[starts[j] : starts[j] + cells[j].shape[0]])
-            step = max(1, -(-keys.size // self.config.stage1.fit_sample))
-            out.append(_Prepared(seg, keys, max(vs, _MIN_WEIGHT), keys[::step], geo.normalise(seg.dense)))
-        return out
+        return prepare(local, self.spec, self.config.stage1.fit_sample)
 
     def _stage1(self, prepared: list[_Prepared]) -> list[int | None]:
         """Best existing object per segment, or None: the affinity matrix against the map before this frame.
@@ -376,7 +351,14 @@ class Mapper:
             )
         t0 = time.perf_counter()
         prepared = self._prepare(local)
-        created, modified, seg_obj = self._assign(prepared, self._stage1(prepared), frame_idx)
+        if self._ev is not None:  # what stage 1 may score
+            self._read_back(
+                self._ev.for_stage1([(p.seg.bbox_min, p.seg.bbox_max) for p in prepared]), frame_idx
+            )
+        matches = self._stage1(prepared)
+        if self._ev is not None:  # what stage 2 may compare this frame's objects with
+            self._read_back(self._ev.for_stage2(reach(prepared, matches, self._objs, self._block)), frame_idx)
+        created, modified, seg_obj = self._assign(prepared, matches, frame_idx)
         t1 = time.perf_counter()
         retired: dict[int, ObjectState] = {}
         merges, survivor = self._merge(
@@ -501,6 +483,7 @@ class Mapper:
         for o in self._frame_vox:
             o.vox = None
         self._frame_vox.clear()
+        self._evict(frame_idx)
 
     # ------------------------------------------------------------ predicates
 
@@ -536,6 +519,8 @@ class Mapper:
                 for oid in (p.subject, p.object):
                     if oid not in id_to_seq:
                         id_to_seq[oid] = object_seq(oid)
+            if self._ev is not None:  # the ends of those predicates that are evicted
+                self._read_back(self._ev.among(id_to_seq.values()), int(local.frame_idx))
             objects = []
             for s in sorted(id_to_seq.values()):
                 if s in states and states[s].retired_frame is None:

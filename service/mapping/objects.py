@@ -6,15 +6,25 @@ the store persists; ``Prepared`` is a local segment validated and packed for ass
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from service.errors import InvalidInput
 from service.ids import object_id, segment_id
 from service.mapping import geometry as geo
 from service.mapping.index import UnionFind
-from service.records import FrameInfo, LocalGraph, LocalSegment, ObjectState, Predicate, SegmentRecord
+from service.records import (
+    FrameInfo,
+    LocalGraph,
+    LocalSegment,
+    MapSpec,
+    ObjectState,
+    Predicate,
+    SegmentRecord,
+)
 
 GEOMETRY_SAMPLE = 256
 """Cells of an object's (sorted) voxel set its descriptor is computed from, at most (evenly spaced)."""
@@ -268,6 +278,123 @@ def set_geometry(objs: Sequence[Obj], vs: float) -> None:
     desc = d.astype(np.float32)
     for i, o in enumerate(objs):
         o.bmin, o.bmax, o.centroid, o.descriptor = bmin[i], bmax[i], centroid[i], desc[i]
+
+
+def refresh(objs: Sequence[Obj], vs: float, cap: int, block: int, frame_vox: list[Obj]) -> None:
+    """Box, centroid, descriptor, thinning level and hash blocks of objects whose voxels changed.
+
+    One vectorised pass over all their cells (per-object reductions over the concatenation), because
+    per-object numpy calls dominate the frame time otherwise. Every value is a function of the object's
+    voxel set alone (and of the cells it gained since its last refresh, which fold in exactly). An object whose
+    cells are unpacked here keeps them (``Obj.vox``) for the rest of the frame and is listed in ``frame_vox``.
+    """
+    todo: list[Obj] = []
+    cells: list[np.ndarray] = []
+    grown: list[bool] = []
+    for o in objs:
+        if not o.keys.size:
+            zero = np.zeros(3, dtype=np.float32)
+            o.centroid, o.bmin, o.bmax = zero, zero.copy(), zero.copy()
+            o.descriptor = np.zeros(11, dtype=np.float32)
+            o.level, o.blocks = 0, np.zeros(0, dtype=np.int64)
+            o.pending = None
+            continue
+        if o.pending is not None and not o.pending:
+            continue  # the voxel set has not changed since its last refresh
+        if o.pending is None:
+            o.vox = geo.unpack(o.keys)  # for its state at the end of the frame
+            frame_vox.append(o)
+            cells.append(o.vox)
+        else:
+            cells.append(geo.unpack(o.pending[0] if len(o.pending) == 1 else np.concatenate(o.pending)))
+        todo.append(o)
+        grown.append(o.pending is not None)
+    if not todo:
+        return
+    counts = np.array([c.shape[0] for c in cells], dtype=np.int64)
+    first = starts(counts)
+    allc = np.concatenate(cells)
+    # Integer extremes and sums are exact, so these equal float64 reductions over all the cells.
+    cmin = np.minimum.reduceat(allc, first, axis=0).astype(np.int64)
+    cmax = np.maximum.reduceat(allc, first, axis=0).astype(np.int64)
+    csum = np.add.reduceat(allc.astype(np.int64), first, axis=0)
+    block_keys = geo.pack_raw(np.floor_divide(allc, block))
+    ends = first + counts
+    for i, o in enumerate(todo):
+        cell_blocks = geo.unique_sorted(block_keys[first[i] : ends[i]])
+        if grown[i]:  # the set only grew: fold the added cells in
+            o.cmin = np.minimum(o.cmin, cmin[i])
+            o.cmax = np.maximum(o.cmax, cmax[i])
+            o.csum = o.csum + csum[i]
+            o.blocks = geo.union(o.blocks, cell_blocks)
+        else:
+            o.cmin, o.cmax, o.csum, o.blocks = cmin[i], cmax[i], csum[i], cell_blocks
+        o.pending = []
+        o.level = geo.level_of(o.keys, cap)
+    set_geometry(todo, vs)
+
+
+def from_state(st: ObjectState, seq: int, cap: int, block: int) -> Obj:
+    """The working state of an alive object from its stored state (a resumed map, an evicted object read back).
+
+    Exactly the state the mapper held when the object was committed: the counts, features and box as stored
+    (bit-exact), the voxel set from its cells, and what derives from that set alone (thinning level, hash
+    blocks); the next geometry refresh recomputes the rest from the whole set.
+    """
+    o = Obj(seq, st.id)
+    o.first, o.last, o.n_obs, o.weight = (
+        int(st.first_frame),
+        int(st.last_frame),
+        int(st.n_obs),
+        float(st.weight),
+    )
+    o.dense = np.asarray(st.dense, dtype=np.float32).copy()
+    o.semantic = np.asarray(st.semantic, dtype=np.float32).copy()
+    o.set_keys(geo.pack(st.voxels))
+    o.level = geo.level_of(o.keys, cap)
+    o.blocks = geo.unique_sorted(geo.pack_raw(np.floor_divide(o.voxels(), block)))
+    o.centroid = np.asarray(st.centroid, dtype=np.float32).copy()
+    o.bmin = np.asarray(st.bbox_min, dtype=np.float32).copy()
+    o.bmax = np.asarray(st.bbox_max, dtype=np.float32).copy()
+    o.descriptor = np.asarray(st.descriptor, dtype=np.float32).copy()
+    return o
+
+
+MIN_WEIGHT = 1e-3
+"""Smallest observation weight of a segment (its view score, at least this)."""
+
+
+def prepare(local: LocalGraph, spec: MapSpec, fit_sample: int) -> list[Prepared]:
+    """A frame's segments validated against the map's dimensions and packed for association.
+
+    Raises:
+        InvalidInput: a segment's features do not have the map's dimensions, or its view score is not finite.
+    """
+    out = []
+    # The cells of all segments packed in one pass; each segment's keys are then a sorted slice.
+    cells = [np.asarray(seg.voxels).reshape(-1, 3) for seg in local.segments]
+    first = starts([c.shape[0] for c in cells])
+    packed = geo.pack_raw(np.concatenate(cells)) if cells else np.zeros(0, dtype=np.int64)
+    for j, seg in enumerate(local.segments):
+        if seg.dense.shape != (spec.dense_dim,):
+            raise InvalidInput(
+                f"frame {local.frame_idx} segment {j}: dense feature has shape {seg.dense.shape}, "
+                f"expected ({spec.dense_dim},) for map {spec.map_id}"
+            )
+        if seg.semantic.shape != (spec.semantic_dim,):
+            raise InvalidInput(
+                f"frame {local.frame_idx} segment {j}: semantic feature has shape {seg.semantic.shape}, "
+                f"expected ({spec.semantic_dim},) for map {spec.map_id}"
+            )
+        vs = float(seg.view_score)
+        if not math.isfinite(vs):
+            raise InvalidInput(
+                f"frame {local.frame_idx} segment {j}: view_score is {vs}, expected a number in (0, 1]"
+            )
+        keys = geo.unique_sorted(packed[first[j] : first[j] + cells[j].shape[0]])
+        step = max(1, -(-keys.size // fit_sample))
+        out.append(Prepared(seg, keys, max(vs, MIN_WEIGHT), keys[::step], geo.normalise(seg.dense)))
+    return out
 
 
 def merge_groups(

@@ -23,7 +23,16 @@ from neo4j.api import BookmarkManager
 import cypher
 from service.errors import Conflict, InvalidInput, LeaseHeld, NotFound
 from service.ids import ObjectId
-from service.records import PREDICATES, BestView, FrameDelta, MapSpec, MapState, SourceIdentity
+from service.records import (
+    PREDICATES,
+    BestView,
+    FrameDelta,
+    MapSpec,
+    MapState,
+    ObjectState,
+    Predicate,
+    SourceIdentity,
+)
 from service.store import commit, rows, schema
 from service.store.models import CommitResult, Lease, MapDeletion
 from service.store.reader import read_last_frame, read_spec
@@ -289,6 +298,21 @@ class MapStore:
             up=rows.map_up(m),
         )
 
+    def load_objects(self, map_id: str, ids: Sequence[str]) -> tuple[list[ObjectState], list[Predicate]]:
+        """The stored working state of some alive objects (as ``load_state`` gives it) and the live predicates
+        with an end among them: what the mapper's eviction reads back (``service.mapping.eviction``).
+
+        Ids of other maps, retired or unknown objects are left out.
+        """
+        if not ids:
+            return [], []
+        objs, preds = self._read(lambda tx: _load_objects(tx, map_id, list(ids)))
+        seen: dict[tuple[str, str, str], Predicate] = {}
+        for r in preds:
+            p = rows.predicate(r)
+            seen[(p.subject, p.predicate, p.object)] = p
+        return [rows.object_state(r) for r in objs], [seen[k] for k in sorted(seen)]
+
     # ------------------------------------------------------------------ thumbnails
 
     def keep_thumbnails(self, map_id: str, views: Sequence[BestView], *, lease_owner: str) -> int:
@@ -418,6 +442,14 @@ def _load_state(tx: ManagedTransaction, map_id: str) -> tuple[Record, list[Recor
         tx.run(cypher.load("store/load_state_predicates"), map_id=map_id, predicate_types=list(PREDICATES))
     )
     return m, objs, preds
+
+
+def _load_objects(tx: ManagedTransaction, map_id: str, ids: list[str]) -> tuple[list[Record], list[Record]]:
+    objs = list(tx.run(cypher.load("store/load_objects"), map_id=map_id, ids=ids))
+    preds = list(
+        tx.run(cypher.load("store/load_objects_predicates"), ids=ids, predicate_types=list(PREDICATES))
+    )
+    return objs, preds
 
 
 def _ttl_ms(owner: str, ttl_s: float) -> int:

@@ -1,0 +1,344 @@
+"""Memory flat in map size: objects out of view leave the mapper's memory and come back from the store.
+
+With ``MappingConfig.eviction.after_frames = N`` an object neither observed nor read back for N frames is
+*evicted*: its working state leaves memory (the store holds it, as committed) and only a compact summary stays
+(``Summaries``: its id and the grid cells and voxel blocks its box covers, 52 bytes). Each frame reads back,
+before it changes anything, every evicted object the frame's computation could look at, so association gives
+exactly what it gives with every object in memory:
+
+1. **stage 1** looks at the objects registered in the box-grid cells of a segment's box: the evicted ones whose
+   grid range meets a segment's are read back first;
+2. **stage 2** looks at the objects sharing a voxel block with an object of this frame; such an object's blocks
+   lie within its box after the frame, which is within the segment's box joined with its matched object's box
+   (before the frame): the evicted ones whose block range meets that box are read back next;
+3. **predicates** look at the live predicates of the objects of touching pairs and at both their ends: the
+   predicates of an object in memory stay in memory (those with both ends evicted leave with them and come back
+   with either), and the ends still evicted are read back when the frame's pairs are known.
+
+Reading back more than needed changes nothing (an object in memory is only looked at when a frame needs it),
+so each step reads a superset. Objects of the spurious rule's grace period are never evicted. The loader
+(``RegionLoader``) must give what the map's committed deltas hold: the worker commits each frame before it
+associates the next one, and an object is evicted at least one frame after its last change.
+
+A read-back object is the ``objects.from_state`` of its stored state: the state a resumed map starts from,
+which continues the map exactly (bit-exact features and boxes, the voxel set, and what derives from it).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from typing import Any, Protocol
+
+import numpy as np
+
+from service.errors import InvalidInput
+from service.ids import object_id
+from service.mapping import geometry as geo
+from service.mapping.config import MappingConfig
+from service.mapping.index import cell_range
+from service.mapping.objects import Obj, Prepared
+from service.records import FrameDelta, MapState, ObjectState, Predicate
+
+REGION_M = 4.0
+"""Side (metres) of the regions that index the summaries of evicted objects."""
+_PAD_M = 1e-3
+"""Slack (metres) added around a query box against rounding: a query may return more, never less."""
+_EMPTY = np.zeros(0, dtype=np.int64)
+
+
+class RegionLoader(Protocol):
+    """Where evicted objects are read back from: the map's committed state."""
+
+    def load_objects(self, ids: Sequence[str]) -> tuple[list[ObjectState], list[Predicate]]:
+        """The stored states of these alive objects, and the live predicates with an end among them."""
+        ...
+
+
+class StoreLoader:
+    """``RegionLoader`` over the store (``MapStore.load_objects``: by id, through the uniqueness index)."""
+
+    def __init__(self, store: Any, map_id: str) -> None:
+        self._store, self._map_id = store, map_id
+        self.reads = 0
+        self.objects_read = 0
+
+    def load_objects(self, ids: Sequence[str]) -> tuple[list[ObjectState], list[Predicate]]:
+        self.reads += 1
+        self.objects_read += len(ids)
+        result: tuple[list[ObjectState], list[Predicate]] = self._store.load_objects(self._map_id, ids)
+        return result
+
+
+class MemoryLoader:
+    """What a store holds after the deltas given to ``apply``, in memory: a ``RegionLoader`` for tests.
+
+    Args:
+        state: the map's state to start from (None: an empty map).
+    """
+
+    def __init__(self, state: MapState | None = None) -> None:
+        self.objects: dict[str, ObjectState] = {}
+        self.predicates: dict[tuple[str, str, str], Predicate] = {}
+        self.reads = 0
+        if state is not None:
+            self.objects = {o.id: o for o in state.objects if o.retired_frame is None}
+            self.predicates = {(p.subject, p.predicate, p.object): p for p in state.predicates}
+
+    def apply(self, delta: FrameDelta) -> None:
+        """Commit a frame's delta: its objects' states, its merges' and removals' retired predicates."""
+        for o in delta.objects:
+            if o.retired_frame is None:
+                self.objects[o.id] = o
+            else:
+                self.objects.pop(o.id, None)
+        for k in delta.predicates_removed:
+            self.predicates.pop(k, None)
+        for p in delta.predicates:
+            self.predicates[(p.subject, p.predicate, p.object)] = p
+        # A retired object's predicates are retired with it (the store's commit does the same).
+        gone = [k for k in self.predicates if k[0] not in self.objects or k[2] not in self.objects]
+        for k in gone:
+            del self.predicates[k]
+
+    def load_objects(self, ids: Sequence[str]) -> tuple[list[ObjectState], list[Predicate]]:
+        self.reads += 1
+        want = set(ids)
+        objs = [self.objects[i] for i in ids if i in self.objects]
+        preds = [p for k, p in self.predicates.items() if k[0] in want or k[2] in want]
+        return objs, preds
+
+
+class Summaries:
+    """The evicted objects: per object its sequence number, the box-grid cells, the voxel blocks and the regions
+    its box covers (int32 rows, sorted by sequence number), indexed by the ``REGION_M`` regions its box meets."""
+
+    def __init__(self) -> None:
+        self.seqs = _EMPTY
+        self.rows = np.zeros((0, 18), dtype=np.int32)
+        """Per evicted object, each as lowest x y z then highest x y z: its grid cells, its voxel blocks, its
+        regions."""
+        self._regions: dict[tuple[int, int, int], np.ndarray] = {}
+
+    def __len__(self) -> int:
+        return int(self.seqs.size)
+
+    def __contains__(self, seq: int) -> bool:
+        i = int(np.searchsorted(self.seqs, seq))
+        return i < self.seqs.size and int(self.seqs[i]) == seq
+
+    @staticmethod
+    def _region_range(lo: Sequence[float], hi: Sequence[float]) -> list[int]:
+        return [math.floor((float(x) - _PAD_M) / REGION_M) for x in lo] + [
+            math.floor((float(x) + _PAD_M) / REGION_M) for x in hi
+        ]
+
+    @staticmethod
+    def _keys(r: Sequence[int]) -> Iterable[tuple[int, int, int]]:
+        for i in range(int(r[0]), int(r[3]) + 1):
+            for j in range(int(r[1]), int(r[4]) + 1):
+                for k in range(int(r[2]), int(r[5]) + 1):
+                    yield (i, j, k)
+
+    def add(self, objs: Sequence[Obj], grid_cell: float, block: int) -> None:
+        """Record the summaries of objects leaving memory (their boxes and blocks as they are now)."""
+        if not objs:
+            return
+        seqs = np.array([o.seq for o in objs], dtype=np.int64)
+        rows = np.empty((len(objs), 18), dtype=np.int32)
+        for r, o in zip(rows, objs, strict=True):
+            r[:6] = cell_range(o.bmin, o.bmax, grid_cell)
+            b = geo.unpack(o.blocks) if o.blocks.size else np.zeros((1, 3), dtype=np.int32)
+            r[6:9], r[9:12] = b.min(axis=0), b.max(axis=0)
+            r[12:] = self._region_range(o.bmin, o.bmax)
+            for key in self._keys(r[12:]):
+                have = self._regions.get(key)
+                self._regions[key] = np.array([o.seq]) if have is None else np.append(have, o.seq)
+        order = np.argsort(np.concatenate([self.seqs, seqs]), kind="stable")
+        self.seqs = np.concatenate([self.seqs, seqs])[order]
+        self.rows = np.concatenate([self.rows, rows])[order]
+
+    def remove(self, seqs: np.ndarray) -> None:
+        """Forget the summaries of objects read back (sorted sequence numbers, all evicted)."""
+        if not seqs.size:
+            return
+        idx = np.searchsorted(self.seqs, seqs)
+        for i in idx.tolist():
+            seq = self.seqs[i]
+            for key in self._keys(self.rows[i, 12:]):
+                have = self._regions[key]
+                left = have[have != seq]
+                if left.size:
+                    self._regions[key] = left
+                else:
+                    del self._regions[key]
+        keep = np.ones(self.seqs.size, dtype=bool)
+        keep[idx] = False
+        self.seqs, self.rows = self.seqs[keep], self.rows[keep]
+
+    def query(self, boxes_m: np.ndarray, ranges: np.ndarray, grid: bool) -> np.ndarray:
+        """Sorted sequence numbers of the evicted objects whose grid range (``grid``) or block range meets one
+        of ``ranges`` ((Q, 6) int: lo, hi), each within the metre box ``boxes_m[q]`` ((Q, 6): lo, hi)."""
+        if not self.seqs.size or not len(ranges):
+            return _EMPTY
+        found: list[np.ndarray] = []
+        col = 0 if grid else 6
+        for box, rng in zip(boxes_m, ranges, strict=True):
+            keys = self._keys(self._region_range(box[:3], box[3:]))
+            cands = [self._regions[k] for k in keys if k in self._regions]
+            if not cands:
+                continue
+            c = np.unique(np.concatenate(cands))
+            r = self.rows[np.searchsorted(self.seqs, c)]
+            lo, hi = r[:, col : col + 3], r[:, col + 3 : col + 6]
+            hit = np.all((lo <= rng[3:]) & (hi >= rng[:3]), axis=1)
+            found.append(c[hit])
+        return np.unique(np.concatenate(found)) if found else _EMPTY
+
+    def among(self, seqs: np.ndarray) -> np.ndarray:
+        """Those of ``seqs`` (sorted) that are evicted."""
+        if not seqs.size or not self.seqs.size:
+            return _EMPTY
+        i = np.minimum(np.searchsorted(self.seqs, seqs), self.seqs.size - 1)
+        return seqs[self.seqs[i] == seqs]
+
+
+class Eviction:
+    """The mapper's eviction policy and its evicted objects: what to read back for a frame, what to evict after.
+
+    Args:
+        after_frames: ``EvictionConfig.after_frames``.
+        loader: where evicted objects are read back from.
+        grid_cell: the stage-1 box grid's cell side (metres).
+        block: the stage-2 hash block side (voxels).
+        voxel_size: the map's voxel side (metres).
+    """
+
+    def __init__(
+        self, after_frames: int, loader: RegionLoader, grid_cell: float, block: int, voxel_size: float
+    ) -> None:
+        self.after_frames, self.loader = after_frames, loader
+        self.grid_cell, self.block, self.vs = grid_cell, block, voxel_size
+        self.evicted = Summaries()
+        self._used: dict[int, int] = {}
+        """Frame an object was last read back at (until it is observed after that)."""
+        self._every = max(1, after_frames // 4)
+        self.reads = 0
+        self.read_back = 0
+        self.evictions = 0
+
+    def __len__(self) -> int:
+        return len(self.evicted)
+
+    # ------------------------------------------------------------------ what a frame needs
+
+    def for_stage1(self, boxes: Sequence[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+        """Evicted objects in the box-grid cells of these segment boxes (what stage 1 may score)."""
+        if not len(self.evicted) or not boxes:
+            return _EMPTY
+        c = self.grid_cell
+        ranges = np.array([cell_range(lo, hi, c) for lo, hi in boxes], dtype=np.int64)
+        metres = np.concatenate([ranges[:, :3] * c, (ranges[:, 3:] + 1) * c], axis=1)
+        return self.evicted.query(metres, ranges, grid=True)
+
+    def for_stage2(self, cells: Sequence[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+        """Evicted objects with a voxel block in the block range of these cell boxes ((lo, hi) int cells):
+        what stage 2 may compare this frame's objects with."""
+        if not len(self.evicted) or not cells:
+            return _EMPTY
+        b = self.block
+        ranges = np.array(
+            [np.concatenate([np.floor_divide(lo, b), np.floor_divide(hi, b)]) for lo, hi in cells],
+            dtype=np.int64,
+        )
+        side = b * self.vs
+        metres = np.concatenate([ranges[:, :3] * side, (ranges[:, 3:] + 1) * side], axis=1)
+        return self.evicted.query(metres, ranges, grid=False)
+
+    def among(self, seqs: Iterable[int]) -> np.ndarray:
+        """Those of ``seqs`` that are evicted (sorted)."""
+        return self.evicted.among(np.unique(np.fromiter(seqs, dtype=np.int64)))
+
+    # ------------------------------------------------------------------ moving objects
+
+    def read_back_states(
+        self, seqs: np.ndarray, ids: Sequence[str], frame_idx: int
+    ) -> tuple[list[ObjectState], list[Predicate]]:
+        """Read these evicted objects (sorted sequence numbers, their ids) from the loader and forget their
+        summaries; they count as used at ``frame_idx``."""
+        states, preds = self.loader.load_objects(list(ids))
+        if len(states) != len(ids):
+            missing = sorted(set(ids) - {s.id for s in states})
+            raise RuntimeError(
+                f"evicted objects {missing[:5]} are not in the store as alive objects: the map's frames must be "
+                "committed before the next is integrated"
+            )
+        self.evicted.remove(seqs)
+        for s in seqs.tolist():
+            self._used[s] = frame_idx
+        self.reads += 1
+        self.read_back += len(states)
+        return states, preds
+
+    def due(self, frame_idx: int) -> bool:
+        """Whether the mapper looks for objects to evict after this frame."""
+        return frame_idx % self._every == 0
+
+    def idle(self, o: Obj, frame_idx: int) -> bool:
+        """Neither observed nor read back within ``after_frames`` frames."""
+        return frame_idx - max(o.last, self._used.get(o.seq, o.last)) >= self.after_frames
+
+    def put(self, objs: Sequence[Obj]) -> None:
+        """Keep the summaries of objects the mapper drops from memory."""
+        for o in objs:
+            self._used.pop(o.seq, None)
+        self.evicted.add(objs, self.grid_cell, self.block)
+        self.evictions += len(objs)
+
+    def ids(self, map_id: str) -> list[str]:
+        """The ids of the evicted objects."""
+        return [object_id(map_id, s) for s in self.evicted.seqs.tolist()]
+
+    def forget(self, seq: int) -> None:
+        """An object retired or merged away: no longer tracked."""
+        self._used.pop(seq, None)
+
+
+def reach(
+    prepared: Sequence[Prepared], matches: Sequence[int | None], objs: dict[int, Obj], block: int
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per segment, a box of voxel cells (lo, hi) holding every cell its object will have after stage 1: the
+    segment's cells joined with those of its matched object (all within the object's hash blocks)."""
+    out = []
+    for p, m in zip(prepared, matches, strict=True):
+        if not p.keys.size:
+            continue
+        cells = geo.unpack(p.keys)
+        lo, hi = cells.min(axis=0).astype(np.int64), cells.max(axis=0).astype(np.int64)
+        o = objs.get(m) if m is not None else None
+        if o is not None and o.blocks.size:
+            b = geo.unpack(o.blocks).astype(np.int64)
+            lo = np.minimum(lo, b.min(axis=0) * block)
+            hi = np.maximum(hi, b.max(axis=0) * block + block - 1)
+        out.append((lo, hi))
+    return out
+
+
+def build(
+    config: MappingConfig, loader: RegionLoader | None, block: int, voxel_size: float
+) -> Eviction | None:
+    """The mapper's eviction from its config (None when off).
+
+    Raises:
+        InvalidInput: eviction is on without a loader, or with a setting that reads the whole map.
+    """
+    after = config.eviction.after_frames
+    if after is None:
+        return None
+    if loader is None:
+        raise InvalidInput("mapping.eviction.after_frames needs a region loader to read evicted objects back")
+    if config.refinement == "full" or config.up == "auto":
+        raise InvalidInput(
+            'mapping.eviction cannot be used with refinement = "full" or up = "auto": both read every object'
+        )
+    return Eviction(after, loader, config.stage1.index_cell_m, block, voxel_size)
