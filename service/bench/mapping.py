@@ -3,7 +3,9 @@
 Latency: synthetic local graphs of about 30 segments (two thirds re-observations, some fragmented, one
 third new objects) are integrated while the map grows to the requested sizes; each frame is timed for
 association + refinement + predicates and, with a store, the commit. Memory: the process RSS growth per
-1,000 objects. Quality: a generated sequence through a perception preset once, then the mapper in each
+1,000 objects, and its peak (with ``mapping.eviction``, objects out of view leave memory: the timed frames look
+at random spots of the map, so each reads back the objects there from the store, the worst case of a view
+returning to a region). Quality: a generated sequence through a perception preset once, then the mapper in each
 refinement mode (greedy only, active refinement, periodic full-map merge), scored with ``service.eval``.
 """
 
@@ -20,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from service.mapping.config import MappingConfig
+from service.mapping.eviction import MemoryLoader, StoreLoader
 from service.mapping.mapper import Mapper
 from service.mapping.synthetic import SyntheticScene
 from service.records import FrameDelta, LocalGraph, MapSpec
@@ -30,6 +33,57 @@ def _rss_mb() -> float:
     import psutil
 
     return psutil.Process().memory_info().rss / 2**20
+
+
+def _peak_rss_mb() -> float:
+    """The process's peak RSS so far (``ru_maxrss``, KiB on Linux)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10
+
+
+class _Lazy:
+    """A read-only sequence whose items are made on demand from their index (``make(i)``), ``len`` of them."""
+
+    def __init__(self, make: Callable[[int], Any], size: Callable[[], int]) -> None:
+        self._make, self._size = make, size
+
+    def __len__(self) -> int:
+        return self._size()
+
+    def __getitem__(self, i: int) -> Any:
+        return self._make(i)
+
+
+class LeanScene(SyntheticScene):
+    """``SyntheticScene`` holding only its boxes (an (N, 6) array): each object's features are made from its
+    index when a frame observes it, so the benchmark's own scene does not count as worker memory."""
+
+    def __init__(self, **kw: Any) -> None:
+        super().__init__(**kw)
+        self._seed = int(kw.get("seed", 0))
+        self._box = np.zeros((0, 6))
+        self._n = 0
+        self.boxes = _Lazy(lambda i: (self._box[i, :3], self._box[i, 3:]), lambda: self._n)  # type: ignore[assignment]
+        self.dense = _Lazy(lambda i: self._feature(i, 0, self.dense_dim), lambda: self._n)  # type: ignore[assignment]
+        self.semantic = _Lazy(lambda i: self._feature(i, 1, self.semantic_dim), lambda: self._n)  # type: ignore[assignment]
+
+    def _feature(self, i: int, kind: int, dim: int) -> np.ndarray:
+        v = np.random.default_rng([self._seed, i, kind]).standard_normal(dim).astype(np.float32)
+        return v / np.float32(np.linalg.norm(v))
+
+    def _new(self, bmin: np.ndarray, bmax: np.ndarray) -> int:
+        if self._n == len(self._box):
+            self._box = np.concatenate([self._box, np.zeros((max(1024, self._n), 6))])
+        self._box[self._n] = np.concatenate([bmin, bmax])
+        self._n += 1
+        return self._n - 1
+
+    def neighbourhood(self, n: int, rng: np.random.Generator | None = None) -> list[int]:
+        rng = self._rng if rng is None else rng
+        centre = self._box[int(rng.integers(self._n)), :2]
+        d = np.linalg.norm(self._box[: self._n, :2] - centre, axis=1)
+        return sorted(np.argsort(d, kind="stable")[:n].tolist())
 
 
 @dataclass
@@ -49,6 +103,14 @@ class LatencyPoint:
     total_p50_ms: float
     total_p95_ms: float
     rss_mb: float
+    peak_rss_mb: float = 0.0
+    """The process's peak RSS from its start to the end of this size's timed frames."""
+    in_memory: int = 0
+    """Objects the mapper held in memory (all of them without eviction)."""
+    eviction_after: int | None = None
+    """``mapping.eviction.after_frames`` of the run (None: everything in memory)."""
+    read_back_per_frame: float = 0.0
+    """Evicted objects read back from the store per timed frame."""
     stage_p50_ms: dict[str, float] = field(default_factory=dict)
     commit_stage_p50_ms: dict[str, float] = field(default_factory=dict)
     """The commit's parts (``CommitResult.timings_ms``): plan (client), statements, commit (server)."""
@@ -75,12 +137,15 @@ def latency(
     voxel_size: float = 0.05,
     seed: int = 0,
     config: MappingConfig | None = None,
+    full_merge: bool = True,
 ) -> tuple[list[LatencyPoint], float]:
     """Grow a map to each size in ``sizes`` and time ``timed_frames`` frames there.
 
     Growth frames (100 new objects each, not timed) fill the map between sizes; timed frames see
     ``segments`` segments: 20 re-observations near one spot (a third split in two fragments) and 10 new
-    objects. Returns the points and the RSS growth in MiB per 1,000 objects.
+    objects. With ``config.eviction`` the evicted objects are read back from ``store`` (from the deltas kept in
+    memory without a store). ``full_merge``: also time one whole-map merge pass on a copy at each size (never
+    with eviction: it reads the whole map). Returns the points and the RSS growth in MiB per 1,000 objects.
     """
     cfg = config or MappingConfig()
     spec = MapSpec(map_id, "synthetic", semantic_dim, dense_dim, voxel_size, "bench")
@@ -91,6 +156,7 @@ def latency(
     indexer = EmbeddingIndexer(store, map_id) if store is not None else None
     with indexer if indexer is not None else contextlib.nullcontext():
         run = _LatencyRun(spec, cfg, store, indexer, seed)
+        run.full_merge = full_merge and cfg.eviction.after_frames is None
         gc.collect()
         rss0, n0 = _rss_mb(), 0
         points = [run.point(target, segments, timed_frames) for target in sorted(sizes)]
@@ -104,11 +170,19 @@ class _LatencyRun:
     """One growing map of ``latency``: its mapper, synthetic scene and store, frame by frame."""
 
     def __init__(
-        self, spec: MapSpec, cfg: MappingConfig, store: Any, indexer: EmbeddingIndexer | None, seed: int
+        self,
+        spec: MapSpec,
+        cfg: MappingConfig,
+        store: Any,
+        indexer: EmbeddingIndexer | None,
+        seed: int,
     ) -> None:
         self.spec, self.cfg, self.store, self.indexer = spec, cfg, store, indexer
-        self.mapper = Mapper(spec, cfg)
-        self.scene = SyntheticScene(
+        self.memory = MemoryLoader() if store is None and cfg.eviction.after_frames is not None else None
+        loader = self.memory if store is None else StoreLoader(store, spec.map_id)
+        self.mapper = Mapper(spec, cfg, loader=loader)
+        self.full_merge = True
+        self.scene = LeanScene(
             dense_dim=spec.dense_dim,
             semantic_dim=spec.semantic_dim,
             voxel_size=spec.voxel_size,
@@ -122,6 +196,8 @@ class _LatencyRun:
     def commit(self, delta: FrameDelta) -> float:
         """Commit ``delta`` (when there is a store); its milliseconds."""
         if self.store is None:
+            if self.memory is not None:
+                self.memory.apply(delta)
             return 0.0
         t = time.perf_counter()
         result = self.store.commit_frame(self.spec.map_id, delta)
@@ -143,6 +219,8 @@ class _LatencyRun:
         stages: dict[str, list[float]] = {}
         self.commit_parts.clear()
         passes0 = len(self.indexer.passes) if self.indexer is not None else 0
+        ev = mapper.eviction
+        read0 = ev.read_back if ev is not None else 0
         for _ in range(timed_frames):
             seen = scene.neighbourhood(segments * 2 // 3, rng)
             new = scene.add_objects(segments - len(seen) - 3)
@@ -159,13 +237,18 @@ class _LatencyRun:
         gc.collect()
         rss = _rss_mb()  # before the full-merge copy below, which would count as the worker's memory
         point = self._point(maps, cpus, commits, nseg, stages, rss, timed_frames)
+        point.peak_rss_mb = _peak_rss_mb()
+        point.in_memory = mapper.n_in_memory
+        point.eviction_after = self.cfg.eviction.after_frames
+        point.read_back_per_frame = ((ev.read_back - read0) / timed_frames) if ev is not None else 0.0
         if self.indexer is not None:
             passes = self.indexer.passes[passes0:]
             point.index_passes = len(passes)
             if passes:
                 point.index_pass_p50_ms = float(np.percentile([ms for ms, _ in passes], 50))
                 point.index_objects_per_pass = float(np.mean([n for _, n in passes]))
-        point.full_merge_ms = _full_merge_ms(self.spec, self.cfg, mapper, graph)
+        if self.full_merge:
+            point.full_merge_ms = _full_merge_ms(self.spec, self.cfg, mapper, graph)
         return point
 
     def _point(
@@ -333,5 +416,11 @@ def perceive(source: str, preset: str, frames: int | None = None) -> tuple[list[
             break
         graphs.append(pipe.process(f))
     fps = len(graphs) / (time.perf_counter() - t) if graphs else 0.0
-    spec = MapSpec("bench-quality", pipe.encoder_name, pipe.semantic_dim, pipe.dense_dim, pipe.voxel_size)
+    spec = MapSpec(
+        "bench-quality",
+        pipe.encoder_name,
+        pipe.semantic_dim,
+        pipe.dense_dim,
+        pipe.voxel_size,
+    )
     return graphs, spec, fps

@@ -12,30 +12,48 @@ def bench_mapping(
     sizes: Annotated[
         str,
         typer.Option(
-            "--sizes", help="Map sizes (objects) to time at, comma-separated; empty: no latency run."
+            "--sizes",
+            help="Map sizes (objects) to time at, comma-separated; empty: no latency run.",
         ),
     ] = "1000,10000",
     segments: Annotated[int, typer.Option("--segments", min=1, help="Segments per timed frame.")] = 30,
     frames: Annotated[int, typer.Option("--frames", min=5, help="Timed frames at each size.")] = 60,
     commit: Annotated[
         bool,
-        typer.Option("--commit/--no-commit", help="Also commit each frame to Neo4j (one transaction each)."),
+        typer.Option(
+            "--commit/--no-commit",
+            help="Also commit each frame to Neo4j (one transaction each).",
+        ),
     ] = True,
     voxel_size: Annotated[
-        float, typer.Option("--voxel-size", help="Voxel size of the synthetic frames (m).")
+        float,
+        typer.Option("--voxel-size", help="Voxel size of the synthetic frames (m)."),
     ] = 0.02,
     quality: Annotated[
         list[Path] | None,
         typer.Option(
-            "--quality", help="Generated sequence (ssg sim) to score greedy / active / full merge on."
+            "--quality",
+            help="Generated sequence (ssg sim) to score greedy / active / full merge on.",
         ),
     ] = None,
     presets: Annotated[
-        str, typer.Option("--presets", help="Presets for quality and end-to-end frames/s, comma-separated.")
+        str,
+        typer.Option(
+            "--presets",
+            help="Presets for quality and end-to-end frames/s, comma-separated.",
+        ),
     ] = "oracle,offline",
     json_path: Annotated[
         Path | None, typer.Option("--json", help="Write the figures to this JSON file.")
     ] = None,
+    eviction: Annotated[
+        str,
+        typer.Option(
+            "--eviction",
+            help="mapping.eviction.after_frames of each latency run, comma-separated ('off': everything in "
+            "memory); with more than one, each runs in a process of its own (its own peak RSS).",
+        ),
+    ] = "off",
 ) -> None:
     """Latency of association + refinement + predicates (+ commit) at ~30 segments/frame, RSS, quality."""
     from service.bench.report import write_json
@@ -43,7 +61,8 @@ def bench_mapping(
     figures: dict[str, object] = {}
     wanted = [int(s) for s in sizes.split(",") if s.strip()]
     if wanted:  # an empty --sizes skips the latency part (quality only)
-        figures.update(_latency_figures(wanted, segments, frames, commit, voxel_size))
+        runs = [None if e.strip() == "off" else int(e) for e in eviction.split(",") if e.strip()]
+        figures.update(_latency_figures(wanted, segments, frames, commit, voxel_size, runs or [None]))
 
     if quality:
         figures.update(_quality_figures(quality, presets))
@@ -51,18 +70,73 @@ def bench_mapping(
 
 
 def _latency_figures(
-    wanted: list[int], segments: int, frames: int, commit: bool, voxel_size: float
+    wanted: list[int],
+    segments: int,
+    frames: int,
+    commit: bool,
+    voxel_size: float,
+    runs: list[int | None],
 ) -> dict[str, object]:
-    """Run the latency part of ``ssg bench mapping``, print its table, return its figures."""
+    """Run the latency part of ``ssg bench mapping`` once per eviction setting, print its tables, return its
+    figures (a run per process when there are several, so each peak RSS is its own)."""
+    from service.bench.report import speed_probe_s
+
+    probe_before = speed_probe_s()
+    results = []
+    for after in runs:
+        args = (wanted, segments, frames, commit, voxel_size, after)
+        if len(runs) == 1:
+            results.append(_latency_run(*args))
+            continue
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+            results.append(pool.submit(_latency_run, *args).result())
+    probe_after = speed_probe_s()
+    for after, (points, rss_per_k, map_id) in zip(runs, results, strict=True):
+        label = "everything in memory" if after is None else f"eviction after {after} frames"
+        _print_latency(points, rss_per_k, f"{map_id or '(no store)'}, {label}", voxel_size)
+    _print_ratios(runs, [r[0] for r in results])
+    _print_probes((("before", probe_before), ("after", probe_after)))
+    figures: dict[str, object] = {
+        "runs": [
+            {
+                "eviction_after_frames": after,
+                "latency": [p.__dict__ for p in points],
+                "rss_mib_per_1000_objects": rss_per_k,
+                "map_id": map_id,
+            }
+            for after, (points, rss_per_k, map_id) in zip(runs, results, strict=True)
+        ],
+        "speed_probe_s": {"before": probe_before, "after": probe_after},
+    }
+    first = figures["runs"][0]  # type: ignore[index]
+    figures.update(
+        latency=first["latency"],
+        rss_mib_per_1000_objects=first["rss_mib_per_1000_objects"],
+        map_id=first["map_id"],
+    )
+    return figures
+
+
+def _latency_run(
+    wanted: list[int],
+    segments: int,
+    frames: int,
+    commit: bool,
+    voxel_size: float,
+    after: int | None,
+) -> tuple[list[Any], float, str | None]:
+    """One latency run (its own map, deleted after): the points, RSS MiB per 1,000 objects, the map id."""
     import uuid
 
     from service.bench.mapping import latency
-    from service.bench.report import speed_probe_s
+    from service.mapping.config import EvictionConfig, MappingConfig
 
     store = None
     runtime = None
     map_id = f"bench-mapping-{uuid.uuid4().hex[:8]}"
-    probe_before = speed_probe_s()
     if commit:
         from service.runtime import Runtime
 
@@ -76,21 +150,38 @@ def _latency_figures(
             store=store,
             map_id=map_id,
             voxel_size=voxel_size,
+            config=MappingConfig(eviction=EvictionConfig(after_frames=after)),
+            full_merge=after is None,
         )
     finally:
         if store is not None:
             store.delete_map(map_id)  # a benchmark leaves no map behind (it would skew the vector index)
         if runtime is not None:
             runtime.close()
-    probe_after = speed_probe_s()
-    _print_latency(points, rss_per_k, map_id if commit else "(no store)", voxel_size)
-    _print_probes((("before", probe_before), ("after", probe_after)))
-    return {
-        "latency": [p.__dict__ for p in points],
-        "rss_mib_per_1000_objects": rss_per_k,
-        "map_id": map_id if commit else None,
-        "speed_probe_s": {"before": probe_before, "after": probe_after},
-    }
+    return points, rss_per_k, map_id if commit else None
+
+
+def _print_ratios(runs: list[int | None], points: list[list[Any]]) -> None:
+    """Peak RSS at the largest size over the smallest, per run; each eviction run's backend p95 over the
+    in-memory run's at each size."""
+    for after, pts in zip(runs, points, strict=True):
+        if len(pts) >= 2:
+            lo, hi = pts[0], pts[-1]
+            label = "in memory" if after is None else f"eviction after {after}"
+            print(
+                f"{label}: peak RSS {hi.peak_rss_mb:.0f} MiB at {hi.objects} objects / {lo.peak_rss_mb:.0f} MiB "
+                f"at {lo.objects} = {hi.peak_rss_mb / lo.peak_rss_mb:.2f}x"
+            )
+    if None in runs:
+        base = points[runs.index(None)]
+        for after, pts in zip(runs, points, strict=True):
+            if after is None:
+                continue
+            for b, p in zip(base, pts, strict=False):
+                print(
+                    f"eviction after {after} / in memory at ~{b.objects} objects: backend (map + commit) p95 "
+                    f"{p.total_p95_ms:.1f} / {b.total_p95_ms:.1f} ms = {p.total_p95_ms / b.total_p95_ms:.2f}x"
+                )
 
 
 def _quality_figures(quality: list[Path], presets: str) -> dict[str, object]:
@@ -164,6 +255,9 @@ def _print_latency(points: list[Any], rss_per_k: float, map_label: str, voxel_si
             p.total_p50_ms,
             p.total_p95_ms,
             round(p.rss_mb),
+            round(p.peak_rss_mb),
+            p.in_memory,
+            round(p.read_back_per_frame, 1),
             p.stage_p50_ms.get("stage2", 0.0),
             "-" if p.full_merge_ms is None else p.full_merge_ms,
         ]
@@ -183,6 +277,9 @@ def _print_latency(points: list[Any], rss_per_k: float, map_label: str, voxel_si
             "total p50",
             "total p95",
             "RSS MiB",
+            "peak RSS",
+            "in memory",
+            "read back/frame",
             "active refine p50",
             "full merge pass",
         ],

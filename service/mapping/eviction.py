@@ -2,15 +2,15 @@
 
 With ``MappingConfig.eviction.after_frames = N`` an object neither observed nor read back for N frames is
 *evicted*: its working state leaves memory (the store holds it, as committed) and only a compact summary stays
-(``Summaries``: its id and the grid cells and voxel blocks its box covers, 52 bytes). Each frame reads back,
-before it changes anything, every evicted object the frame's computation could look at, so association gives
-exactly what it gives with every object in memory:
+(``Summaries``: its sequence number and the grid cells, voxel blocks and regions its box covers, 80 bytes).
+Each frame reads back, before it changes anything, every evicted object the frame's computation could look at,
+so association gives exactly what it gives with every object in memory:
 
 1. **stage 1** looks at the objects registered in the box-grid cells of a segment's box: the evicted ones whose
-   grid range meets a segment's are read back first;
-2. **stage 2** looks at the objects sharing a voxel block with an object of this frame; such an object's blocks
-   lie within its box after the frame, which is within the segment's box joined with its matched object's box
-   (before the frame): the evicted ones whose block range meets that box are read back next;
+   grid range meets a segment's are read back;
+2. **stage 2** looks at the objects sharing a voxel block with an object of this frame, whose cells are the
+   segment's and those of the stage-1 candidate it joins: the evicted ones with a block in the block range of
+   the segment's cells and all its candidates' blocks are read back with those of step 1, in one read;
 3. **predicates** look at the live predicates of the objects of touching pairs and at both their ends: the
    predicates of an object in memory stay in memory (those with both ends evicted leave with them and come back
    with either), and the ends still evicted are read back when the frame's pairs are known.
@@ -36,7 +36,7 @@ from service.errors import InvalidInput
 from service.ids import object_id
 from service.mapping import geometry as geo
 from service.mapping.config import MappingConfig
-from service.mapping.index import cell_range
+from service.mapping.index import BoxGrid, cell_range
 from service.mapping.objects import Obj, Prepared
 from service.records import FrameDelta, MapState, ObjectState, Predicate
 
@@ -154,9 +154,10 @@ class Summaries:
             for key in self._keys(r[12:]):
                 have = self._regions.get(key)
                 self._regions[key] = np.array([o.seq]) if have is None else np.append(have, o.seq)
-        order = np.argsort(np.concatenate([self.seqs, seqs]), kind="stable")
-        self.seqs = np.concatenate([self.seqs, seqs])[order]
-        self.rows = np.concatenate([self.rows, rows])[order]
+        order = np.argsort(seqs, kind="stable")
+        at = np.searchsorted(self.seqs, seqs[order])
+        self.seqs = np.insert(self.seqs, at, seqs[order])
+        self.rows = np.insert(self.rows, at, rows[order], axis=0)
 
     def remove(self, seqs: np.ndarray) -> None:
         """Forget the summaries of objects read back (sorted sequence numbers, all evicted)."""
@@ -195,6 +196,10 @@ class Summaries:
             found.append(c[hit])
         return np.unique(np.concatenate(found)) if found else _EMPTY
 
+    def rows_of(self, seqs: np.ndarray) -> np.ndarray:
+        """The summary rows of evicted objects (sorted sequence numbers, all evicted)."""
+        return self.rows[np.searchsorted(self.seqs, seqs)]
+
     def among(self, seqs: np.ndarray) -> np.ndarray:
         """Those of ``seqs`` (sorted) that are evicted."""
         if not seqs.size or not self.seqs.size:
@@ -215,7 +220,12 @@ class Eviction:
     """
 
     def __init__(
-        self, after_frames: int, loader: RegionLoader, grid_cell: float, block: int, voxel_size: float
+        self,
+        after_frames: int,
+        loader: RegionLoader,
+        grid_cell: float,
+        block: int,
+        voxel_size: float,
     ) -> None:
         self.after_frames, self.loader = after_frames, loader
         self.grid_cell, self.block, self.vs = grid_cell, block, voxel_size
@@ -232,28 +242,41 @@ class Eviction:
 
     # ------------------------------------------------------------------ what a frame needs
 
-    def for_stage1(self, boxes: Sequence[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
-        """Evicted objects in the box-grid cells of these segment boxes (what stage 1 may score)."""
-        if not len(self.evicted) or not boxes:
-            return _EMPTY
-        c = self.grid_cell
-        ranges = np.array([cell_range(lo, hi, c) for lo, hi in boxes], dtype=np.int64)
-        metres = np.concatenate([ranges[:, :3] * c, (ranges[:, 3:] + 1) * c], axis=1)
-        return self.evicted.query(metres, ranges, grid=True)
+    def for_frame(self, prepared: Sequence[Prepared], grid: BoxGrid, objs: dict[int, Obj]) -> np.ndarray:
+        """The evicted objects stage 1 or stage 2 may look at in this frame (sorted; read back in one go).
 
-    def for_stage2(self, cells: Sequence[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
-        """Evicted objects with a voxel block in the block range of these cell boxes ((lo, hi) int cells):
-        what stage 2 may compare this frame's objects with."""
-        if not len(self.evicted) or not cells:
+        Stage 1 scores a segment against the objects in the grid cells of its box: the evicted ones there.
+        Stage 2 compares the frame's objects with those sharing a voxel block: a segment's object ends up with
+        cells of the segment and of the candidate it joins, so the evicted objects with a block in the block
+        range of the segment's cells and of all its candidates (in memory and evicted) are read too.
+        """
+        if not len(self.evicted) or not prepared:
             return _EMPTY
-        b = self.block
-        ranges = np.array(
-            [np.concatenate([np.floor_divide(lo, b), np.floor_divide(hi, b)]) for lo, hi in cells],
-            dtype=np.int64,
-        )
-        side = b * self.vs
-        metres = np.concatenate([ranges[:, :3] * side, (ranges[:, 3:] + 1) * side], axis=1)
-        return self.evicted.query(metres, ranges, grid=False)
+        c, b = self.grid_cell, self.block
+        found, reach = [], []
+        for p in prepared:
+            r = np.array(cell_range(p.seg.bbox_min, p.seg.bbox_max, c), dtype=np.int64)
+            metres = np.concatenate([r[:3] * c, (r[3:] + 1) * c])
+            ev = self.evicted.query(metres[None], r[None], grid=True)
+            found.append(ev)
+            ranges = [self.evicted.rows_of(ev)[:, 6:12].astype(np.int64)]
+            cells = np.asarray(p.seg.voxels).reshape(-1, 3)
+            if cells.size:
+                ranges.append(np.concatenate([cells.min(axis=0) // b, cells.max(axis=0) // b])[None])
+            for s in grid.query(p.seg.bbox_min, p.seg.bbox_max):
+                o = objs[s]
+                if o.blocks.size:
+                    k = geo.unpack(o.blocks)
+                    ranges.append(np.concatenate([k.min(axis=0), k.max(axis=0)])[None].astype(np.int64))
+            every = np.concatenate(ranges)
+            if len(every):
+                reach.append(np.concatenate([every[:, :3].min(axis=0), every[:, 3:].max(axis=0)]))
+        if reach:
+            ranges = np.stack(reach)
+            side = b * self.vs
+            metres = np.concatenate([ranges[:, :3] * side, (ranges[:, 3:] + 1) * side], axis=1)
+            found.append(self.evicted.query(metres, ranges, grid=False))
+        return np.unique(np.concatenate(found))
 
     def among(self, seqs: Iterable[int]) -> np.ndarray:
         """Those of ``seqs`` that are evicted (sorted)."""
@@ -302,26 +325,6 @@ class Eviction:
     def forget(self, seq: int) -> None:
         """An object retired or merged away: no longer tracked."""
         self._used.pop(seq, None)
-
-
-def reach(
-    prepared: Sequence[Prepared], matches: Sequence[int | None], objs: dict[int, Obj], block: int
-) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Per segment, a box of voxel cells (lo, hi) holding every cell its object will have after stage 1: the
-    segment's cells joined with those of its matched object (all within the object's hash blocks)."""
-    out = []
-    for p, m in zip(prepared, matches, strict=True):
-        if not p.keys.size:
-            continue
-        cells = geo.unpack(p.keys)
-        lo, hi = cells.min(axis=0).astype(np.int64), cells.max(axis=0).astype(np.int64)
-        o = objs.get(m) if m is not None else None
-        if o is not None and o.blocks.size:
-            b = geo.unpack(o.blocks).astype(np.int64)
-            lo = np.minimum(lo, b.min(axis=0) * block)
-            hi = np.maximum(hi, b.max(axis=0) * block + block - 1)
-        out.append((lo, hi))
-    return out
 
 
 def build(

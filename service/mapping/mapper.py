@@ -33,7 +33,7 @@ from service.ids import object_id, object_seq
 from service.mapping import geometry as geo
 from service.mapping.config import MappingConfig, RulesPredicateConfig
 from service.mapping.describe import describe
-from service.mapping.eviction import Eviction, RegionLoader, reach
+from service.mapping.eviction import Eviction, RegionLoader
 from service.mapping.eviction import build as build_eviction
 from service.mapping.index import BoxGrid, VoxelHash
 from service.mapping.labels import Vocabulary
@@ -351,14 +351,9 @@ class Mapper:
             )
         t0 = time.perf_counter()
         prepared = self._prepare(local)
-        if self._ev is not None:  # what stage 1 may score
-            self._read_back(
-                self._ev.for_stage1([(p.seg.bbox_min, p.seg.bbox_max) for p in prepared]), frame_idx
-            )
-        matches = self._stage1(prepared)
-        if self._ev is not None:  # what stage 2 may compare this frame's objects with
-            self._read_back(self._ev.for_stage2(reach(prepared, matches, self._objs, self._block)), frame_idx)
-        created, modified, seg_obj = self._assign(prepared, matches, frame_idx)
+        if self._ev is not None:  # what stage 1 or stage 2 may look at
+            self._read_back(self._ev.for_frame(prepared, self._grid, self._objs), frame_idx)
+        created, modified, seg_obj = self._assign(prepared, self._stage1(prepared), frame_idx)
         t1 = time.perf_counter()
         retired: dict[int, ObjectState] = {}
         merges, survivor = self._merge(
@@ -437,7 +432,11 @@ class Mapper:
         return []
 
     def _merge(
-        self, active: list[int], frame_idx: int, retired: dict[int, ObjectState], modified: set[int]
+        self,
+        active: list[int],
+        frame_idx: int,
+        retired: dict[int, ObjectState],
+        modified: set[int],
     ) -> tuple[list[Merge], dict[int, int]]:
         """Stage 2: merge each group of duplicates into its oldest object; the others are retired.
 

@@ -14,7 +14,7 @@ from service.mapping.config import EvictionConfig, MappingConfig, Stage2Config
 from service.mapping.eviction import MemoryLoader, Summaries
 from service.mapping.index import cell_range
 from service.mapping.mapper import Mapper
-from service.mapping.objects import Obj
+from service.mapping.objects import Obj, prepare
 from service.mapping.predicates import build_predicate_model
 from service.mapping.predicates.base import PredicateContext
 from service.records import LocalGraph, MapSpec
@@ -133,6 +133,37 @@ def test_stage2_reads_back_an_evicted_neighbour_that_no_segment_box_reaches() ->
     last = plain.state()
     assert [o.id for o in last.objects] == ["m:O0", "m:O2"]  # Y (O1) merged into X
     assert evicting.eviction is not None and evicting.eviction.read_back >= 2
+
+
+def test_stage2_reaches_an_evicted_neighbour_through_a_candidate_in_memory() -> None:
+    """As above, with X still in memory and only Y evicted (as when X was last read back for a predicate):
+    X's blocks, as a stage-1 candidate of the segment, reach Y."""
+    e1, e2 = np.eye(D, dtype=np.float32)[0], np.eye(D, dtype=np.float32)[1]
+    sem = syn.unit(E, 5)
+    first = syn.local_graph(
+        0,
+        [
+            syn.box_segment([0, 0, 0], [2.0, 0.3, 0.3], e1, sem, VS),
+            syn.box_segment([1.7, 0, 0], [1.95, 0.3, 0.3], e2, sem, VS),
+        ],
+    )
+    near_end = syn.local_graph(
+        1, [syn.box_segment([0, 0, 0], [0.3, 0.3, 0.3], geo.normalise(e1 + 2 * e2), sem, VS)]
+    )
+    plain, store = Mapper(_spec()), MemoryLoader()
+    m = Mapper(_spec(), _evicting(5), loader=store)
+    d0 = m.integrate(first)
+    assert delta_diffs(d0, plain.integrate(first)) == []
+    store.apply(d0)
+    ev = m.eviction
+    assert ev is not None
+    y = m._objs[1]
+    m._unindex(y)
+    del m._objs[1]
+    ev.put([y])
+    assert ev.for_frame(prepare(near_end, _spec(), 256), m._grid, m._objs).tolist() == [1]
+    want = plain.integrate(near_end)
+    assert want.merges and delta_diffs(m.integrate(near_end), want) == []
 
 
 def test_predicate_context_reads_back_the_evicted_end_of_a_live_predicate() -> None:
