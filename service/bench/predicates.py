@@ -8,7 +8,8 @@ predicate model (the mapper as the worker runs it, frame by frame), and scored b
 Figures are pooled over the sequences of a (preset, noise, model): a triplet recall@k is the number of
 ground-truth triplets among each sequence's k best predictions, summed, over the ground-truth count; the
 per-predicate recall@50 pools the same way, and mR@50 is their mean over the predicates present. Latency
-is the model's ``predict`` per frame (wall clock), with the frame's candidate edges (unordered pairs).
+is the model's ``predict`` per frame, wall clock and process CPU time (what the frame costs on an
+uncontended core: the benchmark machine is shared), with the frame's candidate edges (unordered pairs).
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ class _Timed:
 
     inner: Any
     ms: list[float] = field(default_factory=list)
+    cpu_ms: list[float] = field(default_factory=list)
     edges: list[int] = field(default_factory=list)
     source: str = field(init=False)
 
@@ -43,8 +45,9 @@ class _Timed:
         self.source = str(self.inner.source)
 
     def predict(self, ctx):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = self.inner.predict(ctx)
+        self.cpu_ms.append((time.process_time() - c) * 1e3)
         self.ms.append((time.perf_counter() - t) * 1e3)
         self.edges.append(len(ctx.pairs))
         return out
@@ -62,6 +65,8 @@ class SceneResult:
     ms: list[float]
     edges: list[int]
     f1: float
+    cpu_ms: list[float] = field(default_factory=list)
+    """Process CPU time of each ``predict`` (empty: not measured; the wall clock stands in)."""
 
 
 def run_scene(
@@ -95,6 +100,7 @@ def run_scene(
         ms=timed.ms,
         edges=timed.edges,
         f1=float(rep.instances.as_dict()["f1@0.5"]),
+        cpu_ms=timed.cpu_ms,
     )
 
 
@@ -128,5 +134,10 @@ def pool(results: Sequence[SceneResult]) -> dict[str, Any]:
     # Frame time scaled to 50 candidate edges (the target's unit), from the frames' own ms per edge.
     busy = edges > 0
     out["ms_per_50_edges_p50"] = float(np.percentile(ms[busy] / edges[busy] * 50, 50)) if busy.any() else 0.0
+    cpu = np.array([m for r in results for m in (r.cpu_ms or r.ms)])
+    out["cpu_ms_per_frame_p50"] = float(np.percentile(cpu, 50)) if len(cpu) else 0.0
+    out["cpu_ms_per_50_edges_p50"] = (
+        float(np.percentile(cpu[busy] / edges[busy] * 50, 50)) if busy.any() else 0.0
+    )
     out["instance_f1@0.5_mean"] = float(np.mean([r.f1 for r in results])) if results else 0.0
     return out

@@ -74,6 +74,8 @@ def bench_predicates(
             "ms/frame",
             "edges/frame",
             "ms/50 edges",
+            "cpu ms/frame",
+            "cpu ms/50 edges",
         ],
         rows,
     )
@@ -113,6 +115,8 @@ def _row(preset: str, nz: int, name: str, f: dict[str, Any]) -> list[Any]:
         f["ms_per_frame_p50"],
         f["edges_per_frame_mean"],
         f["ms_per_50_edges_p50"],
+        f["cpu_ms_per_frame_p50"],
+        f["cpu_ms_per_50_edges_p50"],
     ]
 
 

@@ -8,7 +8,13 @@ from service.bench.predicates import SceneResult, pool
 
 
 def _scene(
-    n_gt: int, hits20: int, hits50: int, per: dict[str, tuple[int, int]], ms: list[float], edges: list[int]
+    n_gt: int,
+    hits20: int,
+    hits50: int,
+    per: dict[str, tuple[int, int]],
+    ms: list[float],
+    edges: list[int],
+    cpu_ms: list[float] | None = None,
 ):
     return SceneResult(
         n_gt=n_gt,
@@ -19,11 +25,12 @@ def _scene(
         ms=ms,
         edges=edges,
         f1=1.0,
+        cpu_ms=cpu_ms if cpu_ms is not None else [],
     )
 
 
 def test_pool_sums_counts_over_sequences() -> None:
-    a = _scene(10, 5, 8, {"STANDING_ON": (6, 8), "CLOSE_BY": (2, 2)}, [1.0, 3.0], [10, 30])
+    a = _scene(10, 5, 8, {"STANDING_ON": (6, 8), "CLOSE_BY": (2, 2)}, [1.0, 3.0], [10, 30], [0.5, 1.5])
     b = _scene(30, 10, 15, {"STANDING_ON": (9, 10), "INSIDE": (6, 20)}, [2.0], [0])
     f = pool([a, b])
     assert f["n_gt"] == 40 and f["sequences"] == 2
@@ -34,3 +41,6 @@ def test_pool_sums_counts_over_sequences() -> None:
     assert f["frames_timed"] == 3 and f["ms_per_frame_p50"] == 2.0
     # Frames without edges do not enter the per-50-edges figure: 1 ms / 10 edges and 3 ms / 30 edges -> 5 ms.
     assert f["ms_per_50_edges_p50"] == pytest.approx(5.0)
+    # CPU time pools the same way; a sequence without CPU timings counts its wall clock.
+    assert f["cpu_ms_per_frame_p50"] == 1.5
+    assert f["cpu_ms_per_50_edges_p50"] == pytest.approx(2.5)
