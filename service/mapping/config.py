@@ -147,10 +147,13 @@ class RulesPredicateConfig(_Strict):
     """A container (INSIDE) is at most this tall (a tray; a shelf or a table is not a container)."""
     rim_cells: float = Field(default=2.0, ge=0.0)
     """A container's rim rises at least this many voxels above the contained object's bottom."""
-    min_inclined: int = Field(default=3, ge=1)
-    """Inclined contacts needed for SUPPORTED_BY."""
-    lifted_cells: float = Field(default=2.0, ge=0.0)
-    """SUPPORTED_BY: the subject's bottom is at least this many voxels above the other's bottom."""
+    min_support_columns: int = Field(default=4, ge=1)
+    """Columns of the bottom band resting on the other object that make a support whatever their share (a
+    shelf's sides on the floor, under its raised bottom board)."""
+    touch_share: float = Field(default=0.09, gt=0.0, le=1.0)
+    """Two objects in contact without support touch (TOUCHING) when this share of the smaller one's cells is
+    the other's too, and are CLOSE_BY below (noise and pose jitter inflate both by a few centimetres, so
+    objects a few centimetres apart meet in a map)."""
     hang_m: float = Field(default=0.3, ge=0.0)
     """ATTACHED_TO: the subject's bottom is at least this far above the wall's bottom."""
     plate_m: float = Field(default=0.25, gt=0.0)
