@@ -1,8 +1,13 @@
-"""The map's writer lease as the worker holds it: taken at start, renewed as frames go, given back at the end.
+"""The map's writer lease as the worker holds it: taken at start, renewed while the worker lives, given back
+at the end.
 
 The lease itself lives in the store (server-clock expiry, ``MapStore.acquire_lease``); this is the worker's side
 of it: waiting for a dead writer's lease to expire (with a log line naming the holder), renewing it every third
-of its ttl, and retrying through the store's transient errors like every other worker call.
+of its ttl, and retrying through the store's transient errors like every other worker call. Renewal happens
+before each commit and, from a heartbeat thread, while the worker waits: a worker following a spool or a live
+source that sends no frame for a while still holds its map (the console shows it as the writer; another
+writer waits instead of taking over). A killed worker's heartbeat dies with it, so its lease still lapses
+after one ttl.
 """
 
 from __future__ import annotations
@@ -11,6 +16,7 @@ import contextlib
 import logging
 import os
 import socket
+import threading
 import time
 import uuid
 from typing import TYPE_CHECKING, Any
@@ -45,6 +51,9 @@ class WriterLease:
         self.store, self.map_id, self.owner, self.ttl_s = store, map_id, owner, ttl_s
         self.policy, self.report = policy, report
         self.renewed_at = 0.0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._heartbeat: threading.Thread | None = None
 
     def acquire(self, wait_s: float) -> None:
         deadline = time.monotonic() + wait_s
@@ -76,8 +85,14 @@ class WriterLease:
                 time.sleep(min(1.0, self.ttl_s / 4))
 
     def keep(self) -> None:
-        if time.monotonic() - self.renewed_at < self.ttl_s / 3:
-            return
+        """Renew the lease if a third of its ttl has passed since the last renewal (retaking it if it lapsed
+        while the store was away and nobody else took it; ``LeaseHeld`` if somebody did)."""
+        with self._lock:
+            if time.monotonic() - self.renewed_at < self.ttl_s / 3:
+                return
+            self._renew()
+
+    def _renew(self) -> None:
         try:
             with_retry(
                 lambda: self.store.renew_lease(self.map_id, self.owner, self.ttl_s),
@@ -95,6 +110,25 @@ class WriterLease:
             )
         self.renewed_at = time.monotonic()
 
+    def start_heartbeat(self) -> None:
+        """Renew the lease every third of its ttl from a daemon thread until ``release``."""
+        if self._heartbeat is not None:
+            return
+        self._stop.clear()
+        self._heartbeat = threading.Thread(target=self._beat, name=f"lease-{self.map_id}", daemon=True)
+        self._heartbeat.start()
+
+    def _beat(self) -> None:
+        while not self._stop.wait(self.ttl_s / 6):
+            try:
+                self.keep()
+            except Exception as exc:  # the commit path retakes or gives up on the lease and says so
+                log.warning("map %s: lease heartbeat failed: %s", self.map_id, exc)
+
     def release(self) -> None:
+        self._stop.set()
+        if self._heartbeat is not None:
+            self._heartbeat.join(timeout=5.0)
+            self._heartbeat = None
         with contextlib.suppress(Exception):
             self.store.release_lease(self.map_id, self.owner)

@@ -315,6 +315,7 @@ class Worker:
             )
             # Writes the vector index's copies of what the commits queue, beside them (stopped in close).
             self._indexer = EmbeddingIndexer(self.store, self.map_id)
+            self.lease.start_heartbeat()
         except BaseException:
             self.lease.release()
             raise

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from playwright.sync_api import expect
 
 from tests.console.conftest import Watched, artifacts_dir
 
@@ -70,7 +71,9 @@ def test_a_page_open_during_a_live_ssg_map_run_shows_new_frames_without_reload(
         console.open(f"/console?map={map_id}")
         page = console.page
         assert page.get_by_test_id("frame-label").inner_text().startswith("frame 1 of 1 (now)")
-        page.wait_for_function("document.getElementById('live-owner').textContent !== 'none'")
+        # A locator assertion, not wait_for_function: the console's CSP has no 'unsafe-eval', and Chromium 156
+        # refuses the function Playwright would build from a string there.
+        expect(page.locator("#live-owner")).not_to_have_text("none", timeout=60_000)
         assert str(proc.pid) in page.locator("#live-owner").inner_text()  # the worker's lease
 
         for f in frames[2:]:

@@ -53,3 +53,22 @@ def test_lease_input_errors(store, spec) -> None:
         store.acquire_lease(spec.map_id, "", ttl_s=1)
     with pytest.raises(NotFound):
         store.acquire_lease(spec.map_id + "-nope", "w")
+
+
+def test_a_waiting_worker_keeps_its_lease_by_heartbeat_and_gives_it_back(store, spec) -> None:
+    """A worker following a spool commits nothing for a while: its heartbeat holds the map (another writer is
+    refused after several ttls), and release stops the heartbeat and frees the map at once."""
+    from service.lease import WriterLease
+    from service.retry import RetryPolicy
+
+    lease = WriterLease(store, spec.map_id, "worker-a", ttl_s=3.0, policy=RetryPolicy(), report=None)
+    lease.acquire(wait_s=5.0)
+    lease.start_heartbeat()
+    try:
+        time.sleep(7.0)  # more than two ttls without a commit
+        with pytest.raises(LeaseHeld, match="held by 'worker-a'"):
+            store.acquire_lease(spec.map_id, "worker-b", ttl_s=30)
+    finally:
+        lease.release()
+    assert lease._heartbeat is None
+    assert store.acquire_lease(spec.map_id, "worker-b", ttl_s=30).taken_over_from is None
