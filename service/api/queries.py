@@ -96,7 +96,7 @@ def warm_text_encoders(reader: MapReader, encoders: TextEncoders) -> list[str]:
 
     An encoder this process cannot load is logged and skipped: its maps' text queries will say why.
     """
-    names = sorted({m.encoder for m in reader.list_maps() if m.encoder})
+    names = [name for name in reader.encoders() if name]
     warmed = []
     for name in names:
         try:

@@ -160,6 +160,11 @@ class MapReader:
             for r in self._rows("store/list_maps")
         ]
 
+    def encoders(self) -> list[str]:
+        """The encoder names of the database's maps, each once, sorted; one index-free scan of the ``:Map``
+        nodes, no per-map counts (``list_maps`` counts every map's objects)."""
+        return [r["encoder"] for r in self._rows("api/map_encoders")]
+
     def map_info(self, map_id: str) -> MapInfo:
         """A map's spec, last frame and number of alive objects. Raises NotFound."""
         spec = self.get_map(map_id)

@@ -102,6 +102,38 @@ def test_encoder_is_loaded_once_per_name(driver, tmp_path, seeded) -> None:
     assert made == ["test-encoder"]
 
 
+def test_warm_up_loads_each_encoder_of_the_maps_once(driver, runtime, map_id) -> None:
+    from service.api.queries import warm_text_encoders
+    from service.records import MapSpec
+    from service.runtime import TextEncoders
+    from service.store.writer import MapStore
+    from tests.api.conftest import D, E
+
+    store = MapStore(driver)
+    store.apply_schema(E)
+    shared, single = f"{map_id}-enc-a", f"{map_id}-enc-b"
+    ids = {f"{map_id}-1": shared, f"{map_id}-2": single, f"{map_id}-3": shared, f"{map_id}-4": shared}
+    for mid, enc in ids.items():
+        store.ensure_map(MapSpec(map_id=mid, encoder=enc, semantic_dim=E, dense_dim=D, voxel_size=VOXEL))
+    made: list[str] = []
+
+    def factory(name: str) -> FakeTextEncoder:
+        made.append(name)
+        return FakeTextEncoder(name=name)
+
+    try:
+        with runtime.reader() as reader:
+            names = reader.encoders()
+            every = sorted({m.encoder for m in reader.list_maps()})
+            warmed = warm_text_encoders(reader, TextEncoders(factory=factory))
+        assert names == every  # each encoder of the database's maps, once, sorted
+        assert [n for n in names if n.startswith(map_id)] == [shared, single]
+        assert warmed == made == names
+    finally:
+        for mid in ids:
+            store.delete_map(mid, force=True)
+
+
 def test_label_query(client, seeded) -> None:
     r = client.post(f"/maps/{seeded.map_id}/query/label", json={"labels": ["table", "mug", "lamp", "chair"]})
     assert r.status_code == 200, r.text
