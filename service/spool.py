@@ -23,6 +23,9 @@ frame took it meanwhile. No index is used up by a crash, so a retried ingest num
 uninterrupted one.
 Key records are kept for ``key_ttl_s`` (a day by default) and removed, with stale temporary files, by
 :meth:`Spool.clean` at the API's start.
+
+Deleting a map (``ssg maps delete``, ``DELETE /maps/{id}``) removes its folder with :meth:`Spool.remove_map`:
+renamed aside under the map's lock, then removed, so an ingest racing it writes a new folder or waits.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ import json
 import logging
 import os
 import re
+import shutil
 import time
 import uuid
 from collections.abc import Iterator
@@ -60,6 +64,8 @@ KEYS = "keys"
 IDEMPOTENCY_KEY_PATTERN = r"^[\x21-\x7e]{1,128}$"
 """Idempotency keys the spool accepts: 1-128 printable ASCII characters without spaces."""
 _IDEMPOTENCY_KEY = re.compile(IDEMPOTENCY_KEY_PATTERN)
+DELETED = ".deleted-"
+"""Prefix of a removed map's spool folder between its rename and its removal (``Spool.clean`` ends a crashed one)."""
 STALE_TMP_S = 3600.0
 """A temporary file older than this is the remains of a crashed write (``Spool.clean`` removes it)."""
 
@@ -128,6 +134,27 @@ class DeadLetter:
 
 
 @dataclass(frozen=True)
+class SpoolRemoval:
+    """What ``Spool.remove_map`` removed of one map's spool folder."""
+
+    map_id: str
+    existed: bool
+    """Whether the map had a spool folder."""
+    pending: int = 0
+    """Frames that were waiting for the worker."""
+    dead_letter: int = 0
+    """Frames that were in its dead-letter folder."""
+
+    def summary(self) -> str:
+        if not self.existed:
+            return f"map {self.map_id}: no spool folder"
+        return (
+            f"map {self.map_id}: spool folder removed ({self.pending} frames waiting, "
+            f"{self.dead_letter} in dead letter)"
+        )
+
+
+@dataclass(frozen=True)
 class Accepted:
     """What ``Spool.put`` did: the frame's index, and whether an earlier request with the same key stored it."""
 
@@ -191,7 +218,6 @@ class Spool:
             Conflict: the key was used for a frame with other content.
         """
         d = self.map_dir(map_id)
-        d.mkdir(parents=True, exist_ok=True)
         key = None if idempotency_key is None else check_idempotency_key(idempotency_key)
         digest = _frame_digest(frame) if key is not None else ""
         with _locked(d):
@@ -229,6 +255,34 @@ class Spool:
             _write_counter(d, frame_idx + 1)
         return Accepted(frame_idx=frame_idx)
 
+    def remove_map(self, map_id: str) -> SpoolRemoval:
+        """Remove the map's spool folder: its waiting frames, dead letter, idempotency keys and index counter.
+
+        Under the map's lock (an ingest in progress finishes first) the folder is renamed aside, then removed,
+        so a frame posted meanwhile starts a new folder and never lands in a half-removed one. The map's next
+        frames are numbered from its store's last frame again (from 0 for a deleted map).
+
+        Raises:
+            InvalidInput: the map id is not valid.
+        """
+        d = self.map_dir(map_id)
+        aside = self.spool_dir / f"{DELETED}{map_id}-{uuid.uuid4().hex[:8]}"
+        with _locked(d, create=False) as there:
+            if not there:
+                return SpoolRemoval(map_id=map_id, existed=False)
+            pending, dead = len(pending_indices(d)), len(_dead_indices(d))
+            os.replace(d, aside)
+            _fsync_dir(self.spool_dir)
+        shutil.rmtree(aside)
+        log.info(
+            "spool %s: removed map %s (%d frames waiting, %d in dead letter)",
+            self.spool_dir,
+            map_id,
+            pending,
+            dead,
+        )
+        return SpoolRemoval(map_id=map_id, existed=True, pending=pending, dead_letter=dead)
+
     def clean(self, now: float | None = None) -> int:
         """Remove temporary files of crashed writes (older than ``STALE_TMP_S``) and key records older than
         ``key_ttl_s``; returns how many files went. The API calls it at start."""
@@ -237,6 +291,10 @@ class Spool:
         if not self.spool_dir.is_dir():
             return 0
         for d in self.spool_dir.iterdir():
+            if d.name.startswith(DELETED) and d.is_dir():  # a removal that a crash cut short
+                shutil.rmtree(d, ignore_errors=True)
+                removed += 1
+                continue
             if not (d.is_dir() and _MAP_ID.match(d.name)):
                 continue
             for sub in (d, d / KEYS, d / DEAD_LETTER):
@@ -259,13 +317,37 @@ class Spool:
 
 
 @contextlib.contextmanager
-def _locked(d: Path) -> Iterator[None]:
-    with open(d / ".lock", "a+b") as fh:
-        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+def _locked(d: Path, *, create: bool = True) -> Iterator[bool]:
+    """Hold the exclusive lock of map folder ``d`` (made first with ``create``); yields whether ``d`` is there.
+
+    The lock is taken again when ``d`` was removed (``Spool.remove_map``) while this waited for it: a lock held
+    on a folder renamed aside would let a frame be written into a folder that no longer exists.
+    """
+    while True:
+        if create:
+            d.mkdir(parents=True, exist_ok=True)
+        elif not d.is_dir():
+            yield False
+            return
         try:
-            yield
-        finally:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+            fh = open(d / ".lock", "a+b")  # noqa: SIM115 (closed by the with below; the open may fail alone)
+        except FileNotFoundError:  # removed between the mkdir and the open
+            continue
+        with fh:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+            try:
+                if _same_file(fh.fileno(), d / ".lock"):
+                    yield True
+                    return
+            finally:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    try:
+        return os.path.samestat(os.fstat(fd), os.stat(path))
+    except FileNotFoundError:
+        return False
 
 
 def _read_counter(d: Path) -> int:

@@ -474,6 +474,10 @@ class MapDeletedPublic(BaseModel):
     segments: int = Field(description="segments (observations) deleted")
     objects: int = Field(description="objects deleted, retired ones included")
     object_versions: int = Field(description="per-frame object states deleted (kept for as-of reads)")
+    spool_frames: int = Field(
+        0, description="frames removed from the ingest spool before the worker mapped them"
+    )
+    dead_letter_frames: int = Field(0, description="frames removed from the map's dead-letter folder")
 
 
 class DeadLetterPublic(BaseModel):

@@ -28,19 +28,29 @@ def delete_map(
         bool,
         typer.Option("--force", help="Delete even while a writer's lease is live (a worker you stopped)."),
     ] = False,
+    keep_spool: Annotated[
+        bool,
+        typer.Option(
+            "--keep-spool", help="Keep the map's ingest spool folder (frames not mapped, dead letter)."
+        ),
+    ] = False,
 ) -> None:
-    """Delete a map: its frames, segments, objects, predicates and history (refused while a worker writes it).
-
-    The ingest spool of the map (frames not yet mapped, dead letter) is left alone.
-    """
+    """Delete a map: its frames, segments, objects, predicates and history (refused while a worker writes it),
+    then its ingest spool folder (frames not mapped yet, dead letter, idempotency keys) unless --keep-spool."""
     from service.runtime import Runtime
-    from service.spool import check_map_id
+    from service.spool import Spool, check_map_id
 
     check_map_id(map_id)
     if not yes:
-        typer.confirm(f"delete map {map_id} with all its frames, objects and history?", abort=True)
+        typer.confirm(f"delete map {map_id} with all its frames, objects, history and spool?", abort=True)
     with Runtime.open() as runtime:
         deleted = runtime.store().delete_map(map_id, batch=batch, force=force)
-    typer.echo(deleted.summary())
-    if not deleted.existed:
+        spool = Spool(runtime.settings.api.spool_dir)
+        spooled = None if keep_spool else spool.remove_map(map_id)
+    in_store = deleted.existed or deleted.frames or deleted.segments or deleted.objects
+    if in_store or spooled is None or not spooled.existed:
+        typer.echo(deleted.summary())
+    if spooled is not None and spooled.existed:
+        typer.echo(spooled.summary())
+    if not in_store and (spooled is None or not spooled.existed):
         raise typer.Exit(1)

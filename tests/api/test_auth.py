@@ -167,14 +167,26 @@ def test_store_down_is_503_and_health_stays_up(tmp_path: Path, monkeypatch) -> N
 
 def test_delete_map_needs_the_admin_role_and_reports_what_it_deleted(driver, client, auth, map_id) -> None:
     from tests.api.conftest import seed_map
+    from tests.api.test_spool import _frame
 
     seed_map(driver, map_id)
+    spool = client.app.state.spool
+    spool.put(map_id, _frame(0))  # a frame the worker has not mapped yet
     assert client.delete(f"/maps/{map_id}").status_code == 401
     for role in ("read", "write"):
         assert client.delete(f"/maps/{map_id}", headers=auth[role]).status_code == 403
+    assert spool.map_dir(map_id).is_dir()
     r = client.delete(f"/maps/{map_id}", headers=auth["admin"])
     assert r.status_code == 200, r.text
-    assert r.json() == {"map_id": map_id, "frames": 3, "segments": 6, "objects": 5, "object_versions": 7}
-    assert client.get(f"/maps/{map_id}").status_code == 404
+    counts = {"frames": 3, "segments": 6, "objects": 5, "object_versions": 7}
+    assert r.json() == {"map_id": map_id, **counts, "spool_frames": 1, "dead_letter_frames": 0}
+    assert client.get(f"/maps/{map_id}").status_code == 404 and not spool.map_dir(map_id).exists()
     r = client.delete(f"/maps/{map_id}", headers=auth["admin"])
     assert r.status_code == 404 and "no map" in r.json()["detail"]
+    # A map only in the spool (never mapped) is deleted too; keep_spool leaves the folder.
+    spool.put(map_id, _frame(1))
+    r = client.delete(f"/maps/{map_id}", headers=auth["admin"], params={"keep_spool": "true"})
+    assert r.status_code == 404 and spool.map_dir(map_id).is_dir()
+    r = client.delete(f"/maps/{map_id}", headers=auth["admin"])
+    assert r.status_code == 200 and (r.json()["frames"], r.json()["spool_frames"]) == (0, 1)
+    assert not spool.map_dir(map_id).exists()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import threading
 import time
 from pathlib import Path
@@ -12,7 +13,7 @@ import pytest
 
 from service.errors import InvalidInput, NotFound, Overloaded
 from service.records import Frame
-from service.spool import Spool, SpoolSource, pending_indices
+from service.spool import Accepted, Spool, SpoolRemoval, SpoolSource, _locked, pending_indices
 
 
 def _frame(seed: int, h: int = 12, w: int = 16) -> Frame:
@@ -220,3 +221,42 @@ def test_clean_removes_stale_temporary_files_and_expired_keys(tmp_path: Path) ->
     )  # the key record, past its 100 s; the temporary file is not an hour old
     assert fresh.exists() and pending_indices(tmp_path / "m") == [0]
     assert not spool.put("m", _frame(0), idempotency_key="k").duplicate  # a key past its ttl is a new frame
+
+
+def test_remove_map_takes_its_frames_dead_letter_and_keys_and_numbering_restarts(tmp_path: Path) -> None:
+    spool = Spool(tmp_path)
+    for i in range(3):
+        spool.put("gone", _frame(i), idempotency_key=f"k{i}")
+    spool.put("kept", _frame(9))
+    src = SpoolSource(tmp_path, "gone")
+    src.ack(0)
+    src.dead_letter(1, "ValueError: poison")
+    removed = spool.remove_map("gone")
+    assert (removed.existed, removed.pending, removed.dead_letter) == (True, 1, 1)
+    assert removed.summary() == "map gone: spool folder removed (1 frames waiting, 1 in dead letter)"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["kept"]  # nothing left aside either
+    assert spool.remove_map("gone") == SpoolRemoval(map_id="gone", existed=False)
+    # A new map under the id: its own numbering, and an old key is a new frame now.
+    assert spool.put("gone", _frame(0), idempotency_key="k0") == Accepted(frame_idx=0, duplicate=False)
+    assert [f.frame_idx for f in SpoolSource(tmp_path, "kept")] == [0]
+    with pytest.raises(InvalidInput):
+        spool.remove_map("../kept")
+
+
+def test_a_put_waiting_for_the_lock_of_a_removed_folder_writes_a_new_one(tmp_path: Path) -> None:
+    spool = Spool(tmp_path)
+    spool.put("m", _frame(0))
+    spool.put("m", _frame(1))
+    d = spool.map_dir("m")
+    aside = tmp_path / ".deleted-m-test"
+    got: list[object] = []
+    with _locked(d):  # as remove_map holds it: the put below waits on the old folder's lock
+        t = threading.Thread(target=lambda: got.append(spool.put("m", _frame(2))))
+        t.start()
+        time.sleep(0.3)
+        assert not got
+        os.replace(d, aside)
+    t.join(10)
+    assert got == [Accepted(frame_idx=0)]  # written to a fresh folder, numbered from 0
+    assert pending_indices(d) == [0] and pending_indices(aside) == [0, 1]
+    assert Spool(tmp_path).clean() == 1 and not aside.exists()  # a removal a crash cut short is finished

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Request
 
 from service.api import models
 from service.api.deps import AdminAuth, RuntimeDep, SpoolDep
 from service.api.routes.maps import MapIdPath
 from service.errors import NotFound
+from service.spool import SpoolRemoval
 
 router = APIRouter(
     prefix="/admin", tags=["admin"], dependencies=[AdminAuth], responses=models.error_responses(401, 403)
@@ -41,15 +44,25 @@ def spool_status(spool: SpoolDep) -> models.SpoolPublic:
 
 @maps_router.delete(
     "/maps/{map_id}",
-    summary="Delete a map with its frames, segments, objects and history, in batches; says what was deleted",
+    summary="Delete a map with its frames, segments, objects, history and ingest spool, in batches; says what "
+    "was deleted",
     responses={
         **models.error_responses(404, 422, s404="no such map"),
         409: {"model": models.ErrorBody, "description": "a live worker holds the map's writer lease"},
     },
 )
-def delete_map(map_id: MapIdPath, runtime: RuntimeDep) -> models.MapDeletedPublic:
-    deleted = runtime.store().delete_map(map_id)
-    if not deleted.existed and not (deleted.frames or deleted.segments or deleted.objects):
+def delete_map(
+    map_id: MapIdPath,
+    runtime: RuntimeDep,
+    spool: SpoolDep,
+    keep_spool: Annotated[
+        bool, Query(description="keep the map's spool folder (frames not mapped yet, dead letter)")
+    ] = False,
+) -> models.MapDeletedPublic:
+    deleted = runtime.store().delete_map(map_id)  # LeaseHeld (409) before anything is deleted: spool kept too
+    spooled = SpoolRemoval(map_id=map_id, existed=False) if keep_spool else spool.remove_map(map_id)
+    in_store = deleted.existed or deleted.frames or deleted.segments or deleted.objects
+    if not in_store and not spooled.existed:
         raise NotFound(f"no map with id {map_id!r}")
     return models.MapDeletedPublic(
         map_id=map_id,
@@ -57,4 +70,6 @@ def delete_map(map_id: MapIdPath, runtime: RuntimeDep) -> models.MapDeletedPubli
         segments=deleted.segments,
         objects=deleted.objects,
         object_versions=deleted.object_versions,
+        spool_frames=spooled.pending,
+        dead_letter_frames=spooled.dead_letter,
     )
