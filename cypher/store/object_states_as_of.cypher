@@ -1,7 +1,9 @@
 // The map as of frame $n as the mapper had it then: each object alive after frame n with its state as of n,
 // which is the latest :ObjectVersion at or before n (commit_layers writes one per object per frame that
 // changes it). An object not changed since n is read from its own node (its version would be the same).
-// Cost: one index seek per object changed after n.
+// Cost: one index seek per object changed after n. An object changed after n with no version at or before n
+// (a map written before versions were kept) comes back with a null first_frame: the caller refuses the read
+// rather than leave the object out.
 MATCH (o:Object {map_id: $map_id})
 WHERE o.first_frame <= $n AND (o.retired_frame IS NULL OR o.retired_frame > $n)
 CALL (o) {
@@ -10,8 +12,8 @@ CALL (o) {
          [o.centroid.x, o.centroid.y, o.centroid.z] AS centroid, o.bbox_min AS bbox_min, o.bbox_max AS bbox_max,
          o.n_voxels AS n_voxels, o.embedding AS embedding, null AS embedding_bytes
   UNION
-  WITH o WHERE o.updated_frame > $n
-  MATCH (v:ObjectVersion {object_id: o.id})
+  WITH o WHERE NOT coalesce(o.updated_frame <= $n, false)
+  OPTIONAL MATCH (v:ObjectVersion {object_id: o.id})
   WHERE v.frame_idx <= $n
   WITH v ORDER BY v.frame_idx DESC LIMIT 1
   RETURN v.first_frame AS first_frame, v.last_frame AS last_frame, v.n_obs AS n_obs, v.centroid AS centroid,

@@ -22,7 +22,7 @@ from jaxtyping import Float
 from neo4j import ManagedTransaction, Record, Session
 
 import cypher
-from service.errors import InvalidInput, NotFound
+from service.errors import Conflict, InvalidInput, NotFound
 from service.ids import FrameUid, ObjectId, SegmentId
 from service.records import PREDICATES, MapSpec, Merge, Predicate
 from service.store import codec, rows
@@ -265,9 +265,19 @@ class MapReader:
         Raises:
             NotFound: no such map.
             InvalidInput: ``frame_idx`` is past the map's last committed frame.
+            Conflict: an object alive then was changed later and has no version at or before the frame (a map
+                written before the service kept versions): its state then is unknown, so no map is given.
         """
         self._check_as_of(map_id, frame_idx)
         found = self._records("store/object_states_as_of", map_id=map_id, n=frame_idx)
+        unknown = sorted((r["id"] for r in found if r["first_frame"] is None), key=ObjectId.sort_key)
+        if unknown:
+            raise Conflict(
+                f"map {map_id} has no state as of frame {frame_idx} for {len(unknown)} objects changed after it "
+                f"({', '.join(unknown[:5])}{', ...' if len(unknown) > 5 else ''}): it was written before the "
+                "service kept per-frame object versions; expected no as_of (the map now), or the map rebuilt from "
+                "its source (ssg maps delete, then ssg map) for its history"
+            )
         return sorted((rows.snapshot_state(r) for r in found), key=lambda s: ObjectId.sort_key(s.id))
 
     def _check_as_of(self, map_id: str, frame_idx: int) -> None:

@@ -225,6 +225,30 @@ def test_history(client, seeded) -> None:
     assert dup["merged_into"] == {"absorbed": seeded.mug_dup, "into": seeded.mug, "frame": 2}
 
 
+def test_as_of_on_a_map_without_object_versions_is_refused_not_partial(driver, client, seeded) -> None:
+    m = seeded.map_id
+    before = client.get(f"/maps/{m}/objects", params={"as_of": 1}).json()["objects"]
+    assert [o["id"] for o in before] == [seeded.mug, seeded.table, seeded.chair, seeded.mug_dup]
+    # As a map written before commits kept :ObjectVersion nodes: the mug and its duplicate changed in frame 2,
+    # so frame 1's state of them is nowhere; the listing used to leave both out without a word.
+    with driver.session() as s:
+        s.run("MATCH (v:ObjectVersion {map_id: $m}) DELETE v", m=m).consume()
+    for r in (
+        client.get(f"/maps/{m}/objects", params={"as_of": 1}),
+        client.post(f"/maps/{m}/query/text", json={"text": "mug", "as_of": 1}),
+    ):
+        assert r.status_code == 409, r.text
+        detail = r.json()["detail"]
+        assert (
+            f"no state as of frame 1 for 2 objects changed after it ({seeded.mug}, {seeded.mug_dup})"
+            in detail
+        )
+        assert "ssg map" in detail
+    now = client.get(f"/maps/{m}/objects").json()["objects"]
+    last = client.get(f"/maps/{m}/objects", params={"as_of": 2}).json()["objects"]
+    assert [o["id"] for o in last] == [o["id"] for o in now] and len(now) == 4  # nothing changed after 2
+
+
 def test_maps_and_export(client, seeded) -> None:
     maps = client.get("/maps").json()["maps"]
     mine = next(m for m in maps if m["map_id"] == seeded.map_id)
