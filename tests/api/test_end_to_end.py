@@ -99,12 +99,16 @@ def test_text_query_with_the_real_sentence_encoder(driver, tmp_path: Path, map_i
     vectors = dict(zip(phrases, encoder.encode_text(list(phrases.values())), strict=True))
     seeded = seed_map(driver, map_id, encoder=CONSE_NAME, vectors=vectors)
     app = create_app(make_settings(tmp_path), driver=driver)  # default factory: text_encoder_for
-    with TestClient(app) as c:
-        for text, expected in (
-            ("cup of coffee", seeded.mug),
-            ("somewhere to sit", seeded.chair),
-            ("a light", seeded.lamp),
-        ):
-            r = c.post(f"/maps/{map_id}/query/text", json={"text": text, "top_k": 2})
-            assert r.status_code == 200, r.text
-            assert r.json()["hits"][0]["object"]["id"] == expected, (text, r.json()["hits"])
+    try:
+        with TestClient(app) as c:
+            for text, expected in (
+                ("cup of coffee", seeded.mug),
+                ("somewhere to sit", seeded.chair),
+                ("a light", seeded.lamp),
+            ):
+                r = c.post(f"/maps/{map_id}/query/text", json={"text": text, "top_k": 2})
+                assert r.status_code == 200, r.text
+                assert r.json()["hits"][0]["object"]["id"] == expected, (text, r.json()["hits"])
+    finally:
+        # Left in the shared database, the map would have every later API start load the sentence model.
+        MapStore(driver).delete_map(map_id)

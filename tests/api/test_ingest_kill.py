@@ -201,7 +201,6 @@ def _check(driver: Any, neo4j_uri: str, tmp_path: Path, map_id: str, n_frames: i
         store.delete_map(ref)
 
 
-@pytest.mark.slow  # each API start warms the text encoders of every map in the database (a model load)
 @pytest.mark.neo4j
 def test_a_few_kills_of_the_api_during_ingest_give_the_fault_free_map(
     driver: Any, neo4j_server: Any, tmp_path: Path, map_id: str
