@@ -442,7 +442,9 @@ class ExportObject(_FromRecord):
     centroid: Vec3
     bbox_min: Vec3
     bbox_max: Vec3
-    descriptor: list[float]
+    descriptor: list[float] = Field(
+        description="[c(3), std(3), l, w, h, L, V]; empty as of a past frame (descriptors have no history)"
+    )
     voxels: list[list[int]] = Field(description="occupied cells floor(p / voxel_size)")
     embedding: list[float]
 
@@ -455,6 +457,12 @@ class ExportObject(_FromRecord):
 class MapExport(BaseModel):
     format: Literal["ssg-map-export"] = "ssg-map-export"
     version: int = 1
+    as_of: int | None = Field(None, description="the frame the map is given as of; null: now")
+    voxels: Literal["stored", "observed"] = Field(
+        "stored",
+        description="stored: each object's working state (large objects thinned to mapping.max_voxels cells); "
+        "observed: the union of every observation's voxels (as_of or uncapped)",
+    )
     map: MapPublic
     objects: list[ExportObject]
     predicates: list[PredicatePublic]

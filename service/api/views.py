@@ -108,8 +108,10 @@ def predicate_public(p: Predicate) -> models.PredicatePublic:
     )
 
 
-def export_public(e: MapExport) -> models.MapExport:
+def export_public(e: MapExport, as_of: int | None = None, uncapped: bool = False) -> models.MapExport:
     return models.MapExport(
+        as_of=as_of,
+        voxels="stored" if as_of is None and not uncapped else "observed",
         map=map_public(e.info),
         objects=[models.ExportObject.model_validate(o) for o in e.objects],
         predicates=[predicate_public(p) for p in e.predicates],

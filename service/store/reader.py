@@ -412,26 +412,60 @@ class MapReader:
 
     # ------------------------------------------------------------------ export
 
-    def export(self, map_id: str) -> MapExport:
-        """The map now: its info, its alive objects (voxels decoded to (M, 3) int32) and live predicates."""
+    def export(self, map_id: str, *, as_of: int | None = None, uncapped: bool = False) -> MapExport:
+        """The map now or as of a committed frame: its info, its alive objects (voxels decoded to (M, 3)
+        int32) and the predicates live then.
+
+        Now and capped (the default), each object is its stored working state (voxels thinned by the mapper to
+        at most ``mapping.max_voxels`` cells). ``uncapped``: its voxels are the union of every observation of it
+        and of the objects merged into it. As of frame n, each object is the mapper's state then
+        (``object_states_as_of``) with the observed voxels up to n (uncapped) and no descriptor (descriptors
+        have no history); predicates are those live after frame n, with their score now.
+
+        Raises:
+            NotFound: no such map.
+            InvalidInput: ``as_of`` is past the map's last committed frame.
+            Conflict: the map has no object versions for ``as_of`` (``object_states_as_of``).
+        """
         info = self.map_info(map_id)
-        objects = tuple(
-            ExportedObject(
-                id=o["id"],
-                first_frame=o["first_frame"],
-                last_frame=o["last_frame"],
-                n_obs=o["n_obs"],
-                centroid=tuple(o["centroid"]),
-                bbox_min=tuple(o["bbox_min"]),
-                bbox_max=tuple(o["bbox_max"]),
-                descriptor=tuple(o["descriptor"]),
-                voxels=codec.voxels_from_bytes(o["voxels"]),
-                embedding=tuple(o["embedding"]),
+        if as_of is None:
+            objects = tuple(
+                ExportedObject(
+                    id=o["id"],
+                    first_frame=o["first_frame"],
+                    last_frame=o["last_frame"],
+                    n_obs=o["n_obs"],
+                    centroid=tuple(o["centroid"]),
+                    bbox_min=tuple(o["bbox_min"]),
+                    bbox_max=tuple(o["bbox_max"]),
+                    descriptor=tuple(o["descriptor"]),
+                    voxels=codec.voxels_from_bytes(o["voxels"]),
+                    embedding=tuple(o["embedding"]),
+                )
+                for o in self._rows("api/export_objects", map_id=map_id)
             )
-            for o in self._rows("api/export_objects", map_id=map_id)
-        )
-        predicates = tuple(rows.predicate(p) for p in self._rows("api/export_predicates", map_id=map_id))
-        return MapExport(info=info, objects=objects, predicates=predicates)
+            if uncapped and info.last_frame is not None:
+                cells = {s.id: s.voxels for s in self.objects_as_of(map_id, info.last_frame)}
+                objects = tuple(dataclasses.replace(o, voxels=cells.get(o.id, o.voxels)) for o in objects)
+        else:
+            cells = {s.id: s.voxels for s in self.objects_as_of(map_id, as_of)}
+            objects = tuple(
+                ExportedObject(
+                    id=s.id,
+                    first_frame=s.first_frame,
+                    last_frame=s.last_frame,
+                    n_obs=s.n_obs,
+                    centroid=tuple(float(v) for v in s.centroid),
+                    bbox_min=tuple(float(v) for v in s.bbox_min),
+                    bbox_max=tuple(float(v) for v in s.bbox_max),
+                    descriptor=(),
+                    voxels=cells.get(s.id, np.zeros((0, 3), dtype=np.int32)),
+                    embedding=tuple(float(v) for v in s.embedding),
+                )
+                for s in self.object_states_as_of(map_id, as_of)
+            )
+        found = self._rows("api/export_predicates", map_id=map_id, as_of=as_of)
+        return MapExport(info=info, objects=objects, predicates=tuple(rows.predicate(p) for p in found))
 
     # ------------------------------------------------------------------ history
 

@@ -1,4 +1,5 @@
-"""The PLY export read back with plyfile: instance = object number, now (capped), as of a frame, uncapped."""
+"""The PLY export read back with plyfile: instance = object number, now (capped), as of a frame, uncapped; the
+JSON export now, uncapped and as of a frame."""
 
 from __future__ import annotations
 
@@ -16,8 +17,9 @@ pytestmark = pytest.mark.neo4j
 
 def _seed(driver: Any, map_id: str) -> None:
     """Frame 0: O0 (a 10-cell observation stored as 4 cells, as the mapper thins large objects) and O1;
-    frame 1: O0 seen again one cell higher (10 more cells, stored 4) and O2; frame 2: O1 merged into O0."""
-    from service.records import FrameDelta, MapSpec, Merge
+    frame 1: O0 seen again one cell higher (10 more cells, stored 4) and O2; frame 2: O1 merged into O0.
+    Predicates: O1 STANDING_ON O0 from frame 0, O2 CLOSE_BY O0 from frame 1."""
+    from service.records import FrameDelta, MapSpec, Merge, Predicate
     from service.store.writer import MapStore
 
     store = MapStore(driver)
@@ -34,6 +36,7 @@ def _seed(driver: Any, map_id: str) -> None:
             segments=(segment_of(map_id, 0, 0, seen0), segment_of(map_id, 0, 1, o1)),
             created=(seen0.id, o1.id),
             objects=(stored0, o1),
+            predicates=(Predicate(o1.id, "STANDING_ON", stored0.id, 0.9),),
             descriptions=(about(stored0, "table"), about(o1, "mug")),
         ),
     )
@@ -47,6 +50,7 @@ def _seed(driver: Any, map_id: str) -> None:
             segments=(segment_of(map_id, 1, 0, seen1), segment_of(map_id, 1, 1, o2)),
             created=(o2.id,),
             objects=(stored1, o2),
+            predicates=(Predicate(o2.id, "CLOSE_BY", stored1.id, 0.7),),
             descriptions=(about(stored1, "table"),),
         ),
     )
@@ -117,3 +121,53 @@ def test_ply_instance_is_the_object_number_now_as_of_and_uncapped(
     assert len(colours) == 1
     assert client.get(f"/maps/{map_id}/export.ply", params={"as_of": 3}).status_code == 422
     assert client.get("/maps/no-such-map/export.ply").status_code == 404
+
+
+def test_json_export_now_uncapped_and_as_of_a_frame(client: Any, driver: Any, map_id: str) -> None:
+    _seed(driver, map_id)
+
+    def export(**params: Any) -> dict[str, Any]:
+        r = client.get(f"/maps/{map_id}/export.json", params=params)
+        assert r.status_code == 200, r.text
+        return r.json()
+
+    def cells(e: dict[str, Any]) -> dict[str, int]:
+        return {o["id"].split(":")[1]: len(o["voxels"]) for o in e["objects"]}
+
+    def triples(e: dict[str, Any]) -> list[tuple[str, str, str]]:
+        return [
+            (p["subject"].split(":")[1], p["predicate"], p["object"].split(":")[1]) for p in e["predicates"]
+        ]
+
+    now = export()
+    assert (now["as_of"], now["voxels"], cells(now)) == (None, "stored", {"O0": 4, "O2": 2})
+    assert triples(now) == [("O2", "CLOSE_BY", "O0")] and all(
+        len(o["descriptor"]) == 11 for o in now["objects"]
+    )
+    full = export(uncapped="true")
+    assert (full["as_of"], full["voxels"], cells(full)) == (None, "observed", {"O0": 23, "O2": 2})
+    # As of frame 1: O1 is not merged yet, O0 is what frames 0 and 1 saw, its state the mapper's after frame 1.
+    then = export(as_of=1)
+    assert (then["as_of"], then["voxels"], cells(then)) == (1, "observed", {"O0": 20, "O1": 3, "O2": 2})
+    o0 = then["objects"][0]
+    assert o0["n_obs"] == 2 and o0["centroid"] == pytest.approx([1.0, 0.0, 0.85]) and o0["descriptor"] == []
+    assert triples(then) == [("O1", "STANDING_ON", "O0"), ("O2", "CLOSE_BY", "O0")]
+    first = export(as_of=0)
+    assert cells(first) == {"O0": 10, "O1": 3} and triples(first) == [("O1", "STANDING_ON", "O0")]
+    assert first["objects"][0]["n_obs"] == 1 and first["objects"][0]["centroid"] == pytest.approx(
+        [1.0, 0.0, 0.8]
+    )
+    # As of the last frame: the map now, with every observed voxel.
+    last = export(as_of=2)
+    assert cells(last) == cells(full) and triples(last) == triples(now)
+    for a, b in zip(last["objects"], now["objects"], strict=True):
+        assert (a["n_obs"], a["first_frame"], a["last_frame"]) == (
+            b["n_obs"],
+            b["first_frame"],
+            b["last_frame"],
+        )
+        assert a["centroid"] == pytest.approx(b["centroid"]) and a["embedding"] == pytest.approx(
+            b["embedding"]
+        )
+    assert client.get(f"/maps/{map_id}/export.json", params={"as_of": 3}).status_code == 422
+    assert client.get("/maps/no-such-map/export.json", params={"as_of": 0}).status_code == 404

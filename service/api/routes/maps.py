@@ -80,11 +80,29 @@ def get_object(object_id: ObjectIdPath, reader: ReaderDep) -> models.ObjectDetai
 
 @router.get(
     "/maps/{map_id}/export.json",
-    summary="The map now as JSON (objects with voxels, predicates)",
-    responses=_ERRORS,
+    summary="The map now or as of a frame as JSON (objects with voxels, predicates)",
+    responses={**_ERRORS, 409: {"model": models.ErrorBody, "description": "no object versions for as_of"}},
 )
-def export_json(map_id: MapIdPath, reader: ReaderDep) -> models.MapExport:
-    return views.export_public(reader.export(map_id))
+def export_json(
+    map_id: MapIdPath,
+    reader: ReaderDep,
+    as_of: Annotated[
+        int | None,
+        Query(
+            ge=0,
+            description="A committed frame index: each object as the mapper had it after that frame, with every "
+            "voxel observed by then (uncapped) and no descriptor; the predicates live then, scored as now.",
+        ),
+    ] = None,
+    uncapped: Annotated[
+        bool,
+        Query(
+            description="Every observed voxel of each object instead of the mapper's stored sample of at most "
+            "mapping.max_voxels cells (slower: read from the segments)."
+        ),
+    ] = False,
+) -> models.MapExport:
+    return views.export_public(reader.export(map_id, as_of=as_of, uncapped=uncapped), as_of, uncapped)
 
 
 @router.get(
