@@ -32,14 +32,14 @@ import numpy as np
 from service.errors import Conflict, InvalidInput, LeaseHeld, PoisonFrame
 from service.lease import WriterLease, default_owner
 from service.mapping.config import MappingConfig
-from service.mapping.eviction import StoreLoader
+from service.mapping.eviction import IdleBoxes, StoreLoader, resume_since
 from service.mapping.labels import Vocabulary, vocabulary_from_config
 from service.mapping.mapper import Mapper
 from service.pipeline.config import PRESETS
 from service.pipeline.protocols import TextEncoder
 from service.pipeline.thumbnails import BestViews
 from service.prefetch import Prefetch
-from service.records import Frame, FrameDelta, LocalGraph, MapSpec, SourceIdentity
+from service.records import Frame, FrameDelta, LocalGraph, MapSpec, MapState, SourceIdentity
 from service.retry import RetryPolicy, _transient_errors, with_retry
 from service.sources import SourceOptions
 from service.store.indexer import EmbeddingIndexer
@@ -336,10 +336,20 @@ class Worker:
     def _rehydrate(self) -> None:
         """The mapper from the stored map alone (its last committed frame)."""
         assert self._spec is not None
-        state = self._retry(lambda: self.store.load_state(self.map_id), "load_state")
+        state, idle = self._retry(self._load_state, "load_state")
         loader = StoreLoader(self.store, self.map_id)  # evicted objects come back from the store
-        self.mapper = Mapper(self._spec, self.mapping, state, vocabulary=self._vocab, loader=loader)
+        self.mapper = Mapper(
+            self._spec, self.mapping, state, vocabulary=self._vocab, loader=loader, idle=idle
+        )
         self.committed = state.last_frame
+
+    def _load_state(self) -> tuple[MapState, IdleBoxes | None]:
+        """The stored state; with eviction only the objects seen lately, and the others' boxes."""
+        since = resume_since(self.mapping, self.store.last_frame(self.map_id))
+        if since is None:
+            return self.store.load_state(self.map_id), None
+        state, ids, lo, hi = self.store.load_recent_state(self.map_id, since)
+        return state, IdleBoxes(ids, lo, hi)
 
     def step(self, frame: Frame) -> bool:
         """Perceive, map and commit one frame on this thread; returns False for a frame already in the map."""

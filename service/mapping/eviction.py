@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
@@ -45,6 +46,15 @@ REGION_M = 4.0
 _PAD_M = 1e-3
 """Slack (metres) added around a query box against rounding: a query may return more, never less."""
 _EMPTY = np.zeros(0, dtype=np.int64)
+
+
+@dataclass(frozen=True)
+class IdleBoxes:
+    """A resumed map's idle objects as the store gives them without their state: ids and stored boxes."""
+
+    ids: tuple[str, ...] = ()
+    bbox_min: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))
+    bbox_max: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))
 
 
 class RegionLoader(Protocol):
@@ -140,20 +150,22 @@ class Summaries:
                 for k in range(int(r[2]), int(r[5]) + 1):
                     yield (i, j, k)
 
-    def add(self, objs: Sequence[Obj], grid_cell: float, block: int) -> None:
-        """Record the summaries of objects leaving memory (their boxes and blocks as they are now)."""
-        if not objs:
+    def add(
+        self, seqs: np.ndarray, bmin: np.ndarray, bmax: np.ndarray, blocks: np.ndarray, grid_cell: float
+    ) -> None:
+        """Record the summaries of objects leaving memory: sequence numbers (K,), boxes (K, 3) and (K, 3) as the
+        box grid registers them, voxel-block ranges (K, 6: lowest, then highest)."""
+        if not len(seqs):
             return
-        seqs = np.array([o.seq for o in objs], dtype=np.int64)
-        rows = np.empty((len(objs), 18), dtype=np.int32)
-        for r, o in zip(rows, objs, strict=True):
-            r[:6] = cell_range(o.bmin, o.bmax, grid_cell)
-            b = geo.unpack(o.blocks) if o.blocks.size else np.zeros((1, 3), dtype=np.int32)
-            r[6:9], r[9:12] = b.min(axis=0), b.max(axis=0)
-            r[12:] = self._region_range(o.bmin, o.bmax)
-            for key in self._keys(r[12:]):
+        rows = np.empty((len(seqs), 18), dtype=np.int32)
+        rows[:, 6:12] = blocks
+        for i, seq in enumerate(np.asarray(seqs).tolist()):
+            rows[i, :6] = cell_range(bmin[i], bmax[i], grid_cell)
+            rows[i, 12:] = self._region_range(bmin[i], bmax[i])
+            for key in self._keys(rows[i, 12:]):
                 have = self._regions.get(key)
-                self._regions[key] = np.array([o.seq]) if have is None else np.append(have, o.seq)
+                self._regions[key] = np.array([seq]) if have is None else np.append(have, seq)
+        seqs = np.asarray(seqs, dtype=np.int64)
         order = np.argsort(seqs, kind="stable")
         at = np.searchsorted(self.seqs, seqs[order])
         self.seqs = np.insert(self.seqs, at, seqs[order])
@@ -313,10 +325,35 @@ class Eviction:
 
     def put(self, objs: Sequence[Obj]) -> None:
         """Keep the summaries of objects the mapper drops from memory."""
-        for o in objs:
+        if not objs:
+            return
+        blocks = np.tile(
+            np.array([0, 0, 0, -1, -1, -1], dtype=np.int64), (len(objs), 1)
+        )  # none: meets nothing
+        for i, o in enumerate(objs):
             self._used.pop(o.seq, None)
-        self.evicted.add(objs, self.grid_cell, self.block)
+            if o.blocks.size:
+                k = geo.unpack(o.blocks)
+                blocks[i] = np.concatenate([k.min(axis=0), k.max(axis=0)])
+        self.evicted.add(
+            np.array([o.seq for o in objs]),
+            np.stack([o.bmin for o in objs]),
+            np.stack([o.bmax for o in objs]),
+            blocks,
+            self.grid_cell,
+        )
         self.evictions += len(objs)
+
+    def put_boxes(self, seqs: Sequence[int], bmin: np.ndarray, bmax: np.ndarray) -> None:
+        """Summaries of objects that were never read into memory, from their stored boxes alone (a resumed map's
+        idle objects): a box is the object's cell extremes times the voxel size (``objects.set_geometry``), so
+        its cells, and their blocks, come back exactly."""
+        if not len(seqs):
+            return
+        lo = np.rint(np.asarray(bmin, np.float64) / self.vs).astype(np.int64)
+        hi = np.rint(np.asarray(bmax, np.float64) / self.vs).astype(np.int64) - 1
+        blocks = np.concatenate([lo // self.block, hi // self.block], axis=1)
+        self.evicted.add(np.asarray(seqs), np.asarray(bmin), np.asarray(bmax), blocks, self.grid_cell)
 
     def ids(self, map_id: str) -> list[str]:
         """The ids of the evicted objects."""
@@ -325,6 +362,16 @@ class Eviction:
     def forget(self, seq: int) -> None:
         """An object retired or merged away: no longer tracked."""
         self._used.pop(seq, None)
+
+
+def resume_since(config: MappingConfig, last_frame: int | None) -> int | None:
+    """With eviction, the first frame whose objects a resumed mapper reads into memory: the others are idle (and
+    past the spurious rule's grace period), so they would be evicted at once. None without eviction or for a
+    map without frames."""
+    after = config.eviction.after_frames
+    if after is None or last_frame is None:
+        return None
+    return last_frame + 1 - max(after, config.spurious.grace_frames)
 
 
 def build(

@@ -33,7 +33,7 @@ from service.ids import object_id, object_seq
 from service.mapping import geometry as geo
 from service.mapping.config import MappingConfig, RulesPredicateConfig
 from service.mapping.describe import describe
-from service.mapping.eviction import Eviction, RegionLoader
+from service.mapping.eviction import Eviction, IdleBoxes, RegionLoader
 from service.mapping.eviction import build as build_eviction
 from service.mapping.index import BoxGrid, VoxelHash
 from service.mapping.labels import Vocabulary
@@ -77,6 +77,7 @@ class Mapper:
         predicate_model: PredicateModel | None = None,
         vocabulary: Vocabulary | None = None,
         loader: RegionLoader | None = None,
+        idle: IdleBoxes | None = None,
     ) -> None:
         self.spec = spec
         self.vocabulary = vocabulary
@@ -104,6 +105,10 @@ class Mapper:
             self._load(state)
             if self._ev is not None and self._last_frame is not None:
                 self._evict(self._last_frame, force=True)
+        if idle is not None and idle.ids:  # a resumed map's objects out of view, never read in
+            if self._ev is None:
+                raise InvalidInput(f"map {spec.map_id}: idle objects given to a mapper without eviction")
+            self._ev.put_boxes([object_seq(i) for i in idle.ids], idle.bbox_min, idle.bbox_max)
 
     # ------------------------------------------------------------------ state
 

@@ -17,6 +17,7 @@ import uuid
 from collections.abc import Callable, Sequence
 from typing import TypeVar
 
+import numpy as np
 from neo4j import Driver, ManagedTransaction, Record, Session
 from neo4j.api import BookmarkManager
 
@@ -298,6 +299,36 @@ class MapStore:
             up=rows.map_up(m),
         )
 
+    def load_recent_state(
+        self, map_id: str, since: int
+    ) -> tuple[MapState, tuple[str, ...], np.ndarray, np.ndarray]:
+        """``load_state`` for a mapper with eviction (``service.mapping.eviction``): only the objects seen at or
+        after frame ``since`` and the live predicates with an end among them; of the other alive objects, their
+        ids and boxes ((K, 3) float32 lowest and highest corners) as stored.
+
+        Raises:
+            NotFound: no such map.
+        """
+        m, objs, preds, idle = self._read(lambda tx: _load_recent_state(tx, map_id, since))
+        state = MapState(
+            spec=rows.map_spec(m),
+            last_frame=m["last_frame"],
+            objects=tuple(
+                sorted((rows.object_state(r) for r in objs), key=lambda o: ObjectId.sort_key(o.id))
+            ),
+            predicates=tuple(
+                sorted(
+                    (rows.predicate(r) for r in preds),
+                    key=lambda p: (ObjectId.sort_key(p.subject), p.predicate, ObjectId.sort_key(p.object)),
+                )
+            ),
+            next_object_seq=int(m["next_object_seq"] or 0),
+            up=rows.map_up(m),
+        )
+        lo = np.array([r["bbox_min"] for r in idle], dtype=np.float32).reshape(-1, 3)
+        hi = np.array([r["bbox_max"] for r in idle], dtype=np.float32).reshape(-1, 3)
+        return state, tuple(r["id"] for r in idle), lo, hi
+
     def load_objects(self, map_id: str, ids: Sequence[str]) -> tuple[list[ObjectState], list[Predicate]]:
         """The stored working state of some alive objects (as ``load_state`` gives it) and the live predicates
         with an end among them: what the mapper's eviction reads back (``service.mapping.eviction``).
@@ -442,6 +473,23 @@ def _load_state(tx: ManagedTransaction, map_id: str) -> tuple[Record, list[Recor
         tx.run(cypher.load("store/load_state_predicates"), map_id=map_id, predicate_types=list(PREDICATES))
     )
     return m, objs, preds
+
+
+def _load_recent_state(
+    tx: ManagedTransaction, map_id: str, since: int
+) -> tuple[Record, list[Record], list[Record], list[Record]]:
+    _, m = read_spec(tx, map_id)
+    objs = list(tx.run(cypher.load("store/load_recent_objects"), map_id=map_id, since=since))
+    preds = list(
+        tx.run(
+            cypher.load("store/load_recent_predicates"),
+            map_id=map_id,
+            since=since,
+            predicate_types=list(PREDICATES),
+        )
+    )
+    idle = list(tx.run(cypher.load("store/load_idle_boxes"), map_id=map_id, since=since))
+    return m, objs, preds, idle
 
 
 def _load_objects(tx: ManagedTransaction, map_id: str, ids: list[str]) -> tuple[list[Record], list[Record]]:

@@ -11,13 +11,13 @@ from service.mapping import geometry as geo
 from service.mapping import synthetic as syn
 from service.mapping.compare import delta_diffs, state_diffs
 from service.mapping.config import EvictionConfig, MappingConfig, Stage2Config
-from service.mapping.eviction import MemoryLoader, Summaries
+from service.mapping.eviction import Eviction, IdleBoxes, MemoryLoader, Summaries, resume_since
 from service.mapping.index import cell_range
 from service.mapping.mapper import Mapper
 from service.mapping.objects import Obj, prepare
 from service.mapping.predicates import build_predicate_model
 from service.mapping.predicates.base import PredicateContext
-from service.records import LocalGraph, MapSpec
+from service.records import LocalGraph, MapSpec, MapState
 
 VS = 0.05
 D, E = 32, 16
@@ -206,6 +206,57 @@ def test_resume_with_eviction_continues_the_same_map() -> None:
     assert state_diffs(resumed.state(), plain.state()) == []
 
 
+def _split(state: MapState, since: int) -> tuple[MapState, IdleBoxes]:
+    """What ``MapStore.load_recent_state`` gives: the objects seen since ``since`` with their predicates, and
+    the ids and boxes of the others."""
+    recent = tuple(o for o in state.objects if o.last_frame >= since)
+    keep = {o.id for o in recent}
+    old = [o for o in state.objects if o.last_frame < since]
+    preds = tuple(p for p in state.predicates if p.subject in keep or p.object in keep)
+    idle = IdleBoxes(
+        tuple(o.id for o in old),
+        np.array([o.bbox_min for o in old], np.float32).reshape(-1, 3),
+        np.array([o.bbox_max for o in old], np.float32).reshape(-1, 3),
+    )
+    return MapState(state.spec, state.last_frame, recent, preds, state.next_object_seq, up=state.up), idle
+
+
+def test_resume_from_recent_objects_and_idle_boxes_continues_the_same_map() -> None:
+    """A worker with eviction resumes without reading idle objects into memory, not even once."""
+    graphs = _tour(7, 40)
+    cfg = _evicting(3)
+    plain = Mapper(_spec())
+    deltas = [plain.integrate(g) for g in graphs]
+    first = Mapper(_spec())
+    for g in graphs[:25]:
+        first.integrate(g)
+    full = first.state()
+    since = resume_since(cfg, full.last_frame)
+    assert since == 24 + 1 - 5  # the spurious rule's grace period (5) is longer than the eviction's 3 frames
+    recent, idle = _split(full, since)
+    assert 0 < len(recent.objects) < len(full.objects) and idle.ids
+    store = MemoryLoader(full)
+    resumed = Mapper(_spec(), cfg, recent, loader=store, idle=idle)
+    assert resumed.n_objects == len(full.objects) and resumed.n_in_memory <= len(recent.objects)
+    for g, d in zip(graphs[25:], deltas[25:], strict=True):
+        got = resumed.integrate(g)
+        assert delta_diffs(got, d) == []
+        store.apply(got)
+    assert state_diffs(resumed.state(), plain.state()) == []
+
+
+def test_summaries_from_stored_boxes_equal_those_of_the_objects_in_memory() -> None:
+    m = Mapper(_spec())
+    for g in _tour(3, 20):
+        m.integrate(g)
+    objs = [o for o in m._objs.values() if o.keys.size]
+    a = Eviction(3, MemoryLoader(), 1.0, m._block, VS)
+    b = Eviction(3, MemoryLoader(), 1.0, m._block, VS)
+    a.put(objs)
+    b.put_boxes([o.seq for o in objs], np.stack([o.bmin for o in objs]), np.stack([o.bmax for o in objs]))
+    assert np.array_equal(a.evicted.seqs, b.evicted.seqs) and np.array_equal(a.evicted.rows, b.evicted.rows)
+
+
 def test_eviction_needs_a_loader_and_refuses_what_reads_the_whole_map() -> None:
     with pytest.raises(InvalidInput, match="region loader"):
         Mapper(_spec(), _evicting(5))
@@ -238,8 +289,17 @@ def test_summaries_find_exactly_the_evicted_objects_whose_ranges_meet_a_query() 
     for seq in rng.permutation(300).tolist():
         lo = rng.integers(-400, 400, 3)
         objs[seq] = _obj(seq, lo, lo + rng.integers(0, 60, 3), block)
-    s.add(list(objs.values())[:200], cell, block)
-    s.add(list(objs.values())[200:], cell, block)
+    for part in (list(objs.values())[:200], list(objs.values())[200:]):
+        blocks = np.array(
+            [np.concatenate([geo.unpack(o.blocks).min(0), geo.unpack(o.blocks).max(0)]) for o in part]
+        )
+        s.add(
+            np.array([o.seq for o in part]),
+            np.stack([o.bmin for o in part]),
+            np.stack([o.bmax for o in part]),
+            blocks,
+            cell,
+        )
     gone = np.array(sorted(rng.choice(300, 100, replace=False).tolist()))
     s.remove(gone)
     alive = sorted(set(objs) - set(gone.tolist()))

@@ -3,13 +3,14 @@ holding everything makes, committed frame by frame (the worker's order)."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from service.mapping.compare import delta_diffs, state_diffs
 from service.mapping.config import EvictionConfig, MappingConfig
 from service.mapping.eviction import StoreLoader
 from service.mapping.mapper import Mapper
-from service.records import MapSpec
+from service.records import MapSpec, MapState
 from service.store.writer import MapStore
 from tests.mapping.test_eviction import _tour
 
@@ -63,3 +64,31 @@ def test_load_objects_leaves_out_retired_and_unknown_objects(store: MapStore, sp
         == []
     )
     assert store.load_objects(spec.map_id, []) == ([], [])
+
+
+def test_load_recent_state_splits_the_stored_state_at_a_frame(store: MapStore, spec: MapSpec) -> None:
+    m = Mapper(spec)
+    for g in _tour(9, 16, spec.dense_dim, spec.semantic_dim):
+        store.commit_frame(spec.map_id, m.integrate(g))
+    full = store.load_state(spec.map_id)
+    state, ids, lo, hi = store.load_recent_state(spec.map_id, 10)
+    recent = {o.id for o in full.objects if o.last_frame >= 10}
+    assert {o.id for o in state.objects} == recent and 0 < len(recent) < len(full.objects)
+    assert (
+        state_diffs(
+            state,
+            MapState(
+                spec,
+                full.last_frame,
+                tuple(o for o in full.objects if o.id in recent),
+                tuple(p for p in full.predicates if p.subject in recent or p.object in recent),
+                full.next_object_seq,
+                up=full.up,
+            ),
+        )
+        == []
+    )
+    old = {o.id: o for o in full.objects if o.id not in recent}
+    assert sorted(ids) == sorted(old) and lo.shape == hi.shape == (len(old), 3)
+    for i, oid in enumerate(ids):
+        assert np.array_equal(lo[i], old[oid].bbox_min) and np.array_equal(hi[i], old[oid].bbox_max)
