@@ -51,7 +51,7 @@ from service.mapping.objects import Prepared as _Prepared
 from service.mapping.objects import fit as _fit
 from service.mapping.objects import merge_overlap as _merge_overlap
 from service.mapping.predicates import build_predicate_model
-from service.mapping.predicates.base import PredicateContext, PredicateModel
+from service.mapping.predicates.base import PredicateContext, PredicateModel, superseded_supports
 from service.mapping.up_axis import UpTracker, object_clouds
 from service.records import (
     FrameDelta,
@@ -551,6 +551,7 @@ class Mapper:
             for k in near:
                 if frozenset((k[0], k[2])) in wanted and k not in predicted:
                     removed.add(k)
+            removed |= superseded_supports(predicted.values(), near)
             upserts = [predicted[k] for k in sorted(predicted)]
         for k in removed:
             self._live.remove(k)

@@ -147,3 +147,26 @@ def test_scores_rank_the_reliable_relations_first() -> None:
     near = got[("m:O2", "m:O3")]
     assert near.predicate == "CLOSE_BY"
     assert on_floor.score > on_table.score > near.score
+
+
+def test_a_new_support_retires_the_subjects_other_supports_and_nothing_else() -> None:
+    """One support at a time: a chair seen on a second copy of the floor stands on that one only; its other
+    relations, and supports of other subjects, stay."""
+    from service.mapping.predicates.base import superseded_supports
+    from service.records import Predicate
+
+    live = {
+        ("chair", "STANDING_ON", "floor-1"),
+        ("chair", "LYING_ON", "rug"),
+        ("chair", "CLOSE_BY", "table"),
+        ("mug", "STANDING_ON", "table"),
+        ("floor-2", "CLOSE_BY", "chair"),
+    }
+    predicted = [Predicate("chair", "STANDING_ON", "floor-2", 0.9), Predicate("cup", "CLOSE_BY", "mug", 0.5)]
+    assert superseded_supports(predicted, live) == {
+        ("chair", "STANDING_ON", "floor-1"),
+        ("chair", "LYING_ON", "rug"),
+    }
+    again = [Predicate("chair", "STANDING_ON", "floor-1", 0.9)]
+    assert superseded_supports(again, live) == {("chair", "LYING_ON", "rug")}
+    assert superseded_supports([Predicate("chair", "CLOSE_BY", "floor-2", 0.4)], live) == set()

@@ -2,11 +2,32 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Protocol, runtime_checkable
 
 from service.records import LocalGraph, ObjectState, Predicate
+
+SUPPORTS: frozenset[str] = frozenset({"STANDING_ON", "LYING_ON", "INSIDE", "SUPPORTED_BY"})
+"""The predicates that say what a subject rests on: a subject has one support at a time."""
+
+
+def superseded_supports(
+    predicted: Iterable[Predicate], live: Iterable[tuple[str, str, str]]
+) -> set[tuple[str, str, str]]:
+    """The live support predicates (keys ``(subject, predicate, object)``) that this frame's supports replace.
+
+    A subject rests on one thing at a time (the rules pick one support per subject within a frame); across
+    frames, a support predicted this frame retires the subject's live supports on *other* objects, even where
+    that pair is not evaluated this frame. Without it a chair kept a ``STANDING_ON`` to every duplicate of the
+    floor it was ever seen on, and those filled the top ranks.
+    """
+    new: dict[str, set[str]] = {}
+    for p in predicted:
+        if p.predicate in SUPPORTS:
+            new.setdefault(p.subject, set()).add(p.object)
+    return {k for k in live if k[1] in SUPPORTS and k[0] in new and k[2] not in new[k[0]]}
 
 
 @dataclass(frozen=True, eq=False)
