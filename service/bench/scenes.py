@@ -33,11 +33,12 @@ class SceneKey:
 
 
 def sequence_dir(key: SceneKey, cache: Path) -> Path:
-    """The generated sequence of ``key`` (generated on first use)."""
+    """The generated sequence of ``key`` (generated on first use, and again after an interrupted generation:
+    ``meta.json`` is the generator's last file)."""
     from service.sources.sim import generate
 
     seq = cache / key.name / "seq"
-    if not (seq / "gt" / "relations.json").is_file():
+    if not (seq / "meta.json").is_file():
         generate(seq, seed=key.seed, frames=key.frames, width=key.width, height=key.height, noise=key.noise)
     return seq
 

@@ -1,7 +1,7 @@
 """Object descriptions for agents: labels from the map's vocabulary, structural kind, gravity-aligned size.
 
 ``describe`` runs in the mapper on every alive object a frame writes (so descriptions follow the objects'
-embeddings and geometry). The geometry is the predicate rules' measure of an object (``rules._Shape``) on an
+embeddings and geometry). The geometry is the predicate rules' measure of an object (``predicates.cells.Shape``) on an
 fixed scattered sample of at most ``SAMPLE`` of its cells, in the map's up frame: ``size`` is the trimmed
 gravity-aligned box's long and short horizontal side and its height, ``bottom`` and ``top`` its extent along
 the up axis. The kind uses the predicate rules' thresholds
@@ -79,7 +79,7 @@ def _boxes(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(K, 3) sides (long, short, vertical), (K,) bottom and (K,) top of the objects' up-frame boxes, metres.
 
-    The predicate rules' measure (``rules._Shape``) on a sample, for all objects at once: yaw from the
+    The predicate rules' measure (``predicates.cells.Shape``) on a sample, for all objects at once: yaw from the
     principal horizontal axis, extents between the 2nd and 98th percentiles (nearest rank) along each axis (all
     cells below 100), so a few stray cells (flying pixels, a fragment merged in) do not make a wall thick.
 
