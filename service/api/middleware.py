@@ -102,7 +102,9 @@ class KeyBeforeBody:
 
 
 def install_timing(app: FastAPI) -> None:
-    """Observe every request's latency by method, route template and status in the app's metrics."""
+    """Observe every request's latency by method, route template and status in the app's metrics, and tell
+    the client in a ``Server-Timing: app;dur=MS`` header (W3C Server Timing: the server's own share of the
+    request, without the network or the client's queue)."""
 
     @app.middleware("http")
     async def _timing(request: Request, call_next: Callable[[Request], Any]) -> Any:
@@ -110,5 +112,7 @@ def install_timing(app: FastAPI) -> None:
         response = await call_next(request)
         route = request.scope.get("route")
         path = getattr(route, "path", "unmatched")
-        app.state.metrics.observe(request.method, path, response.status_code, time.perf_counter() - start)
+        seconds = time.perf_counter() - start
+        app.state.metrics.observe(request.method, path, response.status_code, seconds)
+        response.headers["Server-Timing"] = f"app;dur={seconds * 1e3:.1f}"
         return response

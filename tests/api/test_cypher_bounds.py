@@ -193,10 +193,11 @@ def test_health_answers_while_hostile_queries_hold_every_cypher_slot(driver, tmp
 
     timeout_s = 1.0
 
-    def hostile(c: Any) -> tuple[int, float]:
+    def hostile(c: Any) -> tuple[int, float, float]:
         t0 = time.monotonic()
-        status = c.post("/cypher", json={"query": RUNAWAY_QUERY}).status_code
-        return status, time.monotonic() - t0
+        r = c.post("/cypher", json={"query": RUNAWAY_QUERY})
+        server_s = float(r.headers["Server-Timing"].removeprefix("app;dur=")) / 1e3
+        return r.status_code, server_s, time.monotonic() - t0
 
     app = _app(driver, tmp_path, cypher_timeout_s=timeout_s, cypher_concurrency=3)
     with TestClient(app) as c, ThreadPoolExecutor(45) as pool:
@@ -209,10 +210,13 @@ def test_health_answers_while_hostile_queries_hold_every_cypher_slot(driver, tmp
             health_times.append(time.monotonic() - t0)
         assert c.get("/maps").status_code == 200
         answers = [f.result() for f in futures]
-    statuses = [status for status, _ in answers]
+    statuses = [status for status, _, _ in answers]
     assert max(health_times) < 1.0
     assert sorted(set(statuses)) == [429, 504]
-    assert max(elapsed for _, elapsed in answers) < timeout_s + 1.0
+    # The bound is the server's (its Server-Timing header): 45 client threads in this same process add their own
+    # queueing on a loaded machine, which the client-side figure bounds only loosely.
+    assert max(server_s for _, server_s, _ in answers) < timeout_s + 1.0
+    assert max(client_s for _, _, client_s in answers) < timeout_s + 5.0
 
 
 def test_out_of_range_parameter_on_a_remembered_query_is_400(client) -> None:
