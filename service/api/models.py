@@ -50,6 +50,16 @@ class MapPublic(BaseModel):
     n_objects: int | None = None
     semantic_dim: int | None = None
     voxel_size: float | None = Field(default=None, description="metres")
+    up: list[float] | None = Field(
+        default=None,
+        description="the map's up axis (against gravity), a unit vector in the world frame; the predicates measure "
+        "heights along it; null before the first frame",
+    )
+    up_source: Literal["given", "estimated"] | None = Field(
+        default=None,
+        description="given: configured or the source's known up; estimated: the dominant horizontal plane "
+        "(mapping.up = auto)",
+    )
 
 
 class MapsPublic(BaseModel):

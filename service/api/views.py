@@ -30,6 +30,8 @@ def map_public(info: MapInfo) -> models.MapPublic:
         voxel_size=spec.voxel_size,
         last_frame=info.last_frame,
         n_objects=info.n_objects,
+        up=None if info.up is None else list(info.up.axis),
+        up_source=None if info.up is None else info.up.source,
     )
 
 
@@ -43,6 +45,8 @@ def maps_public(maps: list[MapSummary]) -> models.MapsPublic:
             voxel_size=m.voxel_size,
             last_frame=m.last_frame,
             n_objects=m.n_objects,
+            up=None if m.up is None else list(m.up.axis),
+            up_source=None if m.up is None else m.up.source,
         )
         for m in maps
     ]

@@ -14,7 +14,7 @@ from typing import Any, Literal
 import numpy as np
 from jaxtyping import Float, Int
 
-from service.records import MapSpec, Merge, ObjectDescription, Predicate
+from service.records import MapSpec, MapUp, Merge, ObjectDescription, Predicate
 
 
 @dataclass(frozen=True)
@@ -70,6 +70,7 @@ class MapSummary:
     """Objects alive now (not merged into another)."""
     semantic_dim: int | None = None
     voxel_size: float | None = None
+    up: MapUp | None = None
 
 
 @dataclass(frozen=True)
@@ -190,6 +191,8 @@ class MapInfo:
     last_frame: int | None
     n_objects: int
     """Objects alive now."""
+    up: MapUp | None = None
+    """The map's up axis (none before a frame set it)."""
 
 
 @dataclass(frozen=True)

@@ -156,6 +156,7 @@ class MapReader:
                 n_objects=int(r["n_objects"]),
                 semantic_dim=r["semantic_dim"],
                 voxel_size=r["voxel_size"],
+                up=rows.map_up(r),
             )
             for r in self._rows("store/list_maps")
         ]
@@ -166,13 +167,12 @@ class MapReader:
         return [r["encoder"] for r in self._rows("api/map_encoders")]
 
     def map_info(self, map_id: str) -> MapInfo:
-        """A map's spec, last frame and number of alive objects. Raises NotFound."""
-        spec = self.get_map(map_id)
+        """A map's spec, up axis, last frame and number of alive objects. Raises NotFound."""
+        spec, rec = self._read(lambda tx: read_spec(tx, map_id))
         found = self._rows("api/map_summary", map_id=map_id)
         summary = found[0] if found else {}
-        return MapInfo(
-            spec=spec, last_frame=summary.get("last_frame"), n_objects=int(summary.get("n_objects", 0))
-        )
+        n = int(summary.get("n_objects", 0))
+        return MapInfo(spec=spec, last_frame=summary.get("last_frame"), n_objects=n, up=rows.map_up(rec))
 
     # ------------------------------------------------------------------ objects
 

@@ -61,3 +61,21 @@ def test_a_mapper_resumed_from_the_store_continues_the_estimate(store, spec: Map
     for g, d in zip(graphs[k + 1 :], deltas[k + 1 :], strict=True):
         assert delta_diffs(resumed.integrate(g), d) == []
     assert np.allclose(resumed.up, straight.up)
+
+
+def test_get_map_shows_the_stored_axis_and_how_it_was_obtained(store, spec, driver) -> None:
+    from service.api.views import map_public, maps_public
+    from service.store.reader import MapReader
+
+    gen = SyntheticMap(spec, seed=5, segments_per_frame=3, new_per_frame=2, voxels_per_object=30)
+    store.commit_frame(spec.map_id, gen.next_delta())
+    with driver.session() as session:
+        before = map_public(MapReader(session).map_info(spec.map_id))
+    assert (before.up, before.up_source, before.last_frame) == (None, None, 0)
+    store.commit_frame(spec.map_id, replace(gen.next_delta(), up=MapUp((0.0, -1.0, 0.0), "estimated", 1)))
+    with driver.session() as session:
+        shown = map_public(MapReader(session).map_info(spec.map_id))
+        listed = maps_public(MapReader(session).list_maps()).maps
+    assert next(m for m in listed if m.map_id == spec.map_id) == shown
+    assert (shown.up, shown.up_source, shown.last_frame) == ([0.0, -1.0, 0.0], "estimated", 1)
+    assert shown.model_dump(mode="json")["up"] == [0.0, -1.0, 0.0]
