@@ -18,6 +18,10 @@ from typing import Annotated, Any
 
 import typer
 
+API_START_S = 180.0
+"""How long the demo waits for its API to answer /ready (loading PyTorch and MiniLM on a busy 2-core machine
+can take over a minute)."""
+
 
 def demo(
     seed: Annotated[int, typer.Option(help="Scene seed of the generated sequence.")] = 7,
@@ -99,7 +103,7 @@ def _start_api(port: int) -> subprocess.Popen[bytes]:
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
     )
-    deadline = time.monotonic() + 90
+    deadline = time.monotonic() + API_START_S
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
@@ -111,7 +115,7 @@ def _start_api(port: int) -> subprocess.Popen[bytes]:
             pass
         time.sleep(0.5)
     proc.terminate()
-    raise SystemExit(f"the API did not become ready on port {port} within 90 s")
+    raise SystemExit(f"the API did not become ready on port {port} within {API_START_S:.0f} s")
 
 
 def _show(title: str, curl: str, lines: list[str]) -> None:

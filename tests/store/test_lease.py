@@ -25,9 +25,12 @@ def test_second_writer_is_refused_while_the_lease_is_live(store, spec) -> None:
 
 def test_expired_lease_is_taken_over_and_the_old_writer_is_fenced(store, spec) -> None:
     gen = SyntheticMap(spec, seed=1, segments_per_frame=4, new_per_frame=2, voxels_per_object=20)
-    store.acquire_lease(spec.map_id, "worker-a", ttl_s=0.2)
+    store.acquire_lease(spec.map_id, "worker-a", ttl_s=30)
     assert store.commit_frame(spec.map_id, gen.next_delta(), lease_owner="worker-a").applied
-    time.sleep(0.35)
+    # Shortened only after the commit, so that a slow commit on a loaded machine cannot outlive it; the expiry is
+    # the server's clock at the renewal plus 0.1 s, so any delay before the next commit only makes it more expired.
+    store.renew_lease(spec.map_id, "worker-a", ttl_s=0.1)
+    time.sleep(0.3)
     with pytest.raises(LeaseHeld, match="no live lease"):
         store.commit_frame(spec.map_id, gen.next_delta(), lease_owner="worker-a")
     gen.next_frame -= 1  # that delta was refused; the next one reuses its index

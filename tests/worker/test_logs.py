@@ -102,7 +102,7 @@ def test_start_progress_lease_wait_and_summary_on_sigterm(
     assert first.exit_code == 0, first.output
     assert first.stderr == ""
     store = MapStore(driver)
-    store.acquire_lease(map_id, "other-writer", 1.5)
+    store.acquire_lease(map_id, "other-writer", 4.0)  # outlives the worker's start on a loaded machine
     # SIGTERM lands while frame 4 is perceived: a frame boundary only for the serial worker (pipelined, frame 4
     # is perceived while frame 2 or 3 commits; tests/worker/test_pipelined.py stops that one mid-run).
     out = _map(
