@@ -13,6 +13,7 @@ never torch: torch stays inside the pipeline's model code. Conventions used ever
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from jaxtyping import Bool, Float, Int, UInt8
@@ -279,8 +280,10 @@ PREDICATES: tuple[str, ...] = (
 """The closed set of predicate relationship types the graph may hold."""
 
 
-UP_SOURCES: tuple[str, ...] = ("given", "estimated")
+UpSource = Literal["given", "estimated"]
 """How a map's up axis was obtained (``MapUp.source``, ``:Map.up_source``)."""
+
+UP_SOURCES: tuple[UpSource, ...] = ("given", "estimated")
 
 
 @dataclass(frozen=True)
@@ -289,7 +292,7 @@ class MapUp:
 
     axis: tuple[float, float, float]
     """Unit vector in the world frame."""
-    source: str
+    source: UpSource
     """``given`` (configured, or the source's known up) or ``estimated`` (``mapping.up = "auto"``: the dominant
     horizontal plane, or the first camera's up until one is seen)."""
     frame_idx: int

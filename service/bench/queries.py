@@ -188,10 +188,11 @@ def main(
 
     torch.set_num_threads(threads or 1)
     _, labels = load_labels(labels_path)
-    # The labels' own source options (the colour camera of an unregistered sequence), then the caller's.
-    source_options = {**label_source_options(labels_path), **(source_options or {})}
-    frames = list(open_source(source, **source_options))
-    _check_labels(frames, labels, source_options)
+    # The labels' own source options (the colour camera of an unregistered sequence), then the caller's: the
+    # reader's own options (open_source checks their types and names).
+    opts: dict[str, Any] = {**label_source_options(labels_path), **(source_options or {})}
+    frames = list(open_source(source, **opts))
+    _check_labels(frames, labels, opts)
     figures: dict[str, Any] = {
         "source": source,
         "labels": str(labels_path),
@@ -199,7 +200,7 @@ def main(
         "frames": len(frames),
         "up": list(up) if up else None,
         "set": assignments or [],
-        "source_options": {k: list(v) if isinstance(v, tuple) else v for k, v in source_options.items()},
+        "source_options": {k: list(v) if isinstance(v, tuple) else v for k, v in opts.items()},
     }
     runs: dict[str, dict[str, Any]] = {}
     rows = []

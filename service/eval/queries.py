@@ -99,9 +99,14 @@ def colour_camera(options: dict[str, object]) -> tuple[np.ndarray, float] | None
     ci = options.get("color_intrinsics")
     if ci is None:
         return None
-    fx, fy, cx, cy = (float(v) for v in ci)  # type: ignore[union-attr]
+    if not isinstance(ci, (list, tuple)) or len(ci) != 4:
+        raise InvalidInput(f"color_intrinsics must be [fx, fy, cx, cy], got {ci!r}")
+    fx, fy, cx, cy = (float(v) for v in ci)
     K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-    return K, float(options.get("color_baseline", 0.0))  # type: ignore[arg-type]
+    baseline = options.get("color_baseline", 0.0)
+    if not isinstance(baseline, (int, float)):
+        raise InvalidInput(f"color_baseline must be a number of metres, got {baseline!r}")
+    return K, float(baseline)
 
 
 def load_labels(path: Path) -> tuple[str, list[LabelledObject]]:

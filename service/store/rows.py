@@ -24,6 +24,7 @@ from service.records import (
     ObjectState,
     Predicate,
     SegmentRecord,
+    UpSource,
 )
 from service.store import codec
 from service.store.models import ObjectSnapshot, ObjectSummary
@@ -193,7 +194,8 @@ def map_up(r: Rec) -> MapUp | None:
     if r["up"] is None:
         return None
     ax = [float(v) for v in r["up"]]
-    return MapUp((ax[0], ax[1], ax[2]), str(r["up_source"]), int(r["up_frame"]))
+    source: UpSource = "given" if r["up_source"] == "given" else "estimated"  # the two values a commit writes
+    return MapUp((ax[0], ax[1], ax[2]), source, int(r["up_frame"]))
 
 
 def object_state(r: Rec) -> ObjectState:

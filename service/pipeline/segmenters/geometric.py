@@ -216,7 +216,7 @@ class GeometricSegmenter:
         # Label 0 is the edge set; re-index kept components as 1..K.
         remap = np.zeros(n, dtype=np.int32)
         remap[keep] = np.arange(1, int(keep.sum()) + 1, dtype=np.int32)
-        lab = remap[comp]
+        lab = remap[np.asarray(comp, dtype=np.int32)]
         return _grow(lab, smooth, valid, cfg.grow_steps, cfg.depth_abs, cfg.depth_rel)
 
 
@@ -237,7 +237,7 @@ def _colour_edges(rgb: np.ndarray, cfg: GeometricConfig) -> Bool[np.ndarray, "h 
         n, comp, stats, _ = cv2.connectedComponentsWithStats(colour.astype(np.uint8), connectivity=8)
         long = np.zeros(n, bool)
         long[1:] = stats[1:, cv2.CC_STAT_AREA] >= cfg.colour_min_length
-        colour = long[comp]
+        colour = long[np.asarray(comp, dtype=np.int32)]
     return colour
 
 

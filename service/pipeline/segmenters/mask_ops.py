@@ -73,7 +73,7 @@ def main_pieces(mask: Bool[np.ndarray, "H W"], keep_ratio: float) -> Bool[np.nda
     area = stats[1:, cv2.CC_STAT_AREA]
     keep = np.zeros(n, bool)
     keep[1:] = area >= keep_ratio * area.max()
-    return keep[lab]
+    return keep[np.asarray(lab, dtype=np.int32)]
 
 
 def partition(masks: Bool[np.ndarray, "N H W"], min_fraction: float) -> tuple[np.ndarray, np.ndarray]:
