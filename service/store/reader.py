@@ -23,10 +23,11 @@ from neo4j import ManagedTransaction, Record, Session
 
 import cypher
 from service.errors import Conflict, InvalidInput, NotFound
-from service.ids import FrameUid, ObjectId, SegmentId
-from service.records import PREDICATES, MapSpec, Merge, Predicate
+from service.ids import ObjectId
+from service.records import MapSpec
 from service.store import codec, rows
 from service.store.cypher_guard import CypherResult, run_read
+from service.store.history import lineage_of, read_frame_changes
 from service.store.models import (
     ExportedObject,
     FrameChanges,
@@ -34,15 +35,12 @@ from service.store.models import (
     MapExport,
     MapInfo,
     MapSummary,
-    MergeEvent,
     ObjectDetail,
     ObjectEmbeddings,
     ObjectPage,
     ObjectQuery,
     ObjectSnapshot,
     ObjectSummary,
-    Observation,
-    SegmentRef,
     TextHits,
 )
 
@@ -472,7 +470,7 @@ class MapReader:
     def frame_changes(self, map_id: str, frame_idx: int) -> FrameChanges:
         """What frame ``frame_idx`` of the map changed. Raises NotFound (no such map, or frame not committed)."""
         self.get_map(map_id)
-        return self._read(lambda tx: _frame_changes(tx, map_id, frame_idx))
+        return self._read(lambda tx: read_frame_changes(tx, map_id, frame_idx))
 
     def lineage(self, object_id: str) -> Lineage:
         """An object's observations per frame (its own and those of objects merged into it) and its merges.
@@ -483,7 +481,7 @@ class MapReader:
         rec = self._read(lambda tx: tx.run(cypher.load("store/lineage"), object_id=object_id).single())
         if rec is None:
             raise NotFound(f"no object with id {object_id!r}")
-        return _lineage(object_id, rec)
+        return lineage_of(object_id, rec)
 
     # ------------------------------------------------------------------ agents and operations
 
@@ -534,65 +532,3 @@ def _scored_summaries(found: list[dict[str, Any]]) -> tuple[tuple[ObjectSummary,
 
 def _no_embeddings() -> Float[np.ndarray, "0 0"]:
     return np.zeros((0, 0), dtype=np.float32)
-
-
-def _frame_changes(tx: ManagedTransaction, map_id: str, frame_idx: int) -> FrameChanges:
-    uid = str(FrameUid(map_id, frame_idx))
-    info = tx.run(cypher.load("store/frame_info"), frame_uid=uid).single()
-    if info is None:
-        raise NotFound(f"map {map_id} has no committed frame {frame_idx}")
-    segs = tx.run(cypher.load("store/frame_segments"), map_id=map_id, frame_idx=frame_idx)
-    segments = sorted(
-        (SegmentRef(r["segment_id"], r["frame_idx"], r["object_id"]) for r in segs),
-        key=lambda s: SegmentId.sort_key(s.segment_id),
-    )
-    merges = [
-        Merge(r["absorbed"], r["into"]) for r in tx.run(cypher.load("store/frame_merges"), frame_uid=uid)
-    ]
-    added: list[Predicate] = []
-    retired: list[tuple[str, str, str]] = []
-    found = tx.run(
-        cypher.load("store/frame_predicates"),
-        map_id=map_id,
-        frame_idx=frame_idx,
-        predicate_types=list(PREDICATES),
-    )
-    for r in found:
-        if r["added"]:
-            added.append(rows.predicate(r))
-        if r["retired"]:
-            retired.append((r["subject"], r["predicate"], r["object"]))
-    return FrameChanges(
-        frame_idx=frame_idx,
-        created=tuple(info["created"] or ()),
-        updated=tuple(info["updated"] or ()),
-        merged=tuple(merges),
-        predicates_added=tuple(sorted(added, key=lambda p: (p.subject, p.predicate, p.object))),
-        predicates_retired=tuple(sorted(retired)),
-        segments=tuple(segments),
-    )
-
-
-def _lineage(object_id: str, rec: Record) -> Lineage:
-    obs = sorted(
-        (Observation(frame_idx=int(f), segment_id=s, via=v) for f, s, v in rec["observations"]),
-        key=lambda o: (o.frame_idx, SegmentId.sort_key(o.segment_id)),
-    )
-    absorbed = sorted(
-        (MergeEvent(absorbed=a, into=b, frame=int(f)) for a, b, f in rec["absorbed"]),
-        key=lambda m: (m.frame, ObjectId.sort_key(m.absorbed)),
-    )
-    merged_into = (
-        MergeEvent(absorbed=object_id, into=rec["merged_into"], frame=int(rec["merged_frame"]))
-        if rec["merged_into"] is not None
-        else None
-    )
-    return Lineage(
-        object_id=object_id,
-        map_id=rec["map_id"],
-        first_frame=rec["first_frame"],
-        retired_frame=rec["retired_frame"],
-        observations=tuple(obs),
-        absorbed=tuple(absorbed),
-        merged_into=merged_into,
-    )
