@@ -101,7 +101,7 @@ def run(
 
     probe_before = speed_probe_s()
     pipeline = build_pipeline(preset)
-    mapping = load_mapping_config(None)
+    mapping = load_mapping_config(None, preset)
     with tempfile.TemporaryDirectory(prefix="ssg-bench-worker-") as tmp:
         used, seq = _frames(source, frames, size, Path(tmp))
     pipeline.process(seq[0])  # warm-up: lazy model loads, first-call allocations

@@ -41,7 +41,7 @@ def demo(
 ) -> None:
     """Generate a sequence, map it into Neo4j, evaluate it, and query it through the API."""
     from service.config import get_settings
-    from service.mapping.config import MappingConfig
+    from service.mapping.config import preset_mapping
     from service.runtime import Runtime
     from service.sources import sim
     from service.worker import Worker, WorkerOptions, build_pipeline, open_frames
@@ -63,7 +63,9 @@ def demo(
         typer.echo(
             f"[2/4] mapping it into map {map_id!r} with the {preset} preset (one transaction per frame)"
         )
-        worker = Worker(store, map_id, build_pipeline(preset), MappingConfig(), WorkerOptions(progress=True))
+        worker = Worker(
+            store, map_id, build_pipeline(preset), preset_mapping(preset), WorkerOptions(progress=True)
+        )
         report = worker.run(open_frames(f"sim:{seq}"))
         typer.echo("      " + report.summary())
         typer.echo("[3/4] scoring the map against the ground truth")

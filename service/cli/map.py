@@ -131,7 +131,7 @@ def _run(
     from service.mapping.up_axis import resolve_up
     from service.worker import RetryPolicy, Worker, WorkerReport, build_pipeline, open_frames
 
-    mapping = load_mapping_config(config)
+    mapping = load_mapping_config(config, preset)
     source_frames = open_frames(source, follow=follow, options=source_options)
     # mapping.up unset: the source's up (a generated sequence's own, auto for TUM, +z otherwise).
     mapping = mapping.model_copy(update={"up": resolve_up(mapping.up, source_frames)})

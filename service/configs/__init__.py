@@ -37,10 +37,11 @@ def example_path(preset: str) -> Path:
 
 
 def render(preset: str) -> str:
-    """The text of ``preset``'s example config, from ``service.pipeline.config.preset`` and ``MappingConfig``."""
+    """The text of ``preset``'s example config, from ``service.pipeline.config.preset`` and
+    ``service.mapping.config.preset_mapping``."""
     import tomlkit
 
-    from service.mapping.config import MappingConfig
+    from service.mapping.config import preset_mapping
     from service.pipeline.config import preset as pipeline_preset
 
     doc = tomlkit.document()
@@ -54,5 +55,5 @@ def render(preset: str) -> str:
         doc.add(tomlkit.comment(line))
     doc.add(tomlkit.nl())
     doc["pipeline"] = pipeline_preset(preset).model_dump(mode="json", exclude_none=True)
-    doc["mapping"] = MappingConfig().model_dump(mode="json", exclude_none=True)
+    doc["mapping"] = preset_mapping(preset).model_dump(mode="json", exclude_none=True)
     return tomlkit.dumps(doc)

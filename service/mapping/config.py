@@ -175,9 +175,10 @@ class GnnPredicateConfig(_Strict):
     """The paper's heterogeneous GraphSAGE predicate network (Section 4), from a trained checkpoint."""
 
     type: Literal["gnn"] = "gnn"
-    checkpoint: Path = Path(__file__).resolve().parent / "predicates" / "weights" / "ipp_gnn.safetensors"
-    """A ``.safetensors`` file written by ``service.mapping.predicates.gnn.save_checkpoint``; default: the
-    checkpoint trained by ``ssg train predicates`` that ships in the package (its README has the command)."""
+    checkpoint: Path | None = None
+    """A ``.safetensors`` file written by ``service.mapping.predicates.gnn.save_checkpoint``; ``None`` (the
+    default): the checkpoint trained by ``ssg train predicates`` that ships in the package
+    (``service/mapping/predicates/weights/``, its README has the command)."""
     threshold: float = Field(default=0.5, ge=0.0, le=1.0)
     """Sigmoid probability above which a label is emitted (multilabel: an edge may get none)."""
     glove_dir: Path | None = None
@@ -251,21 +252,53 @@ def read_config_file(path: Path) -> dict[str, Any]:
     return raw
 
 
-def load_mapping_config(path: Path | None) -> MappingConfig:
-    """Read the mapping config from a TOML, JSON or YAML file; ``None`` gives the defaults.
+PRESET_MAPPING: dict[str, dict[str, Any]] = {
+    "offline": {"predicates": {"type": "gnn"}},
+}
+"""Mapping defaults of a perception preset, where they differ from ``MappingConfig()``'s. The ``offline`` preset
+predicts with the IPP network: on the held-out scenes (``ssg bench predicates``, seeds 31, 37, 41, noise 1) it
+recalls more than the rules from that preset's fragments (mR@50 0.318 against 0.227, R@50 0.340 against
+0.288), while on ground-truth segments (``oracle``) the rules do better (R@50 0.566 against 0.425), so the other
+presets keep them (the README's Predicates section has the table)."""
+
+
+def preset_mapping(preset: str | None) -> MappingConfig:
+    """The mapping defaults of a perception preset (``MappingConfig()`` for one without its own)."""
+    return MappingConfig.model_validate(PRESET_MAPPING.get(preset or "", {}))
+
+
+def _merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` on top of ``base``, key by key into nested tables; a table that names another ``type`` (another
+    predicate model) replaces the base's instead of mixing the two models' keys."""
+    out = dict(base)
+    for key, value in over.items():
+        old = out.get(key)
+        same_type = not (isinstance(old, dict) and isinstance(value, dict) and "type" in value) or (
+            value.get("type") == old.get("type")
+        )
+        if isinstance(old, dict) and isinstance(value, dict) and same_type:
+            out[key] = _merged(old, value)
+        else:
+            out[key] = value
+    return out
+
+
+def load_mapping_config(path: Path | None, preset: str | None = None) -> MappingConfig:
+    """Read the mapping config from a TOML, JSON or YAML file over the preset's mapping defaults
+    (``preset_mapping``); ``None`` gives those defaults.
 
     A worker config holds it under a ``mapping`` key (beside ``pipeline``); a file with neither key is taken
-    as the mapping config itself.
+    as the mapping config itself. A key the file sets wins over the preset's.
 
     Raises:
         InvalidInput: the file is missing, unparsable, or has unknown or invalid keys.
     """
     if path is None:
-        return MappingConfig()
+        return preset_mapping(preset)
     raw = read_config_file(path)
     if "mapping" in raw or "pipeline" in raw:
         raw = raw.get("mapping") or {}
     try:
-        return MappingConfig.model_validate(raw)
+        return MappingConfig.model_validate(_merged(PRESET_MAPPING.get(preset or "", {}), raw))
     except ValidationError as exc:
         raise InvalidInput(f"mapping config {path} is invalid: {exc}") from exc

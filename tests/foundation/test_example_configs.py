@@ -9,7 +9,7 @@ import pytest
 
 from service.configs import example_path, render
 from service.errors import InvalidInput
-from service.mapping.config import MappingConfig, load_mapping_config, read_config_file
+from service.mapping.config import load_mapping_config, preset_mapping, read_config_file
 from service.pipeline.config import PRESETS, PipelineConfig, preset
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -22,7 +22,8 @@ def test_example_config_loads_validates_and_is_the_preset(name: str) -> None:
     raw = read_config_file(path)
     assert set(raw) == {"pipeline", "mapping"}
     assert PipelineConfig.parse(raw["pipeline"], where=str(path)) == preset(name)
-    assert load_mapping_config(path) == MappingConfig()
+    assert load_mapping_config(path) == preset_mapping(name)
+    assert load_mapping_config(path, name) == preset_mapping(name)  # the file over its own preset: the same
     assert path.read_text(encoding="utf-8") == render(name), f"{path} is stale: run python -m service.configs"
 
 

@@ -60,3 +60,29 @@ def test_bridge_guard_is_a_count_or_off(tmp_path: Path) -> None:
     zero.write_text('{"stage2": {"bridge_min_obs": 0}}')
     with pytest.raises(InvalidInput, match="bridge_min_obs"):
         load_mapping_config(zero)
+
+
+def test_preset_mapping_defaults_and_a_file_over_them(tmp_path: Path) -> None:
+    from service.mapping.config import RulesPredicateConfig, preset_mapping
+    from service.mapping.predicates.gnn import default_checkpoint
+
+    # The offline preset predicts with the packaged IPP network; the others (and no preset) with the rules.
+    offline = preset_mapping("offline")
+    assert isinstance(offline.predicates, GnnPredicateConfig) and offline.predicates.checkpoint is None
+    assert default_checkpoint().is_file() and default_checkpoint().name == "ipp_gnn.safetensors"
+    for name in ("oracle", "mobilesam", "paper", None):
+        assert isinstance(preset_mapping(name).predicates, RulesPredicateConfig), name
+    assert load_mapping_config(None, "offline") == offline
+    # A file's keys win; a key of the same model is merged into the preset's, another type replaces it.
+    same = tmp_path / "same.toml"
+    same.write_text("[mapping]\nmax_voxels = 900\n[mapping.predicates]\nthreshold = 0.4\n")
+    cfg = load_mapping_config(same, "offline")
+    assert cfg.max_voxels == 900
+    assert isinstance(cfg.predicates, GnnPredicateConfig) and cfg.predicates.threshold == 0.4
+    other = tmp_path / "other.toml"
+    other.write_text('[mapping.predicates]\ntype = "rules"\nclose_by_m = 0.15\n')
+    rules = load_mapping_config(other, "offline").predicates
+    assert isinstance(rules, RulesPredicateConfig) and rules.close_by_m == 0.15
+    # Without a preset, a predicates table that names no model is refused, as before.
+    with pytest.raises(InvalidInput, match="predicates"):
+        load_mapping_config(same)

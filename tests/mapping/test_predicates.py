@@ -474,8 +474,9 @@ def test_gnn_config_defaults_to_the_packaged_checkpoint() -> None:
     from service.mapping.predicates.gnn import PACKAGED_CHECKPOINT, default_checkpoint
 
     cfg = MappingConfig.model_validate({"predicates": {"type": "gnn"}})
-    assert cfg.predicates.checkpoint == default_checkpoint()
+    assert cfg.predicates.checkpoint is None  # the packaged one, so a written config names no machine's path
     assert default_checkpoint().name == PACKAGED_CHECKPOINT and default_checkpoint().parent.name == "weights"
+    assert build_predicate_model(cfg.predicates).model.arch.predicates == PREDICATES
 
 
 def test_packaged_checkpoint_loads_with_its_training_record() -> None:
@@ -486,5 +487,5 @@ def test_packaged_checkpoint_loads_with_its_training_record() -> None:
     model = load_checkpoint(path)
     assert model.arch.predicates == PREDICATES
     meta = checkpoint_metadata(path)
-    assert meta["training"]["seed"] == 0 and meta["training"]["scenes"] == 6
+    assert meta["training"]["seed"] == 0 and meta["training"]["scenes"] == 16
     assert 0.0 < meta["validation"]["mean_recall"] <= 1.0

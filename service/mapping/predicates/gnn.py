@@ -48,8 +48,8 @@ PACKAGED_CHECKPOINT = "ipp_gnn.safetensors"
 
 
 def default_checkpoint() -> Path:
-    """The packaged checkpoint's path (``GnnPredicateConfig``'s default)."""
-    return GnnPredicateConfig().checkpoint
+    """The packaged checkpoint's path (what ``GnnPredicateConfig(checkpoint=None)`` loads)."""
+    return Path(__file__).resolve().parent / "weights" / PACKAGED_CHECKPOINT
 
 
 @dataclass(frozen=True)
@@ -487,7 +487,7 @@ class GnnPredicateModel:
     @classmethod
     def from_config(cls, config: GnnPredicateConfig) -> GnnPredicateModel:
         """Load the checkpoint and the GloVe label vectors named by the config (offline)."""
-        model = load_checkpoint(config.checkpoint).to(config.device)
+        model = load_checkpoint(config.checkpoint or default_checkpoint()).to(config.device)
         return cls(model, config, label_embeddings(PREDICATES, config.glove_dir))
 
     @torch.no_grad()
