@@ -22,6 +22,15 @@ MAX_ZONE = 1024
 KX, KY = 1 << 42, 1 << 21
 """Key increments of one cell along x and y (``geometry.pack_raw``: 21 bits per axis, z lowest)."""
 OFF, MASK = 1 << 20, (1 << 21) - 1
+LOW = (1 << 42) - 1
+"""The y and z bits of a key."""
+_PACK, _PACK0 = np.array([KX, KY, 1], np.int64), OFF * (KX + KY + 1)
+
+
+Columns = tuple[np.ndarray, np.ndarray, np.ndarray]
+"""The x, y and z of cells as int64 arrays (``columns``)."""
+Box = tuple[tuple[int, int, int], tuple[int, int, int]]
+"""A cell box: its lowest and highest cell, inclusive."""
 
 
 def up_rotation(up: tuple[float, float, float] | np.ndarray) -> np.ndarray | None:
@@ -76,8 +85,12 @@ class Shape:
     keys, robust extents, footprint axis and class (module docstring). Computed once per object state."""
 
     __slots__ = (
+        "_bottom",
+        "_cells",
+        "_lowest",
         "axis",
-        "bottom",
+        "band_top",
+        "cbox",
         "centre",
         "cmax",
         "cmin",
@@ -106,34 +119,46 @@ class Shape:
         if rot is not None:
             # Re-voxelized in the up frame: the contact tests run on cells along the up axis.
             cells = np.floor((cells + 0.5) @ rot.T).astype(np.int64)
-        keys = pack_raw(cells)
-        if len(keys) > 1 and not bool(np.all(keys[1:] > keys[:-1])):
+        # ``pack_raw``'s keys; for a small object as one product (fewer numpy calls), exact below 2**20 cells.
+        keys = cells.astype(np.int64) @ _PACK + _PACK0 if len(cells) < 2048 else pack_raw(cells)
+        n = len(keys)
+        if n > 1 and not bool((keys[1:] > keys[:-1]).all()):
             keys, first = np.unique(keys, return_index=True)
             cells = cells[first]
+            n = len(keys)
         self.keys = keys
-        n = len(cells)
-        # Per column: numpy's axis-0 reductions over (n, 3) rows are several times slower.
-        self.cmin = tuple(int(cells[:, k].min()) for k in range(3)) if n else (0, 0, 0)
-        self.cmax = tuple(int(cells[:, k].max()) for k in range(3)) if n else (0, 0, 0)
+        if n:
+            # x from the sorted keys; y and z per column (numpy's axis-0 reductions over (n, 3) rows are slower).
+            y, z = cells[:, 1], cells[:, 2]
+            self.cmin = (int(keys[0] >> 42) - OFF, int(y.min()), int(z.min()))
+            self.cmax = (int(keys[-1] >> 42) - OFF, int(y.max()), int(z.max()))
+        else:
+            self.cmin = self.cmax = (0, 0, 0)
+        self.cbox = (self.cmin, self.cmax)
         pts = (sample(cells, SAMPLE) + 0.5) * voxel
         self.sample = pts
-        self.centre = pts.mean(axis=0) if n else np.zeros(3)
+        m = len(pts)
+        self.centre = pts.sum(axis=0) / m if n else np.zeros(3)  # the mean, without np.mean's overhead
         # The footprint's principal axis (closed form of the 2 x 2 covariance), pointing to +x.
-        dx, dy = pts[:, 0] - self.centre[0], pts[:, 1] - self.centre[1]
+        dx, dy = pts[:, 0] - float(self.centre[0]), pts[:, 1] - float(self.centre[1])
         theta = 0.5 * math.atan2(2.0 * float(dx @ dy), float(dx @ dx) - float(dy @ dy))
-        axis = np.array([math.cos(theta), math.sin(theta)])
-        if axis[0] < 0 or (axis[0] == 0 and axis[1] < 0):
-            axis = -axis
-        self.axis = axis
-        xy = np.column_stack([dx, dy])
-        # Robust extents (module docstring) along x, y, z and the footprint's principal axes, in one sort.
-        cols = (
-            np.column_stack([pts, xy @ axis, xy @ np.array([-axis[1], axis[0]])]) if n else np.zeros((1, 5))
-        )
-        cols.sort(axis=0)
-        m = len(cols)
+        ax, ay = math.cos(theta), math.sin(theta)
+        if ax < 0 or (ax == 0 and ay < 0):
+            ax, ay = -ax, -ay
+        self.axis = np.array([ax, ay])
+        # Robust extents (module docstring) along x, y, z and the footprint's principal axes, in one sort (of
+        # contiguous rows).
+        if n:
+            xy = np.column_stack([dx, dy])
+            cols = np.empty((5, m))
+            cols[:3] = pts.T
+            cols[3] = xy @ self.axis
+            cols[4] = xy @ np.array([-ay, ax])
+        else:
+            cols, m = np.zeros((5, 1)), 1
+        cols.sort(axis=1)
         i_lo, i_hi = (0, m - 1) if m < 100 else (int(0.02 * (m - 1)), math.ceil(0.98 * (m - 1)))
-        lo, hi = cols[i_lo], cols[i_hi]
+        lo, hi = cols[:, i_lo], cols[:, i_hi]
         self.lo, self.hi = lo[:3], hi[:3]
         self.h = float(hi[2] - lo[2]) + voxel
         e1, e2 = (float(hi[k] - lo[k]) + voxel for k in (3, 4)) if n else (0.0, 0.0)
@@ -148,56 +173,99 @@ class Shape:
         self.fixture = self.structure is not None or self.h >= c.fixture_height_m
         # Furniture stands (the generator places it upright); only smaller things lie.
         self.flat = self.h < c.flat_ratio * self.e1 and self.h < c.fixture_height_m
-        # The bottom band (keys): cells within ``bottom_band_cells`` of the robust bottom; none for structures.
+        # The bottom band's top cell: ``bottom_band_cells`` above the robust bottom.
         zb = math.floor(lo[2] / voxel - 0.5 + c.bottom_band_cells + 1e-9)
-        self.bottom = np.compress(cells[:, 2] <= zb, keys) if self.structure is None else keys[:0]
+        self.band_top = zb
+        self._cells = cells
+        self._bottom: np.ndarray | None = None if self.structure is None else keys[:0]
+        self._lowest: np.ndarray | None = None
 
-    def box(self, pad: int) -> tuple[tuple[int, int, int], tuple[int, int, int]]:
+    def bottom(self) -> np.ndarray:
+        """The bottom band (keys): the cells within ``bottom_band_cells`` of the robust bottom, at most
+        ``band_top`` high; none for a structure. Computed on first use (a subject in contact)."""
+        if self._bottom is None:
+            self._bottom = np.compress(self._cells[:, 2] <= self.band_top, self.keys)
+        return self._bottom
+
+    def lowest(self) -> np.ndarray:
+        """The lowest cell (key) of each (x, y) column of the bottom band (computed on first use)."""
+        if self._lowest is None:
+            self._lowest = column_lowest(self.bottom())
+        return self._lowest
+
+    def box(self, pad: int) -> Box:
         """The cell box of the object grown by ``pad`` cells."""
         return tuple(v - pad for v in self.cmin), tuple(v + pad for v in self.cmax)  # type: ignore[return-value]
 
 
-def in_box(keys: np.ndarray, lo: tuple[int, int, int], hi: tuple[int, int, int]) -> np.ndarray:
+def in_box(
+    keys: np.ndarray,
+    lo: tuple[int, int, int],
+    hi: tuple[int, int, int],
+    within: Box,
+) -> np.ndarray:
     """The sorted packed ``keys`` whose cells lie in the cell box [lo, hi].
 
-    Through the key order (x, then y, then z): one contiguous run of keys per x column of the box, so the cost
-    follows the box, not the object.
+    ``within`` is a cell box known to hold every key (the object's own, ``Shape.cbox``): the query box is
+    clipped to it, and an axis it spans whole is not tested. Through the key order (x, then y, then z): the x
+    range is one contiguous run of keys (two bisections), and y and z are masks on that run.
     """
     (x0, y0, z0), (x1, y1, z1) = lo, hi
+    (a0, b0, c0), (a1, b1, c1) = within
+    x0, y0, z0 = max(x0, a0), max(y0, b0), max(z0, c0)
+    x1, y1, z1 = min(x1, a1), min(y1, b1), min(z1, c1)
     if x0 > x1 or y0 > y1 or z0 > z1 or not len(keys):
         return keys[:0]
-    xs = np.arange(x0 + OFF, x1 + OFF + 1, dtype=np.int64) << 42
-    i0 = keys.searchsorted(xs + (((y0 + OFF) << 21) | (z0 + OFF)))
-    i1 = keys.searchsorted(xs + (((y1 + OFF) << 21) | (z1 + OFF)), side="right")
-    n = i1 - i0
-    if len(n) == 1:
-        k = keys[int(i0[0]) : int(i1[0])]
-    else:
-        total = int(n.sum())
-        if not total:
-            return keys[:0]
-        k = keys[np.repeat(i0 - (np.cumsum(n) - n), n) + np.arange(total, dtype=np.int64)]
-    z = k & MASK
-    return np.compress((z >= z0 + OFF) & (z <= z1 + OFF), k)
+    if x0 > a0 or x1 < a1:
+        i0, i1 = keys.searchsorted(((x0 + OFF) << 42, (x1 + OFF + 1) << 42)).tolist()
+        keys = keys[i0:i1]
+    all_y, all_z = y0 == b0 and y1 == b1, z0 == c0 and z1 == c1
+    if all_y and all_z:
+        return keys
+    if all_z:  # y alone: a range of the keys' low 42 bits (y, then z)
+        low = keys & LOW
+        return keys[(low >= (y0 + OFF) << 21) & (low <= ((y1 + OFF) << 21 | MASK))]
+    z = keys & MASK
+    m = (z >= z0 + OFF) & (z <= z1 + OFF)
+    if not all_y:
+        low = keys & LOW
+        m &= (low >= (y0 + OFF) << 21) & (low <= ((y1 + OFF) << 21 | MASK))
+    return keys[m]
 
 
-def clip(
-    box: tuple[tuple[int, int, int], tuple[int, int, int]], sh: Shape
-) -> tuple[tuple[int, int, int], tuple[int, int, int]]:
-    """``box`` intersected with the cell box of ``sh``."""
-    lo = tuple(max(a, b) for a, b in zip(box[0], sh.cmin, strict=True))
-    hi = tuple(min(a, b) for a, b in zip(box[1], sh.cmax, strict=True))
-    return lo, hi  # type: ignore[return-value]
+def column_lowest(keys: np.ndarray) -> np.ndarray:
+    """The lowest cell of each (x, y) column of sorted packed keys."""
+    col = keys >> 21
+    first = np.ones(len(col), bool)
+    first[1:] = col[1:] != col[:-1]
+    return np.compress(first, keys)
 
 
-def near_box(c: np.ndarray, other: np.ndarray, pad: int) -> np.ndarray:
-    """Which of the cells ``c`` lie within ``pad`` cells of the box of the cells ``other``."""
-    lo = [int(other[:, k].min()) - pad for k in range(3)]
-    hi = [int(other[:, k].max()) + pad for k in range(3)]
-    m = (c[:, 0] >= lo[0]) & (c[:, 0] <= hi[0])
-    m &= (c[:, 1] >= lo[1]) & (c[:, 1] <= hi[1])
-    m &= (c[:, 2] >= lo[2]) & (c[:, 2] <= hi[2])
-    return m
+def columns(keys: np.ndarray) -> Columns:
+    """The x, y and z of packed keys as int64 columns, offset by ``OFF`` (distances do not see it)."""
+    return keys >> 42, (keys >> 21) & MASK, keys & MASK
+
+
+def bounds(c: Columns) -> Box:
+    """The cell box of non-empty columns of sorted keys (``columns``; x: the first and the last)."""
+    x, y, z = c
+    return (int(x[0]), int(y.min()), int(z.min())), (int(x[-1]), int(y.max()), int(z.max()))
+
+
+def near_box(c: Columns, box: Box, other: Box, pad: int) -> tuple[Columns, Box]:
+    """The cells ``c`` (columns of sorted keys, whose box is ``box``) within ``pad`` cells of the box
+    ``other``, and their box: only the axes along which ``box`` reaches beyond are tested."""
+    lo = [v - pad for v in other[0]]
+    hi = [v + pad for v in other[1]]
+    m = None
+    for k in range(3):
+        if box[0][k] < lo[k] or box[1][k] > hi[k]:
+            mk = (c[k] >= lo[k]) & (c[k] <= hi[k])
+            m = mk if m is None else m & mk
+    if m is None:
+        return c, box
+    c = (np.compress(m, c[0]), np.compress(m, c[1]), np.compress(m, c[2]))
+    return c, (bounds(c) if len(c[0]) else box)
 
 
 def has(keys: np.ndarray, q: np.ndarray) -> np.ndarray:

@@ -72,16 +72,18 @@ import math
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.spatial.distance import cdist
 
 from service.mapping.config import RulesPredicateConfig
-from service.mapping.geometry import unpack
 from service.mapping.predicates.base import PredicateContext
 from service.mapping.predicates.cells import (
     MASK,
     MAX_ZONE,
     OFF,
     Shape,
-    clip,
+    bounds,
+    column_lowest,
+    columns,
     has,
     in_box,
     key_delta,
@@ -107,6 +109,12 @@ _RELIABILITY: dict[str, float] = {
     "CLOSE_BY": 0.6,
 }
 """The share of each rule's predictions that is right (a score is this times the rule's own confidence)."""
+
+
+def _box_d2(p: np.ndarray, other: np.ndarray) -> np.ndarray:
+    """Squared distance of each point of ``p`` to the box of the points ``other`` (both (n, 3), non-empty)."""
+    g = np.maximum(other.min(axis=0) - p, 0.0) + np.maximum(p - other.max(axis=0), 0.0)
+    return np.einsum("ij,ij->i", g, g)
 
 
 def _seq(oid: str) -> int:
@@ -166,7 +174,7 @@ class RulesPredicateModel:
         # Contact offsets but the origin, by length: the first column of a lookup that hits is the distance.
         self._neighbour_delta, self._neighbour_len = key_delta(off[1:]), n[1:]
         below = (off[:, 2] < 0) & (-off[:, 2] >= math.cos(math.radians(45.0)) * n - 1e-9)
-        self._below_delta = key_delta(off[below])
+        self._below_delta = key_delta(off[below])  # by length: (0, 0, -1) first
         self._r = math.floor(self.config.contact_cells + 1e-9)
 
     # ------------------------------------------------------------------ measurements
@@ -181,47 +189,56 @@ class RulesPredicateModel:
         does not count at all.
         """
         lo, hi = o.box(reach)
-        inside = all(a >= b for a, b in zip(s.cmin, lo, strict=True)) and all(
-            a <= b for a, b in zip(s.cmax, hi, strict=True)
-        )
-        band = s.bottom if inside else in_box(s.bottom, *clip((lo, hi), s))
-        if not len(band):
+        if lo[2] <= s.cmin[2] and hi[2] >= s.band_top:
+            lowest = in_box(s.lowest(), lo, hi, s.cbox)  # the box holds the band's heights: whole columns
+        else:
+            lowest = column_lowest(in_box(s.bottom(), lo, hi, s.cbox))
+        if not len(lowest):
             return 0.0, 0, math.inf
-        col = band >> 21
-        first = np.ones(len(band), bool)
-        first[1:] = col[1:] != col[:-1]
-        lowest = np.compress(first, band)
-        near = in_box(lowest, *clip(o.box(self._r), s))
-        if not len(near):
+        near = in_box(lowest, *o.box(self._r), s.cbox)
+        if not len(near) or not len(self._below_delta):
             return 0.0, 0, math.inf
-        h = has(o.keys, near[:, None] + self._below_delta[None, :])
-        hit = h[:, 0].copy()
-        for k in range(1, h.shape[1]):
-            hit |= h[:, k]
+        # The first offset (straight below) for all, the others only under the columns it misses.
+        hit = has(o.keys, near + self._below_delta[0])
+        miss = np.flatnonzero(~hit)
+        if len(miss):
+            hit[miss] = has(o.keys, self._below_delta[1:, None] + near[miss][None, :]).any(axis=0)
         n = int(np.count_nonzero(hit))
         if not n:
             return 0.0, 0, math.inf
-        z = (np.compress(hit, near) & MASK) - OFF
-        return n / len(lowest), n, (float(z.mean()) - 0.5) * voxel
+        # The mean height of the holding cells (an exact integer sum, so the mean numpy would give).
+        z = (int((np.compress(hit, near) & MASK).sum()) - n * OFF) / n
+        return n / len(lowest), n, (z - 0.5) * voxel
 
     def _distance(self, a: Shape, b: Shape, voxel: float, reach: int) -> float:
         """Smallest distance between the cell centres of ``a`` and ``b`` within ``reach`` cells of each other's
         box (metres; ``reach`` + 1 cells when none)."""
         far = (reach + 1) * voxel
-        ka = in_box(a.keys, *clip(b.box(reach), a))
-        kb = in_box(b.keys, *clip(a.box(reach), b))
+        ka = in_box(a.keys, *b.box(reach), a.cbox)
+        kb = in_box(b.keys, *a.box(reach), b.cbox)
         if not len(ka) or not len(kb):
             return far
-        za, zb = unpack(ka).astype(np.int64), unpack(kb).astype(np.int64)
+        ca, cb = columns(ka), columns(kb)
         # Each side only where the other one is.
-        za = za[near_box(za, zb, reach)]
-        zb = zb[near_box(zb, za, reach)] if len(za) else zb[:0]
-        if not len(za) or not len(zb):
+        box_b = bounds(cb)
+        ca, box_a = near_box(ca, bounds(ca), box_b, reach)
+        if not len(ca[0]):
             return far
-        za, zb = sample(za, MAX_ZONE), sample(zb, MAX_ZONE)
+        cb, _ = near_box(cb, box_b, box_a, reach)
+        if not len(cb[0]):
+            return far
+        za = sample(np.column_stack(ca), MAX_ZONE).astype(np.float64)
+        zb = sample(np.column_stack(cb), MAX_ZONE).astype(np.float64)
+        if len(za) * len(zb) > 1 << 12:
+            # Only cells that can be the nearest: within the distance of a few pairs of the other's box (exact,
+            # so the minimum is the one over all pairs).
+            u2 = float(cdist(za[:: len(za) // 32 + 1], zb[:: len(zb) // 32 + 1], "sqeuclidean").min())
+            za = za[_box_d2(za, zb) <= u2]
+            zb = zb[_box_d2(zb, za) <= u2]
         if len(za) * len(zb) <= 1 << 15:
-            d2 = sum((za[:, k, None] - zb[None, :, k]) ** 2 for k in range(3))
-            return min(math.sqrt(float(np.min(d2))) * voxel, far)
+            # Squared distances of integer cells are exact in float64, as is their square root's rounding.
+            d2 = float(cdist(za, zb, "sqeuclidean").min())
+            return min(math.sqrt(d2) * voxel, far)
         d, _ = cKDTree(zb).query(za, k=1, distance_upper_bound=reach + 1)
         return min(float(np.min(d)) * voxel, far)
 
@@ -232,7 +249,7 @@ class RulesPredicateModel:
         the other one (a clean contact). On the cells of the smaller object near the larger one's box, looked
         up in the larger one's keys."""
         s, o = (a, b) if len(a.keys) <= len(b.keys) else (b, a)
-        q = in_box(s.keys, *clip(o.box(self._r), s))
+        q = in_box(s.keys, *o.box(self._r), s.cbox)
         if not len(q):
             return math.inf, 0.0
         shared = int(np.count_nonzero(has(o.keys, q)))
@@ -265,7 +282,7 @@ class RulesPredicateModel:
         return _Contact(d, fa, fb, za_sup, zb_sup, na, nb, shared)
 
     def _contact_score(self, d: float, voxel: float) -> float:
-        return float(np.clip(2.0 - d / voxel, 0.0, 1.0))
+        return min(max(2.0 - d / voxel, 0.0), 1.0)
 
     # ------------------------------------------------------------------ rules
 
