@@ -531,6 +531,8 @@ class Mapper:
                     objects.append(states[s])
                 elif s in self._objs:
                     objects.append(self._objs[s].to_state())
+            # The keys the states' voxels were unpacked from (the rules need not pack them again).
+            keys = {o.id: self._objs[object_seq(o.id)].keys for o in objects}
             ctx = PredicateContext(
                 frame_idx=int(local.frame_idx),
                 local=local,
@@ -542,6 +544,7 @@ class Mapper:
                 live=tuple(p for p in live if p.subject in id_to_seq and p.object in id_to_seq),
                 voxel_size=self._vs,
                 up=self._up_axis(local),
+                keys=keys,
             )
             wanted = {frozenset((x[0], x[1])) for x in pair_ids}
             predicted = {}

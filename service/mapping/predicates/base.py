@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
-from dataclasses import dataclass
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Protocol, runtime_checkable
+
+import numpy as np
 
 from service.records import LocalGraph, ObjectState, Predicate
 
@@ -52,6 +54,9 @@ class PredicateContext:
     voxel_size: float
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)
     """The map's up axis (against gravity) in the world frame; the rules measure heights along it."""
+    keys: Mapping[str, np.ndarray] = field(default_factory=dict)
+    """Optional, by object id: the sorted packed keys of the object's ``voxels`` (``geometry.pack``), where the
+    caller holds them (the mapper does), so that a model need not pack the cells again."""
 
     @cached_property
     def _by_id(self) -> dict[str, ObjectState]:

@@ -113,19 +113,21 @@ class Shape:
         voxel: float,
         rot: np.ndarray | None,
         c: RulesPredicateConfig,
+        keys: np.ndarray | None = None,
     ):
+        """``keys``: the sorted packed keys of ``s.voxels`` when the caller has them (not packed again)."""
         self.state = s
         cells = np.asarray(s.voxels).reshape(-1, 3)
         if rot is not None:
             # Re-voxelized in the up frame: the contact tests run on cells along the up axis.
-            cells = np.floor((cells + 0.5) @ rot.T).astype(np.int64)
-        # ``pack_raw``'s keys; for a small object as one product (fewer numpy calls), exact below 2**20 cells.
-        keys = cells.astype(np.int64) @ _PACK + _PACK0 if len(cells) < 2048 else pack_raw(cells)
+            cells, keys = np.floor((cells + 0.5) @ rot.T).astype(np.int64), None
+        if keys is None or len(keys) != len(cells):
+            # ``pack_raw``'s keys; for a small object as one product (fewer numpy calls), exact below 2**20.
+            keys = cells.astype(np.int64) @ _PACK + _PACK0 if len(cells) < 2048 else pack_raw(cells)
+            if len(keys) > 1 and not bool((keys[1:] > keys[:-1]).all()):
+                keys, first = np.unique(keys, return_index=True)
+                cells = cells[first]
         n = len(keys)
-        if n > 1 and not bool((keys[1:] > keys[:-1]).all()):
-            keys, first = np.unique(keys, return_index=True)
-            cells = cells[first]
-            n = len(keys)
         self.keys = keys
         if n:
             # x from the sorted keys; y and z per column (numpy's axis-0 reductions over (n, 3) rows are slower).

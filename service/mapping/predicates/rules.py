@@ -219,21 +219,29 @@ class RulesPredicateModel:
         if not len(ka) or not len(kb):
             return far
         ca, cb = columns(ka), columns(kb)
-        # Each side only where the other one is.
-        box_b = bounds(cb)
-        ca, box_a = near_box(ca, bounds(ca), box_b, reach)
-        if not len(ca[0]):
-            return far
-        cb, _ = near_box(cb, box_b, box_a, reach)
-        if not len(cb[0]):
-            return far
+        if len(ka) > MAX_ZONE or len(kb) > MAX_ZONE:
+            # Each side only where the other one is, before the sample.
+            box_b = bounds(cb)
+            ca, box_a = near_box(ca, bounds(ca), box_b, reach)
+            if not len(ca[0]):
+                return far
+            cb, _ = near_box(cb, box_b, box_a, reach)
+            if not len(cb[0]):
+                return far
+        # (Without a sample that filter changes nothing: a cell beyond ``reach`` cells of the other's box along
+        # an axis is at least ``reach`` + 1 from all of it, and the distance is capped there.)
         za = sample(np.column_stack(ca), MAX_ZONE).astype(np.float64)
         zb = sample(np.column_stack(cb), MAX_ZONE).astype(np.float64)
         if len(za) * len(zb) > 1 << 12:
-            # Only cells that can be the nearest: within the distance of a few pairs of the other's box (exact,
-            # so the minimum is the one over all pairs).
-            u2 = float(cdist(za[:: len(za) // 32 + 1], zb[:: len(zb) // 32 + 1], "sqeuclidean").min())
-            za = za[_box_d2(za, zb) <= u2]
+            # Only cells that can be the nearest: no farther from the other's box than the nearest pair among
+            # the 32 cells of each side nearest the other's box (exact: the minimum over all pairs is kept).
+            da, db = _box_d2(za, zb), _box_d2(zb, za)
+            if float(da.min()) >= (reach + 1) ** 2:
+                return far
+            fa = np.argpartition(da, 31)[:32] if len(da) > 32 else slice(None)
+            fb = np.argpartition(db, 31)[:32] if len(db) > 32 else slice(None)
+            u2 = float(cdist(za[fa], zb[fb], "sqeuclidean").min())
+            za = za[da <= u2]
             zb = zb[_box_d2(zb, za) <= u2]
         if len(za) * len(zb) <= 1 << 15:
             # Squared distances of integer cells are exact in float64, as is their square root's rounding.
@@ -387,7 +395,7 @@ class RulesPredicateModel:
                 a_id, b_id = b_id, a_id
             for oid in (a_id, b_id):
                 if oid not in shapes:
-                    shapes[oid] = Shape(ctx.object(oid), v, rot, self.config)
+                    shapes[oid] = Shape(ctx.object(oid), v, rot, self.config, ctx.keys.get(oid))
             a, b = shapes[a_id], shapes[b_id]
             if a.structure is not None and b.structure is not None:
                 continue  # the floor meets the walls by construction
