@@ -132,8 +132,9 @@ class Shape:
         if n:
             # x from the sorted keys; y and z per column (numpy's axis-0 reductions over (n, 3) rows are slower).
             y, z = cells[:, 1], cells[:, 2]
-            self.cmin = (int(keys[0] >> 42) - OFF, int(y.min()), int(z.min()))
-            self.cmax = (int(keys[-1] >> 42) - OFF, int(y.max()), int(z.max()))
+            lo_, hi_ = np.minimum.reduce, np.maximum.reduce
+            self.cmin = (int(keys[0] >> 42) - OFF, int(lo_(y)), int(lo_(z)))
+            self.cmax = (int(keys[-1] >> 42) - OFF, int(hi_(y)), int(hi_(z)))
         else:
             self.cmin = self.cmax = (0, 0, 0)
         self.cbox = (self.cmin, self.cmax)
@@ -151,7 +152,7 @@ class Shape:
         # Robust extents (module docstring) along x, y, z and the footprint's principal axes, in one sort (of
         # contiguous rows).
         if n:
-            xy = np.column_stack([dx, dy])
+            xy = pts[:, :2] - self.centre[:2]  # (dx, dy) as rows
             cols = np.empty((5, m))
             cols[:3] = pts.T
             cols[3] = xy @ self.axis
@@ -274,6 +275,4 @@ def has(keys: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Membership of the packed keys ``q`` in the sorted ``keys``."""
     if not len(keys):
         return np.zeros(q.shape, bool)
-    i = keys.searchsorted(q)
-    np.minimum(i, len(keys) - 1, out=i)
-    return keys[i] == q
+    return keys.take(keys.searchsorted(q), mode="clip") == q

@@ -174,7 +174,7 @@ class RulesPredicateModel:
         # Contact offsets but the origin, by length: the first column of a lookup that hits is the distance.
         self._neighbour_delta, self._neighbour_len = key_delta(off[1:]), n[1:]
         below = (off[:, 2] < 0) & (-off[:, 2] >= math.cos(math.radians(45.0)) * n - 1e-9)
-        self._below_delta = key_delta(off[below])  # by length: (0, 0, -1) first
+        self._below_delta = key_delta(off[below])
         self._r = math.floor(self.config.contact_cells + 1e-9)
 
     # ------------------------------------------------------------------ measurements
@@ -196,13 +196,10 @@ class RulesPredicateModel:
         if not len(lowest):
             return 0.0, 0, math.inf
         near = in_box(lowest, *o.box(self._r), s.cbox)
-        if not len(near) or not len(self._below_delta):
+        if not len(near):
             return 0.0, 0, math.inf
-        # The first offset (straight below) for all, the others only under the columns it misses.
-        hit = has(o.keys, near + self._below_delta[0])
-        miss = np.flatnonzero(~hit)
-        if len(miss):
-            hit[miss] = has(o.keys, self._below_delta[1:, None] + near[miss][None, :]).any(axis=0)
+        # One row of lookups per offset (each row sorted, as the bisection likes).
+        hit = has(o.keys, self._below_delta[:, None] + near[None, :]).any(axis=0)
         n = int(np.count_nonzero(hit))
         if not n:
             return 0.0, 0, math.inf
@@ -263,11 +260,12 @@ class RulesPredicateModel:
         shared = int(np.count_nonzero(has(o.keys, q)))
         if shared:
             return 0.0, shared / len(s.keys)
-        hit = has(o.keys, q[:, None] + self._neighbour_delta[None, :])
-        if not hit.any():
+        hit = has(o.keys, self._neighbour_delta[:, None] + q[None, :])  # a row per offset, by length
+        by_offset = hit.any(axis=1)
+        if not by_offset.any():
             return math.inf, 0.0
-        first = np.flatnonzero(hit.any(axis=0))[0]
-        return float(self._neighbour_len[first]), float(np.count_nonzero(hit.any(axis=1))) / len(s.keys)
+        first = int(by_offset.argmax())
+        return float(self._neighbour_len[first]), float(np.count_nonzero(hit.any(axis=0))) / len(s.keys)
 
     def _contact(self, a: Shape, b: Shape, voxel: float) -> _Contact:
         c = self.config
