@@ -119,6 +119,19 @@ def test_objects_pushed_together_touch_and_objects_that_merely_meet_are_close_by
     assert _rel(got, 2, 5) is None  # 34 cm apart: not close by
 
 
+def test_objects_pushed_into_each_other_touch_though_one_rests_on_the_other_a_little() -> None:
+    """Pushed 4 cm into each other, a few columns of one block's bottom lie over the other's cells (which a
+    noisy map has one cell into the table): that neighbour is not what the block's support (the table) rests
+    on, so the pair is a contact without support and touches (the generator's label); the table stays each
+    block's support."""
+    table = _box([0.0, 0.0, 0.70], [1.2, 0.8, 0.74])
+    a = _box([0.10, 0.10, 0.72], [0.20, 0.20, 0.86], shell=False)
+    b = _box([0.16, 0.10, 0.74], [0.28, 0.20, 0.84], shell=False)  # 4 cm into a: rests on a there
+    got = _predict([table, a, b])
+    assert _rel(got, 1, 2) == ("m:O1", "TOUCHING", "m:O2")
+    assert _rel(got, 1, 0) == ("m:O1", "STANDING_ON", "m:O0")
+
+
 def test_furniture_against_furniture_is_close_by_not_touching() -> None:
     """Furniture is placed apart; a cabinet against a table in the map is close by it (the generator never
     makes two pieces of furniture touch), and each stands on the floor."""

@@ -40,7 +40,10 @@ For a pair, in this order (the first that holds gives the pair's single predicat
    cells that hold it). When both directions qualify the larger share wins. A structure rests on nothing.
    *One support per subject*: the one most of its columns rest on (then the larger share, the higher
    support); through a thin object (a cube on a block on a shelf, a ball in a tray on a table) the lower
-   one also meets the subject, and the subject is CLOSE_BY it instead (nothing with a floor or a wall).
+   one, which the support rests on, also meets the subject, and the subject is CLOSE_BY it instead (nothing
+   with a floor or a wall). Any other object it rests on less is a neighbour on the same support whose cells
+   lie under the subject's where the two interpenetrate (objects pushed together in a noisy map): a contact
+   without support (3.).
    The supported subject is ``INSIDE`` when the support is a container: not a structure nor a fixture,
    height <= ``container_max_h_m``, flat, with a rim rising ``rim_cells`` voxels above the subject's
    bottom, and the subject's centre over the container's footprint; else ``LYING_ON`` if the subject is
@@ -345,11 +348,18 @@ class RulesPredicateModel:
         return s.state.id, "STANDING_ON", o.state.id, measure, rule
 
     def _pair(
-        self, a: Shape, b: Shape, ct: _Contact, sup: _Support | None, held: bool, voxel: float
+        self,
+        a: Shape,
+        b: Shape,
+        ct: _Contact,
+        sup: _Support | None,
+        held: bool,
+        through: bool,
+        voxel: float,
     ) -> _Rule | None:
         """The pair's predicate with its rule's own measure (module docstring): ``sup`` is its support if the
-        subject rests on nothing it rests on more; ``held``: the subject rests on another object more (a cube
-        on a block on a shelf)."""
+        subject rests on nothing it rests on more; ``held``: the subject rests on another object more;
+        ``through``: and that one rests on this one (a cube on a block on a shelf)."""
         c = self.config
         a_id, b_id = a.state.id, b.state.id
         # 1. pictures on walls
@@ -371,7 +381,7 @@ class RulesPredicateModel:
                 return a_id, "TOUCHING", b_id, cs, "TOUCHING_STRUCTURE"
             # 3. contact without support: furniture never touches (it is placed apart); two objects touch
             # when they interpenetrate as much as objects pushed together do in a noisy map.
-            if held or a.fixture or b.fixture:
+            if through or a.fixture or b.fixture:
                 return a_id, "CLOSE_BY", b_id, cs, "CLOSE_BY_CONTACT"
             p = 1.0 / (1.0 + math.exp(-(ct.shared - c.touch_share) / (0.25 * c.touch_share)))
             name = "TOUCHING" if p >= 0.5 else "CLOSE_BY"
@@ -410,7 +420,11 @@ class RulesPredicateModel:
         out: list[Predicate] = []
         for a, b, ct, sup in measured:
             held = sup is not None and best[sup.s.state.id] is not sup
-            r = self._pair(a, b, ct, None if held else sup, held, v)
+            # Through a thin object: the other one is what the subject's support rests on (a cube on a block on
+            # a shelf, a ball in a tray on a table); else a neighbour on the same support (pushed against it).
+            under = best.get(best[sup.s.state.id].o.state.id) if held else None  # type: ignore[union-attr]
+            through = under is not None and under.o is sup.o  # type: ignore[union-attr]
+            r = self._pair(a, b, ct, None if held else sup, held, through, v)
             # Emitted on the rule's own measure; scored by it times the rule's reliability.
             if r is not None and r[3] >= self.config.min_score:
                 out.append(Predicate(r[0], r[1], r[2], round(r[3] * _RELIABILITY[r[4]], 6), self.source))
