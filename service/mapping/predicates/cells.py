@@ -39,6 +39,8 @@ def up_rotation(up: tuple[float, float, float] | np.ndarray) -> np.ndarray | Non
     Shapes:
         up: (3,) -> (3, 3) rows (x', y', up) orthonormal, right-handed.
     """
+    if isinstance(up, tuple) and up == (0.0, 0.0, 1.0):
+        return None  # the common case, without numpy
     u = np.asarray(up, np.float64).reshape(3)
     n = float(np.linalg.norm(u))
     if not np.isfinite(n) or n < 1e-9:
@@ -86,6 +88,7 @@ class Shape:
 
     __slots__ = (
         "_bottom",
+        "_boxes",
         "_cells",
         "_lowest",
         "axis",
@@ -138,6 +141,7 @@ class Shape:
         else:
             self.cmin = self.cmax = (0, 0, 0)
         self.cbox = (self.cmin, self.cmax)
+        self._boxes: dict[int, Box] = {}
         pts = (sample(cells, SAMPLE) + 0.5) * voxel
         self.sample = pts
         m = len(pts)
@@ -197,8 +201,12 @@ class Shape:
         return self._lowest
 
     def box(self, pad: int) -> Box:
-        """The cell box of the object grown by ``pad`` cells."""
-        return tuple(v - pad for v in self.cmin), tuple(v + pad for v in self.cmax)  # type: ignore[return-value]
+        """The cell box of the object grown by ``pad`` cells (kept: a shape is asked for a few pads only)."""
+        b = self._boxes.get(pad)
+        if b is None:
+            (x0, y0, z0), (x1, y1, z1) = self.cmin, self.cmax
+            b = self._boxes[pad] = ((x0 - pad, y0 - pad, z0 - pad), (x1 + pad, y1 + pad, z1 + pad))
+        return b
 
 
 def in_box(
