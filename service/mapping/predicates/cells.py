@@ -165,10 +165,10 @@ class Shape:
             cols, m = np.zeros((5, 1)), 1
         cols.sort(axis=1)
         i_lo, i_hi = (0, m - 1) if m < 100 else (int(0.02 * (m - 1)), math.ceil(0.98 * (m - 1)))
-        lo, hi = cols[:, i_lo], cols[:, i_hi]
-        self.lo, self.hi = lo[:3], hi[:3]
-        self.h = float(hi[2] - lo[2]) + voxel
-        e1, e2 = (float(hi[k] - lo[k]) + voxel for k in (3, 4)) if n else (0.0, 0.0)
+        self.lo, self.hi = cols[:3, i_lo], cols[:3, i_hi]
+        lo, hi = cols[:, i_lo].tolist(), cols[:, i_hi].tolist()  # as Python floats (the same doubles)
+        self.h = (hi[2] - lo[2]) + voxel
+        e1, e2 = ((hi[3] - lo[3]) + voxel, (hi[4] - lo[4]) + voxel) if n else (0.0, 0.0)
         self.e1, self.e2 = max(e1, e2), min(e1, e2)
         big, thin = c.structure_min_m, c.structure_thin_m
         if self.e2 >= big and self.h <= thin:

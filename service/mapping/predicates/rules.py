@@ -272,7 +272,9 @@ class RulesPredicateModel:
 
     def _contact(self, a: Shape, b: Shape, voxel: float) -> _Contact:
         c = self.config
-        gap_c = max(x - y for p, q in ((a, b), (b, a)) for x, y in zip(p.cmin, q.cmax, strict=True))
+        (ax0, ay0, az0), (ax1, ay1, az1) = a.cbox
+        (bx0, by0, bz0), (bx1, by1, bz1) = b.cbox
+        gap_c = max(ax0 - bx1, ay0 - by1, az0 - bz1, bx0 - ax1, by0 - ay1, bz0 - az1)
         gap = float(gap_c) * voxel
         reach = c.close_by_m + 2 * voxel
         if gap > reach:
