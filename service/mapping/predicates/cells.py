@@ -1,8 +1,9 @@
 """What the predicate rules read of an object: its cells in the up frame as sorted packed keys, and the
 box-restricted key lookups the rules' contact tests are made of (``service.mapping.predicates.rules``).
 
-Keys are ``geometry.pack_raw``'s (21 bits per axis, x highest, z lowest), so the keys of one x column of a
-box with y in a range form one contiguous run of a sorted key array: a box query costs what the box holds.
+Keys are ``geometry.pack_raw``'s (21 bits per axis, x highest, z lowest), so the keys of an x range form one
+contiguous run of a sorted key array, found by two bisections; y and z are masks on that run, tested only
+where the box cuts the object's own box.
 """
 
 from __future__ import annotations

@@ -23,11 +23,14 @@ is its cells within ``bottom_band_cells`` of its robust bottom; a *column* of it
 and the column's lowest cell is what rests on a support (a table's legs, a shelf's sides rest as fully as a
 flat bottom; an inflated neighbour beside the subject lies beside those cells, not under them).
 
-Cost: every test is a lookup of packed cell keys (``geometry.pack_raw``) in the other object's sorted keys,
-restricted first by boxes (one run of keys per x column of a box), so a pair costs what its contact zone
-holds, not what its objects hold; a CLOSE_BY gap is a brute-force (or k-d tree) distance over the cells of
-each side within reach of the other, on at most 1,024 of them. Shapes are computed once per ``predict``
-(every object of a candidate pair was observed in that frame, so a cache across frames would not hit).
+Cost: every test is a lookup of packed cell keys (``geometry.pack_raw``; the mapper hands over the keys it
+holds, ``PredicateContext.keys``) in the other object's sorted keys, restricted first by boxes (one run of
+keys for the box's x range, masks for y and z where the box cuts the object), so a pair costs what its
+contact zone holds, not what its objects hold; a CLOSE_BY gap is the exact smallest distance between the
+cells of each side within reach of the other (on at most 1,024 of them), over the cells that can be nearest
+(no farther from the other's box than a pair near both boxes). Shapes are computed once per ``predict``
+(every object of a candidate pair was observed in that frame, so a cache across frames would not hit), their
+bottom band on first use. Numpy's per-call overhead is most of the cost: the tests make few calls.
 
 For a pair, in this order (the first that holds gives the pair's single predicate):
 
