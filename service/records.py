@@ -215,7 +215,15 @@ class ObjectState:
     voxels: Int[np.ndarray, "M 3"]
     """Occupied cells, capped and down-sampled deterministically by the mapper."""
     retired_frame: int | None = None
-    """Frame in which the object was merged into another; ``None`` while alive."""
+    """Frame in which the object was retired (merged into another, or dropped by a rule); ``None`` while alive."""
+    retired_reason: str | None = None
+    """Why it was retired, one of ``RETIRED_REASONS`` (``None`` while alive, and for a retired state that
+    names none)."""
+
+
+RETIRED_REASONS: tuple[str, ...] = ("merged", "spurious", "pruned")
+"""Why an object left the live map: ``merged`` into another (a ``Merge``, stage 2), ``spurious`` (seen once and
+tiny, ``SpuriousConfig``), ``pruned`` (tentative past its grace period, ``PruneConfig``)."""
 
 
 OBJECT_KINDS: tuple[str, ...] = ("floor", "wall", "ceiling", "object")

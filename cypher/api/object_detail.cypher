@@ -2,7 +2,7 @@
 MATCH (o:Object {id: $object_id})
 OPTIONAL MATCH (m:Map {id: o.map_id})
 RETURN o.id AS id, o.map_id AS map_id, o.first_frame AS first_frame, o.last_frame AS last_frame,
-       o.retired_frame AS retired_frame, o.n_obs AS n_obs, o.weight AS weight,
+       o.retired_frame AS retired_frame, o.retired_reason AS retired_reason, o.n_obs AS n_obs, o.weight AS weight,
        [o.centroid.x, o.centroid.y, o.centroid.z] AS centroid, o.bbox_min AS bbox_min, o.bbox_max AS bbox_max,
        o.descriptor AS descriptor, o.n_voxels AS n_voxels,
        o {.label, .label_score, .labels, .label_scores, .vocabulary, .kind, .size, .bottom, .top} AS about, size(o.embedding) AS embedding_dim,

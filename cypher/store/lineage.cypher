@@ -2,6 +2,7 @@
 MATCH (o:Object {id: $object_id})
 OPTIONAL MATCH (o)-[out:MERGED_INTO]->(t:Object)
 RETURN o.map_id AS map_id, o.first_frame AS first_frame, o.retired_frame AS retired_frame,
+       o.retired_reason AS retired_reason,
        t.id AS merged_into, out.frame AS merged_frame,
        COLLECT {
          MATCH (src:Object)-[:MERGED_INTO*0..]->(o)

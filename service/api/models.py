@@ -103,7 +103,12 @@ class ObjectPublic(ObjectLabels):
     first_frame: int = Field(description="frame of the first observation")
     last_frame: int = Field(description="frame of the last observation (as of the listed frame)")
     retired_frame: int | None = Field(
-        default=None, description="frame in which it was merged into another object; null while alive"
+        default=None,
+        description="frame in which it left the live map (merged into another object, or retired by a rule); "
+        "null while alive",
+    )
+    retired_reason: str | None = Field(
+        default=None, description="why it was retired: merged, spurious or pruned; null while alive"
     )
     n_obs: int = Field(description="observations (segments) of it and of objects merged into it")
     centroid: Vec3
@@ -174,6 +179,9 @@ class ObjectDetail(ObjectLabels):
     first_frame: int
     last_frame: int
     retired_frame: int | None = None
+    retired_reason: str | None = Field(
+        default=None, description="why it was retired: merged, spurious or pruned; null while alive"
+    )
     n_obs: int
     geometry: Geometry
     features: Features
@@ -437,6 +445,9 @@ class LineagePublic(BaseModel):
     map_id: str
     first_frame: int
     retired_frame: int | None = None
+    retired_reason: str | None = Field(
+        default=None, description="why it was retired: merged, spurious or pruned; null while alive"
+    )
     observations: list[LineageObservation]
     absorbed: list[MergeEventPublic]
     merged_into: MergeEventPublic | None = None

@@ -96,6 +96,7 @@ def object_detail(d: ObjectDetail) -> models.ObjectDetail:
         first_frame=d.first_frame,
         last_frame=d.last_frame,
         retired_frame=d.retired_frame,
+        retired_reason=d.retired_reason,
         n_obs=d.n_obs,
         geometry=models.Geometry.model_validate(d),
         features=models.Features.model_validate(d),
@@ -150,6 +151,7 @@ def lineage_public(ln: Lineage) -> models.LineagePublic:
         map_id=ln.map_id,
         first_frame=ln.first_frame,
         retired_frame=ln.retired_frame,
+        retired_reason=ln.retired_reason,
         observations=[
             models.LineageObservation(frame_idx=o.frame_idx, segment_id=o.segment_id, via=o.via)
             for o in ln.observations

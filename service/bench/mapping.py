@@ -392,6 +392,7 @@ def quality(
                 "under_segmented": inst["under_segmented"],
                 "background_objects": rep.ignored_objects,
                 "merges": sum(len(d.merges) for d in deltas),
+                "pruned": sum(o.retired_reason == "pruned" for d in deltas for o in d.objects),
                 "mapping_ms_total": float(np.sum(ms)),
                 "refinement_ms_total": float(
                     sum(v for d in deltas for k, v in d.timings_ms if k == "stage2")

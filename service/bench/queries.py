@@ -226,6 +226,16 @@ def main(
                          " ".join(f"{s:.2f}" for s in r.top_scores)])  # fmt: skip
         rows.append([name, "(all)", f"top-{k} found", f"{found}/{len(labels)}", "", ""])
         rows.append([name, "(all)", "objects in the map", len(objs), "", ""])
+        rows.append(
+            [
+                name,
+                "(all)",
+                "objects pruned / spurious",
+                "{pruned} / {spurious}".format(**_retired(run)),
+                "",
+                "",
+            ]
+        )
         rows.append([name, "(all)", "frames/s", f"{run['fps']:.2f}", "", ""])
     print_table(
         f"text queries for {len(labels)} labelled objects (hit: an object centroid within the label's radius)",
@@ -239,10 +249,23 @@ def main(
     return figures
 
 
+def _retired(run: dict[str, Any]) -> dict[str, int]:
+    """Objects the run's mapper retired, by reason (``records.RETIRED_REASONS``)."""
+    from service.records import RETIRED_REASONS
+
+    out = dict.fromkeys(RETIRED_REASONS, 0)
+    for d in run["deltas"]:
+        for o in d.objects:
+            if o.retired_reason is not None:
+                out[o.retired_reason] += 1
+    return out
+
+
 def _preset_figures(run: dict[str, Any], n_objects: int, found: int, n_labels: int) -> dict[str, Any]:
     """The JSON figures of one preset's run: counts, speed and every query's rank."""
     return {
         "objects": n_objects,
+        "retired": _retired(run),
         "found_top_k": found,
         "labels": n_labels,
         "fps": run["fps"],

@@ -187,7 +187,7 @@ class SyntheticMap:
         if merge and n_revisit >= 2:
             a, b = touched[-1], touched[-2]
             merges.append(Merge(absorbed=a.id, into=b.id))
-            states[a.id] = replace(a, retired_frame=frame_idx)
+            states[a.id] = replace(a, retired_frame=frame_idx, retired_reason="merged")
         absorbed = {m.absorbed for m in merges}
         live_ids = [o.id for o in touched if o.id not in absorbed]
         preds = []

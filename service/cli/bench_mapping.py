@@ -54,6 +54,14 @@ def bench_mapping(
             "memory); with more than one, each runs in a process of its own (its own peak RSS).",
         ),
     ] = "off",
+    set_: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            help="Mapping config override of the quality runs, mapping.KEY=VALUE dotted "
+            "(mapping.prune.enabled=true); repeatable",
+        ),
+    ] = None,
 ) -> None:
     """Latency of association + refinement + predicates (+ commit) at ~30 segments/frame, RSS, quality."""
     from service.bench.report import write_json
@@ -65,7 +73,7 @@ def bench_mapping(
         figures.update(_latency_figures(wanted, segments, frames, commit, voxel_size, runs or [None]))
 
     if quality:
-        figures.update(_quality_figures(quality, presets))
+        figures.update(_quality_figures(quality, presets, set_ or []))
     write_json(json_path, "mapping", figures)
 
 
@@ -184,19 +192,23 @@ def _print_ratios(runs: list[int | None], points: list[list[Any]]) -> None:
                 )
 
 
-def _quality_figures(quality: list[Path], presets: str) -> dict[str, object]:
-    """Run the quality part of ``ssg bench mapping`` (each sequence x preset x refinement mode), print its table."""
+def _quality_figures(quality: list[Path], presets: str, sets: list[str]) -> dict[str, object]:
+    """Run the quality part of ``ssg bench mapping`` (each sequence x preset x refinement mode), print its table;
+    ``sets``: ``mapping.KEY=VALUE`` overrides of the mapping config."""
     from service.bench.mapping import perceive
     from service.bench.mapping import quality as quality_of
+    from service.bench.queries import mapping_override
     from service.bench.report import print_table
+
+    base = mapping_override(sets)
 
     qrows, qfig, fps = [], [], {}
     for seq in quality:
         for preset in [p.strip() for p in presets.split(",") if p.strip()]:
             graphs, spec, f = perceive(f"sim:{seq}", preset)
             fps[f"{seq.name}:{preset}"] = f
-            for r in quality_of(graphs, spec, seq):
-                r.update(sequence=str(seq), preset=preset, perception_fps=f)
+            for r in quality_of(graphs, spec, seq, base=base):
+                r.update(sequence=str(seq), preset=preset, perception_fps=f, set=sets)
                 qfig.append(r)
                 qrows.append(
                     [
@@ -209,6 +221,7 @@ def _quality_figures(quality: list[Path], presets: str) -> dict[str, object]:
                         r["over_segmented"],
                         r["under_segmented"],
                         r["merges"],
+                        r["pruned"],
                         r["refinement_ms_total"],
                         r["mapping_ms_total"],
                         r["mapping_ms_p95"],
@@ -227,6 +240,7 @@ def _quality_figures(quality: list[Path], presets: str) -> dict[str, object]:
             "over",
             "under",
             "merges",
+            "pruned",
             "refine ms",
             "map ms total",
             "map p95",

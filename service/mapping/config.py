@@ -99,8 +99,8 @@ class SpuriousConfig(_Strict):
 
     Rule: an object with at most ``max_obs`` observations and fewer than ``min_voxels`` voxels that has not
     been observed again within ``grace_frames`` frames after its last observation is *retired* (its state
-    gets ``retired_frame``, no ``Merge``). Retiring never deletes: its segments stay in history, assigned to it,
-    and the map as of an earlier frame still shows it.
+    gets ``retired_frame`` and ``retired_reason = "spurious"``, no ``Merge``). Retiring never deletes: its
+    segments stay in history, assigned to it, and the map as of an earlier frame still shows it.
     """
 
     enabled: bool = True
@@ -111,6 +111,34 @@ class SpuriousConfig(_Strict):
     """Voxel count below which an object is tiny (40 cells: a 12 cm object's visible side at 2 cm voxels)."""
     grace_frames: int = Field(default=5, ge=1)
     """Frames the object gets to be observed again before it is retired."""
+
+
+class PruneConfig(_Strict):
+    """Pruning of tentative objects: ConceptGraphs' post-processing (objects with too few detections or points
+    are dropped), online. An object is *tentative* while it has fewer than ``min_observations`` observations
+    or fewer than ``min_cells`` voxel cells; a tentative object whose last observation is at least
+    ``grace_frames`` frames old leaves the live map. It is retired as a merge retires (``retired_frame``, with
+    ``retired_reason = "pruned"``; no ``Merge``), in the frame's transaction, with its live predicates: its
+    segments stay in history and the map as of an earlier frame still shows it. The decision reads only the
+    object's stored state (observations, cells, last frame), so a resumed worker prunes what an uninterrupted
+    one does, and a tentative object never leaves memory before it is decided (``eviction``).
+
+    Beside ``spurious`` (seen at most ``max_obs`` times *and* tiny), which stays as it is: an object both rules
+    retire in one frame is retired as spurious."""
+
+    enabled: bool = True
+    """Turn the rule off to keep every object the other rules keep (measured: README, "Pruning tentative
+    objects": the generated scenes' instance F1 held or rose, the kitchen map lost 19 of its 125 objects)."""
+    min_observations: int = Field(default=2, ge=1)
+    """Observations (``n_obs``: frames it was associated in, plus those of the objects merged into it) below
+    which an object is tentative; 1: the count alone never makes an object tentative."""
+    min_cells: int | None = Field(default=None, ge=1)
+    """Voxel cells (of its capped working set) below which an object is tentative whatever its observations;
+    ``None``: size alone never makes an object tentative."""
+    grace_frames: int = Field(default=10, ge=1)
+    """Frames (of frame index) after its last observation during which a tentative object may still be seen
+    again (and so grow out of it) before it is pruned. At 5, offline F1@0.5 of generated seed 13 fell from
+    0.586 to 0.576 (an object seen again after 5 frames was pruned first); at 10 it held."""
 
 
 class EvictionConfig(_Strict):
@@ -208,6 +236,9 @@ class MappingConfig(_Strict):
     fell below IoU 0.5 in ``ssg eval`` (oracle, noise 0, active: F1@0.5 0.750 -> 0.900 on seed 11,
     0.762 -> 0.825 on seed 13)."""
     spurious: SpuriousConfig = Field(default_factory=SpuriousConfig)
+    prune: PruneConfig = Field(default_factory=PruneConfig)
+    """Tentative objects (few observations, or few cells) leave the live map after a grace period
+    (``[mapping.prune]``)."""
     predicates: PredicateConfig = Field(default_factory=RulesPredicateConfig)
     """Predicate model for touching pairs; ``type`` = ``rules`` or ``gnn``."""
     labels: LabelsConfig = Field(default_factory=LabelsConfig)

@@ -16,9 +16,9 @@ so association gives exactly what it gives with every object in memory:
    with either), and the ends still evicted are read back when the frame's pairs are known.
 
 Reading back more than needed changes nothing (an object in memory is only looked at when a frame needs it),
-so each step reads a superset. Objects of the spurious rule's grace period are never evicted. The loader
-(``RegionLoader``) must give what the map's committed deltas hold: the worker commits each frame before it
-associates the next one, and an object is evicted at least one frame after its last change.
+so each step reads a superset. Tentative objects (which a retirement rule may still retire) are never evicted.
+The loader (``RegionLoader``) must give what the map's committed deltas hold: the worker commits each frame
+before it associates the next one, and an object is evicted at least one frame after its last change.
 
 A read-back object is the ``objects.from_state`` of its stored state: the state a resumed map starts from,
 which continues the map exactly (bit-exact features and boxes, the voxel set, and what derives from it).
@@ -366,12 +366,13 @@ class Eviction:
 
 def resume_since(config: MappingConfig, last_frame: int | None) -> int | None:
     """With eviction, the first frame whose objects a resumed mapper reads into memory: the others are idle (and
-    past the spurious rule's grace period), so they would be evicted at once. None without eviction or for a
-    map without frames."""
+    past the grace periods of the spurious and pruning rules, so decided), so they would be evicted at once.
+    None without eviction or for a map without frames."""
     after = config.eviction.after_frames
     if after is None or last_frame is None:
         return None
-    return last_frame + 1 - max(after, config.spurious.grace_frames)
+    prune = config.prune.grace_frames if config.prune.enabled else 0
+    return last_frame + 1 - max(after, config.spurious.grace_frames, prune)
 
 
 def build(

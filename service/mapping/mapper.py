@@ -11,8 +11,9 @@
    established objects (``Stage2Config.bridge_min_obs``) are never joined by a fragment overlapping both. The
    oldest object of each group survives; the others are retired (``retired_frame``, a ``Merge``), never
    deleted.
-3. **Spurious objects** (seen once, tiny, not seen again within a grace period) are retired without a merge;
-   their observations stay in history (see ``SpuriousConfig``).
+3. **Spurious and tentative objects** (seen once and tiny, ``SpuriousConfig``; with ``prune``, seen too few
+   times or too small, ``PruneConfig``) not seen again within a grace period are retired without a merge,
+   with their reason (``retired_reason``); their observations stay in history.
 4. **Predicates** for touching pairs from the configured model; changes become upserts and removals.
 
 All state is a pure function of the ``MapState`` it started from and the local graphs it was fed, so
@@ -44,7 +45,9 @@ from service.mapping.objects import (
     merge_groups,
     prepare,
     refresh,
+    retire_reason,
     segment_records,
+    tentative,
 )
 from service.mapping.objects import Obj as _Obj
 from service.mapping.objects import Prepared as _Prepared
@@ -66,7 +69,7 @@ from service.records import (
 
 
 class Mapper:
-    """The mapping backend of one map: stage 1, stage 2, spurious rule and predicates, frame by frame."""
+    """The mapping backend of one map: stage 1, stage 2, retirement rules and predicates, frame by frame."""
 
     def __init__(
         self,
@@ -90,7 +93,8 @@ class Mapper:
         self._objs: dict[int, _Obj] = {}
         self._grid = BoxGrid(self.config.stage1.index_cell_m)
         self._hash = VoxelHash()
-        self._spurious: set[int] = set()
+        self._tentative: set[int] = set()
+        """Objects a retirement rule may still retire (``objects.tentative``): never evicted."""
         self._live = LivePredicates()
         self._next_seq = 0
         self._last_frame: int | None = None
@@ -178,12 +182,12 @@ class Mapper:
                 self._live.add(p)
 
     def _evict(self, frame_idx: int, *, force: bool = False) -> None:
-        """Objects idle for ``eviction.after_frames`` frames leave memory (never one the spurious rule may still
-        retire); a predicate leaves with the last of its two ends."""
+        """Objects idle for ``eviction.after_frames`` frames leave memory (never a tentative one, which a rule
+        may still retire); a predicate leaves with the last of its two ends."""
         ev = self._ev
         if ev is None or not (force or ev.due(frame_idx)):
             return
-        gone = [o for s, o in self._objs.items() if s not in self._spurious and ev.idle(o, frame_idx)]
+        gone = [o for s, o in self._objs.items() if s not in self._tentative and ev.idle(o, frame_idx)]
         for o in gone:
             self._unindex(o)
             del self._objs[o.seq]
@@ -211,16 +215,15 @@ class Mapper:
     def _index(self, o: _Obj) -> None:
         self._grid.insert(o.seq, o.bmin, o.bmax)
         self._hash.insert(o.seq, o.blocks)
-        sp = self.config.spurious
-        if sp.enabled and o.n_obs <= sp.max_obs and o.keys.size < sp.min_voxels:
-            self._spurious.add(o.seq)
+        if tentative(o, self.config.spurious, self.config.prune):
+            self._tentative.add(o.seq)
         else:
-            self._spurious.discard(o.seq)
+            self._tentative.discard(o.seq)
 
     def _unindex(self, o: _Obj) -> None:
         self._grid.remove(o.seq)
         self._hash.remove(o.seq)
-        self._spurious.discard(o.seq)
+        self._tentative.discard(o.seq)
         if self._ev is not None:
             self._ev.forget(o.seq)
 
@@ -365,7 +368,7 @@ class Mapper:
             self._active(frame_idx, created, modified), frame_idx, retired, modified
         )
         t2 = time.perf_counter()
-        self._retire_spurious(frame_idx, retired)
+        self._retire_tentative(frame_idx, retired)
         final_obj = [survivor.get(s, s) for s in seg_obj]
         # An object created in this frame and merged away is still "created" (its id appears in history).
         touched = sorted((modified.union(created) - set(retired)) & set(self._objs))
@@ -462,7 +465,7 @@ class Mapper:
                 self._absorb(into, o)
                 self._unindex(o)
                 del self._objs[s]
-                retired[s] = o.to_state(retired=frame_idx)
+                retired[s] = o.to_state(retired=frame_idx, reason="merged")
                 merges.append(Merge(absorbed=o.id, into=into.id))
                 survivor[s] = root
             self._refresh_geometry(into)
@@ -470,17 +473,17 @@ class Mapper:
             modified.add(root)
         return merges, survivor
 
-    def _retire_spurious(self, frame_idx: int, retired: dict[int, ObjectState]) -> None:
-        """Seen at most ``max_obs`` times, tiny, and not seen again within the grace period: retired."""
-        sp = self.config.spurious
-        if not sp.enabled:
-            return
-        for s in sorted(self._spurious):
+    def _retire_tentative(self, frame_idx: int, retired: dict[int, ObjectState]) -> None:
+        """Tentative objects not seen again within their rule's grace period are retired with its reason
+        (``objects.retire_reason``): their predicates are retired with them (``_predicates``)."""
+        sp, pr = self.config.spurious, self.config.prune
+        for s in sorted(self._tentative):
             o = self._objs[s]
-            if o.last <= frame_idx - sp.grace_frames:
+            why = retire_reason(o, frame_idx, sp, pr)
+            if why is not None:
                 self._unindex(o)
                 del self._objs[s]
-                retired[s] = o.to_state(retired=frame_idx)
+                retired[s] = o.to_state(retired=frame_idx, reason=why)
 
     def _end_frame(self, frame_idx: int) -> None:
         self._last_frame = frame_idx

@@ -15,6 +15,7 @@ import numpy as np
 from service.errors import InvalidInput
 from service.ids import object_id, segment_id
 from service.mapping import geometry as geo
+from service.mapping.config import PruneConfig, SpuriousConfig
 from service.mapping.index import UnionFind
 from service.records import (
     FrameInfo,
@@ -116,7 +117,9 @@ class Obj:
         self.first = min(self.first, o.first)
         self.last = max(self.last, o.last)
 
-    def to_state(self, retired: int | None = None) -> ObjectState:
+    def to_state(self, retired: int | None = None, reason: str | None = None) -> ObjectState:
+        """The record of this state; ``retired``, ``reason``: the frame that retires it and why
+        (``records.RETIRED_REASONS``)."""
         return ObjectState(
             id=self.id,
             first_frame=self.first,
@@ -131,6 +134,7 @@ class Obj:
             semantic=self.semantic.copy(),
             voxels=self.voxels(),
             retired_frame=retired,
+            retired_reason=reason,
         )
 
 
@@ -210,6 +214,34 @@ def merge_overlap(a: Obj, b: Obj, min_overlap: float, min_near: float | None, sa
         near = near_overlap(a.keys, b.keys, sample)
         if near >= min_near:
             return near
+    return None
+
+
+def _spurious(o: Obj, sp: SpuriousConfig) -> bool:
+    return sp.enabled and o.n_obs <= sp.max_obs and int(o.keys.size) < sp.min_voxels
+
+
+def _prunable(o: Obj, pr: PruneConfig) -> bool:
+    if not pr.enabled:
+        return False
+    return o.n_obs < pr.min_observations or (pr.min_cells is not None and int(o.keys.size) < pr.min_cells)
+
+
+def tentative(o: Obj, spurious: SpuriousConfig, prune: PruneConfig) -> bool:
+    """Whether a rule (``SpuriousConfig``, ``PruneConfig``) retires ``o`` once its last observation is old
+    enough (``retire_reason``). Such an object never leaves memory (``eviction``) before it is decided."""
+    return _spurious(o, spurious) or _prunable(o, prune)
+
+
+def retire_reason(o: Obj, frame_idx: int, spurious: SpuriousConfig, prune: PruneConfig) -> str | None:
+    """``spurious`` or ``pruned`` when that rule retires the object in frame ``frame_idx``, else None.
+
+    A function of the object's stored state alone (observations, cells, last frame), so a resumed mapper
+    decides as an uninterrupted one. The spurious rule is asked first: an object both retire is spurious."""
+    if _spurious(o, spurious) and o.last <= frame_idx - spurious.grace_frames:
+        return "spurious"
+    if _prunable(o, prune) and o.last <= frame_idx - prune.grace_frames:
+        return "pruned"
     return None
 
 

@@ -236,6 +236,8 @@ def _digest(delta: FrameDelta, hasher: hashlib._Hash) -> str:
         put(text(o.id))
         for v in (o.first_frame, o.last_frame, o.n_obs, o.weight, o.retired_frame):
             put(num(v))
+        if o.retired_reason is not None:  # why it was retired (a state without one hashes as before)
+            put(text(o.retired_reason))
         for a in (o.centroid, o.bbox_min, o.bbox_max, o.descriptor, o.dense, o.semantic):
             array(a, "<f4")
         array(np.asarray(o.voxels).reshape(-1, 3), "<i4")

@@ -23,6 +23,7 @@ from service.ids import FrameUid, ObjectId, SegmentId
 from service.records import (
     OBJECT_KINDS,
     PREDICATES,
+    RETIRED_REASONS,
     UP_SOURCES,
     FrameDelta,
     MapSpec,
@@ -70,6 +71,7 @@ def plan_commit(map_id: str, spec: MapSpec, delta: FrameDelta) -> CommitPlan:
     where = f"map {map_id} frame {frame_idx}"
     created_seqs = _check_ids(map_id, frame_idx, where, delta)
     _check_merges(where, delta)
+    _check_reasons(where, delta)
     _check_predicates(where, delta)
     _check_references(map_id, where, delta)
     _check_dims(where, spec, delta)
@@ -127,6 +129,17 @@ def _check_merges(where: str, delta: FrameDelta) -> None:
         if m.into in absorbed:
             raise InvalidInput(
                 f"{where}: {m.into!r} is both merged into and absorbed in one frame; merge into the root"
+            )
+
+
+def _check_reasons(where: str, delta: FrameDelta) -> None:
+    """A retired state's reason is one of ``RETIRED_REASONS``; an alive one has none."""
+    for o in delta.objects:
+        why = o.retired_reason
+        if why is not None and (o.retired_frame is None or why not in RETIRED_REASONS):
+            raise InvalidInput(
+                f"{where}: object {o.id} has retired_reason {why!r}; expected one of {RETIRED_REASONS} "
+                f"on a retired state (retired_frame set), none while alive"
             )
 
 

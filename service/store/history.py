@@ -73,6 +73,7 @@ def lineage_of(object_id: str, rec: Record) -> Lineage:
         map_id=rec["map_id"],
         first_frame=rec["first_frame"],
         retired_frame=rec["retired_frame"],
+        retired_reason=rec["retired_reason"],
         observations=tuple(obs),
         absorbed=tuple(absorbed),
         merged_into=merged_into,

@@ -167,6 +167,8 @@ class Lineage:
     """Every merge into this object's tree (transitively), ordered by frame."""
     merged_into: MergeEvent | None
     """Where this object went, when it was merged into another."""
+    retired_reason: str | None = None
+    """Why it was retired (``records.RETIRED_REASONS``); None while alive or when its commit named none."""
 
 
 @dataclass(frozen=True)
@@ -208,6 +210,8 @@ class ObjectSummary:
     bbox_max: tuple[float, ...]
     n_voxels: int
     retired_frame: int | None = None
+    retired_reason: str | None = None
+    """Why it was retired (``records.RETIRED_REASONS``), listed with the retired objects."""
     distance: float | None = None
     """Metres from the query point (queries around a point only)."""
     about: ObjectDescription | None = None
@@ -343,6 +347,8 @@ class ObjectDetail:
     relations: tuple[Mapping[str, Any], ...] = ()
     merged_into: Mapping[str, Any] | None = None
     merged_from: tuple[Mapping[str, Any], ...] = ()
+    retired_reason: str | None = None
+    """Why it was retired (``records.RETIRED_REASONS``)."""
     observations: tuple[Mapping[str, Any], ...] = field(default=())
     about: ObjectDescription | None = None
     """Labels, kind and size of the object's latest state."""

@@ -309,6 +309,7 @@ class MapReader:
             first_frame=r["first_frame"],
             last_frame=r["last_frame"],
             retired_frame=r["retired_frame"],
+            retired_reason=r["retired_reason"],
             n_obs=r["n_obs"],
             weight=r["weight"],
             centroid=tuple(r["centroid"]),

@@ -28,6 +28,7 @@ def test_object_public_is_the_summary_field_for_field() -> None:
         "first_frame": 1,
         "last_frame": 4,
         "retired_frame": None,
+        "retired_reason": None,
         "n_obs": 3,
         "centroid": [0.5, 1.0, 0.25],
         "bbox_min": [0.0, 0.5, 0.0],
@@ -44,6 +45,13 @@ def test_object_public_is_the_summary_field_for_field() -> None:
         "bottom": None,
         "top": None,
     }
+
+
+def test_object_public_says_when_and_why_a_retired_object_left_the_map() -> None:
+    out = views.object_public(
+        dataclasses.replace(SUMMARY, retired_frame=6, retired_reason="pruned")
+    ).model_dump()
+    assert (out["retired_frame"], out["retired_reason"]) == (6, "pruned")
 
 
 def test_object_public_carries_the_description_flat() -> None:

@@ -86,3 +86,14 @@ def test_preset_mapping_defaults_and_a_file_over_them(tmp_path: Path) -> None:
     # Without a preset, a predicates table that names no model is refused, as before.
     with pytest.raises(InvalidInput, match="predicates"):
         load_mapping_config(same)
+
+
+def test_prune_section_reads_its_keys_and_refuses_a_zero_count(tmp_path: Path) -> None:
+    p = tmp_path / "prune.toml"
+    p.write_text("[mapping.prune]\nenabled = true\nmin_observations = 3\nmin_cells = 100\ngrace_frames = 4\n")
+    pr = load_mapping_config(p).prune
+    assert (pr.enabled, pr.min_observations, pr.min_cells, pr.grace_frames) == (True, 3, 100, 4)
+    zero = tmp_path / "zero.json"
+    zero.write_text('{"prune": {"min_observations": 0}}')
+    with pytest.raises(InvalidInput, match="min_observations"):
+        load_mapping_config(zero)

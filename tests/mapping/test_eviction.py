@@ -10,7 +10,7 @@ from service.errors import InvalidInput
 from service.mapping import geometry as geo
 from service.mapping import synthetic as syn
 from service.mapping.compare import delta_diffs, state_diffs
-from service.mapping.config import EvictionConfig, MappingConfig, Stage2Config
+from service.mapping.config import EvictionConfig, MappingConfig, PruneConfig, Stage2Config
 from service.mapping.eviction import Eviction, IdleBoxes, MemoryLoader, Summaries, resume_since
 from service.mapping.index import cell_range
 from service.mapping.mapper import Mapper
@@ -129,7 +129,9 @@ def test_stage2_reads_back_an_evicted_neighbour_that_no_segment_box_reaches() ->
     # Y's grid cells (1 m) do not meet the segment's: stage 1 never looks at Y.
     ry, rs = cell_range(y.bbox_min, y.bbox_max, 1.0), cell_range(near_end.bbox_min, near_end.bbox_max, 1.0)
     assert ry[0] > rs[3]
-    plain, evicting, _, _ = _run_both(graphs, _evicting(2))
+    # X and Y are seen once: pruning (on by default) keeps such tentative objects in memory for its grace period,
+    # so it is off here, where both must be evicted.
+    plain, evicting, _, _ = _run_both(graphs, _evicting(2, prune=PruneConfig(enabled=False)))
     last = plain.state()
     assert [o.id for o in last.objects] == ["m:O0", "m:O2"]  # Y (O1) merged into X
     assert evicting.eviction is not None and evicting.eviction.read_back >= 2
@@ -232,7 +234,7 @@ def test_resume_from_recent_objects_and_idle_boxes_continues_the_same_map() -> N
         first.integrate(g)
     full = first.state()
     since = resume_since(cfg, full.last_frame)
-    assert since == 24 + 1 - 5  # the spurious rule's grace period (5) is longer than the eviction's 3 frames
+    assert since == 24 + 1 - 10  # the pruning rule's grace period (10) is longer than the eviction's 3 frames
     recent, idle = _split(full, since)
     assert 0 < len(recent.objects) < len(full.objects) and idle.ids
     store = MemoryLoader(full)

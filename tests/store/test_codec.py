@@ -49,6 +49,13 @@ def test_delta_hash_is_stable_and_content_sensitive() -> None:
     moved = replace(o, centroid=o.centroid + np.float32(1e-6))
     assert codec.delta_hash(replace(d0, objects=(moved, *d0.objects[1:]))) != codec.delta_hash(d0)
     assert codec.delta_hash(replace(d0, created=d0.created[:1])) != codec.delta_hash(d0)
+    # Why an object was retired is content: two reasons, two hashes.
+    gone = replace(o, retired_frame=0, retired_reason="pruned")
+    pruned = codec.delta_hash(replace(d0, objects=(gone, *d0.objects[1:])))
+    spurious = codec.delta_hash(
+        replace(d0, objects=(replace(gone, retired_reason="spurious"), *d0.objects[1:]))
+    )
+    assert len({pruned, spurious, codec.delta_hash(d0)}) == 3
 
 
 def test_rows_keep_their_content_but_not_their_repr() -> None:
@@ -187,6 +194,8 @@ def _reference_digest(delta: FrameDelta, hasher: object) -> str:
         h.text(o.id)
         for v in (o.first_frame, o.last_frame, o.n_obs, o.weight, o.retired_frame):
             h.num(v)
+        if o.retired_reason is not None:
+            h.text(o.retired_reason)
         for a in (o.centroid, o.bbox_min, o.bbox_max, o.descriptor, o.dense, o.semantic):
             h.array(a, "<f4")
         h.array(np.asarray(o.voxels).reshape(-1, 3), "<i4")
@@ -262,7 +271,9 @@ def _odd_delta() -> FrameDelta:
 def test_delta_hash_feeds_the_same_bytes_as_one_update_per_piece() -> None:
     spec = MapSpec("m", "e", 8, 4, 0.05)
     gen = SyntheticMap(spec, seed=4, segments_per_frame=5, new_per_frame=2, voxels_per_object=300)
-    deltas = [gen.next_delta(), gen.next_delta(merge=True), gen.next_delta(), _odd_delta()]
+    odd = _odd_delta()
+    with_reason = replace(odd, objects=(odd.objects[0], replace(odd.objects[1], retired_reason="merged")))
+    deltas = [gen.next_delta(), gen.next_delta(merge=True), gen.next_delta(), odd, with_reason]
     for d in deltas:
         assert codec.delta_hash(d) == "sha256:" + _reference_digest(d, hashlib.sha256())
 
