@@ -462,7 +462,9 @@ def test_scannet_can_skip_lost_tracking_frames(tmp_path: Path) -> None:
     (tmp_path / "pose/2.txt").write_text(_mat_txt(np.eye(4)))
     frames = list(open_source(f"scannet:{tmp_path}", skip_invalid_poses=True))
     assert [f.frame_idx for f in frames] == [0, 2]
-    assert [r["frame_idx"] for r in _inspect_json(f"scannet:{tmp_path}", "-o", "skip_invalid_poses=true")] == [
+    assert [
+        r["frame_idx"] for r in _inspect_json(f"scannet:{tmp_path}", "-o", "skip_invalid_poses=true")
+    ] == [
         0,
         2,
     ]
