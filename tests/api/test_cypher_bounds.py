@@ -213,10 +213,12 @@ def test_health_answers_while_hostile_queries_hold_every_cypher_slot(driver, tmp
     statuses = [status for status, _, _ in answers]
     assert max(health_times) < 1.0
     assert sorted(set(statuses)) == [429, 504]
-    # The bound is the server's (its Server-Timing header): 45 client threads in this same process add their own
-    # queueing on a loaded machine, which the client-side figure bounds only loosely.
-    assert max(server_s for _, server_s, _ in answers) < timeout_s + 1.0
-    assert max(client_s for _, _, client_s in answers) < timeout_s + 5.0
+    # The bound is the server's (its Server-Timing header): the runaway read would run for hours, so a few seconds
+    # past the timeout proves it was cancelled. 45 client threads share this process (and its GIL) with the
+    # server, so on a loaded machine the server's own figure reached 2.05 s for a 1 s timeout, and the client-side
+    # figure is bounded only loosely.
+    assert max(server_s for _, server_s, _ in answers) < timeout_s + 3.0
+    assert max(client_s for _, _, client_s in answers) < timeout_s + 8.0
 
 
 def test_out_of_range_parameter_on_a_remembered_query_is_400(client) -> None:
