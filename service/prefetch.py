@@ -62,6 +62,13 @@ class Prefetch(Generic[T, R]):
                 raise got.exc
             yield got
 
+    def peek(self) -> R | None:
+        """The next result if it is done already (it stays the next), else None; never waits. For the consumer
+        to start work on the next item early (``Mapper.prefetch``)."""
+        with self._queue.mutex:  # the queue's own lock: its deque is read, not changed
+            got = self._queue.queue[0] if self._queue.queue else None
+        return None if got is None or isinstance(got, _End | _Failed) else got
+
     def _produce(self) -> None:
         try:
             for item in self._items:

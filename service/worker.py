@@ -6,7 +6,8 @@ frames already committed, and for each further frame runs perception, associatio
 
 Perception runs one frame ahead (``WorkerOptions.pipeline_depth``): a thread perceives frame n+1 while frame n
 is associated and committed on the calling thread (``service.prefetch``, a bounded queue: perception waits when
-the commits fall behind). Frames are still associated and committed in source order, and a frame is
+the commits fall behind); once frame n is associated, frame n+1's start, if perceived already, runs beside
+frame n's commit (``Mapper.prefetch``: with eviction, the read-back of its evicted objects). Frames are still associated and committed in source order, and a frame is
 acknowledged (to the spool, ``on_commit``) only once committed, so a result still in the queue when the process
 dies is simply perceived again by the next run.
 
@@ -262,6 +263,8 @@ class Worker:
         self.committed: int | None = None
         self._indexer: EmbeddingIndexer | None = None
         self._views = BestViews()
+        self._ahead: Prefetch[Frame, _Perceived] | None = None
+        """The perception thread's results (``_drive``), whose next one a frame's read-back may start on."""
 
     def _retry(self, fn: Callable[[], T], what: str) -> T:
         return with_retry(fn, what, self.policy, self.report)
@@ -384,6 +387,9 @@ class Worker:
         try:
             t0 = time.perf_counter()
             delta = self.mapper.integrate(item.local)
+            nxt = self._ahead.peek() if self._ahead is not None else None
+            if nxt is not None and nxt.local is not None:  # perceived: its read-back runs beside the commit
+                self.mapper.prefetch(nxt.local)
             t1 = time.perf_counter()
             self.lease.keep()
             result = self._commit(delta)
@@ -459,6 +465,7 @@ class Worker:
         t0 = time.monotonic()
         source = _take(self._read(frames), limit)
         ahead = Prefetch(source, self._perceive, depth=depth, name="ssg-perception") if depth else None
+        self._ahead = ahead
         in_a_row = 0
         try:
             for item in ahead if ahead is not None else map(self._perceive, source):
@@ -481,6 +488,7 @@ class Worker:
         except _SourceFailed as failed:
             raise self._read_error(failed.error) from failed.error
         finally:
+            self._ahead = None
             if ahead is not None:
                 ahead.close(timeout_s=5.0)
             bar.close()

@@ -111,6 +111,13 @@ class LatencyPoint:
     """``mapping.eviction.after_frames`` of the run (None: everything in memory)."""
     read_back_per_frame: float = 0.0
     """Evicted objects read back from the store per timed frame."""
+    backend_cpu_p50_ms: float = 0.0
+    """Process CPU time of the mapping and the commit (the client's side of it) together, with a read-ahead
+    thread's wherever it ran: what the backend costs this process a frame, read-back included."""
+    backend_cpu_p95_ms: float = 0.0
+    read_ahead_frames: int = 0
+    """Timed frames whose start (prepared segments, evicted objects read back) ran ahead, beside the commit of
+    the frame before (``Mapper.prefetch``)."""
     stage_p50_ms: dict[str, float] = field(default_factory=dict)
     commit_stage_p50_ms: dict[str, float] = field(default_factory=dict)
     """The commit's parts (``CommitResult.timings_ms``): plan (client), statements, commit (server)."""
@@ -138,6 +145,7 @@ def latency(
     seed: int = 0,
     config: MappingConfig | None = None,
     full_merge: bool = True,
+    read_ahead: bool = True,
 ) -> tuple[list[LatencyPoint], float]:
     """Grow a map to each size in ``sizes`` and time ``timed_frames`` frames there.
 
@@ -145,7 +153,9 @@ def latency(
     ``segments`` segments: 20 re-observations near one spot (a third split in two fragments) and 10 new
     objects. With ``config.eviction`` the evicted objects are read back from ``store`` (from the deltas kept in
     memory without a store). ``full_merge``: also time one whole-map merge pass on a copy at each size (never
-    with eviction: it reads the whole map). Returns the points and the RSS growth in MiB per 1,000 objects.
+    with eviction: it reads the whole map). ``read_ahead``: each timed frame's start runs beside the commit of
+    the frame before (``Mapper.prefetch``), as in the worker when perception is ahead of the backend. Returns the
+    points and the RSS growth in MiB per 1,000 objects.
     """
     cfg = config or MappingConfig()
     spec = MapSpec(map_id, "synthetic", semantic_dim, dense_dim, voxel_size, "bench")
@@ -155,7 +165,7 @@ def latency(
     # The background indexer of the vector index's copies, as the worker runs it.
     indexer = EmbeddingIndexer(store, map_id) if store is not None else None
     with indexer if indexer is not None else contextlib.nullcontext():
-        run = _LatencyRun(spec, cfg, store, indexer, seed)
+        run = _LatencyRun(spec, cfg, store, indexer, seed, read_ahead)
         run.full_merge = full_merge and cfg.eviction.after_frames is None
         gc.collect()
         rss0, n0 = _rss_mb(), 0
@@ -176,12 +186,14 @@ class _LatencyRun:
         store: Any,
         indexer: EmbeddingIndexer | None,
         seed: int,
+        read_ahead: bool = True,
     ) -> None:
         self.spec, self.cfg, self.store, self.indexer = spec, cfg, store, indexer
         self.memory = MemoryLoader() if store is None and cfg.eviction.after_frames is not None else None
         loader = self.memory if store is None else StoreLoader(store, spec.map_id)
         self.mapper = Mapper(spec, cfg, loader=loader)
         self.full_merge = True
+        self.read_ahead = read_ahead
         self.scene = LeanScene(
             dense_dim=spec.dense_dim,
             semantic_dim=spec.semantic_dim,
@@ -208,6 +220,12 @@ class _LatencyRun:
             self.indexer.queued(result.embeddings_queued)
         return ms
 
+    def _timed_graph(self, frame_idx: int, segments: int) -> LocalGraph:
+        """A timed frame: two thirds of ``segments`` seen again around a random spot, the rest new objects."""
+        seen = self.scene.neighbourhood(segments * 2 // 3, self.rng)
+        new = self.scene.add_objects(segments - len(seen) - 3)
+        return self.scene.observe(frame_idx, seen + new, split_prob=0.15, rng=self.rng)
+
     def point(self, target: int, segments: int, timed_frames: int) -> LatencyPoint:
         """Grow the map to about ``target`` objects (untimed), then time ``timed_frames`` frames."""
         mapper, scene, rng = self.mapper, self.scene, self.rng
@@ -215,32 +233,49 @@ class _LatencyRun:
             new = scene.add_objects(min(100, target - mapper.n_objects))
             self.commit(mapper.integrate(scene.observe(self.frame, new, split_prob=0.0, rng=rng)))
             self.frame += 1
-        maps, cpus, commits, nseg = [], [], [], []
+        maps, cpus, commits, nseg, totals = [], [], [], [], []
         stages: dict[str, list[float]] = {}
         self.commit_parts.clear()
         passes0 = len(self.indexer.passes) if self.indexer is not None else 0
         ev = mapper.eviction
-        read0 = ev.read_back if ev is not None else 0
-        for _ in range(timed_frames):
-            seen = scene.neighbourhood(segments * 2 // 3, rng)
-            new = scene.add_objects(segments - len(seen) - 3)
-            graph: LocalGraph = scene.observe(self.frame, seen + new, split_prob=0.15, rng=rng)
+        read0, taken0 = (ev.read_back if ev is not None else 0), mapper.read_ahead.taken
+        graph = self._timed_graph(self.frame, segments)
+        for k in range(timed_frames):
             t0, c0 = time.perf_counter(), time.process_time()
             delta = mapper.integrate(graph)
-            maps.append((time.perf_counter() - t0) * 1e3)
-            cpus.append((time.process_time() - c0) * 1e3)
+            ms = (time.perf_counter() - t0) * 1e3
+            cpu = (time.process_time() - c0) * 1e3
+            stages.setdefault("read_ahead_wait", []).append(mapper.read_ahead.last_wait_ms)
+            # The next frame's perception is done by now (a backend slower than perception): its start runs
+            # while this frame commits, as in the worker; the call counts as this frame's mapping.
+            g0 = time.process_time()
+            after = self._timed_graph(self.frame + 1, segments) if k + 1 < timed_frames else None
+            made = time.process_time() - g0
+            if after is not None and self.read_ahead:
+                t1, c1 = time.perf_counter(), time.process_time()
+                mapper.prefetch(after)
+                ms += (time.perf_counter() - t1) * 1e3
+                cpu += (time.process_time() - c1) * 1e3
+            maps.append(ms)
+            cpus.append(cpu)
             commits.append(self.commit(delta))
+            totals.append((time.process_time() - c0 - made) * 1e3)
             nseg.append(len(graph.segments))
-            for k, v in delta.timings_ms:
-                stages.setdefault(k, []).append(v)
+            for key, v in delta.timings_ms:
+                stages.setdefault(key, []).append(v)
             self.frame += 1
+            if after is not None:
+                graph = after
         gc.collect()
         rss = _rss_mb()  # before the full-merge copy below, which would count as the worker's memory
         point = self._point(maps, cpus, commits, nseg, stages, rss, timed_frames)
+        point.backend_cpu_p50_ms = float(np.percentile(totals, 50))
+        point.backend_cpu_p95_ms = float(np.percentile(totals, 95))
         point.peak_rss_mb = _peak_rss_mb()
         point.in_memory = mapper.n_in_memory
         point.eviction_after = self.cfg.eviction.after_frames
         point.read_back_per_frame = ((ev.read_back - read0) / timed_frames) if ev is not None else 0.0
+        point.read_ahead_frames = mapper.read_ahead.taken - taken0
         if self.indexer is not None:
             passes = self.indexer.passes[passes0:]
             point.index_passes = len(passes)

@@ -62,6 +62,14 @@ def bench_mapping(
             "(mapping.prune.enabled=true); repeatable",
         ),
     ] = None,
+    read_ahead: Annotated[
+        bool,
+        typer.Option(
+            "--read-ahead/--no-read-ahead",
+            help="Start each timed frame (its segments prepared, its evicted objects read back) while the frame "
+            "before commits, as the worker does when perception is ahead (Mapper.prefetch).",
+        ),
+    ] = True,
 ) -> None:
     """Latency of association + refinement + predicates (+ commit) at ~30 segments/frame, RSS, quality."""
     from service.bench.report import write_json
@@ -70,7 +78,9 @@ def bench_mapping(
     wanted = [int(s) for s in sizes.split(",") if s.strip()]
     if wanted:  # an empty --sizes skips the latency part (quality only)
         runs = [None if e.strip() == "off" else int(e) for e in eviction.split(",") if e.strip()]
-        figures.update(_latency_figures(wanted, segments, frames, commit, voxel_size, runs or [None]))
+        figures.update(
+            _latency_figures(wanted, segments, frames, commit, voxel_size, runs or [None], read_ahead)
+        )
 
     if quality:
         figures.update(_quality_figures(quality, presets, set_ or []))
@@ -84,6 +94,7 @@ def _latency_figures(
     commit: bool,
     voxel_size: float,
     runs: list[int | None],
+    read_ahead: bool = True,
 ) -> dict[str, object]:
     """Run the latency part of ``ssg bench mapping`` once per eviction setting, print its tables, return its
     figures (a run per process when there are several, so each peak RSS is its own)."""
@@ -92,7 +103,7 @@ def _latency_figures(
     probe_before = speed_probe_s()
     results = []
     for after in runs:
-        args = (wanted, segments, frames, commit, voxel_size, after)
+        args = (wanted, segments, frames, commit, voxel_size, after, read_ahead)
         if len(runs) == 1:
             results.append(_latency_run(*args))
             continue
@@ -104,6 +115,7 @@ def _latency_figures(
     probe_after = speed_probe_s()
     for after, (points, rss_per_k, map_id) in zip(runs, results, strict=True):
         label = "everything in memory" if after is None else f"eviction after {after} frames"
+        label += ", read ahead" if read_ahead else ", no read ahead"
         _print_latency(points, rss_per_k, f"{map_id or '(no store)'}, {label}", voxel_size)
     _print_ratios(runs, [r[0] for r in results])
     _print_probes((("before", probe_before), ("after", probe_after)))
@@ -118,6 +130,7 @@ def _latency_figures(
             for after, (points, rss_per_k, map_id) in zip(runs, results, strict=True)
         ],
         "speed_probe_s": {"before": probe_before, "after": probe_after},
+        "read_ahead": read_ahead,
     }
     first = figures["runs"][0]  # type: ignore[index]
     figures.update(
@@ -135,6 +148,7 @@ def _latency_run(
     commit: bool,
     voxel_size: float,
     after: int | None,
+    read_ahead: bool = True,
 ) -> tuple[list[Any], float, str | None]:
     """One latency run (its own map, deleted after): the points, RSS MiB per 1,000 objects, the map id."""
     import uuid
@@ -160,6 +174,7 @@ def _latency_run(
             voxel_size=voxel_size,
             config=MappingConfig(eviction=EvictionConfig(after_frames=after)),
             full_merge=after is None,
+            read_ahead=read_ahead,
         )
     finally:
         if store is not None:
@@ -188,7 +203,8 @@ def _print_ratios(runs: list[int | None], points: list[list[Any]]) -> None:
             for b, p in zip(base, pts, strict=False):
                 print(
                     f"eviction after {after} / in memory at ~{b.objects} objects: backend (map + commit) p95 "
-                    f"{p.total_p95_ms:.1f} / {b.total_p95_ms:.1f} ms = {p.total_p95_ms / b.total_p95_ms:.2f}x"
+                    f"{p.total_p95_ms:.1f} / {b.total_p95_ms:.1f} ms = {p.total_p95_ms / b.total_p95_ms:.2f}x; "
+                    f"backend CPU p50 {p.backend_cpu_p50_ms:.1f} / {b.backend_cpu_p50_ms:.1f} ms"
                 )
 
 
@@ -301,6 +317,11 @@ def _print_latency(points: list[Any], rss_per_k: float, map_label: str, voxel_si
     )
 
     for p in points:
+        stages = ", ".join(f"{k} {v:.1f}" for k, v in p.stage_p50_ms.items())
+        print(
+            f"at {p.objects} objects: stage p50 ms {stages}; backend CPU p50 / p95 {p.backend_cpu_p50_ms:.1f} / "
+            f"{p.backend_cpu_p95_ms:.1f} ms; {p.read_ahead_frames} of {p.frames} frames started ahead"
+        )
         if p.commit_stage_p50_ms:
             parts = ", ".join(
                 f"{k} {v:.1f} / {p.commit_stage_p95_ms[k]:.1f}" for k, v in p.commit_stage_p50_ms.items()

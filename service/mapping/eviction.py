@@ -22,11 +22,21 @@ before it associates the next one, and an object is evicted at least one frame a
 
 A read-back object is the ``objects.from_state`` of its stored state: the state a resumed map starts from,
 which continues the map exactly (bit-exact features and boxes, the voxel set, and what derives from it).
+
+**Reading ahead** (``service.mapping.readahead``, ``Mapper.prefetch``): the read of steps 1 and 2 depends only on the mapper's state
+after the frame before and on the new frame's segments, so it can run on a thread of its own while the caller
+commits the frame before (the worker does when perception is ahead of it). It reads what a read after that
+commit would: an object evicted once the frame before is integrated was not changed by it (it was idle), so
+its stored state is final, and of the predicates read only those with both ends evicted or read are taken
+(a predicate with an end in memory is held in memory already, and the pending commit may still be removing
+it from the store); after the commit the store holds no other, so the filter changes nothing there. The read
+is used only by the ``integrate`` of that very graph with nothing integrated in between.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -34,11 +44,11 @@ from typing import Any, Protocol
 import numpy as np
 
 from service.errors import InvalidInput
-from service.ids import object_id
+from service.ids import object_id, object_seq
 from service.mapping import geometry as geo
 from service.mapping.config import MappingConfig
 from service.mapping.index import BoxGrid, cell_range
-from service.mapping.objects import Obj, Prepared
+from service.mapping.objects import Obj, Prepared, from_state
 from service.records import FrameDelta, MapState, ObjectState, Predicate
 
 REGION_M = 4.0
@@ -91,12 +101,19 @@ class MemoryLoader:
         self.objects: dict[str, ObjectState] = {}
         self.predicates: dict[tuple[str, str, str], Predicate] = {}
         self.reads = 0
+        self._lock = threading.Lock()
+        """A read ahead (``service.mapping.readahead``) runs on its own thread, beside the caller's ``apply``: each is atomic, as a
+        transaction is."""
         if state is not None:
             self.objects = {o.id: o for o in state.objects if o.retired_frame is None}
             self.predicates = {(p.subject, p.predicate, p.object): p for p in state.predicates}
 
     def apply(self, delta: FrameDelta) -> None:
         """Commit a frame's delta: its objects' states, its merges' and removals' retired predicates."""
+        with self._lock:
+            self._apply(delta)
+
+    def _apply(self, delta: FrameDelta) -> None:
         for o in delta.objects:
             if o.retired_frame is None:
                 self.objects[o.id] = o
@@ -112,11 +129,12 @@ class MemoryLoader:
             del self.predicates[k]
 
     def load_objects(self, ids: Sequence[str]) -> tuple[list[ObjectState], list[Predicate]]:
-        self.reads += 1
-        want = set(ids)
-        objs = [self.objects[i] for i in ids if i in self.objects]
-        preds = [p for k, p in self.predicates.items() if k[0] in want or k[2] in want]
-        return objs, preds
+        with self._lock:
+            self.reads += 1
+            want = set(ids)
+            objs = [self.objects[i] for i in ids if i in self.objects]
+            preds = [p for k, p in self.predicates.items() if k[0] in want or k[2] in want]
+            return objs, preds
 
 
 class Summaries:
@@ -220,6 +238,18 @@ class Summaries:
         return seqs[self.seqs[i] == seqs]
 
 
+@dataclass(frozen=True)
+class ReadBack:
+    """Evicted objects read from the loader for one frame as working state, not yet back in the mapper."""
+
+    seqs: np.ndarray
+    """Their sorted sequence numbers (all evicted when read)."""
+    objs: list[Obj]
+    """Their working state (``objects.from_state``), by sequence number."""
+    preds: list[Predicate]
+    """The stored live predicates with both ends among them or still evicted."""
+
+
 class Eviction:
     """The mapper's eviction policy and its evicted objects: what to read back for a frame, what to evict after.
 
@@ -296,24 +326,39 @@ class Eviction:
 
     # ------------------------------------------------------------------ moving objects
 
-    def read_back_states(
-        self, seqs: np.ndarray, ids: Sequence[str], frame_idx: int
-    ) -> tuple[list[ObjectState], list[Predicate]]:
-        """Read these evicted objects (sorted sequence numbers, their ids) from the loader and forget their
-        summaries; they count as used at ``frame_idx``."""
-        states, preds = self.loader.load_objects(list(ids))
+    def fetch(self, seqs: np.ndarray, map_id: str, cap: int) -> ReadBack:
+        """Read these evicted objects (sorted sequence numbers) of map ``map_id`` from the loader as working
+        state (``cap``: ``MappingConfig.max_voxels``), with the stored predicates whose ends are all evicted;
+        changes nothing (so it may run on a read-ahead thread while the mapper does not integrate)."""
+        if not seqs.size:
+            return ReadBack(seqs, [], [])
+        ids = [object_id(map_id, s) for s in seqs.tolist()]
+        states, preds = self.loader.load_objects(ids)
         if len(states) != len(ids):
             missing = sorted(set(ids) - {s.id for s in states})
             raise RuntimeError(
                 f"evicted objects {missing[:5]} are not in the store as alive objects: the map's frames must be "
                 "committed before the next is integrated"
             )
-        self.evicted.remove(seqs)
-        for s in seqs.tolist():
+        want = set(seqs.tolist())
+
+        def evicted(oid: str) -> bool:
+            seq = object_seq(oid)
+            return seq in want or seq in self.evicted
+
+        objs = sorted(
+            (from_state(st, object_seq(st.id), cap, self.block) for st in states), key=lambda o: o.seq
+        )
+        return ReadBack(seqs, objs, [p for p in preds if evicted(p.subject) and evicted(p.object)])
+
+    def took(self, read: ReadBack, frame_idx: int) -> None:
+        """The objects of ``read`` are back in memory: forget their summaries; they count as used at
+        ``frame_idx``."""
+        self.evicted.remove(read.seqs)
+        for s in read.seqs.tolist():
             self._used[s] = frame_idx
         self.reads += 1
-        self.read_back += len(states)
-        return states, preds
+        self.read_back += len(read.objs)
 
     def due(self, frame_idx: int) -> bool:
         """Whether the mapper looks for objects to evict after this frame."""

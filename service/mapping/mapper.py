@@ -34,7 +34,7 @@ from service.ids import object_id, object_seq
 from service.mapping import geometry as geo
 from service.mapping.config import MappingConfig, RulesPredicateConfig
 from service.mapping.describe import describe
-from service.mapping.eviction import Eviction, IdleBoxes, RegionLoader
+from service.mapping.eviction import Eviction, IdleBoxes, ReadBack, RegionLoader
 from service.mapping.eviction import build as build_eviction
 from service.mapping.index import BoxGrid, VoxelHash
 from service.mapping.labels import Vocabulary
@@ -55,6 +55,7 @@ from service.mapping.objects import fit as _fit
 from service.mapping.objects import merge_overlap as _merge_overlap
 from service.mapping.predicates import build_predicate_model
 from service.mapping.predicates.base import PredicateContext, PredicateModel, superseded_supports
+from service.mapping.readahead import ReadAhead
 from service.mapping.up_axis import UpTracker, object_clouds
 from service.records import (
     FrameDelta,
@@ -105,6 +106,7 @@ class Mapper:
         self._upt = UpTracker(self.config.up, None if state is None else state.up)
         self._ev = build_eviction(self.config, loader, self._block, self._vs)
         """Objects out of view leave memory (``service.mapping.eviction``); None: all stay."""
+        self._reads = ReadAhead(self._ev, self._prepare, spec.map_id, self.config.max_voxels)
         if state is not None:
             self._load(state)
             if self._ev is not None and self._last_frame is not None:
@@ -163,21 +165,29 @@ class Mapper:
         return len(self._objs)
 
     @property
+    def read_ahead(self) -> ReadAhead:
+        """The work begun by ``prefetch`` (``taken``: how often an integration took it)."""
+        return self._reads
+
+    @property
     def eviction(self) -> Eviction | None:
         """The eviction of objects out of view, with its counts (None when off)."""
         return self._ev
 
-    def _read_back(self, seqs: np.ndarray, frame_idx: int) -> None:
-        """Evicted objects (sorted sequence numbers) back into memory from the loader, with their predicates."""
-        if self._ev is None or not seqs.size:
+    def prefetch(self, local: LocalGraph) -> None:
+        """Begin ``integrate(local)``, the next integration, on a thread while the caller commits the frame
+        before (``service.mapping.readahead``: prepared segments, evicted objects read back; same results)."""
+        self._reads.start(local, self._grid, self._objs)
+
+    def _take_back(self, read: ReadBack | None, frame_idx: int) -> None:
+        """Evicted objects read from the loader back into memory, with their predicates."""
+        if self._ev is None or read is None or not read.seqs.size:
             return
-        ids = [object_id(self.spec.map_id, s) for s in seqs.tolist()]
-        states, preds = self._ev.read_back_states(seqs, ids, frame_idx)
-        for st in states:
-            o = from_state(st, object_seq(st.id), self.config.max_voxels, self._block)
+        self._ev.took(read, frame_idx)
+        for o in read.objs:
             self._objs[o.seq] = o
             self._index(o)
-        for p in preds:
+        for p in read.preds:
             if (p.subject, p.predicate, p.object) not in self._live.by_key:
                 self._live.add(p)
 
@@ -358,9 +368,8 @@ class Mapper:
                 f"map {self.spec.map_id}: frame {frame_idx} is not after the last integrated frame {self._last_frame}"
             )
         t0 = time.perf_counter()
-        prepared = self._prepare(local)
-        if self._ev is not None:  # what stage 1 or stage 2 may look at
-            self._read_back(self._ev.for_frame(prepared, self._grid, self._objs), frame_idx)
+        prepared, read = self._reads.begin(local, self._grid, self._objs)  # done ahead if it was
+        self._take_back(read, frame_idx)  # what stage 1 or stage 2 may look at
         created, modified, seg_obj = self._assign(prepared, self._stage1(prepared), frame_idx)
         t1 = time.perf_counter()
         retired: dict[int, ObjectState] = {}
@@ -527,7 +536,10 @@ class Mapper:
                     if oid not in id_to_seq:
                         id_to_seq[oid] = object_seq(oid)
             if self._ev is not None:  # the ends of those predicates that are evicted
-                self._read_back(self._ev.among(id_to_seq.values()), int(local.frame_idx))
+                ends = self._ev.among(id_to_seq.values())
+                self._take_back(
+                    self._ev.fetch(ends, self.spec.map_id, self.config.max_voxels), local.frame_idx
+                )
             objects = []
             for s in sorted(id_to_seq.values()):
                 if s in states and states[s].retired_frame is None:

@@ -38,6 +38,8 @@ def test_worker_with_eviction_stores_the_in_memory_map_across_a_resume(driver: A
     assert (rep.frames_skipped, rep.frames_committed) == (10, N - 10)
     ev = again.mapper.eviction if again.mapper is not None else None
     assert ev is not None and ev.read_back > 0 and again.mapper.n_in_memory < again.mapper.n_objects
+    # Perception runs ahead of the synthetic backend: frames started beside the commit of the one before.
+    assert again.mapper.read_ahead.taken > 0
     pipe = SyntheticPipeline(seed=4, n_objects=60, per_frame=8)
     spec = MapSpec(map_id, "synthetic", pipe.semantic_dim, pipe.dense_dim, pipe.voxel_size, map_id)
     plain = Mapper(spec, MappingConfig())

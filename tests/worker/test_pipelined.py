@@ -45,6 +45,28 @@ def test_prefetch_keeps_input_order_and_a_bounded_lead() -> None:
     assert max(lead) <= 3 + 1  # depth finished results waiting, plus the one being computed
 
 
+def test_prefetch_peek_shows_the_next_done_result_without_taking_it() -> None:
+    release = threading.Event()
+
+    def work(i: int) -> int:
+        if i == 1:
+            assert release.wait(WAIT_S)
+        return i * 10
+
+    with Prefetch(range(3), work, depth=2) as ahead:
+        it = iter(ahead)
+        assert next(it) == 0
+        assert ahead.peek() is None  # item 1 is not done
+        release.set()
+        for _ in range(int(WAIT_S / 0.01)):
+            if ahead.peek() is not None:
+                break
+            threading.Event().wait(0.01)
+        assert ahead.peek() == 10 and ahead.peek() == 10  # peeking takes nothing
+        assert list(it) == [10, 20]
+        assert ahead.peek() is None  # the end is not a result
+
+
 def test_prefetch_overlaps_the_next_item_with_the_consumer() -> None:
     started = {i: threading.Event() for i in range(3)}
 
