@@ -35,7 +35,6 @@ is used only by the ``integrate`` of that very graph with nothing integrated in 
 
 from __future__ import annotations
 
-import math
 import threading
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -45,9 +44,8 @@ import numpy as np
 
 from service.errors import InvalidInput
 from service.ids import object_id, object_seq
-from service.mapping import geometry as geo
 from service.mapping.config import MappingConfig
-from service.mapping.index import BoxGrid, cell_range
+from service.mapping.index import BoxGrid
 from service.mapping.objects import Obj, Prepared, from_state
 from service.records import FrameDelta, MapState, ObjectState, Predicate
 
@@ -56,6 +54,21 @@ REGION_M = 4.0
 _PAD_M = 1e-3
 """Slack (metres) added around a query box against rounding: a query may return more, never less."""
 _EMPTY = np.zeros(0, dtype=np.int64)
+
+
+def grid_ranges(bmin: np.ndarray, bmax: np.ndarray, cell: float) -> np.ndarray:
+    """``index.cell_range`` of boxes (K, 3) and (K, 3) at once ((K, 6) int64: the same floors in float64)."""
+    lo, hi = np.asarray(bmin, np.float64).reshape(-1, 3), np.asarray(bmax, np.float64).reshape(-1, 3)
+    return np.concatenate([np.floor(lo / cell), np.floor(hi / cell)], axis=1).astype(np.int64)
+
+
+def block_ranges(bmin: np.ndarray, bmax: np.ndarray, voxel_size: float, block: int) -> np.ndarray:
+    """The voxel blocks ((K, 6) int64: lowest, then highest) of objects from their boxes (K, 3) and (K, 3): a box
+    is the object's cell extremes times the voxel size (``objects.set_geometry``), so its cells come back exactly
+    (an object without cells has the zero box: the empty range 0..-1)."""
+    lo = np.rint(np.asarray(bmin, np.float64).reshape(-1, 3) / voxel_size).astype(np.int64)
+    hi = np.rint(np.asarray(bmax, np.float64).reshape(-1, 3) / voxel_size).astype(np.int64) - 1
+    return np.concatenate([lo // block, hi // block], axis=1)
 
 
 @dataclass(frozen=True)
@@ -146,7 +159,7 @@ class Summaries:
         self.rows = np.zeros((0, 18), dtype=np.int32)
         """Per evicted object, each as lowest x y z then highest x y z: its grid cells, its voxel blocks, its
         regions."""
-        self._regions: dict[tuple[int, int, int], np.ndarray] = {}
+        self._regions: dict[tuple[int, int, int], set[int]] = {}
 
     def __len__(self) -> int:
         return int(self.seqs.size)
@@ -156,10 +169,12 @@ class Summaries:
         return i < self.seqs.size and int(self.seqs[i]) == seq
 
     @staticmethod
-    def _region_range(lo: Sequence[float], hi: Sequence[float]) -> list[int]:
-        return [math.floor((float(x) - _PAD_M) / REGION_M) for x in lo] + [
-            math.floor((float(x) + _PAD_M) / REGION_M) for x in hi
-        ]
+    def _region_ranges(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """The regions ((K, 6): lowest, then highest) that boxes (K, 3) and (K, 3) meet, with ``_PAD_M`` slack."""
+        lo, hi = np.asarray(lo, np.float64).reshape(-1, 3), np.asarray(hi, np.float64).reshape(-1, 3)
+        return np.concatenate(
+            [np.floor((lo - _PAD_M) / REGION_M), np.floor((hi + _PAD_M) / REGION_M)], axis=1
+        )
 
     @staticmethod
     def _keys(r: Sequence[int]) -> Iterable[tuple[int, int, int]]:
@@ -175,14 +190,14 @@ class Summaries:
         box grid registers them, voxel-block ranges (K, 6: lowest, then highest)."""
         if not len(seqs):
             return
+        bmin, bmax = np.asarray(bmin, np.float64), np.asarray(bmax, np.float64)
         rows = np.empty((len(seqs), 18), dtype=np.int32)
+        rows[:, :6] = grid_ranges(bmin, bmax, grid_cell)
         rows[:, 6:12] = blocks
-        for i, seq in enumerate(np.asarray(seqs).tolist()):
-            rows[i, :6] = cell_range(bmin[i], bmax[i], grid_cell)
-            rows[i, 12:] = self._region_range(bmin[i], bmax[i])
-            for key in self._keys(rows[i, 12:]):
-                have = self._regions.get(key)
-                self._regions[key] = np.array([seq]) if have is None else np.append(have, seq)
+        rows[:, 12:] = self._region_ranges(bmin, bmax)
+        for seq, r in zip(np.asarray(seqs).tolist(), rows[:, 12:].tolist(), strict=True):
+            for key in self._keys(r):
+                self._regions.setdefault(key, set()).add(seq)
         seqs = np.asarray(seqs, dtype=np.int64)
         order = np.argsort(seqs, kind="stable")
         at = np.searchsorted(self.seqs, seqs[order])
@@ -194,36 +209,39 @@ class Summaries:
         if not seqs.size:
             return
         idx = np.searchsorted(self.seqs, seqs)
-        for i in idx.tolist():
-            seq = self.seqs[i]
-            for key in self._keys(self.rows[i, 12:]):
+        for seq, r in zip(seqs.tolist(), self.rows[idx, 12:].tolist(), strict=True):
+            for key in self._keys(r):
                 have = self._regions[key]
-                left = have[have != seq]
-                if left.size:
-                    self._regions[key] = left
-                else:
+                have.discard(seq)
+                if not have:
                     del self._regions[key]
         keep = np.ones(self.seqs.size, dtype=bool)
         keep[idx] = False
         self.seqs, self.rows = self.seqs[keep], self.rows[keep]
 
+    def query_each(self, boxes_m: np.ndarray, ranges: np.ndarray, grid: bool) -> list[np.ndarray]:
+        """Per query ``q``, the sorted sequence numbers of the evicted objects whose grid range (``grid``) or
+        block range meets ``ranges[q]`` ((Q, 6) int: lo, hi), within the metre box ``boxes_m[q]`` ((Q, 6))."""
+        if not self.seqs.size or not len(ranges):
+            return [_EMPTY] * len(ranges)
+        found: list[np.ndarray] = []
+        col = 0 if grid else 6
+        regions = self._region_ranges(np.asarray(boxes_m)[:, :3], np.asarray(boxes_m)[:, 3:]).tolist()
+        for reg, rng in zip(regions, ranges, strict=True):
+            cands = [self._regions[k] for k in self._keys(reg) if k in self._regions]
+            if not cands:
+                found.append(_EMPTY)
+                continue
+            c = np.sort(np.fromiter(set().union(*cands), dtype=np.int64))
+            r = self.rows[np.searchsorted(self.seqs, c)]
+            lo, hi = r[:, col : col + 3], r[:, col + 3 : col + 6]
+            found.append(c[np.all((lo <= rng[3:]) & (hi >= rng[:3]), axis=1)])
+        return found
+
     def query(self, boxes_m: np.ndarray, ranges: np.ndarray, grid: bool) -> np.ndarray:
         """Sorted sequence numbers of the evicted objects whose grid range (``grid``) or block range meets one
         of ``ranges`` ((Q, 6) int: lo, hi), each within the metre box ``boxes_m[q]`` ((Q, 6): lo, hi)."""
-        if not self.seqs.size or not len(ranges):
-            return _EMPTY
-        found: list[np.ndarray] = []
-        col = 0 if grid else 6
-        for box, rng in zip(boxes_m, ranges, strict=True):
-            keys = self._keys(self._region_range(box[:3], box[3:]))
-            cands = [self._regions[k] for k in keys if k in self._regions]
-            if not cands:
-                continue
-            c = np.unique(np.concatenate(cands))
-            r = self.rows[np.searchsorted(self.seqs, c)]
-            lo, hi = r[:, col : col + 3], r[:, col + 3 : col + 6]
-            hit = np.all((lo <= rng[3:]) & (hi >= rng[:3]), axis=1)
-            found.append(c[hit])
+        found = self.query_each(boxes_m, ranges, grid)
         return np.unique(np.concatenate(found)) if found else _EMPTY
 
     def rows_of(self, seqs: np.ndarray) -> np.ndarray:
@@ -295,24 +313,27 @@ class Eviction:
         if not len(self.evicted) or not prepared:
             return _EMPTY
         c, b = self.grid_cell, self.block
-        found, reach = [], []
-        for p in prepared:
-            r = np.array(cell_range(p.seg.bbox_min, p.seg.bbox_max, c), dtype=np.int64)
-            metres = np.concatenate([r[:3] * c, (r[3:] + 1) * c])
-            ev = self.evicted.query(metres[None], r[None], grid=True)
-            found.append(ev)
+        cells_r = grid_ranges(
+            np.stack([p.seg.bbox_min for p in prepared]), np.stack([p.seg.bbox_max for p in prepared]), c
+        )
+        metres = np.concatenate([cells_r[:, :3] * c, (cells_r[:, 3:] + 1) * c], axis=1)
+        near = self.evicted.query_each(metres, cells_r, grid=True)
+        reach = []
+        for p, ev in zip(prepared, near, strict=True):
             ranges = [self.evicted.rows_of(ev)[:, 6:12].astype(np.int64)]
             cells = np.asarray(p.seg.voxels).reshape(-1, 3)
             if cells.size:
                 ranges.append(np.concatenate([cells.min(axis=0) // b, cells.max(axis=0) // b])[None])
-            for s in grid.query(p.seg.bbox_min, p.seg.bbox_max):
-                o = objs[s]
-                if o.blocks.size:
-                    k = geo.unpack(o.blocks)
-                    ranges.append(np.concatenate([k.min(axis=0), k.max(axis=0)])[None].astype(np.int64))
+            mine = [
+                o for o in map(objs.__getitem__, grid.query(p.seg.bbox_min, p.seg.bbox_max)) if o.blocks.size
+            ]
+            if mine:
+                lo, hi = np.stack([o.bmin for o in mine]), np.stack([o.bmax for o in mine])
+                ranges.append(block_ranges(lo, hi, self.vs, b))
             every = np.concatenate(ranges)
             if len(every):
                 reach.append(np.concatenate([every[:, :3].min(axis=0), every[:, 3:].max(axis=0)]))
+        found = [np.unique(np.concatenate(near))]
         if reach:
             ranges = np.stack(reach)
             side = b * self.vs
@@ -372,32 +393,19 @@ class Eviction:
         """Keep the summaries of objects the mapper drops from memory."""
         if not objs:
             return
-        blocks = np.tile(
-            np.array([0, 0, 0, -1, -1, -1], dtype=np.int64), (len(objs), 1)
-        )  # none: meets nothing
-        for i, o in enumerate(objs):
+        for o in objs:
             self._used.pop(o.seq, None)
-            if o.blocks.size:
-                k = geo.unpack(o.blocks)
-                blocks[i] = np.concatenate([k.min(axis=0), k.max(axis=0)])
-        self.evicted.add(
-            np.array([o.seq for o in objs]),
-            np.stack([o.bmin for o in objs]),
-            np.stack([o.bmax for o in objs]),
-            blocks,
-            self.grid_cell,
+        self.put_boxes(
+            [o.seq for o in objs], np.stack([o.bmin for o in objs]), np.stack([o.bmax for o in objs])
         )
         self.evictions += len(objs)
 
     def put_boxes(self, seqs: Sequence[int], bmin: np.ndarray, bmax: np.ndarray) -> None:
-        """Summaries of objects that were never read into memory, from their stored boxes alone (a resumed map's
-        idle objects): a box is the object's cell extremes times the voxel size (``objects.set_geometry``), so
-        its cells, and their blocks, come back exactly."""
+        """Summaries of objects from their boxes alone (also a resumed map's idle objects, never read into
+        memory): their cells, and so their blocks, come back exactly from a box (``block_ranges``)."""
         if not len(seqs):
             return
-        lo = np.rint(np.asarray(bmin, np.float64) / self.vs).astype(np.int64)
-        hi = np.rint(np.asarray(bmax, np.float64) / self.vs).astype(np.int64) - 1
-        blocks = np.concatenate([lo // self.block, hi // self.block], axis=1)
+        blocks = block_ranges(bmin, bmax, self.vs, self.block)
         self.evicted.add(np.asarray(seqs), np.asarray(bmin), np.asarray(bmax), blocks, self.grid_cell)
 
     def ids(self, map_id: str) -> list[str]:

@@ -371,7 +371,8 @@ def from_state(st: ObjectState, seq: int, cap: int, block: int) -> Obj:
 
     Exactly the state the mapper held when the object was committed: the counts, features and box as stored
     (bit-exact), the voxel set from its cells, and what derives from that set alone (thinning level, hash
-    blocks); the next geometry refresh recomputes the rest from the whole set.
+    blocks, per-axis cell extremes and sums); the next geometry refresh, as after any refresh, folds in the
+    cells the set gains (or recomputes all from the whole set when it is thinned).
     """
     o = Obj(seq, st.id)
     o.first, o.last, o.n_obs, o.weight = (
@@ -382,9 +383,15 @@ def from_state(st: ObjectState, seq: int, cap: int, block: int) -> Obj:
     )
     o.dense = np.asarray(st.dense, dtype=np.float32).copy()
     o.semantic = np.asarray(st.semantic, dtype=np.float32).copy()
-    o.set_keys(geo.pack(st.voxels))
+    cells = np.asarray(st.voxels).reshape(-1, 3)
+    o.set_keys(geo.pack(cells))
     o.level = geo.level_of(o.keys, cap)
-    o.blocks = geo.unique_sorted(geo.pack_raw(np.floor_divide(o.voxels(), block)))
+    o.blocks = geo.unique_sorted(geo.pack_raw(np.floor_divide(cells, block)))
+    if o.keys.size and o.keys.size == cells.shape[0]:
+        # Distinct cells: their extremes and sums are the set's, so the next refresh folds in only new cells.
+        per_axis = np.ascontiguousarray(cells.T, dtype=np.int64)
+        o.cmin, o.cmax, o.csum = per_axis.min(axis=1), per_axis.max(axis=1), per_axis.sum(axis=1)
+        o.pending = []
     o.centroid = np.asarray(st.centroid, dtype=np.float32).copy()
     o.bmin = np.asarray(st.bbox_min, dtype=np.float32).copy()
     o.bmax = np.asarray(st.bbox_max, dtype=np.float32).copy()
