@@ -307,8 +307,8 @@ class Eviction:
 
         Stage 1 scores a segment against the objects in the grid cells of its box: the evicted ones there.
         Stage 2 compares the frame's objects with those sharing a voxel block: a segment's object ends up with
-        cells of the segment and of the candidate it joins, so the evicted objects with a block in the block
-        range of the segment's cells and of all its candidates (in memory and evicted) are read too.
+        cells of the segment and of the candidate it joins, so the evicted objects whose block range meets the
+        block range of the segment's cells or of one of its candidates (in memory and evicted) are read too.
         """
         if not len(self.evicted) or not prepared:
             return _EMPTY
@@ -318,28 +318,27 @@ class Eviction:
         )
         metres = np.concatenate([cells_r[:, :3] * c, (cells_r[:, 3:] + 1) * c], axis=1)
         near = self.evicted.query_each(metres, cells_r, grid=True)
-        reach = []
-        for p, ev in zip(prepared, near, strict=True):
-            ranges = [self.evicted.rows_of(ev)[:, 6:12].astype(np.int64)]
+        found = np.unique(np.concatenate(near))
+        ranges = [self.evicted.rows_of(found)[:, 6:12].astype(np.int64)]
+        mine: set[int] = set()
+        for p in prepared:
             cells = np.asarray(p.seg.voxels).reshape(-1, 3)
-            if cells.size:
-                ranges.append(np.concatenate([cells.min(axis=0) // b, cells.max(axis=0) // b])[None])
-            mine = [
-                o for o in map(objs.__getitem__, grid.query(p.seg.bbox_min, p.seg.bbox_max)) if o.blocks.size
-            ]
-            if mine:
-                lo, hi = np.stack([o.bmin for o in mine]), np.stack([o.bmax for o in mine])
-                ranges.append(block_ranges(lo, hi, self.vs, b))
-            every = np.concatenate(ranges)
-            if len(every):
-                reach.append(np.concatenate([every[:, :3].min(axis=0), every[:, 3:].max(axis=0)]))
-        found = [np.unique(np.concatenate(near))]
-        if reach:
-            ranges = np.stack(reach)
-            side = b * self.vs
-            metres = np.concatenate([ranges[:, :3] * side, (ranges[:, 3:] + 1) * side], axis=1)
-            found.append(self.evicted.query(metres, ranges, grid=False))
-        return np.unique(np.concatenate(found))
+            if (
+                cells.size
+            ):  # per axis on a contiguous copy: reductions along the rows are several times slower
+                per_axis = np.ascontiguousarray(cells.T)
+                ranges.append(np.concatenate([per_axis.min(axis=1) // b, per_axis.max(axis=1) // b])[None])
+            mine |= grid.query(p.seg.bbox_min, p.seg.bbox_max)
+        held = [objs[s] for s in sorted(mine) if objs[s].blocks.size]
+        if held:
+            lo, hi = np.stack([o.bmin for o in held]), np.stack([o.bmax for o in held])
+            ranges.append(block_ranges(lo, hi, self.vs, b))
+        every = np.unique(np.concatenate(ranges), axis=0)
+        if not len(every):
+            return found
+        side = b * self.vs
+        metres = np.concatenate([every[:, :3] * side, (every[:, 3:] + 1) * side], axis=1)
+        return np.union1d(found, self.evicted.query(metres, every, grid=False))
 
     def among(self, seqs: Iterable[int]) -> np.ndarray:
         """Those of ``seqs`` that are evicted (sorted)."""
