@@ -6,8 +6,8 @@ frames already committed, and for each further frame runs perception, associatio
 
 Perception runs one frame ahead (``WorkerOptions.pipeline_depth``): a thread perceives frame n+1 while frame n
 is associated and committed on the calling thread (``service.prefetch``, a bounded queue: perception waits when
-the commits fall behind); once frame n is associated, frame n+1's start, if perceived already, runs beside
-frame n's commit (``Mapper.prefetch``: with eviction, the read-back of its evicted objects). Frames are still associated and committed in source order, and a frame is
+the commits fall behind); with ``mapping.eviction.read_ahead``, once frame n is associated, frame n+1's start,
+if perceived already, runs beside frame n's commit (``Mapper.prefetch``: the read-back of its evicted objects). Frames are still associated and committed in source order, and a frame is
 acknowledged (to the spool, ``on_commit``) only once committed, so a result still in the queue when the process
 dies is simply perceived again by the next run.
 
@@ -387,7 +387,7 @@ class Worker:
         try:
             t0 = time.perf_counter()
             delta = self.mapper.integrate(item.local)
-            nxt = self._ahead.peek() if self._ahead is not None else None
+            nxt = self._ahead.peek() if self._ahead is not None and self.mapping.eviction.read_ahead else None
             if nxt is not None and nxt.local is not None:  # perceived: its read-back runs beside the commit
                 self.mapper.prefetch(nxt.local)
             t1 = time.perf_counter()

@@ -145,7 +145,6 @@ def latency(
     seed: int = 0,
     config: MappingConfig | None = None,
     full_merge: bool = True,
-    read_ahead: bool = True,
 ) -> tuple[list[LatencyPoint], float]:
     """Grow a map to each size in ``sizes`` and time ``timed_frames`` frames there.
 
@@ -153,9 +152,9 @@ def latency(
     ``segments`` segments: 20 re-observations near one spot (a third split in two fragments) and 10 new
     objects. With ``config.eviction`` the evicted objects are read back from ``store`` (from the deltas kept in
     memory without a store). ``full_merge``: also time one whole-map merge pass on a copy at each size (never
-    with eviction: it reads the whole map). ``read_ahead``: each timed frame's start runs beside the commit of
-    the frame before (``Mapper.prefetch``), as in the worker when perception is ahead of the backend. Returns the
-    points and the RSS growth in MiB per 1,000 objects.
+    with eviction: it reads the whole map). With ``config.eviction.read_ahead`` each timed frame's start runs
+    beside the commit of the frame before (``Mapper.prefetch``), as in the worker when perception is ahead of the
+    backend. Returns the points and the RSS growth in MiB per 1,000 objects.
     """
     cfg = config or MappingConfig()
     spec = MapSpec(map_id, "synthetic", semantic_dim, dense_dim, voxel_size, "bench")
@@ -165,7 +164,7 @@ def latency(
     # The background indexer of the vector index's copies, as the worker runs it.
     indexer = EmbeddingIndexer(store, map_id) if store is not None else None
     with indexer if indexer is not None else contextlib.nullcontext():
-        run = _LatencyRun(spec, cfg, store, indexer, seed, read_ahead)
+        run = _LatencyRun(spec, cfg, store, indexer, seed)
         run.full_merge = full_merge and cfg.eviction.after_frames is None
         gc.collect()
         rss0, n0 = _rss_mb(), 0
@@ -186,14 +185,13 @@ class _LatencyRun:
         store: Any,
         indexer: EmbeddingIndexer | None,
         seed: int,
-        read_ahead: bool = True,
     ) -> None:
         self.spec, self.cfg, self.store, self.indexer = spec, cfg, store, indexer
         self.memory = MemoryLoader() if store is None and cfg.eviction.after_frames is not None else None
         loader = self.memory if store is None else StoreLoader(store, spec.map_id)
         self.mapper = Mapper(spec, cfg, loader=loader)
         self.full_merge = True
-        self.read_ahead = read_ahead
+        self.read_ahead = cfg.eviction.read_ahead
         self.scene = LeanScene(
             dense_dim=spec.dense_dim,
             semantic_dim=spec.semantic_dim,

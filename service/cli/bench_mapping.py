@@ -66,10 +66,10 @@ def bench_mapping(
         bool,
         typer.Option(
             "--read-ahead/--no-read-ahead",
-            help="Start each timed frame (its segments prepared, its evicted objects read back) while the frame "
-            "before commits, as the worker does when perception is ahead (Mapper.prefetch).",
+            help="mapping.eviction.read_ahead: start each timed frame (its evicted objects read back) while the "
+            "frame before commits, as the worker then does when perception is ahead (Mapper.prefetch).",
         ),
-    ] = True,
+    ] = False,
 ) -> None:
     """Latency of association + refinement + predicates (+ commit) at ~30 segments/frame, RSS, quality."""
     from service.bench.report import write_json
@@ -94,7 +94,7 @@ def _latency_figures(
     commit: bool,
     voxel_size: float,
     runs: list[int | None],
-    read_ahead: bool = True,
+    read_ahead: bool = False,
 ) -> dict[str, object]:
     """Run the latency part of ``ssg bench mapping`` once per eviction setting, print its tables, return its
     figures (a run per process when there are several, so each peak RSS is its own)."""
@@ -148,7 +148,7 @@ def _latency_run(
     commit: bool,
     voxel_size: float,
     after: int | None,
-    read_ahead: bool = True,
+    read_ahead: bool = False,
 ) -> tuple[list[Any], float, str | None]:
     """One latency run (its own map, deleted after): the points, RSS MiB per 1,000 objects, the map id."""
     import uuid
@@ -172,9 +172,8 @@ def _latency_run(
             store=store,
             map_id=map_id,
             voxel_size=voxel_size,
-            config=MappingConfig(eviction=EvictionConfig(after_frames=after)),
+            config=MappingConfig(eviction=EvictionConfig(after_frames=after, read_ahead=read_ahead)),
             full_merge=after is None,
-            read_ahead=read_ahead,
         )
     finally:
         if store is not None:

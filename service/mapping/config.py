@@ -151,6 +151,11 @@ class EvictionConfig(_Strict):
     boxes stays, so the mapper knows which region holds them). ``None``: every object stays in memory. Needs a
     region loader (the worker gives the store's) and refuses ``refinement = "full"`` and ``up = "auto"``,
     which read the whole map."""
+    read_ahead: bool = False
+    """The worker reads the next frame's evicted objects back on a thread while the current frame commits, when
+    perception has the next frame ready (``Mapper.prefetch``); the map is the same. Off by default: on 2 cores
+    shared with Neo4j the read slowed the commit beside it more than it took off the frame (README,
+    Benchmarks); with cores to spare it takes the read off the frame's path."""
 
 
 class RulesPredicateConfig(_Strict):

@@ -9,8 +9,9 @@ so association gives exactly what it gives with every object in memory:
 1. **stage 1** looks at the objects registered in the box-grid cells of a segment's box: the evicted ones whose
    grid range meets a segment's are read back;
 2. **stage 2** looks at the objects sharing a voxel block with an object of this frame, whose cells are the
-   segment's and those of the stage-1 candidate it joins: the evicted ones with a block in the block range of
-   the segment's cells and all its candidates' blocks are read back with those of step 1, in one read;
+   segment's and those of the stage-1 candidate it joins: the evicted ones whose block range meets the block
+   range of the segment's cells or of one of its candidates are read back with those of step 1, in one read
+   (an object's block range comes from its box, which is its cell extremes: ``block_ranges``);
 3. **predicates** look at the live predicates of the objects of touching pairs and at both their ends: the
    predicates of an object in memory stay in memory (those with both ends evicted leave with them and come back
    with either), and the ends still evicted are read back when the frame's pairs are known.
@@ -23,14 +24,14 @@ before it associates the next one, and an object is evicted at least one frame a
 A read-back object is the ``objects.from_state`` of its stored state: the state a resumed map starts from,
 which continues the map exactly (bit-exact features and boxes, the voxel set, and what derives from it).
 
-**Reading ahead** (``service.mapping.readahead``, ``Mapper.prefetch``): the read of steps 1 and 2 depends only on the mapper's state
-after the frame before and on the new frame's segments, so it can run on a thread of its own while the caller
-commits the frame before (the worker does when perception is ahead of it). It reads what a read after that
-commit would: an object evicted once the frame before is integrated was not changed by it (it was idle), so
-its stored state is final, and of the predicates read only those with both ends evicted or read are taken
-(a predicate with an end in memory is held in memory already, and the pending commit may still be removing
-it from the store); after the commit the store holds no other, so the filter changes nothing there. The read
-is used only by the ``integrate`` of that very graph with nothing integrated in between.
+**Reading ahead** (``EvictionConfig.read_ahead``, ``service.mapping.readahead``): the read of steps 1 and 2
+depends only on the mapper's state after the frame before and on the new frame's segments, so it can run on a
+thread of its own while the caller commits the frame before (the worker does when perception is ahead of it).
+It reads what a read after that commit would: an object evicted once the frame before is integrated was not
+changed by it (it was idle), so its stored state is final, and of the predicates read only those with both
+ends evicted or read are taken (a predicate with an end in memory is held in memory already, and the pending
+commit may still be removing it from the store); after the commit the store holds no other, so the filter
+changes nothing there. The read is used only by the ``integrate`` of that very graph with nothing integrated in between.
 """
 
 from __future__ import annotations

@@ -4,8 +4,9 @@ What ``Mapper.integrate`` does first with a local graph depends only on the grap
 after the frame before, never on that frame's commit: preparing the segments and, with eviction, reading back
 from the store the evicted objects stages 1 and 2 may look at (``Eviction.for_frame``, ``Eviction.fetch``;
 ``service.mapping.eviction`` says why that read may run before the commit). ``Mapper.prefetch(local)``
-starts it on a thread of its own (``Ahead``); the worker calls it once frame n is associated, when perception
-has frame n+1 ready, so the read overlaps frame n's commit instead of following it. ``ReadAhead.begin`` gives
+starts it on a thread of its own (``Ahead``); with ``mapping.eviction.read_ahead`` the worker calls it once
+frame n is associated, when perception has frame n+1 ready, so the read overlaps frame n's commit instead of
+following it (on 2 cores shared with Neo4j the overlap slowed that commit more than it saved; README). ``ReadAhead.begin`` gives
 the integration of that very graph the work done, or does it on the caller's thread when there is none (no
 prefetch, another graph, another integration in between, or a failure: the work is then redone, and raises,
 there). The results are the same either way.
