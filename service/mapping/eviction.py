@@ -31,7 +31,8 @@ It reads what a read after that commit would: an object evicted once the frame b
 changed by it (it was idle), so its stored state is final, and of the predicates read only those with both
 ends evicted or read are taken (a predicate with an end in memory is held in memory already, and the pending
 commit may still be removing it from the store); after the commit the store holds no other, so the filter
-changes nothing there. The read is used only by the ``integrate`` of that very graph with nothing integrated in between.
+changes nothing there. The read is used only by the ``integrate`` of that very graph with nothing integrated
+in between.
 """
 
 from __future__ import annotations
