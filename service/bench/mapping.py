@@ -243,7 +243,8 @@ class _LatencyRun:
             delta = mapper.integrate(graph)
             ms = (time.perf_counter() - t0) * 1e3
             cpu = (time.process_time() - c0) * 1e3
-            stages.setdefault("read_ahead_wait", []).append(mapper.read_ahead.last_wait_ms)
+            if self.read_ahead:
+                stages.setdefault("read_ahead_wait", []).append(mapper.read_ahead.last_wait_ms)
             # The next frame's perception is done by now (a backend slower than perception): its start runs
             # while this frame commits, as in the worker; the call counts as this frame's mapping.
             g0 = time.process_time()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from service.bench.mapping import latency
 from service.bench.report import speed_probe_s
+from service.mapping.config import EvictionConfig, MappingConfig
 
 
 def test_latency_run_commits_every_frame_and_writes_the_queued_index_copies(
@@ -16,11 +17,26 @@ def test_latency_run_commits_every_frame_and_writes_the_queued_index_copies(
         assert p.commit_p50_ms is not None and p.total_p95_ms >= p.mapping_p95_ms
         assert set(p.commit_stage_p50_ms) == {"plan", "statements", "commit"}
         assert set(p.stage_p50_ms) == {"stage1", "stage2", "predicates", "describe"}
-        assert p.full_merge_ms is not None and rss_per_k >= 0
+        assert p.full_merge_ms is not None and rss_per_k >= 0 and p.read_ahead_frames == 0
         assert store.last_frame(map_id) is not None
         row = index_state(map_id)
         # The bench's indexer ran as the worker's does and drained the queue when the run ended.
         assert row["queued"] == 0 and row["copies"] == row["n"] > 0
+    finally:
+        store.delete_map(map_id)
+
+
+def test_latency_run_with_eviction_read_ahead_starts_each_frame_beside_the_commit_before(
+    store, map_id
+) -> None:
+    cfg = MappingConfig(eviction=EvictionConfig(after_frames=2, read_ahead=True))
+    try:
+        (p,), _ = latency([150], segments=12, timed_frames=6, store=store, map_id=map_id, config=cfg)
+        assert p.read_ahead_frames == 5 and p.eviction_after == 2  # every timed frame but the first
+        assert p.read_back_per_frame > 0 and p.in_memory < p.objects
+        assert set(p.stage_p50_ms) == {"read_ahead_wait", "stage1", "stage2", "predicates", "describe"}
+        assert p.backend_cpu_p50_ms >= p.mapping_cpu_p50_ms > 0
+        assert p.full_merge_ms is None
     finally:
         store.delete_map(map_id)
 
