@@ -161,7 +161,9 @@ class Summaries:
         self.rows = np.zeros((0, 18), dtype=np.int32)
         """Per evicted object, each as lowest x y z then highest x y z: its grid cells, its voxel blocks, its
         regions."""
-        self._regions: dict[tuple[int, int, int], set[int]] = {}
+        self._regions: dict[tuple[int, int, int], np.ndarray] = {}
+        """Region -> the sequence numbers of the evicted objects that meet it (int64 arrays: a set per region
+        took three times the memory at 50,000 objects)."""
 
     def __len__(self) -> int:
         return int(self.seqs.size)
@@ -185,6 +187,14 @@ class Summaries:
                 for k in range(int(r[2]), int(r[5]) + 1):
                     yield (i, j, k)
 
+    def _by_region(self, seqs: list[int], regions: list[list[int]]) -> dict[tuple[int, int, int], list[int]]:
+        """The sequence numbers per region key, of objects meeting these region ranges."""
+        out: dict[tuple[int, int, int], list[int]] = {}
+        for seq, r in zip(seqs, regions, strict=True):
+            for key in self._keys(r):
+                out.setdefault(key, []).append(seq)
+        return out
+
     def add(
         self, seqs: np.ndarray, bmin: np.ndarray, bmax: np.ndarray, blocks: np.ndarray, grid_cell: float
     ) -> None:
@@ -197,9 +207,10 @@ class Summaries:
         rows[:, :6] = grid_ranges(bmin, bmax, grid_cell)
         rows[:, 6:12] = blocks
         rows[:, 12:] = self._region_ranges(bmin, bmax)
-        for seq, r in zip(np.asarray(seqs).tolist(), rows[:, 12:].tolist(), strict=True):
-            for key in self._keys(r):
-                self._regions.setdefault(key, set()).add(seq)
+        for key, new in self._by_region(np.asarray(seqs).tolist(), rows[:, 12:].tolist()).items():
+            have = self._regions.get(key)
+            arr = np.array(new, dtype=np.int64)
+            self._regions[key] = arr if have is None else np.concatenate([have, arr])
         seqs = np.asarray(seqs, dtype=np.int64)
         order = np.argsort(seqs, kind="stable")
         at = np.searchsorted(self.seqs, seqs[order])
@@ -211,12 +222,13 @@ class Summaries:
         if not seqs.size:
             return
         idx = np.searchsorted(self.seqs, seqs)
-        for seq, r in zip(seqs.tolist(), self.rows[idx, 12:].tolist(), strict=True):
-            for key in self._keys(r):
-                have = self._regions[key]
-                have.discard(seq)
-                if not have:
-                    del self._regions[key]
+        for key, gone in self._by_region(seqs.tolist(), self.rows[idx, 12:].tolist()).items():
+            have = self._regions[key]
+            left = have[~np.isin(have, gone)]
+            if left.size:
+                self._regions[key] = left
+            else:
+                del self._regions[key]
         keep = np.ones(self.seqs.size, dtype=bool)
         keep[idx] = False
         self.seqs, self.rows = self.seqs[keep], self.rows[keep]
@@ -234,7 +246,7 @@ class Summaries:
             if not cands:
                 found.append(_EMPTY)
                 continue
-            c = np.sort(np.fromiter(set().union(*cands), dtype=np.int64))
+            c = np.unique(np.concatenate(cands))
             r = self.rows[np.searchsorted(self.seqs, c)]
             lo, hi = r[:, col : col + 3], r[:, col + 3 : col + 6]
             found.append(c[np.all((lo <= rng[3:]) & (hi >= rng[:3]), axis=1)])

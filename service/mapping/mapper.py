@@ -106,7 +106,8 @@ class Mapper:
         self._upt = UpTracker(self.config.up, None if state is None else state.up)
         self._ev = build_eviction(self.config, loader, self._block, self._vs)
         """Objects out of view leave memory (``service.mapping.eviction``); None: all stay."""
-        self._reads = ReadAhead(self._ev, self._prepare, spec.map_id, self.config.max_voxels)
+        self.read_ahead = ReadAhead(self._ev, self._prepare, spec.map_id, self.config.max_voxels)
+        """The work begun by ``prefetch`` (``taken``: how often an integration took it)."""
         if state is not None:
             self._load(state)
             if self._ev is not None and self._last_frame is not None:
@@ -165,19 +166,13 @@ class Mapper:
         return len(self._objs)
 
     @property
-    def read_ahead(self) -> ReadAhead:
-        """The work begun by ``prefetch`` (``taken``: how often an integration took it)."""
-        return self._reads
-
-    @property
     def eviction(self) -> Eviction | None:
         """The eviction of objects out of view, with its counts (None when off)."""
         return self._ev
 
     def prefetch(self, local: LocalGraph) -> None:
-        """Begin ``integrate(local)``, the next integration, on a thread while the caller commits the frame
-        before (``service.mapping.readahead``: prepared segments, evicted objects read back; same results)."""
-        self._reads.start(local, self._grid, self._objs)
+        """Begin the next integration, of ``local``, on a thread beside the caller's commit (``readahead``)."""
+        self.read_ahead.start(local, self._grid, self._objs)
 
     def _take_back(self, read: ReadBack | None, frame_idx: int) -> None:
         """Evicted objects read from the loader back into memory, with their predicates."""
@@ -368,7 +363,7 @@ class Mapper:
                 f"map {self.spec.map_id}: frame {frame_idx} is not after the last integrated frame {self._last_frame}"
             )
         t0 = time.perf_counter()
-        prepared, read = self._reads.begin(local, self._grid, self._objs)  # done ahead if it was
+        prepared, read = self.read_ahead.begin(local, self._grid, self._objs)  # done ahead if it was
         self._take_back(read, frame_idx)  # what stage 1 or stage 2 may look at
         created, modified, seg_obj = self._assign(prepared, self._stage1(prepared), frame_idx)
         t1 = time.perf_counter()
@@ -536,10 +531,7 @@ class Mapper:
                     if oid not in id_to_seq:
                         id_to_seq[oid] = object_seq(oid)
             if self._ev is not None:  # the ends of those predicates that are evicted
-                ends = self._ev.among(id_to_seq.values())
-                self._take_back(
-                    self._ev.fetch(ends, self.spec.map_id, self.config.max_voxels), local.frame_idx
-                )
+                self._take_back(self.read_ahead.read(id_to_seq.values()), local.frame_idx)
             objects = []
             for s in sorted(id_to_seq.values()):
                 if s in states and states[s].retired_frame is None:

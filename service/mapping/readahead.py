@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 from service.mapping.eviction import Eviction, ReadBack
@@ -95,6 +95,12 @@ class ReadAhead:
             return None
         seqs = ev.for_frame(prepared, grid, objs)
         return ev.fetch(seqs, self._map_id, self._cap)
+
+    def read(self, seqs: Iterable[int]) -> ReadBack | None:
+        """Those of these objects that are evicted, read back now (the predicate stage's ends of live
+        predicates; None without eviction)."""
+        ev = self._ev
+        return None if ev is None else ev.fetch(ev.among(seqs), self._map_id, self._cap)
 
     def start(self, local: LocalGraph, grid: Any, objs: dict[int, Obj]) -> None:
         """Start the work of ``local``'s integration against the mapper's current state (its box grid and
