@@ -154,7 +154,7 @@ def _latency_run(
     import uuid
 
     from service.bench.mapping import latency
-    from service.mapping.config import EvictionConfig, MappingConfig
+    from service.mapping.config import EvictionConfig, MappingConfig, PruneConfig
 
     store = None
     runtime = None
@@ -172,7 +172,11 @@ def _latency_run(
             store=store,
             map_id=map_id,
             voxel_size=voxel_size,
-            config=MappingConfig(eviction=EvictionConfig(after_frames=after, read_ahead=read_ahead)),
+            # Growth frames see each object once: pruning of tentative objects would retire them all.
+            config=MappingConfig(
+                eviction=EvictionConfig(after_frames=after, read_ahead=read_ahead),
+                prune=PruneConfig(enabled=False),
+            ),
             full_merge=after is None,
         )
     finally:
