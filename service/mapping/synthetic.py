@@ -11,7 +11,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from service.mapping import geometry as geo
-from service.records import TOUCH_PADDING, Frame, LocalGraph, LocalSegment
+from service.records import TOUCH_PADDING, Frame, LocalGraph, LocalSegment, ObjectState
 
 
 def box_segment(
@@ -88,6 +88,28 @@ def local_graph(
 def unit(dim: int, seed: int) -> np.ndarray:
     """A deterministic random unit vector (a stand-in feature)."""
     return geo.normalise(np.random.default_rng(seed).standard_normal(dim).astype(np.float32))
+
+
+def cell_object(
+    seq: int, cells: np.ndarray, voxel: float, dense_dim: int = 8, semantic_dim: int = 8
+) -> ObjectState:
+    """A map object ``m:O<seq>`` made of ``cells`` (kept in their order), seen once in frame 0: centroid and box
+    from the cells, a zero descriptor, and the features ``unit(dim, seq)``."""
+    c = np.asarray(cells).astype(np.int32)
+    return ObjectState(
+        id=f"m:O{seq}",
+        first_frame=0,
+        last_frame=0,
+        n_obs=1,
+        weight=1.0,
+        centroid=((c + 0.5) * voxel).mean(0).astype(np.float32),
+        bbox_min=(c.min(0) * voxel).astype(np.float32),
+        bbox_max=((c.max(0) + 1) * voxel).astype(np.float32),
+        descriptor=np.zeros(11, np.float32),
+        dense=unit(dense_dim, seq),
+        semantic=unit(semantic_dim, seq),
+        voxels=c,
+    )
 
 
 def jitter(v: np.ndarray, amount: float, seed: int) -> np.ndarray:

@@ -117,27 +117,7 @@ def scene(seed: int = 5) -> list[np.ndarray]:
 
 
 def _states(cells: list[np.ndarray]) -> list[ObjectState]:
-    out = []
-    for seq, c in enumerate(cells):
-        c = c.astype(np.int32)
-        pts = (c + 0.5) * V
-        out.append(
-            ObjectState(
-                id=f"m:O{seq}",
-                first_frame=0,
-                last_frame=0,
-                n_obs=1,
-                weight=1.0,
-                centroid=pts.mean(0).astype(np.float32),
-                bbox_min=(c.min(0) * V).astype(np.float32),
-                bbox_max=((c.max(0) + 1) * V).astype(np.float32),
-                descriptor=np.zeros(11, np.float32),
-                dense=syn.unit(8, seq),
-                semantic=syn.unit(8, seq),
-                voxels=c,
-            )
-        )
-    return out
+    return [syn.cell_object(seq, c, V) for seq, c in enumerate(cells)]
 
 
 def _tilt(deg: float) -> np.ndarray:

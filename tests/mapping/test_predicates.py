@@ -79,22 +79,7 @@ def _cells_ball(centre, r: float) -> np.ndarray:
 
 
 def _state(seq: int, cells: np.ndarray) -> ObjectState:
-    cells = np.unique(np.asarray(cells, np.int64), axis=0).astype(np.int32)
-    pts = (cells + 0.5) * V2
-    return ObjectState(
-        id=f"m:O{seq}",
-        first_frame=0,
-        last_frame=0,
-        n_obs=1,
-        weight=1.0,
-        centroid=pts.mean(0).astype(np.float32),
-        bbox_min=(cells.min(0) * V2).astype(np.float32),
-        bbox_max=((cells.max(0) + 1) * V2).astype(np.float32),
-        descriptor=np.zeros(11, np.float32),
-        dense=syn.unit(D, seq),
-        semantic=syn.unit(E, seq),
-        voxels=cells,
-    )
+    return syn.cell_object(seq, np.unique(np.asarray(cells, np.int64), axis=0), V2, D, E)
 
 
 def _scene() -> list[ObjectState]:
