@@ -78,6 +78,16 @@ def get_object(object_id: ObjectIdPath, reader: ReaderDep) -> models.ObjectDetai
     return views.object_detail(reader.object_detail(object_id))
 
 
+UncappedQuery = Annotated[
+    bool,
+    Query(
+        description="Every observed voxel of each object instead of the mapper's stored sample of at most "
+        "mapping.max_voxels cells (slower: read from the segments)."
+    ),
+]
+"""The exports' ``uncapped`` flag (JSON and PLY)."""
+
+
 @router.get(
     "/maps/{map_id}/export.json",
     summary="The map now or as of a frame as JSON (objects with voxels, predicates)",
@@ -94,13 +104,7 @@ def export_json(
             "voxel observed by then (uncapped) and no descriptor; the predicates live then, scored as now.",
         ),
     ] = None,
-    uncapped: Annotated[
-        bool,
-        Query(
-            description="Every observed voxel of each object instead of the mapper's stored sample of at most "
-            "mapping.max_voxels cells (slower: read from the segments)."
-        ),
-    ] = False,
+    uncapped: UncappedQuery = False,
 ) -> models.MapExport:
     return views.export_public(reader.export(map_id, as_of=as_of, uncapped=uncapped), as_of, uncapped)
 
@@ -120,13 +124,7 @@ def export_ply(
             ge=0, description="A committed frame index: the map as it was after that frame (uncapped voxels)."
         ),
     ] = None,
-    uncapped: Annotated[
-        bool,
-        Query(
-            description="Every observed voxel of each object instead of the mapper's stored sample of at most "
-            "mapping.max_voxels cells (slower: read from the segments)."
-        ),
-    ] = False,
+    uncapped: UncappedQuery = False,
 ) -> Response:
     body = map_ply(reader, map_id, as_of=as_of, uncapped=uncapped)
     return Response(
