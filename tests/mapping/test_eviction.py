@@ -189,23 +189,35 @@ def test_predicate_context_reads_back_the_evicted_end_of_a_live_predicate() -> N
     assert ctx[2] == (("m:O0", "CLOSE_BY", "m:O1"),)
 
 
-def test_resume_with_eviction_continues_the_same_map() -> None:
-    graphs = _tour(7, 40)
-    cfg = _evicting(3)
+def _resume_after(graphs: list, n: int) -> tuple[Mapper, list, MapState]:
+    """A mapper holding everything run over all ``graphs`` (its deltas), and the state after the first ``n``."""
     plain = Mapper(_spec())
     deltas = [plain.integrate(g) for g in graphs]
     first = Mapper(_spec())
-    for g in graphs[:25]:
+    for g in graphs[:n]:
         first.integrate(g)
-    state = first.state()
-    store = MemoryLoader(state)
-    resumed = Mapper(_spec(), cfg, state, loader=store)
-    assert resumed.n_in_memory < resumed.n_objects == len(state.objects)
-    for g, d in zip(graphs[25:], deltas[25:], strict=True):
+    return plain, deltas, first.state()
+
+
+def _continue_and_compare(
+    resumed: Mapper, store: MemoryLoader, graphs: list, deltas: list, plain: Mapper
+) -> None:
+    """The resumed mapper gives the uninterrupted run's deltas frame by frame, and its final state."""
+    for g, d in zip(graphs, deltas, strict=True):
         got = resumed.integrate(g)
         assert delta_diffs(got, d) == []
         store.apply(got)
     assert state_diffs(resumed.state(), plain.state()) == []
+
+
+def test_resume_with_eviction_continues_the_same_map() -> None:
+    graphs = _tour(7, 40)
+    cfg = _evicting(3)
+    plain, deltas, state = _resume_after(graphs, 25)
+    store = MemoryLoader(state)
+    resumed = Mapper(_spec(), cfg, state, loader=store)
+    assert resumed.n_in_memory < resumed.n_objects == len(state.objects)
+    _continue_and_compare(resumed, store, graphs[25:], deltas[25:], plain)
 
 
 def _split(state: MapState, since: int) -> tuple[MapState, IdleBoxes]:
@@ -227,12 +239,7 @@ def test_resume_from_recent_objects_and_idle_boxes_continues_the_same_map() -> N
     """A worker with eviction resumes without reading idle objects into memory, not even once."""
     graphs = _tour(7, 40)
     cfg = _evicting(3)
-    plain = Mapper(_spec())
-    deltas = [plain.integrate(g) for g in graphs]
-    first = Mapper(_spec())
-    for g in graphs[:25]:
-        first.integrate(g)
-    full = first.state()
+    plain, deltas, full = _resume_after(graphs, 25)
     since = resume_since(cfg, full.last_frame)
     assert since == 24 + 1 - 10  # the pruning rule's grace period (10) is longer than the eviction's 3 frames
     recent, idle = _split(full, since)
@@ -240,11 +247,7 @@ def test_resume_from_recent_objects_and_idle_boxes_continues_the_same_map() -> N
     store = MemoryLoader(full)
     resumed = Mapper(_spec(), cfg, recent, loader=store, idle=idle)
     assert resumed.n_objects == len(full.objects) and resumed.n_in_memory <= len(recent.objects)
-    for g, d in zip(graphs[25:], deltas[25:], strict=True):
-        got = resumed.integrate(g)
-        assert delta_diffs(got, d) == []
-        store.apply(got)
-    assert state_diffs(resumed.state(), plain.state()) == []
+    _continue_and_compare(resumed, store, graphs[25:], deltas[25:], plain)
 
 
 def test_summaries_from_stored_boxes_equal_those_of_the_objects_in_memory() -> None:
