@@ -53,8 +53,9 @@ from service.mapping.objects import Obj as _Obj
 from service.mapping.objects import Prepared as _Prepared
 from service.mapping.objects import fit as _fit
 from service.mapping.objects import merge_overlap as _merge_overlap
+from service.mapping.predicate_stage import candidate_pairs, settle
 from service.mapping.predicates import build_predicate_model
-from service.mapping.predicates.base import PredicateContext, PredicateModel, superseded_supports
+from service.mapping.predicates.base import PredicateContext, PredicateModel
 from service.mapping.readahead import ReadAhead
 from service.mapping.up_axis import UpTracker, object_clouds
 from service.records import (
@@ -498,10 +499,6 @@ class Mapper:
 
     # ------------------------------------------------------------ predicates
 
-    def _touching(self, a: _Obj, b: _Obj) -> bool:
-        pad = self.config.touch_padding
-        return bool(np.all(a.bmin - pad <= b.bmax + pad) and np.all(b.bmin - pad <= a.bmax + pad))
-
     def _predicates(
         self,
         local: LocalGraph,
@@ -510,14 +507,7 @@ class Mapper:
         states: dict[int, ObjectState],
     ) -> tuple[tuple[Predicate, ...], tuple[tuple[str, str, str], ...]]:
         removed: set[tuple[str, str, str]] = {k for g in gone_ids for k in self._live.of(g)}
-        pairs: set[tuple[int, int]] = set()
-        for i, j in np.asarray(local.touching, dtype=np.int64).reshape(-1, 2).tolist():
-            a, b = final_obj[i], final_obj[j]
-            if a == b or a not in self._objs or b not in self._objs:
-                continue
-            pairs.add((a, b) if a < b else (b, a))
-        # A pair touching in this view but not as accumulated objects is a view artefact: not evaluated.
-        pairs = {p for p in pairs if self._touching(self._objs[p[0]], self._objs[p[1]])}
+        pairs = candidate_pairs(local.touching, final_obj, self._objs, self.config.touch_padding)
         upserts: list[Predicate] = []
         if pairs:
             pair_ids = sorted((self._objs[a].id, self._objs[b].id, a, b) for a, b in pairs)
@@ -554,15 +544,7 @@ class Mapper:
                 keys=keys,
             )
             wanted = {frozenset((x[0], x[1])) for x in pair_ids}
-            predicted = {}
-            for p in self._model.predict(ctx):
-                if frozenset((p.subject, p.object)) in wanted and p.subject != p.object:
-                    predicted[(p.subject, p.predicate, p.object)] = p
-            for k in near:
-                if frozenset((k[0], k[2])) in wanted and k not in predicted:
-                    removed.add(k)
-            removed |= superseded_supports(predicted.values(), near)
-            upserts = [predicted[k] for k in sorted(predicted)]
+            upserts, removed = settle(self._model.predict(ctx), wanted, near, removed)
         for k in removed:
             self._live.remove(k)
         for p in upserts:
