@@ -61,8 +61,9 @@ services:
       context: .
       args:
         EXTRAS: worker
-    # Drains the API's ingest spool into the map named by SSG_MAP_ID.
-    command: ["ssg", "map", "--source", "spool:${SSG_MAP_ID:-default}", "--map-id", "${SSG_MAP_ID:-default}", "--follow"]
+    # Maps every map the API's ingest spool holds frames for, one writer lease per map (`ssg drain`):
+    # `docker compose up --scale worker=N` runs N workers that share the maps, N maps side by side.
+    command: ["ssg", "drain", "--follow"]
     environment: *ssg-env
     volumes:
       - ssg-home:/var/lib/ssg

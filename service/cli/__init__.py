@@ -13,6 +13,7 @@ import typer
 
 from service.cli import api as api_cli
 from service.cli import demo as demo_cli
+from service.cli import drain as drain_cli
 from service.cli import eval as eval_cli
 from service.cli import inspect as inspect_cli
 from service.cli import map as map_cli
@@ -64,6 +65,7 @@ app.command(name="sim")(sim_cli.sim)
 app.command(name="inspect")(inspect_cli.inspect)
 app.command(name="eval")(eval_cli.eval_map)
 app.command(name="map")(map_cli.map_command)
+app.command(name="drain")(drain_cli.drain_command)
 app.command(name="pipeline")(pipeline_cli.pipeline)
 app.command(name="api")(api_cli.api_command)
 app.command(name="mcp")(api_cli.mcp_command)

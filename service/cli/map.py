@@ -9,7 +9,7 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, Protocol
 
 import typer
 
@@ -210,10 +210,14 @@ class _StderrHandler(logging.StreamHandler):  # type: ignore[type-arg]
         pass
 
 
+class _Summarised(Protocol):
+    def summary(self) -> str: ...
+
+
 @contextmanager
-def _summary_on_stop(report: WorkerReport) -> Iterator[None]:
+def _summary_on_stop(report: _Summarised) -> Iterator[None]:
     """Turn SIGTERM into an orderly stop (the worker's ``finally`` blocks give the lease back), then log the
-    run's summary and exit 143 (130 for Ctrl-C)."""
+    run's summary (a ``WorkerReport``'s, or ``ssg drain``'s) and exit 143 (130 for Ctrl-C)."""
 
     def stop(signum: int, _frame: object) -> None:
         raise _Stopped(signum)
