@@ -28,7 +28,10 @@ from service.records import LocalGraph, MapSpec
 
 HELD_OUT_SEEDS: tuple[int, ...] = (31, 37, 41)
 """Benchmark scenes. The rules' defaults were chosen on seeds 11, 13 and 17; the GNN trains on 1000 and up."""
-KS: tuple[int, ...] = (20, 50)
+KS: tuple[int, ...] = (20, 50, 100)
+"""Triplet recall@k over each sequence's ranked predictions. A sequence of n ground-truth triplets caps R@k at
+min(k, n) / n (the held-out scenes hold 62 to 85), so the table also gives that ceiling for k = 50 and the
+per-pair figure (``pair R@1``: SceneGraphFusion's predicate recall given the object pairs)."""
 
 
 @dataclass
@@ -67,6 +70,8 @@ class SceneResult:
     f1: float
     cpu_ms: list[float] = field(default_factory=list)
     """Process CPU time of each ``predict`` (empty: not measured; the wall clock stands in)."""
+    pair_hits: int = 0
+    """Ground-truth triplets whose predicate is the best-scored one of their object pair (predicate R@1)."""
 
 
 def run_scene(
@@ -90,6 +95,7 @@ def run_scene(
     pm = rep.predicates
     n = pm.n_gt
     hits = {k: round(r * n) for k, r in pm.triplet_recall if k in KS}
+    pair_hits = round(dict(pm.predicate_recall).get(1, 0.0) * n)
     per = pm.per_predicate_dict()
     return SceneResult(
         n_gt=n,
@@ -101,6 +107,7 @@ def run_scene(
         edges=timed.edges,
         f1=float(rep.instances.as_dict()["f1@0.5"]),
         cpu_ms=timed.cpu_ms,
+        pair_hits=pair_hits,
     )
 
 
@@ -109,7 +116,9 @@ def pool(results: Sequence[SceneResult]) -> dict[str, Any]:
     n = sum(r.n_gt for r in results)
     out: dict[str, Any] = {"sequences": len(results), "n_gt": n}
     for k in KS:
-        out[f"R@{k}"] = sum(r.hits[k] for r in results) / n if n else 0.0
+        out[f"R@{k}"] = sum(r.hits.get(k, 0) for r in results) / n if n else 0.0
+    out["R@50_ceiling"] = sum(min(50, r.n_gt) for r in results) / n if n else 0.0
+    out["pair_R@1"] = sum(r.pair_hits for r in results) / n if n else 0.0
     hits: dict[str, int] = defaultdict(int)
     gts: dict[str, int] = defaultdict(int)
     conf: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))

@@ -1,4 +1,5 @@
-"""``ssg bench predicates``: rules and GNN side by side on held-out generated scenes (R@20, R@50, mR@50)."""
+"""``ssg bench predicates``: rules and GNN side by side on held-out generated scenes (R@20, R@50 with its ceiling,
+R@100, the per-pair R@1, mR@50)."""
 
 from __future__ import annotations
 
@@ -60,7 +61,7 @@ def bench_predicates(
                 figures.append(f)
                 rows.append(_row(preset, nz, name, f))
     print_table(
-        f"predicates on held-out scenes {seed_list} ({frames} frames, {width}x{height}); "
+        f"predicates on scenes {seed_list} ({frames} frames, {width}x{height}); "
         "per-predicate columns are recall@50",
         [
             "preset",
@@ -69,6 +70,9 @@ def bench_predicates(
             "n_gt",
             "R@20",
             "R@50",
+            "R@50 max",
+            "R@100",
+            "pair R@1",
             "mR@50",
             *(_SHORT[p] for p in _PRED_COLS),
             "ms/frame",
@@ -110,6 +114,9 @@ def _row(preset: str, nz: int, name: str, f: dict[str, Any]) -> list[Any]:
         f["n_gt"],
         f["R@20"],
         f["R@50"],
+        f["R@50_ceiling"],
+        f["R@100"],
+        f["pair_R@1"],
         f["mR@50"],
         *(f["per_predicate_R@50"].get(p, float("nan")) for p in _PRED_COLS),
         f["ms_per_frame_p50"],

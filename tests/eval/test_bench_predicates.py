@@ -15,10 +15,12 @@ def _scene(
     ms: list[float],
     edges: list[int],
     cpu_ms: list[float] | None = None,
+    hits100: int = 0,
+    pair_hits: int = 0,
 ):
     return SceneResult(
         n_gt=n_gt,
-        hits={20: hits20, 50: hits50},
+        hits={20: hits20, 50: hits50, 100: hits100},
         per_predicate_hits={p: h for p, (h, _) in per.items()},
         per_predicate_gt={p: n for p, (_, n) in per.items()},
         confusion={"STANDING_ON": {"STANDING_ON": per.get("STANDING_ON", (0, 0))[0]}},
@@ -26,6 +28,7 @@ def _scene(
         edges=edges,
         f1=1.0,
         cpu_ms=cpu_ms if cpu_ms is not None else [],
+        pair_hits=pair_hits,
     )
 
 
@@ -44,3 +47,13 @@ def test_pool_sums_counts_over_sequences() -> None:
     # CPU time pools the same way; a sequence without CPU timings counts its wall clock.
     assert f["cpu_ms_per_frame_p50"] == 1.5
     assert f["cpu_ms_per_50_edges_p50"] == pytest.approx(2.5)
+
+
+def test_pool_gives_r100_the_r50_ceiling_and_the_per_pair_recall() -> None:
+    # 40 and 80 triplets: top-50 lists can hold at most 40 + 50 of the 120.
+    a = _scene(40, 10, 30, {"STANDING_ON": (30, 40)}, [1.0], [10], hits100=35, pair_hits=36)
+    b = _scene(80, 20, 45, {"STANDING_ON": (45, 80)}, [1.0], [10], hits100=70, pair_hits=72)
+    f = pool([a, b])
+    assert f["R@100"] == pytest.approx(105 / 120)
+    assert f["R@50_ceiling"] == pytest.approx(90 / 120)
+    assert f["pair_R@1"] == pytest.approx(108 / 120)
