@@ -94,6 +94,24 @@ def index_state(driver: Any) -> Callable[[str], dict[str, int]]:
 
 
 @pytest.fixture
+def cli_env(
+    neo4j_server: tuple[str, tuple[str, str] | None], monkeypatch: pytest.MonkeyPatch
+) -> Iterator[None]:
+    """The test Neo4j in the environment the ``ssg`` commands read (``NEO4J_URI`` and its credentials), with
+    the settings cache cleared before and after."""
+    from service.config import get_settings
+
+    uri, auth = neo4j_server
+    monkeypatch.setenv("NEO4J_URI", uri)
+    if auth:
+        monkeypatch.setenv("NEO4J_USER", auth[0])
+        monkeypatch.setenv("NEO4J_PASSWORD", auth[1])
+    get_settings.cache_clear()
+    yield
+    get_settings.cache_clear()
+
+
+@pytest.fixture
 def map_id() -> str:
     """A map id unique to the test, so that tests sharing a database never see each other's data."""
     return f"test-{uuid.uuid4().hex[:12]}"

@@ -48,20 +48,6 @@ def _commit_perfect_map(driver, map_id: str, encoder: str) -> list[str]:
     return classes
 
 
-@pytest.fixture
-def cli_env(neo4j_server, monkeypatch: pytest.MonkeyPatch):
-    from service.config import get_settings
-
-    uri, auth = neo4j_server
-    monkeypatch.setenv("NEO4J_URI", uri)
-    if auth:
-        monkeypatch.setenv("NEO4J_USER", auth[0])
-        monkeypatch.setenv("NEO4J_PASSWORD", auth[1])
-    get_settings.cache_clear()
-    yield
-    get_settings.cache_clear()
-
-
 def test_run_eval_reads_the_stored_map(driver, runtime, map_id: str) -> None:
     classes = _commit_perfect_map(driver, map_id, encoder="one-hot")
     try:

@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 from service.cli import app
 from service.store.writer import MapStore
 
-from .test_eval_cli import SAMPLE, _commit_perfect_map, cli_env  # noqa: F401  (a fixture)
+from .test_eval_cli import SAMPLE, _commit_perfect_map
 
 pytestmark = [pytest.mark.neo4j, pytest.mark.usefixtures("cli_env")]
 

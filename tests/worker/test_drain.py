@@ -102,7 +102,7 @@ def test_two_draining_workers_share_the_maps_and_pass_over_a_held_one(
 
 @pytest.mark.neo4j
 def test_ssg_drain_maps_every_waiting_map_and_says_what_it_did(
-    driver: Any, map_id: str, neo4j_server: tuple[str, Any], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    driver: Any, map_id: str, cli_env: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from typer.testing import CliRunner
 
@@ -112,22 +112,14 @@ def test_ssg_drain_maps_every_waiting_map_and_says_what_it_did(
     from service.spool import Spool
 
     monkeypatch.setattr(service.worker, "build_pipeline", lambda *a, **k: SyntheticPipeline(seed=1))
-    uri, auth = neo4j_server
-    monkeypatch.setenv("NEO4J_URI", uri)
-    if auth is not None:
-        monkeypatch.setenv("NEO4J_USER", auth[0])
-        monkeypatch.setenv("NEO4J_PASSWORD", auth[1])
     monkeypatch.setenv("SSG_HOME", str(tmp_path))
     spool = Spool(tmp_path / "spool")
     one, two = f"{map_id}-1", f"{map_id}-2"
     for m, n in ((one, 5), (two, 2)):
         for f in synthetic_frames(n):
             spool.put(m, f)
-    get_settings.cache_clear()
-    try:
-        out = CliRunner().invoke(app, ["drain", "--preset", "oracle", "--turn-frames", "2", "--idle", "0"])
-    finally:
-        get_settings.cache_clear()
+    get_settings.cache_clear()  # SSG_HOME set after cli_env cleared it
+    out = CliRunner().invoke(app, ["drain", "--preset", "oracle", "--turn-frames", "2", "--idle", "0"])
     try:
         assert out.exit_code == 0, out.output
         assert f"drained 7 frames in 4 turns (frames per map: {one} 5, {two} 2)" in out.stdout

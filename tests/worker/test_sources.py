@@ -55,7 +55,7 @@ def test_worker_drains_the_ingest_spool_and_acknowledges_committed_frames(
 
 @pytest.mark.neo4j
 def test_ssg_map_takes_the_source_options_of_inspect(
-    driver: Any, map_id: str, neo4j_server: tuple[str, Any], monkeypatch: pytest.MonkeyPatch
+    driver: Any, map_id: str, cli_env: None, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """``--stride``, ``--start``, ``--end`` (and the rest of inspect's options) select the frames mapped.
 
@@ -65,21 +65,11 @@ def test_ssg_map_takes_the_source_options_of_inspect(
 
     import service.worker
     from service.cli import app
-    from service.config import get_settings
 
     monkeypatch.setattr(service.worker, "build_pipeline", lambda *a, **k: SyntheticPipeline(seed=1))
-    uri, auth = neo4j_server
-    monkeypatch.setenv("NEO4J_URI", uri)
-    if auth is not None:
-        monkeypatch.setenv("NEO4J_USER", auth[0])
-        monkeypatch.setenv("NEO4J_PASSWORD", auth[1])
-    get_settings.cache_clear()
     sample = Path(__file__).resolve().parents[1] / "data" / "sample"
     args = ["--source", f"sim:{sample}", "--map-id", map_id, "--preset", "oracle", "--no-progress"]
-    try:
-        out = CliRunner().invoke(app, ["map", *args, "--start", "1", "--end", "8", "--stride", "3"])
-    finally:
-        get_settings.cache_clear()
+    out = CliRunner().invoke(app, ["map", *args, "--start", "1", "--end", "8", "--stride", "3"])
     assert out.exit_code == 0, out.output
     assert f"map {map_id}: 3 frames committed" in out.stdout
     import cypher
