@@ -6,8 +6,9 @@ every CLI command take what it gives instead of building their own:
 
 - ``runtime.store()``: the write side (``MapStore``: schema, maps, commits, leases, rehydration);
 - ``runtime.reader()``: the read side (``MapReader``) over one READ session with the short retry budget;
-- ``runtime.bookmarks``: the process's one bookmark manager, shared by every session above, so that whatever
-  the process reads starts after the last transaction it committed (causal consistency on a cluster);
+- ``runtime.bookmarks``: the process's one bookmark manager, fed by its write sessions and read by every session
+  above, so that whatever the process reads starts after the last transaction it committed (causal consistency
+  on a cluster);
 - ``runtime.text_encoders``: text encoders by encoder name, loaded once per process with the configured
   checkpoints and device, and the embeddings of query texts (``embed``: an LRU cache in front of one batching
   thread per encoder, ``service.query_embeddings``).
@@ -22,7 +23,7 @@ from types import TracebackType
 from typing import Any
 
 import numpy as np
-from neo4j import READ_ACCESS, Driver, GraphDatabase, Session
+from neo4j import READ_ACCESS, Bookmarks, Driver, GraphDatabase, Session
 from neo4j.api import BookmarkManager
 
 from service.config import ModelSettings, Settings, get_settings
@@ -104,9 +105,9 @@ class Runtime:
 
     With a routing URI (``neo4j://``, ``neo4j+s://``) the driver sends READ sessions (the API's, the MCP
     tools', agents' Cypher) to the cluster's readers and write transactions (commits, leases) to the leader;
-    with ``bolt://`` everything goes to the one server. Either way every session shares ``bookmarks``, so a
-    read that follows a write of this process (a worker reloading its state, the API after a write it made)
-    waits until the server it reads from holds that write.
+    with ``bolt://`` everything goes to the one server. Either way every session starts from ``bookmarks``
+    (which only the write side feeds), so a read that follows a write of this process (a worker reloading its
+    state, the API after a write it made) waits until the server it reads from holds that write.
 
     Args:
         settings: the service settings.
@@ -133,7 +134,8 @@ class Runtime:
         )
         self.sizes = SizeCache()
         self.bookmarks: BookmarkManager = GraphDatabase.bookmark_manager()
-        """The process's bookmarks: every session the runtime opens starts after its last commit."""
+        """The process's bookmarks: every session the runtime opens starts after its last commit (read sessions
+        only read them, ``read_session``)."""
         self._store: MapStore | None = None
         self._cypher_gate: CypherGate | None = None
         self._gate_lock = threading.Lock()
@@ -178,12 +180,19 @@ class Runtime:
 
     def read_session(self) -> Session:
         """A READ session on the database (routed to a reader on a cluster, after the process's last commit),
-        retrying a transient failure for ``neo4j.read_retry_s`` at most."""
+        retrying a transient failure for ``neo4j.read_retry_s`` at most.
+
+        It starts from the bookmarks the process holds but gives none back: a read transaction's bookmark is
+        the database's latest commit, whoever made it, and a BEGIN with it waits until every commit before
+        that one has closed. Fed back into the process's manager, each API request would wait for the
+        worker commits in flight when the previous one ran (8 writers: most of a text query's time went to
+        BEGIN, ``ssg bench fleet``). So reads follow this process's writes, not each other.
+        """
         return self.driver.session(
             database=self.database,
             default_access_mode=READ_ACCESS,
             max_transaction_retry_time=self.settings.neo4j.read_retry_s,
-            bookmark_manager=self.bookmarks,
+            bookmarks=Bookmarks.from_raw_values(self.bookmarks.get_bookmarks()),
         )
 
     @contextmanager

@@ -98,3 +98,16 @@ def test_the_readers_session_refuses_writes(routed: Runtime, map_id: str) -> Non
             lambda tx: tx.run("MATCH (o:Object {id: $id}) RETURN count(o) AS n", id=map_id).single()
         )
     assert found is not None and found["n"] == 0
+
+
+def test_reads_do_not_feed_the_process_bookmarks_with_other_writers_commits(routed: Runtime) -> None:
+    # A read transaction's bookmark is the database's latest commit, here another writer's: kept, the next
+    # request's BEGIN would wait for the commits in flight before it. Only the process's own writes are kept.
+    with routed.driver.session(database=routed.database) as other:
+        other.execute_write(lambda tx: tx.run("CREATE (n:RoutingScratch) DELETE n").consume())
+        assert other.last_bookmarks()
+    with routed.reader() as reader:
+        reader.list_maps()  # a READ transaction
+    with routed.read_session() as session:
+        session.execute_read(lambda tx: tx.run("RETURN 1").consume())
+    assert not routed.bookmarks.get_bookmarks()
