@@ -16,7 +16,7 @@ from service.mapping.labels import LABEL_SETS, check_labels, label_set
 from service.pipeline.protocols import TextEncoder
 from service.records import MapSpec
 from service.runtime import TextEncoders
-from service.store.models import Box, ObjectQuery, Sphere
+from service.store.models import Box, ObjectQuery, Sphere, TextHits
 from service.store.reader import MapReader
 
 log = logging.getLogger(__name__)
@@ -110,10 +110,14 @@ def warm_text_encoders(reader: MapReader, encoders: TextEncoders) -> list[str]:
 def text_query(
     reader: MapReader, encoders: TextEncoders, map_id: str, q: models.TextQuery
 ) -> models.TextQueryResult:
-    """Objects of a map (now or as of a frame) ranked by cosine similarity to a text."""
-    enc = text_encoder_for_map(reader.get_map(map_id), encoders)
-    vec = encoders.embed(enc, [q.text])[0]
-    ranked = reader.rank_text(map_id, vec, q.top_k, q.as_of)
+    """Objects of a map (now or as of a frame) ranked by cosine similarity to a text; the map's spec and the
+    ranking are read in one transaction (``MapReader.together``)."""
+
+    def read(r: MapReader) -> tuple[TextEncoder, TextHits]:
+        enc = text_encoder_for_map(r.get_map(map_id), encoders)
+        return enc, r.rank_text(map_id, encoders.embed(enc, [q.text])[0], q.top_k, q.as_of)
+
+    enc, ranked = reader.together(read)
     hits = [models.TextHit(object=views.object_public(o), score=score) for o, score in ranked.hits]
     return models.TextQueryResult(
         map_id=map_id, text=q.text, encoder=enc.name, method=ranked.method, hits=hits

@@ -126,8 +126,31 @@ class MapReader:
         self._session = session
         self.limits = limits or ReadLimits()
         self.sizes = sizes or SizeCache()
+        self._tx: ManagedTransaction | None = None
 
     def _read(self, work: Callable[[ManagedTransaction], T]) -> T:
+        if self._tx is not None:  # inside ``together``: the request's one transaction
+            return work(self._tx)
+        return self._session.execute_read(work)
+
+    def together(self, reads: Callable[[MapReader], T]) -> T:
+        """``reads(self)`` with every query it asks in one READ transaction, retried as a whole on a transient
+        failure (so ``reads`` must only read).
+
+        Each transaction costs a BEGIN and a COMMIT round trip before and after its queries, and the BEGIN of
+        an idle connection waits for a Neo4j worker thread: under write load it was most of a text query's or
+        an object listing's time (profiled in ``ssg bench fleet``), so a request's reads share one.
+        """
+        if self._tx is not None:
+            return reads(self)
+
+        def work(tx: ManagedTransaction) -> T:
+            self._tx = tx
+            try:
+                return reads(self)
+            finally:
+                self._tx = None
+
         return self._session.execute_read(work)
 
     def _rows(self, name: str, **params: Any) -> list[dict[str, Any]]:
@@ -195,7 +218,11 @@ class MapReader:
         return [rows.object_summary(r) for r in found]
 
     def objects_page(self, map_id: str, q: ObjectQuery) -> ObjectPage:
-        """``objects`` and how many objects the listing matches before paging (``total``). Raises NotFound."""
+        """``objects`` and how many objects the listing matches before paging (``total``), in one transaction.
+        Raises NotFound."""
+        return self.together(lambda r: r._objects_page(map_id, q))
+
+    def _objects_page(self, map_id: str, q: ObjectQuery) -> ObjectPage:
         if q.as_of is not None:
             matched = self._objects_as_of(map_id, dataclasses.replace(q, skip=0, limit=2**62))
             return ObjectPage(objects=matched[q.skip : q.skip + q.limit], total=len(matched))
