@@ -65,6 +65,10 @@ services:
     # `docker compose up --scale worker=N` runs N workers that share the maps, N maps side by side.
     command: ["ssg", "drain", "--follow"]
     environment: *ssg-env
+    # A batch process beside the interactive API: when both want the cores, the worker's container weighs a
+    # quarter of the API's (default 1024). Idle cores it still takes in full. `ssg map --nice` (SSG_WORKER__NICE)
+    # does the same among the processes of one container or shell; across containers only the shares count.
+    cpu_shares: 256
     volumes:
       - ssg-home:/var/lib/ssg
     depends_on:

@@ -15,7 +15,7 @@ from __future__ import annotations
 from functools import lru_cache
 from pathlib import Path
 
-from pydantic import AliasChoices, BaseModel, Field, SecretStr, model_validator
+from pydantic import AliasChoices, BaseModel, Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
@@ -106,6 +106,22 @@ class ModelSettings(BaseModel):
     """Device of the text encoders the API loads."""
 
 
+class WorkerSettings(BaseModel):
+    """The mapping worker (``ssg map``)."""
+
+    nice: int = 0
+    """Niceness added to the worker process at start (``os.nice``; ``ssg map --nice`` overrides it): a batch
+    worker beside an interactive API on the same cores, e.g. 10, leaves the API the CPU it asks for and takes
+    the rest (``service.priority`` says what it does not cover). 0: the priority it was started with."""
+
+    @field_validator("nice", mode="before")
+    @classmethod
+    def _nice(cls, value: object) -> int:
+        from service.priority import check_nice
+
+        return check_nice(value, "SSG_WORKER__NICE")  # InvalidInput, not a ValueError: the CLI prints it
+
+
 class Settings(BaseSettings):
     """All settings of the service."""
 
@@ -119,6 +135,7 @@ class Settings(BaseSettings):
     local_neo4j: LocalNeo4jSettings = Field(default_factory=LocalNeo4jSettings)
     api: ApiSettings = Field(default_factory=ApiSettings)
     models: ModelSettings = Field(default_factory=ModelSettings)
+    worker: WorkerSettings = Field(default_factory=WorkerSettings)
     home: Path = Field(default_factory=default_home, validation_alias="SSG_HOME")
     """The one data directory (``SSG_HOME``): API keys, spool and dead letter, local Neo4j data, demo runs."""
 

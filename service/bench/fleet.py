@@ -8,6 +8,9 @@ perception), so the figure is the store's and the backend's. In one run:
 2. one writer maps ``frames`` frames while the clients run;
 3. ``writers`` writers map ``frames`` frames each, all at once, while the clients run.
 
+With ``writer_nice`` each writer process lowers its CPU priority first (``service.priority``, what
+``ssg map --nice`` does), in both writer phases; 0 (the default) leaves it as started.
+
 Frames/s is all committed frames over the time from the common start to the last commit. After each phase the
 graph is checked: every frame index present exactly once per map (lost, duplicated) and the segments stored
 against those sent. Text queries go to a 10,000-object map (``ssg bench api``'s) so they measure the ranking at
@@ -69,14 +72,22 @@ def local_graphs(seed: int, frames: int) -> list[Any]:
     return out
 
 
-def _writer(settings: Settings, map_id: str, seed: int, frames: int, go: Any, ready: Any, out: Any) -> None:
-    """One writer process: precompute, open the worker, wait for ``go``, map, report through ``out``."""
+def _writer(
+    settings: Settings, map_id: str, seed: int, frames: int, nice: int, go: Any, ready: Any, out: Any
+) -> None:
+    """One writer process: lower its priority by ``nice``, precompute, open the worker, wait for ``go``, map,
+    report through ``out``."""
+    from service.priority import lower_priority
+
+    niceness = lower_priority(nice)  # first: the threads started below inherit it
     from service.mapping.config import MappingConfig
     from service.mapping.synthetic import synthetic_frames
     from service.runtime import Runtime
     from service.worker import Worker, WorkerOptions
 
-    result: dict[str, Any] = {"map_id": map_id, "error": None, "commit_at": [], "segments_sent": 0}
+    result: dict[str, Any] = {
+        "map_id": map_id, "error": None, "commit_at": [], "segments_sent": 0, "niceness": niceness
+    }  # fmt: skip
     try:
         graphs = local_graphs(seed, frames)
         result["segments_sent"] = sum(len(g.segments) for g in graphs)
@@ -179,14 +190,14 @@ class ApiLoad:
 
 
 def _writers_phase(
-    settings: Settings, maps: list[str], frames: int, load: ApiLoad
+    settings: Settings, maps: list[str], frames: int, nice: int, load: ApiLoad
 ) -> tuple[list[dict[str, Any]], float, dict[str, Any]]:
     """Run one writer process per map, all started together while ``load`` runs; returns their results,
     the aggregate frames/s and the load's figures."""
     ctx = mp.get_context("spawn")
     go, ready, out = ctx.Event(), ctx.Semaphore(0), ctx.Queue()
     procs = [
-        ctx.Process(target=_writer, args=(settings, m, 1000 + k, frames, go, ready, out), daemon=True)
+        ctx.Process(target=_writer, args=(settings, m, 1000 + k, frames, nice, go, ready, out), daemon=True)
         for k, m in enumerate(maps)
     ]
     for p in procs:
@@ -252,16 +263,19 @@ def run(
     frames: int = 40,
     clients: int = 16,
     idle_s: float = 15.0,
+    writer_nice: int = 0,
     json_path: Path | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark and print its table; returns the figures (also written to ``json_path``)."""
     from service.bench.api import _free_port, _start_server, _stop, ensure_bench_map, wait_ready
     from service.errors import InvalidInput
     from service.pipeline.encoders import CONSE_NAME, text_encoder_for
+    from service.priority import check_nice
     from service.runtime import Runtime
 
     if not 1 <= writers <= 64 or not 2 <= frames <= 2000 or not 1 <= clients <= 256:
         raise InvalidInput("writers must be in 1..64, frames in 2..2000 and clients in 1..256")
+    check_nice(writer_nice, "writer_nice")
     from service.store.driver import resolve_uri
 
     uri = resolve_uri(settings)  # the writers are told the URI, so they never start a Neo4j of their own
@@ -283,10 +297,10 @@ def run(
             time.sleep(idle_s)
             idle = idle_load.stop()
             single, single_fps, single_api = _writers_phase(
-                settings, single_maps, frames, ApiLoad(base, clients, text_map, single_maps)
+                settings, single_maps, frames, writer_nice, ApiLoad(base, clients, text_map, single_maps)
             )
             many, many_fps, many_api = _writers_phase(
-                settings, many_maps, frames, ApiLoad(base, clients, text_map, many_maps)
+                settings, many_maps, frames, writer_nice, ApiLoad(base, clients, text_map, many_maps)
             )
             checks = {"single": _check(runtime, single, frames), "many": _check(runtime, many, frames)}
         finally:
@@ -299,6 +313,8 @@ def run(
         "writers": writers,
         "frames_per_writer": frames,
         "clients": clients,
+        "writer_nice": writer_nice,
+        "writer_niceness": sorted({r["niceness"] for r in single + many}),
         "frames_per_s": many_fps,
         "single_writer_frames_per_s": single_fps,
         "ratio": many_fps / single_fps if single_fps > 0 else float("nan"),
@@ -336,7 +352,8 @@ def _print(f: dict[str, Any]) -> None:
          api["writers"]["object_p95_ms"], api["writers"]["cypher_p95_ms"], api["writers"]["errors"]],
     ]  # fmt: skip
     print_table(
-        f"ssg bench fleet ({f['frames_per_writer']} frames per writer, {f['clients']} API clients; ms)",
+        f"ssg bench fleet ({f['frames_per_writer']} frames per writer, {f['clients']} API clients, writer nice "
+        f"+{f['writer_nice']}; ms)",
         ["phase", "frames/s", "commit p95", "text p95", "object p95", "Cypher p95", "API errors"],
         rows,
     )

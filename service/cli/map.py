@@ -80,16 +80,28 @@ def map_command(
             help="Seconds to keep trying to reach Neo4j at start before failing.",
         ),
     ] = 30.0,
+    nice: Annotated[
+        int | None,
+        typer.Option(
+            "--nice",
+            help="Lower the worker's CPU priority by this much (0..19, os.nice) so that an API on the same "
+            "cores answers first (default: SSG_WORKER__NICE, else 0).",
+        ),
+    ] = None,
 ) -> None:
     """Map a source into a map, resuming after its last committed frame (safe to kill and run again).
 
     The source options are those of ``ssg inspect``: check a recording there, then map it with the same ones.
     On SIGTERM (or Ctrl-C) the worker stops, gives its lease back and logs what it did; rerunning resumes.
+    ``--nice`` is applied first, before any thread starts (a Linux thread's niceness is inherited).
     """
+    from service.config import get_settings
+    from service.priority import check_nice, lower_priority
     from service.sources import SourceOptions
     from service.worker import WorkerOptions
 
     configure_logging(log_level)
+    lower_priority(check_nice(nice, "--nice") if nice is not None else get_settings().worker.nice)
     cli = SourceOptions.from_cli(stride=stride, start=start, end=end, depth_scale=depth_scale, option=option)
     options = WorkerOptions(
         name=name,

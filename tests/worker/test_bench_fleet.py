@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
 from typing import Any
@@ -27,7 +28,7 @@ def test_a_writer_maps_its_frames_once_each(neo4j_server: tuple[str, Any], runti
     base = Settings()
     settings = base.model_copy(update={"neo4j": base.neo4j.model_copy(update={"uri": neo4j_server[0]})})
     go, ready, out = threading.Event(), threading.Semaphore(0), queue.Queue()
-    t = threading.Thread(target=_writer, args=(settings, map_id, 7, 4, go, ready, out))
+    t = threading.Thread(target=_writer, args=(settings, map_id, 7, 4, 0, go, ready, out))
     t.start()
     assert ready.acquire(timeout=120)  # opened, waiting for the common start
     go.set()
@@ -35,6 +36,7 @@ def test_a_writer_maps_its_frames_once_each(neo4j_server: tuple[str, Any], runti
     t.join(30)
     try:
         assert result["error"] is None and result["frames_committed"] == 4 and len(result["commit_at"]) == 4
+        assert result["niceness"] == os.nice(0)  # nice 0: the priority it was started with
         assert _check(runtime, [result], 4) == {
             "frames_lost": 0,
             "frames_duplicated": 0,
