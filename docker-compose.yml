@@ -66,7 +66,7 @@ services:
     command: ["ssg", "drain", "--follow"]
     environment: *ssg-env
     # A batch process beside the interactive API: when both want the cores, the worker's container weighs a
-    # quarter of the API's (default 1024). Idle cores it still takes in full. `ssg map --nice` (SSG_WORKER__NICE)
+    # quarter of the API's (default 1024). Idle cores it still takes in full. `--nice` (SSG_WORKER__NICE)
     # does the same among the processes of one container or shell; across containers only the shares count.
     cpu_shares: 256
     volumes:

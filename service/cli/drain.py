@@ -54,6 +54,14 @@ def drain_command(
         float,
         typer.Option("--connect-timeout", min=0.0, help="Seconds to keep trying to reach Neo4j at start."),
     ] = 30.0,
+    nice: Annotated[
+        int | None,
+        typer.Option(
+            "--nice",
+            help="Lower the worker's CPU priority by this much (0..19, os.nice), as ssg map --nice "
+            "(default: SSG_WORKER__NICE, else 0).",
+        ),
+    ] = None,
 ) -> None:
     """Map the frames waiting in the ingest spool, map by map, one writer lease per map.
 
@@ -62,11 +70,12 @@ def drain_command(
     map N maps side by side and none waits behind another. On SIGTERM the current turn stops and gives its
     lease back; the next worker resumes the map after its last committed frame.
     """
-    from service.cli.map import configure_logging
+    from service.cli.map import configure_logging, lower_priority_first
     from service.dispatch import DrainOptions
     from service.worker import WorkerOptions
 
     configure_logging(log_level)
+    lower_priority_first(nice)
     d = DrainOptions(follow=follow, turn_frames=turn_frames or None, idle_s=idle)
     options = WorkerOptions(lease_ttl_s=lease_ttl, progress=False, pipeline_depth=pipeline_depth)
     _drain(preset, config, d, options, connect_timeout)

@@ -95,13 +95,11 @@ def map_command(
     On SIGTERM (or Ctrl-C) the worker stops, gives its lease back and logs what it did; rerunning resumes.
     ``--nice`` is applied first, before any thread starts (a Linux thread's niceness is inherited).
     """
-    from service.config import get_settings
-    from service.priority import check_nice, lower_priority
     from service.sources import SourceOptions
     from service.worker import WorkerOptions
 
     configure_logging(log_level)
-    lower_priority(check_nice(nice, "--nice") if nice is not None else get_settings().worker.nice)
+    lower_priority_first(nice)
     cli = SourceOptions.from_cli(stride=stride, start=start, end=end, depth_scale=depth_scale, option=option)
     options = WorkerOptions(
         name=name,
@@ -112,6 +110,20 @@ def map_command(
         pipeline_depth=pipeline_depth,
     )
     _run(source, follow, cli, map_id, preset, config, options, connect_timeout)
+
+
+def lower_priority_first(nice: int | None) -> None:
+    """Lower the worker's CPU priority by ``--nice`` (None: ``SSG_WORKER__NICE``) before any thread starts.
+
+    Raises:
+        InvalidInput: the option or the variable outside 0..19.
+    """
+    from service import priority
+    from service.config import get_settings
+
+    priority.lower_priority(
+        priority.check_nice(nice, "--nice") if nice is not None else get_settings().worker.nice
+    )
 
 
 def _identity(source: str, options: Any) -> Any:

@@ -81,6 +81,11 @@ def test_ssg_map_nice_reaches_lower_priority(applied: list[int]) -> None:
     assert isinstance(out.exception, _Applied) and applied == [7]
 
 
+def test_ssg_drain_nice_reaches_lower_priority(applied: list[int]) -> None:
+    out = CliRunner().invoke(app, ["drain", "--nice", "9"])
+    assert isinstance(out.exception, _Applied) and applied == [9]
+
+
 def test_ssg_map_takes_the_environment_s_nice_unless_the_option_is_given(
     applied: list[int], monkeypatch: pytest.MonkeyPatch
 ) -> None:
