@@ -256,6 +256,16 @@ def _check(runtime: Any, results: list[dict[str, Any]], frames: int) -> dict[str
     }
 
 
+def _check_args(writers: int, frames: int, clients: int, writer_nice: int) -> None:
+    """Raises InvalidInput for a count out of range or a writer nice outside 0..19."""
+    from service.errors import InvalidInput
+    from service.priority import check_nice
+
+    if not 1 <= writers <= 64 or not 2 <= frames <= 2000 or not 1 <= clients <= 256:
+        raise InvalidInput("writers must be in 1..64, frames in 2..2000 and clients in 1..256")
+    check_nice(writer_nice, "writer_nice")
+
+
 def run(
     settings: Settings,
     *,
@@ -268,14 +278,10 @@ def run(
 ) -> dict[str, Any]:
     """Run the benchmark and print its table; returns the figures (also written to ``json_path``)."""
     from service.bench.api import _free_port, _start_server, _stop, ensure_bench_map, wait_ready
-    from service.errors import InvalidInput
     from service.pipeline.encoders import CONSE_NAME, text_encoder_for
-    from service.priority import check_nice
     from service.runtime import Runtime
 
-    if not 1 <= writers <= 64 or not 2 <= frames <= 2000 or not 1 <= clients <= 256:
-        raise InvalidInput("writers must be in 1..64, frames in 2..2000 and clients in 1..256")
-    check_nice(writer_nice, "writer_nice")
+    _check_args(writers, frames, clients, writer_nice)
     from service.store.driver import resolve_uri
 
     uri = resolve_uri(settings)  # the writers are told the URI, so they never start a Neo4j of their own

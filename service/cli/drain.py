@@ -7,6 +7,8 @@ from typing import Annotated, Any
 
 import typer
 
+from service.cli.map import Nice
+
 
 def drain_command(
     preset: Annotated[
@@ -54,14 +56,7 @@ def drain_command(
         float,
         typer.Option("--connect-timeout", min=0.0, help="Seconds to keep trying to reach Neo4j at start."),
     ] = 30.0,
-    nice: Annotated[
-        int | None,
-        typer.Option(
-            "--nice",
-            help="Lower the worker's CPU priority by this much (0..19, os.nice), as ssg map --nice "
-            "(default: SSG_WORKER__NICE, else 0).",
-        ),
-    ] = None,
+    nice: Nice = None,
 ) -> None:
     """Map the frames waiting in the ingest spool, map by map, one writer lease per map.
 

@@ -20,6 +20,17 @@ if TYPE_CHECKING:
     from service.worker import RetryPolicy, WorkerReport
 
 
+Nice = Annotated[
+    int | None,
+    typer.Option(
+        "--nice",
+        help="Lower the worker's CPU priority by this much (0..19, os.nice) so that an API on the same cores "
+        "answers first (default: SSG_WORKER__NICE, else 0).",
+    ),
+]
+"""``--nice`` of the worker commands (``ssg map``, ``ssg drain``), applied by ``lower_priority_first``."""
+
+
 def map_command(
     source: Annotated[
         str,
@@ -74,26 +85,14 @@ def map_command(
     ] = 2,
     connect_timeout: Annotated[
         float,
-        typer.Option(
-            "--connect-timeout",
-            min=0.0,
-            help="Seconds to keep trying to reach Neo4j at start before failing.",
-        ),
+        typer.Option("--connect-timeout", min=0.0, help="Seconds to keep trying to reach Neo4j at start."),
     ] = 30.0,
-    nice: Annotated[
-        int | None,
-        typer.Option(
-            "--nice",
-            help="Lower the worker's CPU priority by this much (0..19, os.nice) so that an API on the same "
-            "cores answers first (default: SSG_WORKER__NICE, else 0).",
-        ),
-    ] = None,
+    nice: Nice = None,
 ) -> None:
     """Map a source into a map, resuming after its last committed frame (safe to kill and run again).
 
     The source options are those of ``ssg inspect``: check a recording there, then map it with the same ones.
     On SIGTERM (or Ctrl-C) the worker stops, gives its lease back and logs what it did; rerunning resumes.
-    ``--nice`` is applied first, before any thread starts (a Linux thread's niceness is inherited).
     """
     from service.sources import SourceOptions
     from service.worker import WorkerOptions
