@@ -81,16 +81,13 @@ from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
 from service.mapping.config import RulesPredicateConfig
+from service.mapping.predicates import frame
 from service.mapping.predicates.base import PredicateContext
 from service.mapping.predicates.cells import (
-    MASK,
     MAX_ZONE,
-    OFF,
     Shape,
     bounds,
-    column_lowest,
     columns,
-    has,
     in_box,
     key_delta,
     near_box,
@@ -121,6 +118,13 @@ def _box_d2(p: np.ndarray, other: np.ndarray) -> np.ndarray:
     """Squared distance of each point of ``p`` to the box of the points ``other`` (both (n, 3), non-empty)."""
     g = np.maximum(other.min(axis=0) - p, 0.0) + np.maximum(p - other.max(axis=0), 0.0)
     return np.einsum("ij,ij->i", g, g)
+
+
+def _box_gap(a: Shape, b: Shape) -> float:
+    """The gap between the two objects' cell boxes along the axis that separates them most, in cells."""
+    (ax0, ay0, az0), (ax1, ay1, az1) = a.cbox
+    (bx0, by0, bz0), (bx1, by1, bz1) = b.cbox
+    return float(max(ax0 - bx1, ay0 - by1, az0 - bz1, bx0 - ax1, by0 - ay1, bz0 - az1))
 
 
 def _seq(oid: str) -> int:
@@ -185,34 +189,6 @@ class RulesPredicateModel:
 
     # ------------------------------------------------------------------ measurements
 
-    def _rest(self, s: Shape, o: Shape, voxel: float, reach: int) -> tuple[float, int, float]:
-        """How ``s`` rests on ``o``: the share of the columns of ``s``'s bottom band (near ``o``) whose lowest
-        cell has a cell of ``o`` below it within 45 degrees of up, their count, and the mean height of those
-        holding cells of ``o``.
-
-        Per column, so that a sparse underside (a table's legs, a shelf's sides) counts as fully as a flat
-        one, and an inflated neighbour beside ``s`` (whose cells lie beside the lowest ones, not under them)
-        does not count at all.
-        """
-        lo, hi = o.box(reach)
-        if lo[2] <= s.cmin[2] and hi[2] >= s.band_top:
-            lowest = in_box(s.lowest(), lo, hi, s.cbox)  # the box holds the band's heights: whole columns
-        else:
-            lowest = column_lowest(in_box(s.bottom(), lo, hi, s.cbox))
-        if not len(lowest):
-            return 0.0, 0, math.inf
-        near = in_box(lowest, *o.box(self._r), s.cbox)
-        if not len(near):
-            return 0.0, 0, math.inf
-        # One row of lookups per offset (each row sorted, as the bisection likes).
-        hit = has(o.keys, self._below_delta[:, None] + near[None, :]).any(axis=0)
-        n = int(np.count_nonzero(hit))
-        if not n:
-            return 0.0, 0, math.inf
-        # The mean height of the holding cells (an exact integer sum, so the mean numpy would give).
-        z = (int((np.compress(hit, near) & MASK).sum()) - n * OFF) / n
-        return n / len(lowest), n, (z - 0.5) * voxel
-
     def _distance(self, a: Shape, b: Shape, voxel: float, reach: int) -> float:
         """Smallest distance between the cell centres of ``a`` and ``b`` within ``reach`` cells of each other's
         box (metres; ``reach`` + 1 cells when none)."""
@@ -253,47 +229,56 @@ class RulesPredicateModel:
         d, _ = cKDTree(zb).query(za, k=1, distance_upper_bound=reach + 1)
         return min(float(np.min(d)) * voxel, far)
 
-    def _touch(self, a: Shape, b: Shape) -> tuple[float, float]:
-        """The smallest contact offset (cells) between ``a`` and ``b`` (``inf`` beyond contact), and how much
-        they meet: the share of the smaller object's cells that the other one holds too (objects pushed
-        together interpenetrate in a noisy map), or, when they share none, the share that has a neighbour of
-        the other one (a clean contact). On the cells of the smaller object near the larger one's box, looked
-        up in the larger one's keys."""
-        s, o = (a, b) if len(a.keys) <= len(b.keys) else (b, a)
-        q = in_box(s.keys, *o.box(self._r), s.cbox)
-        if not len(q):
-            return math.inf, 0.0
-        shared = int(np.count_nonzero(has(o.keys, q)))
-        if shared:
-            return 0.0, shared / len(s.keys)
-        hit = has(o.keys, self._neighbour_delta[:, None] + q[None, :])  # a row per offset, by length
-        by_offset = hit.any(axis=1)
-        if not by_offset.any():
-            return math.inf, 0.0
-        first = int(by_offset.argmax())
-        return float(self._neighbour_len[first]), float(np.count_nonzero(hit.any(axis=0))) / len(s.keys)
+    def _contacts(self, pairs: list[tuple[Shape, Shape]], voxel: float) -> list[_Contact]:
+        """The contact measurements of each pair (a, b), the pairs' lookups made together (``frame``): one key
+        space for the frame's objects when they fit it, else one per pair."""
+        near = [k for k, (a, b) in enumerate(pairs) if _box_gap(a, b) * voxel <= self._reach(voxel)]
+        shapes = list({id(s): s for k in near for s in pairs[k]}.values())
+        groups = [near] if not near or frame.fits(shapes, self._r) else [[k] for k in near]
+        out = [_Contact(_box_gap(a, b) * voxel) for a, b in pairs]
+        for g in groups:
+            if g:
+                fk = frame.FrameKeys(list({id(s): s for k in g for s in pairs[k]}.values()), self._r)
+                for k, ct in zip(g, self._measure(fk, [pairs[k] for k in g], voxel), strict=True):
+                    out[k] = ct
+        return out
 
-    def _contact(self, a: Shape, b: Shape, voxel: float) -> _Contact:
+    def _reach(self, voxel: float) -> float:
+        return self.config.close_by_m + 2 * voxel
+
+    def _measure(self, fk: frame.FrameKeys, pairs: list[tuple[Shape, Shape]], voxel: float) -> list[_Contact]:
+        """Pairs whose boxes are within reach: their contact, the supports by direction in contact, the gap
+        without."""
         c = self.config
-        (ax0, ay0, az0), (ax1, ay1, az1) = a.cbox
-        (bx0, by0, bz0), (bx1, by1, bz1) = b.cbox
-        gap_c = max(ax0 - bx1, ay0 - by1, az0 - bz1, bx0 - ax1, by0 - ay1, bz0 - az1)
-        gap = float(gap_c) * voxel
-        reach = c.close_by_m + 2 * voxel
-        if gap > reach:
-            return _Contact(gap)
-        d, shared = self._touch(a, b)
-        d *= voxel
+        reach = self._reach(voxel)
         reach_c = math.ceil(reach / voxel - 1e-9)
-        if d > c.contact_cells * voxel:
-            if a.structure is not None or b.structure is not None:
-                return _Contact(max(gap, reach))  # no CLOSE_BY with a floor or a wall: not measured
-            return _Contact(self._distance(a, b, voxel, reach_c))
-        # A subject rests on the other only with its centre above the other's lowest cell and one voxel more.
+        touched = frame.touch(fk, pairs, self._r, self._neighbour_delta, self._neighbour_len)
+        out: list[_Contact | None] = []
+        rests: list[tuple[Shape, Shape]] = []
+        for (a, b), (d, _) in zip(pairs, touched, strict=True):
+            d *= voxel
+            if d > c.contact_cells * voxel:
+                if a.structure is not None or b.structure is not None:
+                    # no CLOSE_BY with a floor or a wall: not measured
+                    out.append(_Contact(max(_box_gap(a, b) * voxel, reach)))
+                else:
+                    out.append(_Contact(self._distance(a, b, voxel, reach_c)))
+                continue
+            out.append(None)
+            # A subject rests on the other only with its centre above the other's lowest cell and one voxel more.
+            for s, o in ((a, b), (b, a)):
+                if s.centre[2] > (o.cmin[2] + 1.0) * voxel:
+                    rests.append((s, o))
+        rested = iter(frame.rest(fk, rests, voxel, reach_c, self._r, self._below_delta))
+        done: list[_Contact] = []
         none = (0.0, 0, math.inf)
-        fa, na, za_sup = self._rest(a, b, voxel, reach_c) if a.centre[2] > (b.cmin[2] + 1.0) * voxel else none
-        fb, nb, zb_sup = self._rest(b, a, voxel, reach_c) if b.centre[2] > (a.cmin[2] + 1.0) * voxel else none
-        return _Contact(d, fa, fb, za_sup, zb_sup, na, nb, shared)
+        for (a, b), (d, shared), ct in zip(pairs, touched, out, strict=True):
+            if ct is None:
+                fa, na, za = next(rested) if a.centre[2] > (b.cmin[2] + 1.0) * voxel else none
+                fb, nb, zb = next(rested) if b.centre[2] > (a.cmin[2] + 1.0) * voxel else none
+                ct = _Contact(d * voxel, fa, fb, za, zb, na, nb, shared)
+            done.append(ct)
+        return done
 
     def _contact_score(self, d: float, voxel: float) -> float:
         return min(max(2.0 - d / voxel, 0.0), 1.0)
@@ -402,7 +387,7 @@ class RulesPredicateModel:
         rot = up_rotation(ctx.up)
         v = ctx.voxel_size
         shapes: dict[str, Shape] = {}
-        measured: list[tuple[Shape, Shape, _Contact, _Support | None]] = []
+        pairs: list[tuple[Shape, Shape]] = []
         for a_id, b_id in ctx.pairs:
             if _seq(a_id) > _seq(b_id):
                 a_id, b_id = b_id, a_id
@@ -412,8 +397,11 @@ class RulesPredicateModel:
             a, b = shapes[a_id], shapes[b_id]
             if a.structure is not None and b.structure is not None:
                 continue  # the floor meets the walls by construction
-            ct = self._contact(a, b, v)
-            measured.append((a, b, ct, self._support(a, b, ct, v)))
+            pairs.append((a, b))
+        measured = [
+            (a, b, ct, self._support(a, b, ct, v))
+            for (a, b), ct in zip(pairs, self._contacts(pairs, v), strict=True)
+        ]
         # One support per subject: the one most of its columns rest on (then the larger share), so that a
         # cube on a block on a shelf stands on the block, and is close by the shelf.
         best: dict[str, _Support] = {}
