@@ -91,7 +91,6 @@ class Shape:
         "_bottom",
         "_boxes",
         "_cells",
-        "_lowest",
         "axis",
         "band_top",
         "cbox",
@@ -186,7 +185,6 @@ class Shape:
         self.band_top = zb
         self._cells = cells
         self._bottom: np.ndarray | None = None if self.structure is None else keys[:0]
-        self._lowest: np.ndarray | None = None
 
     def bottom(self) -> np.ndarray:
         """The bottom band (keys): the cells within ``bottom_band_cells`` of the robust bottom, at most
@@ -194,12 +192,6 @@ class Shape:
         if self._bottom is None:
             self._bottom = np.compress(self._cells[:, 2] <= self.band_top, self.keys)
         return self._bottom
-
-    def lowest(self) -> np.ndarray:
-        """The lowest cell (key) of each (x, y) column of the bottom band (computed on first use)."""
-        if self._lowest is None:
-            self._lowest = column_lowest(self.bottom())
-        return self._lowest
 
     def box(self, pad: int) -> Box:
         """The cell box of the object grown by ``pad`` cells (kept: a shape is asked for a few pads only)."""
@@ -243,14 +235,6 @@ def in_box(
         low = keys & LOW
         m &= (low >= (y0 + OFF) << 21) & (low <= ((y1 + OFF) << 21 | MASK))
     return keys[m]
-
-
-def column_lowest(keys: np.ndarray) -> np.ndarray:
-    """The lowest cell of each (x, y) column of sorted packed keys."""
-    col = keys >> 21
-    first = np.ones(len(col), bool)
-    first[1:] = col[1:] != col[:-1]
-    return np.compress(first, keys)
 
 
 def columns(keys: np.ndarray) -> Columns:

@@ -1,13 +1,18 @@
-"""The rules' contact tests of one frame's candidate pairs, measured together (``service.mapping.predicates.rules``).
+"""The supports of one frame's pairs in contact, measured together (``service.mapping.predicates.rules``).
 
-Every object of the frame's pairs gets its own region of one key space: its sorted packed keys
-(``geometry.pack_raw``'s: x highest) less a common ``kmin`` plus ``i * span`` for the ``i``-th object, where
-``span`` holds the x extent of all of them with ``pad`` cells to spare on either side. The shift moves only
-the x bits, so each object's keys stay sorted and the concatenation is sorted: a box of one object is one run
-of the array (two bisections, for all the boxes at once) with y and z masks, and a cell of object ``s`` moved
-by a contact offset (at most ``pad`` cells) is looked up in object ``o`` by adding ``base[o] - base[s]``, for
-all the pairs in one bisection. Each test below gives, per pair, what the rules' per-pair form computed (the
-same cells, counts and sums), with a few dozen numpy calls per frame instead of per pair.
+Every object of those pairs gets its own region of one key space: its sorted packed keys (``geometry.pack_raw``'s:
+x highest) less a common ``kmin`` plus ``i * span`` for the ``i``-th object, where ``span`` holds the x extent
+of all of them with ``pad`` cells to spare on either side. The shift moves only the x bits, so each object's
+keys stay sorted and the concatenation is sorted: a box of one object is one run of the array (two bisections,
+for all the boxes at once) with y and z masks, and a cell of object ``s`` moved by a contact offset (at most
+``pad`` cells) is looked up in object ``o`` by adding ``base[o] - base[s]``, for all the pairs in one
+bisection. ``rest`` gives, per pair, what the rules' per-pair form computed (the same cells, counts and sums).
+
+Only the supports are measured this way: their per-pair form made many calls on small arrays (a bottom band's
+columns near the other object). The contact test and the CLOSE_BY gap stay per pair (``rules``): measured
+together in the same way (tried on 2026-12-22) they were slower, not faster, on the recorded frames (a copy of
+every run of cells into the frame's array, per-cell gathers of each pair's bounds, bisections in one large
+array instead of each object's own): what they cost is the cells they read, not the calls.
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from service.mapping.predicates.cells import LOW, MASK, OFF, Shape
+from service.mapping.predicates.cells import LOW, MASK, OFF, Shape, has
 
 _LIMIT = 1 << 21
 """Objects times span (in cells along x) must stay below this: the shifted keys are int64."""
@@ -39,13 +44,6 @@ def _ranges(i0: np.ndarray, i1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return seg, seg
     start = np.cumsum(n) - n
     return np.arange(total, dtype=np.int64) + (i0 - start)[seg], seg
-
-
-def _has(table: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Membership of ``q`` (any shape) in the sorted ``table``."""
-    if not len(table):
-        return np.zeros(q.shape, bool)
-    return table.take(table.searchsorted(q), mode="clip") == q
 
 
 class FrameKeys:
@@ -81,14 +79,23 @@ class FrameKeys:
         return np.fromiter((self.index[id(s)] for s in shapes), np.int64, len(shapes))
 
     def _mask(
-        self, e: np.ndarray, seg: np.ndarray, lo: np.ndarray, hi: np.ndarray, src: np.ndarray | None
+        self,
+        e: np.ndarray,
+        seg: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        src: np.ndarray | None,
+        axes: tuple[bool, bool] = (True, True),
     ) -> np.ndarray:
-        """Which shifted keys ``e`` (``seg``: the box of each) lie in the box [lo, hi]: y and z, and x too
-        given the object ``src[seg]`` whose region each key is of."""
-        low = e & LOW
-        m = (low >= ((lo[:, 1] + OFF) << 21)[seg]) & (low <= (((hi[:, 1] + OFF) << 21) | MASK)[seg])
-        z = e & MASK
-        m &= (z >= (lo[:, 2] + OFF)[seg]) & (z <= (hi[:, 2] + OFF)[seg])
+        """Which shifted keys ``e`` (``seg``: the box of each) lie in the box [lo, hi]: y and z (those of
+        ``axes``), and x too given the object ``src[seg]`` whose region each key is of."""
+        m = np.ones(len(e), bool)
+        if axes[0]:
+            low = e & LOW
+            m &= (low >= ((lo[:, 1] + OFF) << 21)[seg]) & (low <= (((hi[:, 1] + OFF) << 21) | MASK)[seg])
+        if axes[1]:
+            z = e & MASK
+            m &= (z >= (lo[:, 2] + OFF)[seg]) & (z <= (hi[:, 2] + OFF)[seg])
         if src is not None:
             xs = (e - self.base[src][seg]) >> 42
             m &= (xs >= (lo[:, 0] - self.x_rel)[seg]) & (xs <= (hi[:, 0] - self.x_rel)[seg])
@@ -110,7 +117,12 @@ class FrameKeys:
         i1 = np.where((lo <= hi).all(axis=1), i1, i0)
         at, seg = _ranges(i0, i1)
         e = table[at]
-        m = self._mask(e, seg, lo, hi, None)
+        # An axis that every box spans whole (its object's own extent) needs no test.
+        cut = (lo[:, 1:] > cmin[:, 1:]) | (hi[:, 1:] < cmax[:, 1:])
+        axes = (bool(cut[:, 0].any()), bool(cut[:, 1].any()))
+        if not any(axes):
+            return seg, e
+        m = self._mask(e, seg, lo, hi, None, axes)
         return seg[m], e[m]
 
     def within(
@@ -118,47 +130,6 @@ class FrameKeys:
     ) -> np.ndarray:
         """Which of the shifted keys ``e`` (of object ``src[seg]``) lie in the box [lo[seg], hi[seg]]."""
         return self._mask(e, seg, lo, hi, src)
-
-
-def touch(
-    fk: FrameKeys, pairs: Sequence[tuple[Shape, Shape]], r: int, delta: np.ndarray, lengths: np.ndarray
-) -> list[tuple[float, float]]:
-    """``RulesPredicateModel``'s contact measure of each pair (a, b): the smallest contact offset (cells;
-    ``inf`` beyond contact) and the share of the smaller object's cells the other holds too or, when it holds
-    none, the share with a neighbour in it; on the smaller object's cells within ``r`` cells of the larger
-    one's box. ``delta``: the contact offsets' key increments by length, ``lengths`` their lengths."""
-    small = [a if len(a.keys) <= len(b.keys) else b for a, b in pairs]
-    other = [b if s is a else a for s, (a, b) in zip(small, pairs, strict=True)]
-    src, dst = fk.idx(small), fk.idx(other)
-    lo = np.array([o.box(r)[0] for o in other], np.int64).reshape(-1, 3)
-    hi = np.array([o.box(r)[1] for o in other], np.int64).reshape(-1, 3)
-    seg, e = fk.select(fk.keys, src, lo, hi)
-    move = (fk.base[dst] - fk.base[src])[seg]
-    q = e + move
-    p = len(pairs)
-    n_q = np.bincount(seg, minlength=p)
-    shared = np.bincount(seg, weights=_has(fk.keys, q), minlength=p)
-    # Pairs sharing no cell: the nearest contact offset, over all their cells at once (a row per offset).
-    rest = shared[seg] == 0
-    seg_n, q_n = seg[rest], q[rest]
-    first = np.full(p, len(delta), np.int64)
-    met = np.zeros(p)
-    if len(q_n):
-        hit = _has(fk.keys, delta[:, None] + q_n[None, :])
-        any_e = hit.any(axis=0)
-        np.minimum.at(first, seg_n, np.where(any_e, hit.argmax(axis=0), len(delta)))
-        met = np.bincount(seg_n, weights=any_e, minlength=p)
-    out: list[tuple[float, float]] = []
-    for k, s in enumerate(small):
-        if not n_q[k]:
-            out.append((math.inf, 0.0))
-        elif shared[k]:
-            out.append((0.0, int(shared[k]) / len(s.keys)))
-        elif first[k] == len(delta):
-            out.append((math.inf, 0.0))
-        else:
-            out.append((float(lengths[first[k]]), float(int(met[k])) / len(s.keys)))
-    return out
 
 
 def rest(
@@ -192,7 +163,7 @@ def rest(
     seg, e = seg[m], e[m]
     n_near = np.bincount(seg, minlength=p)
     q = e + (fk.base[dst] - fk.base[src])[seg]
-    hit = _has(fk.keys, below[:, None] + q[None, :]).any(axis=0)
+    hit = has(fk.keys, below[:, None] + q[None, :]).any(axis=0)
     n_hit = np.bincount(seg[hit], minlength=p)
     z_sum = np.bincount(seg[hit], weights=(e[hit] & MASK), minlength=p)
     out: list[tuple[float, int, float]] = []

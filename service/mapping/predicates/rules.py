@@ -30,7 +30,9 @@ contact zone holds, not what its objects hold; a CLOSE_BY gap is the exact small
 cells of each side within reach of the other (on at most 1,024 of them), over the cells that can be nearest
 (no farther from the other's box than a pair near both boxes). Shapes are computed once per ``predict``
 (every object of a candidate pair was observed in that frame, so a cache across frames would not hit), their
-bottom band on first use. Numpy's per-call overhead is most of the cost: the tests make few calls.
+bottom band on first use. The supports of all the frame's pairs in contact are measured together, in one key
+space for their objects (``frame``); the contact test and the gap pair by pair (what they cost is the cells
+they read, not numpy's per-call overhead).
 
 For a pair, in this order (the first that holds gives the pair's single predicate):
 
@@ -88,6 +90,7 @@ from service.mapping.predicates.cells import (
     Shape,
     bounds,
     columns,
+    has,
     in_box,
     key_delta,
     near_box,
@@ -211,8 +214,8 @@ class RulesPredicateModel:
         # an axis is at least ``reach`` + 1 from all of it, and the distance is capped there.)
         za = sample(np.column_stack(ca), MAX_ZONE).astype(np.float64)
         zb = sample(np.column_stack(cb), MAX_ZONE).astype(np.float64)
-        if len(za) * len(zb) > 1 << 12:
-            # Only cells that can be the nearest: no farther from the other's box than the nearest pair among
+        if len(za) * len(zb) > 1 << 15:
+            # (Below that one distance matrix is cheaper than the pruning.) Only cells that can be the nearest: no farther from the other's box than the nearest pair among
             # the 32 cells of each side nearest the other's box (exact: the minimum over all pairs is kept).
             da, db = _box_d2(za, zb), _box_d2(zb, za)
             if float(da.min()) >= (reach + 1) ** 2:
@@ -230,55 +233,76 @@ class RulesPredicateModel:
         return min(float(np.min(d)) * voxel, far)
 
     def _contacts(self, pairs: list[tuple[Shape, Shape]], voxel: float) -> list[_Contact]:
-        """The contact measurements of each pair (a, b), the pairs' lookups made together (``frame``): one key
-        space for the frame's objects when they fit it, else one per pair."""
-        near = [k for k, (a, b) in enumerate(pairs) if _box_gap(a, b) * voxel <= self._reach(voxel)]
-        shapes = list({id(s): s for k in near for s in pairs[k]}.values())
-        groups = [near] if not near or frame.fits(shapes, self._r) else [[k] for k in near]
-        out = [_Contact(_box_gap(a, b) * voxel) for a, b in pairs]
-        for g in groups:
-            if g:
-                fk = frame.FrameKeys(list({id(s): s for k in g for s in pairs[k]}.values()), self._r)
-                for k, ct in zip(g, self._measure(fk, [pairs[k] for k in g], voxel), strict=True):
-                    out[k] = ct
-        return out
-
-    def _reach(self, voxel: float) -> float:
-        return self.config.close_by_m + 2 * voxel
-
-    def _measure(self, fk: frame.FrameKeys, pairs: list[tuple[Shape, Shape]], voxel: float) -> list[_Contact]:
-        """Pairs whose boxes are within reach: their contact, the supports by direction in contact, the gap
-        without."""
+        """The contact measurements of each pair (a, b): the contact and the gap pair by pair, the supports of
+        all the pairs in contact together (``frame.rest``)."""
         c = self.config
-        reach = self._reach(voxel)
+        reach = c.close_by_m + 2 * voxel
         reach_c = math.ceil(reach / voxel - 1e-9)
-        touched = frame.touch(fk, pairs, self._r, self._neighbour_delta, self._neighbour_len)
-        out: list[_Contact | None] = []
+        out: list[_Contact] = []
         rests: list[tuple[Shape, Shape]] = []
-        for (a, b), (d, _) in zip(pairs, touched, strict=True):
+        touching: list[tuple[int, float, float]] = []
+        for k, (a, b) in enumerate(pairs):
+            gap = _box_gap(a, b) * voxel
+            if gap > reach:
+                out.append(_Contact(gap))
+                continue
+            d, shared = self._touch(a, b)
             d *= voxel
             if d > c.contact_cells * voxel:
                 if a.structure is not None or b.structure is not None:
-                    # no CLOSE_BY with a floor or a wall: not measured
-                    out.append(_Contact(max(_box_gap(a, b) * voxel, reach)))
+                    out.append(_Contact(max(gap, reach)))  # no CLOSE_BY with a floor or a wall: not measured
                 else:
                     out.append(_Contact(self._distance(a, b, voxel, reach_c)))
                 continue
-            out.append(None)
+            out.append(_Contact(d))  # replaced below, with its supports
+            touching.append((k, d, shared))
             # A subject rests on the other only with its centre above the other's lowest cell and one voxel more.
             for s, o in ((a, b), (b, a)):
                 if s.centre[2] > (o.cmin[2] + 1.0) * voxel:
                     rests.append((s, o))
-        rested = iter(frame.rest(fk, rests, voxel, reach_c, self._r, self._below_delta))
-        done: list[_Contact] = []
+        rested = iter(self._rests(rests, voxel, reach_c))
         none = (0.0, 0, math.inf)
-        for (a, b), (d, shared), ct in zip(pairs, touched, out, strict=True):
-            if ct is None:
-                fa, na, za = next(rested) if a.centre[2] > (b.cmin[2] + 1.0) * voxel else none
-                fb, nb, zb = next(rested) if b.centre[2] > (a.cmin[2] + 1.0) * voxel else none
-                ct = _Contact(d * voxel, fa, fb, za, zb, na, nb, shared)
-            done.append(ct)
-        return done
+        for k, d, shared in touching:
+            a, b = pairs[k]
+            fa, na, za = next(rested) if a.centre[2] > (b.cmin[2] + 1.0) * voxel else none
+            fb, nb, zb = next(rested) if b.centre[2] > (a.cmin[2] + 1.0) * voxel else none
+            out[k] = _Contact(d, fa, fb, za, zb, na, nb, shared)
+        return out
+
+    def _rests(
+        self, rests: list[tuple[Shape, Shape]], voxel: float, reach: int
+    ) -> list[tuple[float, int, float]]:
+        """How each subject rests on the other of the (subject, other) ``rests``: in one key space for all
+        their objects when they fit it, else one per pair."""
+        if not rests:
+            return []
+        shapes = list({id(x): x for sp in rests for x in sp}.values())
+        groups = [rests] if frame.fits(shapes, self._r) else [[sp] for sp in rests]
+        out: list[tuple[float, int, float]] = []
+        for g in groups:
+            fk = frame.FrameKeys(list({id(x): x for sp in g for x in sp}.values()), self._r)
+            out += frame.rest(fk, g, voxel, reach, self._r, self._below_delta)
+        return out
+
+    def _touch(self, a: Shape, b: Shape) -> tuple[float, float]:
+        """The smallest contact offset (cells) between ``a`` and ``b`` (``inf`` beyond contact), and how much
+        they meet: the share of the smaller object's cells that the other one holds too (objects pushed
+        together interpenetrate in a noisy map), or, when they share none, the share that has a neighbour of
+        the other one (a clean contact). On the cells of the smaller object near the larger one's box, looked
+        up in the larger one's keys."""
+        s, o = (a, b) if len(a.keys) <= len(b.keys) else (b, a)
+        q = in_box(s.keys, *o.box(self._r), s.cbox)
+        if not len(q):
+            return math.inf, 0.0
+        shared = int(np.count_nonzero(has(o.keys, q)))
+        if shared:
+            return 0.0, shared / len(s.keys)
+        hit = has(o.keys, self._neighbour_delta[:, None] + q[None, :])  # a row per offset, by length
+        by_offset = hit.any(axis=1)
+        if not by_offset.any():
+            return math.inf, 0.0
+        first = int(by_offset.argmax())
+        return float(self._neighbour_len[first]), float(np.count_nonzero(hit.any(axis=0))) / len(s.keys)
 
     def _contact_score(self, d: float, voxel: float) -> float:
         return min(max(2.0 - d / voxel, 0.0), 1.0)
