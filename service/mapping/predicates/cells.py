@@ -26,6 +26,8 @@ OFF, MASK = 1 << 20, (1 << 21) - 1
 LOW = (1 << 42) - 1
 """The y and z bits of a key."""
 _PACK, _PACK0 = np.array([KX, KY, 1], np.int64), OFF * (KX + KY + 1)
+_STEPS = np.arange(max(SAMPLE, MAX_ZONE), dtype=np.int64) * 7919
+"""``sample``'s row steps for the common sizes (computed once)."""
 
 
 Columns = tuple[np.ndarray, np.ndarray, np.ndarray]
@@ -80,7 +82,8 @@ def sample(cells: np.ndarray, n: int) -> np.ndarray:
     the layers of key-sorted cells as a plain stride does."""
     if len(cells) <= n:
         return cells
-    return cells[(np.arange(n, dtype=np.int64) * 7919) % len(cells)]
+    steps = _STEPS[:n] if n <= len(_STEPS) else np.arange(n, dtype=np.int64) * 7919
+    return cells[steps % len(cells)]
 
 
 class Shape:
