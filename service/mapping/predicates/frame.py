@@ -1,12 +1,13 @@
 """The supports of one frame's pairs in contact, measured together (``service.mapping.predicates.rules``).
 
-Every object of those pairs gets its own region of one key space: its sorted packed keys (``geometry.pack_raw``'s:
-x highest) less a common ``kmin`` plus ``i * span`` for the ``i``-th object, where ``span`` holds the x extent
-of all of them with ``pad`` cells to spare on either side. The shift moves only the x bits, so each object's
-keys stay sorted and the concatenation is sorted: a box of one object is one run of the array (two bisections,
-for all the boxes at once) with y and z masks, and a cell of object ``s`` moved by a contact offset (at most
-``pad`` cells) is looked up in object ``o`` by adding ``base[o] - base[s]``, for all the pairs in one
-bisection. ``rest`` gives, per pair, what the rules' per-pair form computed (the same cells, counts and sums).
+Every object of those pairs gets its own region of one key space: its sorted packed keys
+(``geometry.pack_raw``'s: x highest) less a common ``kmin`` plus ``i * span`` for the ``i``-th object, where
+``span`` holds the x extent of all of them with ``pad`` cells to spare on either side. The shift moves only the
+x bits, so each object's keys stay sorted and the concatenation is sorted: a box of one object is one run of the
+array (two bisections, for all the boxes at once) with y and z masks, and a cell of object ``s`` moved by a
+contact offset (at most ``pad`` cells) is looked up in object ``o`` by adding ``base[o] - base[s]``, for all the
+pairs in one bisection. ``rest`` gives, per pair, what the rules' per-pair form computed (the same cells, counts
+and sums).
 
 Only the supports are measured this way: their per-pair form made many calls on small arrays (a bottom band's
 columns near the other object). The contact test and the CLOSE_BY gap stay per pair (``rules``): measured

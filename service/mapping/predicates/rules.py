@@ -215,8 +215,9 @@ class RulesPredicateModel:
         za = sample(np.column_stack(ca), MAX_ZONE).astype(np.float64)
         zb = sample(np.column_stack(cb), MAX_ZONE).astype(np.float64)
         if len(za) * len(zb) > 1 << 15:
-            # (Below that one distance matrix is cheaper than the pruning.) Only cells that can be the nearest: no farther from the other's box than the nearest pair among
-            # the 32 cells of each side nearest the other's box (exact: the minimum over all pairs is kept).
+            # (Below that one distance matrix is cheaper than the pruning.) Only cells that can be the nearest: no
+            # farther from the other's box than the nearest pair among the 32 cells of each side nearest the other's
+            # box (exact: the minimum over all pairs is kept).
             da, db = _box_d2(za, zb), _box_d2(zb, za)
             if float(da.min()) >= (reach + 1) ** 2:
                 return far
@@ -256,7 +257,8 @@ class RulesPredicateModel:
                 continue
             out.append(_Contact(d))  # replaced below, with its supports
             touching.append((k, d, shared))
-            # A subject rests on the other only with its centre above the other's lowest cell and one voxel more.
+            # A subject rests on the other only with its centre above the other's lowest cell and one voxel
+            # more.
             for s, o in ((a, b), (b, a)):
                 if s.centre[2] > (o.cmin[2] + 1.0) * voxel:
                     rests.append((s, o))
