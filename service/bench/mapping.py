@@ -438,12 +438,22 @@ def quality(
     return rows
 
 
-def perceive(source: str, preset: str, frames: int | None = None) -> tuple[list[LocalGraph], MapSpec, float]:
-    """Run a preset's pipeline over a source once; returns the local graphs, a spec and frames/s."""
+def perceive(
+    source: str, preset: str, frames: int | None = None, sets: list[str] | None = None
+) -> tuple[list[LocalGraph], MapSpec, float]:
+    """Run a preset's pipeline over a source once; returns the local graphs, a spec and frames/s. ``sets``:
+    ``dotted.key=value`` overrides of the preset's pipeline config (``segmenter.max_proposals=64``)."""
     from service.sources import open_source
     from service.worker import build_pipeline
 
-    pipe = build_pipeline(preset)
+    if sets:
+        from service.bench.pipeline import override
+        from service.pipeline.config import preset as pipeline_preset
+        from service.pipeline.pipeline import Pipeline
+
+        pipe = Pipeline.from_config(override(pipeline_preset(preset), sets))
+    else:
+        pipe = build_pipeline(preset)
     graphs = []
     t = time.perf_counter()
     for k, f in enumerate(open_source(source)):

@@ -58,8 +58,9 @@ def bench_mapping(
         list[str] | None,
         typer.Option(
             "--set",
-            help="Mapping config override of the quality runs, mapping.KEY=VALUE dotted "
-            "(mapping.prune.enabled=true); repeatable",
+            help="Config override of the quality runs, KEY=VALUE dotted: mapping.KEY for the mapping config "
+            "(mapping.prune.enabled=true), any other KEY for the presets' pipeline config "
+            "(segmenter.max_proposals=64); repeatable",
         ),
     ] = None,
     read_ahead: Annotated[
@@ -213,18 +214,19 @@ def _print_ratios(runs: list[int | None], points: list[list[Any]]) -> None:
 
 def _quality_figures(quality: list[Path], presets: str, sets: list[str]) -> dict[str, object]:
     """Run the quality part of ``ssg bench mapping`` (each sequence x preset x refinement mode), print its table;
-    ``sets``: ``mapping.KEY=VALUE`` overrides of the mapping config."""
+    ``sets``: ``mapping.KEY=VALUE`` overrides of the mapping config, other ``KEY=VALUE`` of the pipeline's."""
     from service.bench.mapping import perceive
     from service.bench.mapping import quality as quality_of
     from service.bench.queries import mapping_override
     from service.bench.report import print_table
 
-    base = mapping_override(sets)
+    base = mapping_override([a for a in sets if a.startswith("mapping.")])
+    pipeline_sets = [a for a in sets if not a.startswith("mapping.")]
 
     qrows, qfig, fps = [], [], {}
     for seq in quality:
         for preset in [p.strip() for p in presets.split(",") if p.strip()]:
-            graphs, spec, f = perceive(f"sim:{seq}", preset)
+            graphs, spec, f = perceive(f"sim:{seq}", preset, sets=pipeline_sets)
             fps[f"{seq.name}:{preset}"] = f
             for r in quality_of(graphs, spec, seq, base=base):
                 r.update(sequence=str(seq), preset=preset, perception_fps=f, set=sets)

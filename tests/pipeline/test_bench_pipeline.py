@@ -60,3 +60,17 @@ def test_mapping_set_reaches_the_mapper_config_and_refuses_unknown_keys() -> Non
     ):
         with pytest.raises(InvalidInput, match=msg):
             mapping_override([bad])
+
+
+def test_bench_mapping_set_of_a_pipeline_key_reaches_the_quality_runs_pipeline() -> None:
+    from service.bench.mapping import perceive
+
+    plain, _, _ = perceive(f"sim:{SAMPLE}", "oracle", frames=2)
+    # The preset's own value changes nothing; at most 8 pixels (and at least 61): no mask is left.
+    kept, _, _ = perceive(f"sim:{SAMPLE}", "oracle", frames=2, sets=["filters.min_area=0.0008"])
+    none, _, _ = perceive(f"sim:{SAMPLE}", "oracle", frames=2, sets=["filters.max_area=0.0001"])
+    assert [len(g.segments) for g in kept] == [len(g.segments) for g in plain]
+    assert min(len(g.segments) for g in plain) > 0
+    assert [len(g.segments) for g in none] == [0, 0]
+    with pytest.raises(InvalidInput, match="no key 'min_aera'"):
+        perceive(f"sim:{SAMPLE}", "oracle", frames=1, sets=["filters.min_aera=0.5"])
