@@ -153,9 +153,12 @@ PAPER_SEGMENTERS: tuple[str, ...] = ("fastsam", "sam", "mobilesam")
 
 def mobilesam_segmenter(device: str = "cpu") -> MobileSamConfig:
     """The MobileSAM segmenter of the presets: on a CPU few prompts (the geometric components' boxes and
-    points) at a 320 input; on CUDA SAM's 32 x 32 point grid at 1024, the encoder in float16."""
+    points, down to 25 pixels: the small things a frame shows at a distance) at a 320 input; on CUDA SAM's
+    32 x 32 point grid at 1024, the encoder in float16."""
     if device == "cpu":
-        return MobileSamConfig(image_size=320, pred_iou_thresh=0.6, stability_score_thresh=0.8)
+        return MobileSamConfig(
+            image_size=320, pred_iou_thresh=0.6, stability_score_thresh=0.8, proposal_min_pixels=25
+        )
     return MobileSamConfig(image_size=1024, prompts="grid", points_per_side=32, device=device, half=True)
 
 

@@ -85,7 +85,10 @@ class MobileSamConfig(BaseModel):
     proposals: GeometricConfig = Field(default_factory=GeometricConfig)
     """The geometric segmenter whose components propose the boxes and points."""
     proposal_min_pixels: int = Field(default=60, ge=1)
-    """Components smaller than this (frame pixels) propose nothing."""
+    """Components smaller than this (frame pixels) propose nothing. The preset's 25 lets every component of
+    its geometric segmenter (``proposals.min_pixels`` = 40) propose: with 60, the small things a frame shows
+    at a distance got no mask (``mobilesam`` preset, noise 1, F1@0.5 on seeds 11 / 13 / 17 / 29 / 31: 0.857 /
+    0.557 / 0.621 / 0.737 / 0.611 with 60, 0.857 / 0.590 / 0.644 / 0.750 / 0.667 with 25)."""
     max_proposals: int = Field(default=48, ge=0)
     """Largest components first, at most this many."""
     grid_points_per_side: int = Field(default=0, ge=0)

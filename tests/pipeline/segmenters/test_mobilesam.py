@@ -303,6 +303,8 @@ def test_real_checkpoint_where_setup_fetched_it() -> None:
 def test_presets_name_mobilesam() -> None:
     cfg = preset("mobilesam")
     assert cfg.segmenter.type == "mobilesam" and cfg.segmenter.device == "cpu"
+    # Every component the proposing geometric segmenter keeps (40 px and more) gets a prompt.
+    assert cfg.segmenter.proposal_min_pixels <= cfg.segmenter.proposals.min_pixels
     assert cfg.dense.type == "efficientnet" and cfg.semantic.type == "conse"
     paper = preset("paper", segmenter="mobilesam")
     assert paper.segmenter.type == "mobilesam" and paper.segmenter.prompts == "grid"
