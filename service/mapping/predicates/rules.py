@@ -291,7 +291,8 @@ class RulesPredicateModel:
         they meet: the share of the smaller object's cells that the other one holds too (objects pushed
         together interpenetrate in a noisy map), or, when they share none, the share that has a neighbour of
         the other one (a clean contact). On the cells of the smaller object near the larger one's box, looked
-        up in the larger one's keys."""
+        up in the larger one's keys (the offsets of a large contact zone from whichever side has fewer cells
+        near the other: the same cells meet)."""
         s, o = (a, b) if len(a.keys) <= len(b.keys) else (b, a)
         q = in_box(s.keys, *o.box(self._r), s.cbox)
         if not len(q):
@@ -299,12 +300,21 @@ class RulesPredicateModel:
         shared = int(np.count_nonzero(has(o.keys, q)))
         if shared:
             return 0.0, shared / len(s.keys)
-        hit = has(o.keys, self._neighbour_delta[:, None] + q[None, :])  # a row per offset, by length
+        # Every cell of ``o`` that touches ``q`` lies within ``r`` of ``s``'s box: for a large ``q`` the offsets'
+        # lookups go from the side with fewer cells there.
+        ko = in_box(o.keys, *s.box(self._r), o.cbox) if len(q) > 64 else o.keys
+        if len(ko) < len(q):
+            t = ko[None, :] - self._neighbour_delta[:, None]  # the cells of ``s`` an offset away from ``o``'s
+            hit = has(q, t)
+            met = len(np.unique(t[hit]))
+        else:
+            hit = has(ko, self._neighbour_delta[:, None] + q[None, :])  # a row per offset, by length
+            met = int(np.count_nonzero(hit.any(axis=0)))
         by_offset = hit.any(axis=1)
         if not by_offset.any():
             return math.inf, 0.0
         first = int(by_offset.argmax())
-        return float(self._neighbour_len[first]), float(np.count_nonzero(hit.any(axis=0))) / len(s.keys)
+        return float(self._neighbour_len[first]), float(met) / len(s.keys)
 
     def _contact_score(self, d: float, voxel: float) -> float:
         return min(max(2.0 - d / voxel, 0.0), 1.0)
