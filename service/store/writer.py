@@ -18,7 +18,7 @@ from collections.abc import Callable, Sequence
 from typing import TypeVar
 
 import numpy as np
-from neo4j import Driver, ManagedTransaction, Record, Session
+from neo4j import Bookmarks, Driver, ManagedTransaction, Record, Session
 from neo4j.api import BookmarkManager
 
 import cypher
@@ -433,7 +433,14 @@ class MapStore:
         return self._driver.session(database=self._database, bookmark_manager=self._bookmarks)
 
     def _read(self, work: Callable[[ManagedTransaction], T]) -> T:
-        with self._session() as session:
+        """A read transaction after this process's own writes, giving no bookmark back: a read's bookmark is
+        the database's latest commit, whoever made it, and fed into the manager it would make this worker's
+        next commit wait for the other writers' commits in flight (``Runtime.read_session``, the same rule)."""
+        if self._bookmarks is None:
+            with self._driver.session(database=self._database) as session:
+                return session.execute_read(work)
+        start = Bookmarks.from_raw_values(self._bookmarks.get_bookmarks())
+        with self._driver.session(database=self._database, bookmarks=start) as session:
             return session.execute_read(work)
 
     def _write(self, work: Callable[[ManagedTransaction], T]) -> T:

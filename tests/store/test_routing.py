@@ -111,3 +111,31 @@ def test_reads_do_not_feed_the_process_bookmarks_with_other_writers_commits(rout
     with routed.read_session() as session:
         session.execute_read(lambda tx: tx.run("RETURN 1").consume())
     assert not routed.bookmarks.get_bookmarks()
+
+
+def test_the_workers_reads_follow_its_writes_and_do_not_feed_its_bookmarks(
+    routed: Runtime, map_id: str
+) -> None:
+    # The worker's store: a write keeps its bookmark, a read (the eviction's read-back) adds none, even when the
+    # database's latest commit is another writer's, and still sees the write before it.
+    from service.mapping.config import MappingConfig
+    from service.mapping.synthetic import SyntheticPipeline, synthetic_frames
+    from service.worker import Worker, WorkerOptions
+
+    store = routed.store()
+    pipe, options = SyntheticPipeline(seed=2), WorkerOptions(pipeline_depth=0)
+    Worker(store, map_id, pipe, MappingConfig(), options).run(synthetic_frames(2))
+    own = set(routed.bookmarks.get_bookmarks())
+    assert own
+    with routed.driver.session(database=routed.database) as other:  # a commit that changes something
+        other.execute_write(lambda tx: tx.run("CREATE (:RoutingScratch {map: $m})", m=map_id).consume())
+        assert set(other.last_bookmarks().raw_values) != own
+    state = store.load_state(map_id)
+    objects, _ = store.load_objects(map_id, [o.id for o in state.objects])
+    assert state.last_frame == 1 and len(objects) == len(state.objects) > 0
+    assert set(routed.bookmarks.get_bookmarks()) == own
+    store.delete_map(map_id)
+    with routed.driver.session(database=routed.database) as other:
+        other.execute_write(
+            lambda tx: tx.run("MATCH (n:RoutingScratch {map: $m}) DELETE n", m=map_id).consume()
+        )
