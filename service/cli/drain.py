@@ -7,21 +7,12 @@ from typing import Annotated, Any
 
 import typer
 
-from service.cli.map import Nice
+from service.cli.map import ConfigFile, ConnectTimeout, LeaseTtl, LogLevel, Nice, PipelineDepth, Preset
 
 
 def drain_command(
-    preset: Annotated[
-        str,
-        typer.Option(
-            "--preset",
-            help="Perception preset of every map: offline (CPU, shipped weights), mobilesam, paper, oracle.",
-        ),
-    ] = "offline",
-    config: Annotated[
-        Path | None,
-        typer.Option("--config", help="TOML/JSON/YAML file with 'pipeline' and/or 'mapping' sections."),
-    ] = None,
+    preset: Preset = "offline",
+    config: ConfigFile = None,
     follow: Annotated[
         bool,
         typer.Option(
@@ -40,25 +31,13 @@ def drain_command(
         float,
         typer.Option("--idle", min=0.0, help="Give a map back after this many seconds without a new frame."),
     ] = 5.0,
-    lease_ttl: Annotated[
-        float, typer.Option("--lease-ttl", min=0.5, help="Seconds the writer lease lives between renewals.")
-    ] = 30.0,
-    pipeline_depth: Annotated[
-        int,
-        typer.Option(
-            "--pipeline-depth", min=0, help="Frames perceived ahead of the commits; 0: one at a time."
-        ),
-    ] = 2,
-    log_level: Annotated[
-        str, typer.Option("--log-level", help="Log level on stderr: debug, info, warning or error.")
-    ] = "info",
-    connect_timeout: Annotated[
-        float,
-        typer.Option("--connect-timeout", min=0.0, help="Seconds to keep trying to reach Neo4j at start."),
-    ] = 30.0,
+    lease_ttl: LeaseTtl = 30.0,
+    pipeline_depth: PipelineDepth = 2,
+    log_level: LogLevel = "info",
+    connect_timeout: ConnectTimeout = 30.0,
     nice: Nice = None,
 ) -> None:
-    """Map the frames waiting in the ingest spool, map by map, one writer lease per map.
+    """Map the frames waiting in the ingest spool, map by map (all with one --preset), one writer lease per map.
 
     Start as many as you like (``docker compose up --scale worker=N``): each takes a map with frames waiting
     whose lease is free, maps up to --turn-frames of them, gives the map back and takes the next, so N workers
@@ -83,15 +62,14 @@ def _drain(preset: str, config: Path | None, d: Any, options: Any, connect_timeo
     from service.dispatch import DrainReport, drain
     from service.mapping.config import load_mapping_config
     from service.mapping.up_axis import resolve_up
-    from service.worker import RetryPolicy, WorkerReport, build_pipeline
+    from service.worker import WorkerReport, build_pipeline
 
     mapping = load_mapping_config(config, preset)
     # Spooled frames carry no format: the up axis is the configured one, else +z (as ``ssg map spool:MAP``).
     mapping = mapping.model_copy(update={"up": resolve_up(mapping.up)})
     spool_dir = get_settings().api.spool_dir
     report = DrainReport()
-    connect = RetryPolicy(first_s=0.5, max_s=4.0, give_up_s=connect_timeout)
-    with _summary_on_stop(report), _connect(connect, WorkerReport(map_id="*")) as runtime:
+    with _summary_on_stop(report), _connect(connect_timeout, WorkerReport(map_id="*")) as runtime:
         log.info(
             "draining the spool %s with preset %s%s; Neo4j %s, database %s",
             spool_dir,

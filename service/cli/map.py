@@ -17,7 +17,7 @@ from service.cli.source_options import DepthScale, End, FormatOption, Start, Str
 
 if TYPE_CHECKING:
     from service.runtime import Runtime
-    from service.worker import RetryPolicy, WorkerReport
+    from service.worker import WorkerReport
 
 
 Nice = Annotated[
@@ -31,6 +31,38 @@ Nice = Annotated[
 """``--nice`` of the worker commands (``ssg map``, ``ssg drain``), applied by ``lower_priority_first``."""
 
 
+Preset = Annotated[
+    str,
+    typer.Option(
+        "--preset",
+        help="Perception preset: offline (CPU, shipped weights), mobilesam (CPU, MobileSAM), paper, oracle.",
+    ),
+]
+ConfigFile = Annotated[
+    Path | None,
+    typer.Option("--config", help="TOML/JSON/YAML file with 'pipeline' and/or 'mapping' sections."),
+]
+LeaseTtl = Annotated[
+    float, typer.Option("--lease-ttl", min=0.5, help="Seconds the writer lease lives between renewals.")
+]
+LogLevel = Annotated[
+    str, typer.Option("--log-level", help="Log level on stderr: debug, info, warning or error.")
+]
+PipelineDepth = Annotated[
+    int,
+    typer.Option(
+        "--pipeline-depth",
+        min=0,
+        help="Frames perceived ahead of the commits (on a perception thread); 0: one frame at a time.",
+    ),
+]
+ConnectTimeout = Annotated[
+    float,
+    typer.Option("--connect-timeout", min=0.0, help="Seconds to keep trying to reach Neo4j at start."),
+]
+"""The options the worker commands (``ssg map``, ``ssg drain``) share, declared once."""
+
+
 def map_command(
     source: Annotated[
         str,
@@ -41,17 +73,8 @@ def map_command(
         ),
     ],
     map_id: Annotated[str, typer.Option("--map-id", help="The map to write (created on first use).")],
-    preset: Annotated[
-        str,
-        typer.Option(
-            "--preset",
-            help="Perception preset: offline (CPU, shipped weights), mobilesam (CPU, MobileSAM), paper, oracle.",
-        ),
-    ] = "offline",
-    config: Annotated[
-        Path | None,
-        typer.Option("--config", help="TOML/JSON/YAML file with 'pipeline' and/or 'mapping' sections."),
-    ] = None,
+    preset: Preset = "offline",
+    config: ConfigFile = None,
     frames: Annotated[
         int | None, typer.Option("--frames", min=1, help="Stop after this many frames of the source.")
     ] = None,
@@ -59,34 +82,20 @@ def map_command(
     follow: Annotated[
         bool, typer.Option("--follow", help="With spool:MAP_ID, keep waiting for new frames.")
     ] = False,
-    lease_ttl: Annotated[
-        float, typer.Option("--lease-ttl", min=0.5, help="Seconds the writer lease lives between renewals.")
-    ] = 30.0,
+    lease_ttl: LeaseTtl = 30.0,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")] = True,
     stride: Stride = 1,
     start: Start = 0,
     end: End = None,
     depth_scale: DepthScale = None,
     option: FormatOption = None,
-    log_level: Annotated[
-        str, typer.Option("--log-level", help="Log level on stderr: debug, info, warning or error.")
-    ] = "info",
+    log_level: LogLevel = "info",
     log_every: Annotated[
         int,
         typer.Option("--log-every", min=1, help="Without a terminal, log progress every this many frames."),
     ] = 50,
-    pipeline_depth: Annotated[
-        int,
-        typer.Option(
-            "--pipeline-depth",
-            min=0,
-            help="Frames perceived ahead of the commits (on a perception thread); 0: one frame at a time.",
-        ),
-    ] = 2,
-    connect_timeout: Annotated[
-        float,
-        typer.Option("--connect-timeout", min=0.0, help="Seconds to keep trying to reach Neo4j at start."),
-    ] = 30.0,
+    pipeline_depth: PipelineDepth = 2,
+    connect_timeout: ConnectTimeout = 30.0,
     nice: Nice = None,
 ) -> None:
     """Map a source into a map, resuming after its last committed frame (safe to kill and run again).
@@ -152,7 +161,7 @@ def _run(
     its summary."""
     from service.mapping.config import load_mapping_config
     from service.mapping.up_axis import resolve_up
-    from service.worker import RetryPolicy, Worker, WorkerReport, build_pipeline, open_frames
+    from service.worker import Worker, WorkerReport, build_pipeline, open_frames
 
     mapping = load_mapping_config(config, preset)
     source_frames = open_frames(source, follow=follow, options=source_options)
@@ -160,9 +169,7 @@ def _run(
     mapping = mapping.model_copy(update={"up": resolve_up(mapping.up, source_frames)})
     options = dataclasses.replace(options, source=_identity(source, source_options))
     report = WorkerReport(map_id=map_id)
-    # A wrong NEO4J_URI should say so within seconds, not after the store-outage budget of a running worker.
-    connect = RetryPolicy(first_s=0.5, max_s=4.0, give_up_s=connect_timeout)
-    with _summary_on_stop(report), _connect(connect, report) as runtime:
+    with _summary_on_stop(report), _connect(connect_timeout, report) as runtime:
         log.info(
             "mapping source %s into map %s with preset %s; Neo4j %s, database %s",
             getattr(source_frames, "name", source),
@@ -179,8 +186,10 @@ def _run(
 log = logging.getLogger("service.worker")
 
 
-def _connect(policy: RetryPolicy, report: WorkerReport) -> Runtime:
-    """The runtime, retrying an unreachable Neo4j for ``policy.give_up_s`` (each retry logged).
+def _connect(timeout_s: float, report: WorkerReport) -> Runtime:
+    """The runtime, retrying an unreachable Neo4j for ``timeout_s`` (each retry logged, counted in ``report``).
+
+    A wrong NEO4J_URI should say so within seconds, not after the store-outage budget of a running worker.
 
     Raises:
         InvalidInput: ``NEO4J_URI`` is malformed or the credentials are refused (no retry).
@@ -188,8 +197,9 @@ def _connect(policy: RetryPolicy, report: WorkerReport) -> Runtime:
     """
     from service.errors import StoreUnavailable
     from service.runtime import Runtime
-    from service.worker import with_retry
+    from service.worker import RetryPolicy, with_retry
 
+    policy = RetryPolicy(first_s=0.5, max_s=4.0, give_up_s=timeout_s)
     try:
         return with_retry(Runtime.open, "connect", policy, report)
     except StoreUnavailable as exc:
