@@ -114,8 +114,8 @@ def drain(
     Raises:
         StoreUnavailable: Neo4j stayed away longer than the retry policy allows.
     """
-    options = dataclasses.replace(options or WorkerOptions(), lease_wait_s=0.0)
     d = drain_options or DrainOptions()
+    turn_options = dataclasses.replace(options or WorkerOptions(), lease_wait_s=0.0, frames=d.turn_frames)
     stop = stop or threading.Event()
     report = report if report is not None else DrainReport()
     while not stop.is_set():
@@ -128,9 +128,7 @@ def drain(
             turn = WorkerReport(map_id=map_id)
             source = SpoolSource(spool_dir, map_id, follow=True, idle_timeout_s=d.idle_s)
             try:
-                Worker(
-                    store, map_id, pipeline, mapping, dataclasses.replace(options, frames=d.turn_frames), turn
-                ).run(source)
+                Worker(store, map_id, pipeline, mapping, turn_options, turn).run(source)
             except LeaseHeld:
                 report.held_elsewhere += 1
                 continue
