@@ -444,8 +444,9 @@ def perceive(
     """Run a preset's pipeline over a source once; returns the local graphs, a spec and frames/s. ``sets``:
     ``dotted.key=value`` overrides of the preset's pipeline config (``segmenter.max_proposals=64``)."""
     from service.sources import open_source
-    from service.worker import build_pipeline
+    from service.worker import FramePipeline, build_pipeline
 
+    pipe: FramePipeline
     if sets:
         from service.bench.pipeline import override
         from service.pipeline.config import preset as pipeline_preset
