@@ -116,7 +116,7 @@ def pool(results: Sequence[SceneResult]) -> dict[str, Any]:
     n = sum(r.n_gt for r in results)
     out: dict[str, Any] = {"sequences": len(results), "n_gt": n}
     for k in KS:
-        out[f"R@{k}"] = sum(r.hits.get(k, 0) for r in results) / n if n else 0.0
+        out[f"R@{k}"] = sum(r.hits[k] for r in results) / n if n else 0.0
     out["R@50_ceiling"] = sum(min(50, r.n_gt) for r in results) / n if n else 0.0
     out["pair_R@1"] = sum(r.pair_hits for r in results) / n if n else 0.0
     hits: dict[str, int] = defaultdict(int)
