@@ -75,16 +75,21 @@ class SceneResult:
 
 
 def run_scene(
-    graphs: Sequence[LocalGraph], spec: MapSpec, gt_dir: Path, predicates: PredicateConfig
+    graphs: Sequence[LocalGraph],
+    spec: MapSpec,
+    gt_dir: Path,
+    predicates: PredicateConfig,
+    base: MappingConfig | None = None,
 ) -> SceneResult:
-    """Map ``graphs`` with the predicate model ``predicates`` and score the map's predicates."""
+    """Map ``graphs`` with the predicate model ``predicates`` and the rest of ``base`` (the preset's mapping
+    defaults, ``preset_mapping``; ``MappingConfig()`` if None) and score the map's predicates."""
     from service.bench.mapping import _Obj, history_voxels
     from service.eval.report import evaluate_map
     from service.mapping.mapper import Mapper
     from service.mapping.predicates import build_predicate_model
     from service.sources.sim import load_ground_truth
 
-    cfg = MappingConfig(predicates=predicates)
+    cfg = (base or MappingConfig()).model_copy(update={"predicates": predicates})
     timed = _Timed(build_predicate_model(cfg.predicates))
     mapper = Mapper(spec, cfg, predicate_model=timed)
     deltas = [mapper.integrate(g) for g in graphs]

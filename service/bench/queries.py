@@ -40,9 +40,10 @@ def _check_labels(
             )
 
 
-def mapping_override(assignments: list[str]) -> Any:
-    """The bench's mapping config (active refinement) with ``mapping.dotted.key=value`` assignments applied:
-    ``mapping.stage2.min_near=0.9``.
+def mapping_override(assignments: list[str], preset: str | None = None) -> Any:
+    """The bench's mapping config with ``mapping.dotted.key=value`` assignments applied
+    (``mapping.stage2.min_near=0.9``), over the mapping defaults of ``preset`` (``preset_mapping``: what
+    ``ssg map --preset`` maps with) and active refinement.
 
     Raises:
         InvalidInput: an assignment without the ``mapping.`` prefix or ``=``, an unknown key, a refused value.
@@ -50,13 +51,13 @@ def mapping_override(assignments: list[str]) -> Any:
     from pydantic import ValidationError
 
     from service.bench.pipeline import assign
-    from service.mapping.config import MappingConfig
+    from service.mapping.config import MappingConfig, preset_mapping
 
     bad = [a for a in assignments if not a.startswith("mapping.")]
     if bad:
         raise InvalidInput(f"--set {bad[0]!r}: a mapping assignment starts with 'mapping.'")
     data = assign(
-        MappingConfig(refinement="active").model_dump(mode="json"),
+        preset_mapping(preset).model_copy(update={"refinement": "active"}).model_dump(mode="json"),
         [a.removeprefix("mapping.") for a in assignments],
         "mapping",
     )
@@ -82,7 +83,7 @@ def _map(
     sets = assignments or []
     cfg = override(preset(name), [a for a in sets if not a.startswith("mapping.")])
     cfg = cfg.model_copy(update={"torch_threads": threads})
-    mapping = mapping_override([a for a in sets if a.startswith("mapping.")])
+    mapping = mapping_override([a for a in sets if a.startswith("mapping.")], name)
     if up is not None:
         cfg = cfg.model_copy(update={"support_split": cfg.support_split.model_copy(update={"up": up})})
     pipe = Pipeline.from_config(cfg)

@@ -220,7 +220,8 @@ def _quality_figures(quality: list[Path], presets: str, sets: list[str]) -> dict
     from service.bench.queries import mapping_override
     from service.bench.report import print_table
 
-    base = mapping_override([a for a in sets if a.startswith("mapping.")])
+    mapping_sets = [a for a in sets if a.startswith("mapping.")]
+    mapping_override(mapping_sets)  # a bad assignment fails before any perception
     pipeline_sets = [a for a in sets if not a.startswith("mapping.")]
 
     qrows, qfig, fps = [], [], {}
@@ -228,7 +229,7 @@ def _quality_figures(quality: list[Path], presets: str, sets: list[str]) -> dict
         for preset in [p.strip() for p in presets.split(",") if p.strip()]:
             graphs, spec, f = perceive(f"sim:{seq}", preset, sets=pipeline_sets)
             fps[f"{seq.name}:{preset}"] = f
-            for r in quality_of(graphs, spec, seq, base=base):
+            for r in quality_of(graphs, spec, seq, base=mapping_override(mapping_sets, preset)):
                 r.update(sequence=str(seq), preset=preset, perception_fps=f, set=sets)
                 qfig.append(r)
                 qrows.append(

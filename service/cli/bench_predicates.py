@@ -47,6 +47,7 @@ def bench_predicates(
     from service.bench.predicates import HELD_OUT_SEEDS, pool, run_scene
     from service.bench.report import print_table, write_json
     from service.bench.scenes import SceneKey, perceived
+    from service.mapping.config import preset_mapping
 
     seed_list = _ints(seeds) or list(HELD_OUT_SEEDS)
     configs = _model_configs(models, checkpoint)
@@ -55,7 +56,7 @@ def bench_predicates(
         for nz in _ints(noise):
             scenes = [perceived(SceneKey(s, nz, frames, width, height), preset, cache) for s in seed_list]
             for name, cfg in configs.items():
-                res = [run_scene(g, spec, seq, cfg) for g, spec, seq in scenes]
+                res = [run_scene(g, spec, seq, cfg, preset_mapping(preset)) for g, spec, seq in scenes]
                 f = pool(res)
                 f.update(preset=preset, noise=nz, model=name, seeds=seed_list)
                 figures.append(f)

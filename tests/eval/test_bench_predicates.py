@@ -57,3 +57,25 @@ def test_pool_gives_r100_the_r50_ceiling_and_the_per_pair_recall() -> None:
     assert f["R@100"] == pytest.approx(105 / 120)
     assert f["R@50_ceiling"] == pytest.approx(90 / 120)
     assert f["pair_R@1"] == pytest.approx(108 / 120)
+
+
+def test_run_scene_maps_with_the_presets_mapping_defaults_and_the_model_asked_for(monkeypatch) -> None:
+    import service.mapping.mapper as mapper_module
+    from service.bench.mapping import perceive
+    from service.bench.predicates import run_scene
+    from service.mapping.config import MappingConfig, RulesPredicateConfig
+    from tests.pipeline.test_bench_pipeline import SAMPLE
+
+    seen: list[MappingConfig] = []
+
+    class Recording(mapper_module.Mapper):
+        def __init__(self, spec, config, **kw) -> None:
+            seen.append(config)
+            super().__init__(spec, config, **kw)
+
+    monkeypatch.setattr(mapper_module, "Mapper", Recording)
+    graphs, spec, _ = perceive(f"sim:{SAMPLE}", "oracle", frames=2)
+    base = MappingConfig.model_validate({"refinement": "none", "predicates": {"type": "gnn"}})
+    res = run_scene(graphs, spec, SAMPLE, RulesPredicateConfig(), base)
+    assert [(c.refinement, c.predicates.type) for c in seen] == [("none", "rules")]
+    assert res.n_gt > 0 and len(res.ms) == 2

@@ -62,6 +62,16 @@ def test_mapping_set_reaches_the_mapper_config_and_refuses_unknown_keys() -> Non
             mapping_override([bad])
 
 
+def test_mapping_set_starts_from_the_presets_mapping_defaults() -> None:
+    from service.bench.queries import mapping_override
+
+    # The offline preset maps with the IPP network (PRESET_MAPPING); the others with the rules.
+    assert mapping_override([], "offline").predicates.type == "gnn"
+    assert mapping_override([], "oracle").predicates.type == "rules"
+    cfg = mapping_override(["mapping.stage2.min_near=0.9"], "offline")
+    assert cfg.predicates.type == "gnn" and cfg.stage2.min_near == 0.9 and cfg.refinement == "active"
+
+
 def test_bench_mapping_set_of_a_pipeline_key_reaches_the_quality_runs_pipeline() -> None:
     from service.bench.mapping import perceive
 
