@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from pydantic import ValidationError
 
 from service.errors import ModelUnavailable
 from service.mapping import synthetic as syn
@@ -300,6 +301,44 @@ def test_gnn_prediction_does_not_depend_on_segment_order(tmp_path: Path) -> None
     two = run([sb, sa], ("m:O1", "m:O0"))
     assert one.keys() == two.keys() and len(one) == 1
     assert all(abs(one[k] - two[k]) < 1e-5 for k in one)
+
+
+def test_gnn_node_statistics_and_sample_are_numpys_bit_for_bit() -> None:
+    from service.mapping.predicates.gnn import _column_stats, _lexicographic, sample_points
+
+    rng = np.random.default_rng(3)
+    rot = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    for cells in (rng.integers(-300, 300, (m, 3)) for m in (1, 2, 7, 256, 3001)):
+        for pts in ((cells + 0.5) * 0.02, ((cells + 0.5) * 0.02) @ rot.T):
+            lo, hi, std = _column_stats(pts)
+            assert np.array_equal(lo, pts.min(axis=0)) and np.array_equal(hi, pts.max(axis=0))
+            assert np.array_equal(std, pts.std(axis=0))
+    # Sorted distinct cells are drawn from as they are: the same sample as after sorting them.
+    cells = np.unique(rng.integers(-40, 40, (900, 3)), axis=0)
+    assert _lexicographic(cells) and not _lexicographic(cells[::-1]) and not _lexicographic(cells[[0, 0, 1]])
+    pts = (cells + 0.5) * 0.02
+    shuffled = pts[rng.permutation(len(pts))]
+    fast = sample_points(pts, np.zeros(3), 1.0, "m:O1", 0, centres=True, ordered=True)
+    assert np.array_equal(fast, sample_points(shuffled, np.zeros(3), 1.0, "m:O1", 0, centres=True))
+
+
+def test_gnn_predicts_on_its_own_thread_count_and_gives_the_callers_back() -> None:
+    from service.mapping.predicates.gnn import _intra_op_threads
+
+    seen: list[int] = []
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        with _intra_op_threads(1):
+            seen.append(torch.get_num_threads())
+        seen.append(torch.get_num_threads())
+        with _intra_op_threads(None):
+            seen.append(torch.get_num_threads())
+    finally:
+        torch.set_num_threads(before)
+    assert seen == [1, 2, 2]
+    with pytest.raises(ValidationError):
+        GnnPredicateConfig(threads=0)
 
 
 def test_missing_or_foreign_checkpoint_is_a_clear_error(tmp_path: Path) -> None:

@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import json
 import zlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -259,10 +261,13 @@ def sample_points(
     seed: int,
     *,
     centres: bool = False,
+    ordered: bool = False,
 ) -> np.ndarray:
     """256 voxel centres (with repetition when fewer), centred on ``centroid``, chosen by a seed and ``key``.
 
-    With ``centres`` the rows of ``voxels`` are already points (metres), taken as they are.
+    With ``centres`` the rows of ``voxels`` are already points (metres), taken as they are; ``ordered``: the
+    rows are known to be distinct and in lexicographic (x, y, z) order already, the order the sample is drawn
+    in (not sorted again: the same sample).
 
     Shapes:
         voxels: (M, 3) -> (256, 3) float32.
@@ -271,7 +276,8 @@ def sample_points(
     if v.shape[0] == 0:
         return np.zeros((N_POINTS, 3), dtype=np.float32)
     # Sort first: the stored order of a voxel set carries no meaning, the sample must not depend on it.
-    v = v[np.lexsort((v[:, 2], v[:, 1], v[:, 0]))]
+    if not ordered:
+        v = v[np.lexsort((v[:, 2], v[:, 1], v[:, 0]))]
     rng = np.random.default_rng([seed, zlib.crc32(key.encode())])
     idx = rng.choice(v.shape[0], size=N_POINTS, replace=v.shape[0] < N_POINTS)
     pts = v[idx] if centres else (v[idx] + 0.5) * voxel_size
@@ -292,12 +298,22 @@ def node_descriptor(points_up: np.ndarray, voxel_size: float) -> np.ndarray:
     p = np.asarray(points_up, np.float64).reshape(-1, 3)
     if not len(p):
         return np.zeros(DESCRIPTOR_DIM, np.float32)
-    lo, hi = p.min(axis=0), p.max(axis=0)
+    lo, hi, std = _column_stats(p)
     sides = hi - lo + voxel_size
     c = (lo + hi) / 2
-    return np.concatenate([c, p.std(axis=0), sides, [sides.max()], [float(np.prod(sides))]]).astype(
-        np.float32
-    )
+    return np.concatenate([c, std, sides, [sides.max()], [float(np.prod(sides))]]).astype(np.float32)
+
+
+def _column_stats(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``p.min(axis=0)``, ``p.max(axis=0)`` and ``p.std(axis=0)`` of (M, 3) rows, bit for bit, on the columns
+    as contiguous rows (numpy's axis-0 reductions of narrow rows are several times slower). numpy sums along
+    axis 0 row after row, so the sums are running sums, as ``cumsum`` adds."""
+    t = np.ascontiguousarray(p.T)
+    n = p.shape[0]
+    mean = np.cumsum(t, axis=1)[:, -1] / n
+    x = t - mean[:, None]
+    x *= x
+    return t.min(axis=1), t.max(axis=1), np.sqrt(np.cumsum(x, axis=1)[:, -1] / n)
 
 
 @dataclass(frozen=True, eq=False)
@@ -351,6 +367,15 @@ def collate(frames: list[FrameGraph]) -> FrameGraph:
     )
 
 
+def _lexicographic(rows: np.ndarray) -> bool:
+    """Whether the (M, 3) rows are distinct and in increasing (x, y, z) lexicographic order."""
+    if len(rows) < 2:
+        return True
+    d = rows[1:] - rows[:-1]
+    dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+    return bool(((dx > 0) | ((dx == 0) & ((dy > 0) | ((dy == 0) & (dz > 0))))).all())
+
+
 def _node_inputs(
     voxel_sets: list[np.ndarray],
     keys: list[str],
@@ -376,7 +401,10 @@ def _node_inputs(
             if rot is not None:
                 c = c @ rot.T
             d = node_descriptor(c, vs)
-            hit = (sample_points(c, d[0:3], 1.0, key, seed, centres=True), d)
+            # Cells in (x, y, z) order (an object's sorted keys) keep that order through the map to
+            # centres when the world frame is the up frame.
+            ordered = rot is None and _lexicographic(arr)
+            hit = (sample_points(c, d[0:3], 1.0, key, seed, centres=True, ordered=ordered), d)
             if cache is not None:
                 if len(cache) > 20000:
                     cache.clear()
@@ -497,7 +525,8 @@ class GnnPredicateModel:
         if enc is None:
             return ()
         g, directed = enc
-        probs = torch.sigmoid(forward_frame(self.model, g)).numpy()
+        with _intra_op_threads(self.config.threads if self.config.device == "cpu" else None):
+            probs = torch.sigmoid(forward_frame(self.model, g)).numpy()
         best: dict[frozenset[str], tuple[float, str, str, str]] = {}
         for k, (i, j) in enumerate(directed):
             s, o = ctx.segment_objects[i], ctx.segment_objects[j]
@@ -522,6 +551,21 @@ class GnnPredicateModel:
 
 
 SYMMETRIC_PREDICATES = frozenset({"TOUCHING", "CLOSE_BY"})
+
+
+@contextmanager
+def _intra_op_threads(n: int | None) -> Iterator[None]:
+    """torch's intra-op threads set to ``n`` for the calling thread (torch keeps the setting per thread),
+    restored on exit; ``None``: unchanged."""
+    before = torch.get_num_threads()
+    if n is None or n == before:
+        yield
+        return
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def _seq_key(oid: str) -> tuple[int, str]:
