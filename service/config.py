@@ -88,6 +88,10 @@ class ApiSettings(BaseModel):
     """Cypher queries running at once at most; more get 429 at once, so that /cypher cannot starve the API."""
     text_cache_size: int = Field(default=4096, ge=0)
     """Query texts whose embeddings the API keeps (least recently used first out; 0: none)."""
+    encoder_threads: int = Field(default=1, ge=1, le=256)
+    """torch intra-op threads of each text encoder's batching thread (the only thread that runs it). One: a
+    query's text is a few tokens, concurrent requests already use the cores, and on cores shared with Neo4j
+    and workers the threads of one pass wait for each other."""
     spool_dir: Path = Field(default_factory=lambda: default_home() / "spool")
     """Durable ingest spool drained by the worker, with each map's dead-letter folder (default:
     ``$SSG_HOME/spool``)."""

@@ -74,13 +74,20 @@ class EncodeBatcher:
     Args:
         encoder: the text encoder (its ``encode_text`` is only ever called from this thread).
         max_batch: texts per forward pass at most.
+        threads: torch intra-op threads of this thread (torch keeps the setting per thread); None: torch's
+            default.
     """
 
-    def __init__(self, encoder: TextEncoder, max_batch: int = MAX_BATCH) -> None:
+    def __init__(self, encoder: TextEncoder, max_batch: int = MAX_BATCH, threads: int | None = None) -> None:
         if max_batch < 1:
             raise ValueError(f"max_batch must be >= 1, got {max_batch}")
+        if threads is not None and threads < 1:
+            raise ValueError(f"threads must be >= 1, got {threads}")
         self.encoder = encoder
         self.max_batch = max_batch
+        self.threads = threads
+        self.thread_count: int | None = None
+        """torch's intra-op threads as the batching thread runs (set once it started; tests)."""
         self._queue: queue.SimpleQueue[tuple[str, Future[np.ndarray]] | None] = queue.SimpleQueue()
         self._closed = False
         self.passes: list[int] = []
@@ -114,6 +121,11 @@ class EncodeBatcher:
             self._thread.join(timeout=30)
 
     def _run(self) -> None:
+        import torch
+
+        if self.threads is not None:
+            torch.set_num_threads(self.threads)
+        self.thread_count = torch.get_num_threads()
         while True:
             item = self._queue.get()
             if item is None:
@@ -150,10 +162,12 @@ class QueryEmbedder:
 
     Args:
         cache_size: texts kept (``EmbeddingCache``).
+        encoder_threads: torch intra-op threads of each batching thread (``EncodeBatcher``'s ``threads``).
     """
 
-    def __init__(self, cache_size: int = DEFAULT_CACHE_SIZE) -> None:
+    def __init__(self, cache_size: int = DEFAULT_CACHE_SIZE, encoder_threads: int | None = None) -> None:
         self.cache = EmbeddingCache(cache_size)
+        self.encoder_threads = encoder_threads
         self._batchers: dict[str, EncodeBatcher] = {}
         self._lock = threading.Lock()
 
@@ -180,7 +194,7 @@ class QueryEmbedder:
             if found is None or found.encoder is not encoder:
                 if found is not None:
                     found.close()
-                found = EncodeBatcher(encoder)
+                found = EncodeBatcher(encoder, threads=self.encoder_threads)
                 self._batchers[encoder.name] = found
             return found
 

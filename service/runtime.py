@@ -45,6 +45,7 @@ class TextEncoders:
         models: where the checkpoints are and which device to use.
         factory: replaces the settings-driven loader (tests).
         cache_size: query texts whose embeddings are kept (``api.text_cache_size``).
+        encoder_threads: torch intra-op threads of each encoder's batching thread (``api.encoder_threads``).
     """
 
     def __init__(
@@ -53,12 +54,13 @@ class TextEncoders:
         factory: TextEncoderFactory | None = None,
         *,
         cache_size: int = DEFAULT_CACHE_SIZE,
+        encoder_threads: int | None = None,
     ) -> None:
         self._factory = factory
         self._models = models or ModelSettings()
         self._encoders: dict[str, TextEncoder] = {}
         self._lock = threading.Lock()
-        self.queries = QueryEmbedder(cache_size)
+        self.queries = QueryEmbedder(cache_size, encoder_threads)
         """The query texts' embeddings: LRU cache and batching threads."""
 
     def get(self, name: str) -> TextEncoder:
@@ -130,7 +132,10 @@ class Runtime:
         """The server's Bolt URI without user information (``None`` when the driver was lent)."""
         self._owns_driver = owns_driver
         self.text_encoders = TextEncoders(
-            settings.models, text_encoder_factory, cache_size=settings.api.text_cache_size
+            settings.models,
+            text_encoder_factory,
+            cache_size=settings.api.text_cache_size,
+            encoder_threads=settings.api.encoder_threads,
         )
         self.sizes = SizeCache()
         self.bookmarks: BookmarkManager = GraphDatabase.bookmark_manager()

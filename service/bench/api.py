@@ -141,12 +141,9 @@ def ensure_bench_map(runtime: Any, encoder: Any, n_objects: int, seed: int = 0) 
 
 
 def _serve(settings: Settings, port: int) -> None:
-    import torch
     import uvicorn
 
-    # One intra-op thread per encode: concurrent requests already use the cores, oversubscription only adds latency.
-    torch.set_num_threads(1)
-
+    # The server as `ssg api` runs it (its text encoders on api.encoder_threads intra-op threads).
     from service.api.app import create_app
 
     uvicorn.run(create_app(settings), host="127.0.0.1", port=port, log_level="warning", access_log=False)

@@ -100,3 +100,33 @@ def test_an_encoder_failure_reaches_its_callers_and_the_thread_goes_on() -> None
     batcher.close()
     with pytest.raises(RuntimeError, match="closed"):
         batcher.encode(["mug"])
+
+
+def test_the_batching_thread_runs_the_encoder_on_its_own_intra_op_threads() -> None:
+    import torch
+
+    from service.config import Settings
+    from service.runtime import TextEncoders
+
+    seen: list[int] = []
+
+    class Counting(FakeTextEncoder):
+        def encode_text(self, texts: list[str]) -> np.ndarray:
+            seen.append(torch.get_num_threads())
+            return super().encode_text(texts)
+
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        enc = Counting()
+        # The API's default (api.encoder_threads = 1) reaches the batching thread; the caller keeps its own.
+        encoders = TextEncoders(factory=lambda name: enc, encoder_threads=Settings().api.encoder_threads)
+        encoders.queries.embed(enc, ["a red mug"])
+        batcher = encoders.queries.batcher(enc.name)
+        assert batcher is not None and (batcher.threads, batcher.thread_count) == (1, 1)
+        assert seen == [1] and torch.get_num_threads() == 2
+        encoders.queries.close()
+        with pytest.raises(ValueError, match="threads"):
+            EncodeBatcher(enc, threads=0)
+    finally:
+        torch.set_num_threads(before)
