@@ -219,6 +219,9 @@ class ObjectState:
     retired_reason: str | None = None
     """Why it was retired, one of ``RETIRED_REASONS`` (``None`` while alive, and for a retired state that
     names none)."""
+    observed: tuple[tuple[int, int], ...] | None = None
+    """Runs ``(first, last)`` of the integrated frames the object was observed in, oldest first, the most recent
+    ``Stage2Config.cannot_link_runs`` (``service.mapping.cannot_link``); ``None`` when the map keeps none."""
 
 
 RETIRED_REASONS: tuple[str, ...] = ("merged", "spurious", "pruned")

@@ -30,7 +30,7 @@ def _voxels_eq(a: np.ndarray, b: np.ndarray) -> bool:
 def object_diffs(a: ObjectState, b: ObjectState) -> list[str]:
     """Differences between two object states."""
     out = []
-    for name in ("id", "first_frame", "last_frame", "n_obs", "retired_frame", "retired_reason"):
+    for name in ("id", "first_frame", "last_frame", "n_obs", "retired_frame", "retired_reason", "observed"):
         if getattr(a, name) != getattr(b, name):
             out.append(f"{a.id}.{name}: {getattr(a, name)!r} != {getattr(b, name)!r}")
     if abs(float(a.weight) - float(b.weight)) > 1e-9 * max(1.0, abs(float(a.weight))):

@@ -88,6 +88,13 @@ class Stage2Config(_Strict):
     F1@0.5 0.857 / 0.596 / 0.714 / 0.612 / 0.491 -> 0.857 / 0.586 / 0.714 / 0.612 / 0.586; at noise 0 the
     mean moved from 0.542 to 0.543, and the oracle preset did not change at either noise; every value from 2 to 5
     gave these same figures."""
+    cannot_link: bool = False
+    """Never merge two objects once observed as separate segments of one frame (a cannot-link constraint,
+    ``service.mapping.cannot_link``): each object keeps the runs of frames it was observed in, stored with it,
+    so a resumed worker and eviction keep the constraint."""
+    cannot_link_runs: int = Field(default=32, ge=1)
+    """With ``cannot_link``: how many runs of observation frames each object keeps, the most recent (a support
+    seen in every frame is one run; 32 runs are 64 integers on the stored object)."""
     hash_cell_m: float = Field(default=0.2, gt=0.0)
     """Side of the spatial-hash cell (a block of voxels) through which neighbours are found."""
     full_every: int = Field(default=10, ge=1)

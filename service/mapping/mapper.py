@@ -8,9 +8,9 @@
 2. **Stage 2, active refinement**: the objects created or modified in this frame are compared with the
    objects sharing a voxel block with them (spatial hash), by voxel overlap and feature stability; all merge
    edges go into one union-find, so a chain A-B-C collapses in the frame it appears, except that two
-   established objects (``Stage2Config.bridge_min_obs``) are never joined by a fragment overlapping both. The
-   oldest object of each group survives; the others are retired (``retired_frame``, a ``Merge``), never
-   deleted.
+   established objects (``Stage2Config.bridge_min_obs``) are never joined by a fragment overlapping both, nor
+   (``cannot_link``) two objects once observed as two segments of one frame. The oldest object of each group
+   survives; the others are retired (``retired_frame``, a ``Merge``), never deleted.
 3. **Spurious and tentative objects** (seen once and tiny, ``SpuriousConfig``; with ``prune``, seen too few
    times or too small, ``PruneConfig``) not seen again within a grace period are retired without a merge,
    with their reason (``retired_reason``); their observations stay in history.
@@ -31,6 +31,7 @@ import numpy as np
 
 from service.errors import Conflict, InvalidInput
 from service.ids import object_id, object_seq
+from service.mapping import cannot_link as cl
 from service.mapping import geometry as geo
 from service.mapping.config import MappingConfig, RulesPredicateConfig
 from service.mapping.describe import describe
@@ -313,6 +314,7 @@ class Mapper:
         o.semantic = geo.normalise(p.seg.semantic)
         o.set_keys(geo.cap_keys(p.keys, 0, self.config.max_voxels)[0])
         o.level = geo.level_of(o.keys, self.config.max_voxels)
+        cl.seen(o, self.config.stage2, frame_idx, self._last_frame)
         self._objs[seq] = o
         return o
 
@@ -325,10 +327,13 @@ class Mapper:
         o.weight = o.weight + w
         o.n_obs += 1
         o.last = max(o.last, frame_idx)
+        cl.seen(o, self.config.stage2, frame_idx, self._last_frame)
         self._add_keys(o, p.keys, 0)
 
     def _absorb(self, into: _Obj, o: _Obj) -> None:
         into.absorb_features(o)
+        if into.observed is not None or o.observed is not None:
+            into.observed = cl.union(into.observed, o.observed, self.config.stage2.cannot_link_runs)
         self._add_keys(into, o.keys, o.level)
 
     def _merge_edges(self, active: list[int]) -> list[tuple[int, int, float]]:
@@ -451,7 +456,8 @@ class Mapper:
         retired: dict[int, ObjectState],
         modified: set[int],
     ) -> tuple[list[Merge], dict[int, int]]:
-        """Stage 2: merge each group of duplicates into its oldest object; the others are retired.
+        """Stage 2: merge each group of duplicates into its oldest object (never two objects once observed as
+        two segments of one frame, with ``cannot_link``); the others are retired.
 
         Returns the merges and, per absorbed object, the survivor; ``retired`` and ``modified`` are updated.
         """
@@ -459,8 +465,10 @@ class Mapper:
         survivor: dict[int, int] = {}
         if not active:
             return merges, survivor
-        guard = self.config.stage2.bridge_min_obs
-        groups = merge_groups(self._merge_edges(active), lambda s: self._objs[s].n_obs, guard)
+        c, edges = self.config.stage2, self._merge_edges(active)
+        groups = merge_groups(
+            edges, lambda s: self._objs[s].n_obs, c.bridge_min_obs, cl.runs_of(c, self._objs)
+        )
         for root, members in groups.items():
             if len(members) < 2:
                 continue

@@ -15,6 +15,8 @@ import numpy as np
 from service.errors import InvalidInput
 from service.ids import object_id, segment_id
 from service.mapping import geometry as geo
+from service.mapping.cannot_link import Runs, meet
+from service.mapping.cannot_link import union as runs_union
 from service.mapping.config import PruneConfig, SpuriousConfig
 from service.mapping.index import UnionFind
 from service.records import (
@@ -50,6 +52,7 @@ class Obj:
         "last",
         "level",
         "n_obs",
+        "observed",
         "pending",
         "semantic",
         "seq",
@@ -67,6 +70,8 @@ class Obj:
     semantic: np.ndarray
     keys: np.ndarray
     """Sorted packed voxel keys (``geometry.pack``)."""
+    observed: Runs | None
+    """Runs of frames the object was observed in (``cannot_link``); None when the map keeps none."""
     level: int
     """Consistent-thinning level of ``keys``."""
     blocks: np.ndarray
@@ -92,6 +97,7 @@ class Obj:
         self.id = oid
         self.vox = None
         self.pending = None
+        self.observed = None
 
     def set_keys(self, keys: np.ndarray, added: np.ndarray | None = None) -> None:
         """A new voxel set; ``added``: its keys beyond the current set, when it contains the current set."""
@@ -135,6 +141,7 @@ class Obj:
             voxels=self.voxels(),
             retired_frame=retired,
             retired_reason=reason,
+            observed=self.observed,
         )
 
 
@@ -396,6 +403,7 @@ def from_state(st: ObjectState, seq: int, cap: int, block: int) -> Obj:
     o.bmin = np.asarray(st.bbox_min, dtype=np.float32).copy()
     o.bmax = np.asarray(st.bbox_max, dtype=np.float32).copy()
     o.descriptor = np.asarray(st.descriptor, dtype=np.float32).copy()
+    o.observed = st.observed
     return o
 
 
@@ -437,16 +445,27 @@ def prepare(local: LocalGraph, spec: MapSpec, fit_sample: int) -> list[Prepared]
 
 
 def merge_groups(
-    edges: list[tuple[int, int, float]], n_obs: Callable[[int], int], bridge_min_obs: int | None
+    edges: list[tuple[int, int, float]],
+    n_obs: Callable[[int], int],
+    bridge_min_obs: int | None,
+    runs: Callable[[int], Runs | None] | None = None,
 ) -> dict[int, list[int]]:
     """The groups to merge (root -> sorted members): union-find over the edges, so chains collapse at once.
 
     One guard (``Stage2Config.bridge_min_obs``): two groups that each hold an established object (observed at
     least that often) join only through an edge between two established members, never through a fragment
     that overlaps both. Edges are taken strongest overlap first, so a bridging fragment joins the group it
-    overlaps most.
+    overlaps most. With ``runs`` (an object's observation frames, ``cannot_link``), two groups whose members
+    were observed in a common frame never join.
     """
     k = bridge_min_obs
+    seen: dict[int, Runs] = {}
+
+    def seen_of(root: int) -> Runs:
+        if root not in seen:
+            seen[root] = (runs(root) if runs is not None else None) or ()
+        return seen[root]
+
     uf = UnionFind()
     direct = {(a, b) for a, b, _ in edges}
     established: dict[int, frozenset[int]] = {}
@@ -465,6 +484,11 @@ def merge_groups(
         ea, eb = est(ra), est(rb)
         if ea and eb and not any((min(x, y), max(x, y)) in direct for x in ea for y in eb):
             continue  # two established objects with no direct evidence: a bridge, not a duplicate
+        if runs is not None:
+            sa, sb = seen_of(ra), seen_of(rb)
+            if meet(sa, sb):
+                continue  # observed as two segments of one frame: two things
+            seen[min(ra, rb)] = runs_union(sa, sb)
         uf.union(a, b)
         established[min(ra, rb)] = ea | eb
     return uf.groups()

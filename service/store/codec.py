@@ -238,6 +238,8 @@ def _digest(delta: FrameDelta, hasher: hashlib._Hash) -> str:
             put(num(v))
         if o.retired_reason is not None:  # why it was retired (a state without one hashes as before)
             put(text(o.retired_reason))
+        if o.observed is not None:  # the kept observation runs (a state without them hashes as before)
+            put(text(",".join(str(int(v)) for run in o.observed for v in run)))
         for a in (o.centroid, o.bbox_min, o.bbox_max, o.descriptor, o.dense, o.semantic):
             array(a, "<f4")
         array(np.asarray(o.voxels).reshape(-1, 3), "<i4")

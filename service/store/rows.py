@@ -87,6 +87,7 @@ def _object_row(map_id: str, frame_idx: int, o: ObjectState, c: np.ndarray) -> R
             "dense": codec.f32_to_bytes(o.dense),
             "voxels": codec.voxels_to_bytes(o.voxels),
             "n_voxels": _n_cells(o.voxels),
+            "observed_runs": _flat_runs(o.observed),
             "updated_frame": frame_idx,
         },
         # The state as of this frame, kept when later frames change the object (``store/object_states_as_of``).
@@ -215,7 +216,21 @@ def object_state(r: Rec) -> ObjectState:
         semantic=np.asarray(r["embedding"], dtype=np.float32),
         voxels=codec.voxels_from_bytes(r["voxels"]),
         retired_frame=None,
+        observed=_runs(r.get("observed_runs")),
     )
+
+
+def _flat_runs(runs: tuple[tuple[int, int], ...] | None) -> list[int] | None:
+    """An object's observation runs (``ObjectState.observed``) as stored: ``[first, last, first, last, ...]``;
+    None (a map that keeps none) writes no property."""
+    return None if runs is None else [int(v) for r in runs for v in r]
+
+
+def _runs(values: Sequence[int] | None) -> tuple[tuple[int, int], ...] | None:
+    """The stored ``observed_runs`` as runs; absent (a map that keeps none, or one stored before) is None."""
+    if values is None:
+        return None
+    return tuple((int(values[i]), int(values[i + 1])) for i in range(0, len(values) - 1, 2))
 
 
 def predicate(r: Rec) -> Predicate:

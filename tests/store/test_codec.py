@@ -56,6 +56,12 @@ def test_delta_hash_is_stable_and_content_sensitive() -> None:
         replace(d0, objects=(replace(gone, retired_reason="spurious"), *d0.objects[1:]))
     )
     assert len({pruned, spurious, codec.delta_hash(d0)}) == 3
+    # So are the observation runs (cannot_link), when the map keeps them; none hashes as before.
+    runs = {
+        codec.delta_hash(replace(d0, objects=(replace(o, observed=r), *d0.objects[1:])))
+        for r in (((0, 3),), ((0, 2),), ((0, 0), (2, 3)), ())
+    }
+    assert len(runs) == 4 and codec.delta_hash(d0) not in runs
 
 
 def test_rows_keep_their_content_but_not_their_repr() -> None:
@@ -196,6 +202,8 @@ def _reference_digest(delta: FrameDelta, hasher: object) -> str:
             h.num(v)
         if o.retired_reason is not None:
             h.text(o.retired_reason)
+        if o.observed is not None:
+            h.text(",".join(str(int(v)) for run in o.observed for v in run))
         for a in (o.centroid, o.bbox_min, o.bbox_max, o.descriptor, o.dense, o.semantic):
             h.array(a, "<f4")
         h.array(np.asarray(o.voxels).reshape(-1, 3), "<i4")
@@ -273,7 +281,8 @@ def test_delta_hash_feeds_the_same_bytes_as_one_update_per_piece() -> None:
     gen = SyntheticMap(spec, seed=4, segments_per_frame=5, new_per_frame=2, voxels_per_object=300)
     odd = _odd_delta()
     with_reason = replace(odd, objects=(odd.objects[0], replace(odd.objects[1], retired_reason="merged")))
-    deltas = [gen.next_delta(), gen.next_delta(merge=True), gen.next_delta(), odd, with_reason]
+    with_runs = replace(odd, objects=(replace(odd.objects[0], observed=((3, 5), (7, 7))), odd.objects[1]))
+    deltas = [gen.next_delta(), gen.next_delta(merge=True), gen.next_delta(), odd, with_reason, with_runs]
     for d in deltas:
         assert codec.delta_hash(d) == "sha256:" + _reference_digest(d, hashlib.sha256())
 
