@@ -39,52 +39,68 @@ def bench_predicates(
     json_path: Annotated[
         Path | None, typer.Option("--json", help="Write the figures to this JSON file.")
     ] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            help="Override of each preset's mapping defaults, mapping.KEY=VALUE dotted "
+            "(mapping.stage2.cannot_link=false); repeatable. The predicate model is --models'.",
+        ),
+    ] = None,
 ) -> None:
     """Predicate recall of each model on held-out scenes per preset and noise, and its latency per frame."""
     import os
 
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from service.bench.predicates import HELD_OUT_SEEDS, pool, run_scene
+    from service.bench.queries import mapping_override
     from service.bench.report import print_table, write_json
     from service.bench.scenes import SceneKey, perceived
-    from service.mapping.config import preset_mapping
 
+    sets = set_ or []
+    mapping_override(sets)  # a bad assignment fails before any perception
     seed_list = _ints(seeds) or list(HELD_OUT_SEEDS)
     configs = _model_configs(models, checkpoint)
     rows, figures = [], []
     for preset in [p.strip() for p in presets.split(",") if p.strip()]:
         for nz in _ints(noise):
             scenes = [perceived(SceneKey(s, nz, frames, width, height), preset, cache) for s in seed_list]
+            base = mapping_override(sets, preset)  # the preset's mapping defaults, --set over them
             for name, cfg in configs.items():
-                res = [run_scene(g, spec, seq, cfg, preset_mapping(preset)) for g, spec, seq in scenes]
+                res = [run_scene(g, spec, seq, cfg, base) for g, spec, seq in scenes]
                 f = pool(res)
-                f.update(preset=preset, noise=nz, model=name, seeds=seed_list)
+                f.update(preset=preset, noise=nz, model=name, seeds=seed_list, set=sets)
                 figures.append(f)
                 rows.append(_row(preset, nz, name, f))
     print_table(
         f"predicates on scenes {seed_list} ({frames} frames, {width}x{height}); "
         "per-predicate columns are recall@50",
-        [
-            "preset",
-            "noise",
-            "model",
-            "n_gt",
-            "R@20",
-            "R@50",
-            "R@50 max",
-            "R@100",
-            "pair R@1",
-            "mR@50",
-            *(_SHORT[p] for p in _PRED_COLS),
-            "ms/frame",
-            "edges/frame",
-            "ms/50 edges",
-            "cpu ms/frame",
-            "cpu ms/50 edges",
-        ],
+        _headers(),
         rows,
     )
     write_json(json_path, "predicates", {"runs": figures})
+
+
+def _headers() -> list[str]:
+    """The table's columns, in ``_row``'s order."""
+    return [
+        "preset",
+        "noise",
+        "model",
+        "n_gt",
+        "R@20",
+        "R@50",
+        "R@50 max",
+        "R@100",
+        "pair R@1",
+        "mR@50",
+        *(_SHORT[p] for p in _PRED_COLS),
+        "ms/frame",
+        "edges/frame",
+        "ms/50 edges",
+        "cpu ms/frame",
+        "cpu ms/50 edges",
+    ]
 
 
 def _model_configs(models: str, checkpoint: Path | None) -> dict[str, Any]:

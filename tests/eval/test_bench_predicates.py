@@ -79,3 +79,17 @@ def test_run_scene_maps_with_the_presets_mapping_defaults_and_the_model_asked_fo
     res = run_scene(graphs, spec, SAMPLE, RulesPredicateConfig(), base)
     assert [(c.refinement, c.predicates.type) for c in seen] == [("none", "rules")]
     assert res.n_gt > 0 and len(res.ms) == 2
+
+
+def test_the_cli_refuses_a_bad_set_before_any_scene_is_made(tmp_path) -> None:
+    from typer.testing import CliRunner
+
+    from service.cli import app
+
+    args = ["bench", "predicates", "--seeds", "7", "--noise", "0", "--presets", "oracle", "--models", "rules"]
+    args += ["--frames", "2", "--width", "64", "--height", "48", "--cache", str(tmp_path / "c")]
+    bad = CliRunner().invoke(app, [*args, "--set", "mapping.stage2.cannot_lnk=false"])
+    assert bad.exit_code != 0 and "no key 'cannot_lnk'" in str(bad.exception or bad.output)
+    assert not (tmp_path / "c").exists()  # refused before any scene was generated
+    bad = CliRunner().invoke(app, [*args, "--set", "stage2.cannot_link=false"])
+    assert bad.exit_code != 0 and "starts with 'mapping.'" in str(bad.exception or bad.output)
