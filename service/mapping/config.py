@@ -91,7 +91,15 @@ class Stage2Config(_Strict):
     cannot_link: bool = False
     """Never merge two objects once observed as separate segments of one frame (a cannot-link constraint,
     ``service.mapping.cannot_link``): each object keeps the runs of frames it was observed in, stored with it,
-    so a resumed worker and eviction keep the constraint."""
+    so a resumed worker and eviction keep the constraint. Where segments are right it stops stage 2 merging a
+    small object into the support its cells lie in: oracle preset, noise 1, instance F1@0.5 (``ssg bench
+    mapping --quality``) on seeds 11, 13, 17, 31, 37, 41 0.974 / 0.852 / 0.918 / 0.853 / 0.929 / 0.919 ->
+    0.974 / 0.889 / 0.937 / 0.917 / 0.966 / 0.947, held-out predicate pair R@1 0.675 -> 0.731 (``ssg bench
+    predicates``), so the ``oracle`` preset turns it on. A perception that over-segments observes an object's
+    fragments beside it in one frame, and they then never join it (offline preset: held-out R@50 0.340 ->
+    0.231), so it is off by default (README, Quality). Only this frame's observations (nothing kept) changed
+    nothing on the oracle preset: a support seen in every frame absorbs the small object in the next frame
+    that misses it."""
     cannot_link_runs: int = Field(default=32, ge=1)
     """With ``cannot_link``: how many runs of observation frames each object keeps, the most recent (a support
     seen in every frame is one run; 32 runs are 64 integers on the stored object)."""
@@ -302,6 +310,7 @@ def read_config_file(path: Path) -> dict[str, Any]:
 
 PRESET_MAPPING: dict[str, dict[str, Any]] = {
     "offline": {"predicates": {"type": "gnn"}},
+    "oracle": {"stage2": {"cannot_link": True}},
 }
 """Mapping defaults of a perception preset, where they differ from ``MappingConfig()``'s. The ``offline`` preset
 predicts with the IPP network: on the held-out scenes (``ssg bench predicates``, seeds 31, 37, 41, noise 1) it

@@ -72,6 +72,11 @@ def test_preset_mapping_defaults_and_a_file_over_them(tmp_path: Path) -> None:
     assert default_checkpoint().is_file() and default_checkpoint().name == "ipp_gnn.safetensors"
     for name in ("oracle", "mobilesam", "paper", None):
         assert isinstance(preset_mapping(name).predicates, RulesPredicateConfig), name
+    # Stage 2's cannot-link is on for ground-truth segments only (the other presets over-segment).
+    assert (
+        preset_mapping("oracle").stage2.cannot_link and preset_mapping("oracle").stage2.cannot_link_runs == 32
+    )
+    assert [n for n in ("offline", "mobilesam", "paper", None) if preset_mapping(n).stage2.cannot_link] == []
     assert load_mapping_config(None, "offline") == offline
     # A file's keys win; a key of the same model is merged into the preset's, another type replaces it.
     same = tmp_path / "same.toml"
