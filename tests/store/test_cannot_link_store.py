@@ -48,6 +48,10 @@ def test_runs_are_stored_and_a_resumed_and_an_evicting_mapper_give_the_in_memory
     assert _runs_property(store, spec.map_id) == {
         k: [v for r in rs or () for v in r] for k, rs in runs.items()
     }
+    # What a worker with eviction resumes from: the recent objects, with their runs.
+    recent, ids, _, _ = store.load_recent_state(spec.map_id, 15)
+    want = {o.id: o.observed for o in stored.objects if o.last_frame >= 15}
+    assert ids and {o.id: o.observed for o in recent.objects} == want
     resumed = Mapper(spec, KEPT, stored)
     for g in graphs[20:]:
         want, got = plain.integrate(g), resumed.integrate(g)
