@@ -6,7 +6,7 @@ RETURN o.id AS id, o.map_id AS map_id, o.first_frame AS first_frame, o.last_fram
        [o.centroid.x, o.centroid.y, o.centroid.z] AS centroid, o.bbox_min AS bbox_min, o.bbox_max AS bbox_max,
        o.descriptor AS descriptor, o.n_voxels AS n_voxels,
        o {.label, .label_score, .labels, .label_scores, .vocabulary, .kind, .size, .bottom, .top} AS about, size(o.embedding) AS embedding_dim,
-       size(o.dense) / 4 AS dense_dim, m.encoder AS encoder, m.voxel_size AS voxel_size,
+       coalesce(m.dense_dim, size(o.dense) / 4) AS dense_dim, m.encoder AS encoder, m.voxel_size AS voxel_size,
        COLLECT {
          MATCH (o)-[r]->(b:Object)
          WHERE NOT type(r) IN ['MERGED_INTO']

@@ -2,7 +2,7 @@
 // (the others stay out of memory: load_idle_boxes), with the columns of load_state_objects.
 MATCH (o:Object {map_id: $map_id})
 WHERE o.retired_frame IS NULL AND o.last_frame >= $since
-RETURN o.id AS id, o.first_frame AS first_frame, o.last_frame AS last_frame, o.n_obs AS n_obs,
-       o.weight AS weight, [o.centroid.x, o.centroid.y, o.centroid.z] AS centroid, o.bbox_min AS bbox_min,
-       o.bbox_max AS bbox_max, o.descriptor AS descriptor, o.dense AS dense, o.embedding AS embedding,
-       o.voxels AS voxels, o.observed_runs AS observed_runs
+RETURN o.id AS id, o.state AS state, o.voxels AS voxels,
+       CASE WHEN o.state IS NULL THEN o {.first_frame, .last_frame, .n_obs, .weight, .bbox_min, .bbox_max,
+         .descriptor, .dense, .embedding, .observed_runs,
+         centroid: [o.centroid.x, o.centroid.y, o.centroid.z]} END AS legacy

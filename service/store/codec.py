@@ -7,10 +7,12 @@ arrays travel and rest as byte arrays with a fixed layout (documented in ``cyphe
   the one before, int32 wrap-around) in byte planes and zlib-compressed, the header naming the deltas' width
   (2 bytes when all fit, else 4), because they are most of a frame's bytes (Bolt, transaction log and store)
   and neighbouring cells differ by small steps;
-- an object's dense feature: little-endian float32 (bit-exact for rehydration);
+- an object's working state but its id and cells (``state_to_bytes``): named fields, vectors as little-endian
+  float32 (bit-exact for rehydration, and decoded with ``frombuffer`` instead of a Python float per value);
 - a segment's dense and semantic features: little-endian float16 (history, half the size; lossy).
 
-The object's semantic embedding is a list of floats instead, because the vector index reads only lists.
+The object's semantic embedding is also stored as a list of floats, because the vector index and Cypher read only
+lists.
 
 The content hash of a frame delta (:func:`delta_hash`) is SHA-256 of a canonical uncompressed form, stored as
 ``"sha256:<hex>"``.
@@ -20,8 +22,10 @@ The content hash of a frame delta (:func:`delta_hash`) is SHA-256 of a canonical
 from __future__ import annotations
 
 import hashlib
+import math
 import struct
 import zlib
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -99,6 +103,159 @@ def voxels_from_bytes(data: bytes | None) -> Int[np.ndarray, "M 3"]:
     planes = np.frombuffer(raw, dtype=np.uint8, offset=12).reshape(row, -1)
     out[1:] = np.ascontiguousarray(planes.T).view(f"<i{head}")
     return np.cumsum(out, axis=0, dtype=np.int32, out=out)
+
+
+STATE_MAGIC = b"OS1"
+"""First bytes of an object's packed working state (``state_to_bytes``), naming the layout."""
+_STATE_DTYPES = ("<f4", "<f8", "<i4", "<i8")
+"""Array element types of the packed state, by their code (the index)."""
+_NATIVE = tuple(np.dtype(d).newbyteorder("=") for d in _STATE_DTYPES)
+_NONE, _INT, _FLOAT, _STR, _ARRAY, _INTS = range(6)
+_B2 = struct.Struct("<BB")
+_H = struct.Struct("<H")
+_I = struct.Struct("<I")
+_Q = struct.Struct("<q")
+_D = struct.Struct("<d")
+_LAYOUTS: dict[bytes, list[tuple[str, int, int, int, int, tuple[int, ...]]]] = {}
+"""Parsed heads of packed states, by their bytes (every object of a map has the same head): per field its name,
+kind, offset in the values, size in bytes, dtype code and shape."""
+
+
+def state_to_bytes(fields: Sequence[tuple[str, Any]]) -> bytes:
+    """Pack named values (an object's working state, ``rows.state_bytes``) into one byte string.
+
+    The layout (``cypher/README.md``, "State bytes"): ``STATE_MAGIC``, the head's length (``<H``), the head, then
+    the values one after the other. The head has per field a byte with the length of its ASCII name, the name, a
+    byte naming its kind and what the kind needs to size its value: none (0; no value), int (1; an ``<q``), float
+    (2; an ``<d``), text (3, ``<I`` byte count; UTF-8), array (4, a dtype code of ``_STATE_DTYPES``, the number
+    of dimensions, ``<I`` per dimension; the little-endian elements in C order), or a tuple of ints or of
+    equal-length tuples of ints (5, as an array of ``<i8``; decoded back to tuples). Arrays keep their dtype (float32
+    as float32: bit-exact). The objects of a map share one head, so a reader parses it once. A value of any
+    other type is refused, so a new field cannot be written in a form it would not read back as.
+
+    Raises:
+        InvalidInput: a value of another type, or a name that is not ASCII of at most 255 bytes.
+    """
+    head: list[bytes] = []
+    values: list[bytes] = []
+    for name, v in fields:
+        key = name.encode("ascii")
+        head.append(bytes((len(key),)) + key)
+        if v is None:
+            head.append(b"\x00")
+        elif isinstance(v, (bool, np.bool_)):
+            raise InvalidInput(f"state field {name!r}: a bool has no packed form (store it as an int)")
+        elif isinstance(v, (int, np.integer)):
+            head.append(b"\x01")
+            values.append(_Q.pack(int(v)))
+        elif isinstance(v, (float, np.floating)):
+            head.append(b"\x02")
+            values.append(_D.pack(float(v)))
+        elif isinstance(v, str):
+            b = v.encode("utf-8")
+            head.append(b"\x03" + _I.pack(len(b)))
+            values.append(b)
+        elif isinstance(v, np.ndarray):
+            code = _array_code(name, v)
+            a = np.ascontiguousarray(v, dtype=_STATE_DTYPES[code])
+            head.append(bytes((_ARRAY, code, a.ndim)) + b"".join(_I.pack(n) for n in a.shape))
+            values.append(a.tobytes())
+        elif isinstance(v, tuple):
+            a = np.asarray(v) if v else np.zeros(0, dtype="<i8")
+            if a.dtype.kind not in "iu" or a.ndim > 2:
+                raise InvalidInput(
+                    f"state field {name!r}: a tuple must hold ints or equal-length tuples of ints"
+                )
+            a = a.astype("<i8")
+            head.append(bytes((_INTS, 3, a.ndim)) + b"".join(_I.pack(n) for n in a.shape))
+            values.append(a.tobytes())
+        else:
+            raise InvalidInput(f"state field {name!r}: {type(v).__name__} has no packed form")
+    h = b"".join(head)
+    return STATE_MAGIC + _H.pack(len(h)) + h + b"".join(values)
+
+
+def _array_code(name: str, v: np.ndarray) -> int:
+    for code, dt in enumerate(_STATE_DTYPES):
+        if v.dtype.kind == np.dtype(dt).kind and v.dtype.itemsize == np.dtype(dt).itemsize:
+            return code
+    raise InvalidInput(
+        f"state field {name!r}: arrays of {v.dtype} have no packed form (one of {_STATE_DTYPES})"
+    )
+
+
+def _layout(head: bytes) -> list[tuple[str, int, int, int, int, tuple[int, ...]]]:
+    """Parse a head of ``state_to_bytes`` (raises ``struct.error``, ``IndexError``, ... when it is malformed)."""
+    out = []
+    at = offset = 0
+    while at < len(head):
+        n = head[at]
+        name = head[at + 1 : at + 1 + n].decode("ascii")
+        at += 1 + n
+        kind = head[at]
+        at += 1
+        code, shape, size = 0, (), 0
+        if kind in (_INT, _FLOAT):
+            size = 8
+        elif kind == _STR:
+            (size,) = _I.unpack_from(head, at)
+            at += 4
+        elif kind in (_ARRAY, _INTS):
+            code, ndim = _B2.unpack_from(head, at)
+            shape = struct.unpack_from(f"<{ndim}I", head, at + 2)
+            at += 2 + 4 * ndim
+            size = math.prod(shape) * _NATIVE[code].itemsize
+        elif kind != _NONE:
+            raise ValueError(f"field {name!r} of unknown kind {kind}")
+        out.append((name, kind, offset, size, code, shape))
+        offset += size
+    return out
+
+
+def state_from_bytes(data: bytes) -> dict[str, Any]:
+    """The named values of :func:`state_to_bytes` (arrays as writable native copies, tuples as tuples).
+
+    Raises:
+        InvalidInput: the bytes are not of that layout.
+    """
+    if not data.startswith(STATE_MAGIC) or len(data) < 5:
+        raise InvalidInput(f"state bytes of length {len(data)} do not start with {STATE_MAGIC!r} and a head")
+    (n,) = _H.unpack_from(data, 3)
+    head = data[5 : 5 + n]
+    layout = _LAYOUTS.get(head)
+    if layout is None:
+        try:
+            layout = _layout(head)
+        except (struct.error, ValueError, IndexError, UnicodeDecodeError) as exc:
+            raise InvalidInput(f"state bytes of length {len(data)}: a malformed head ({exc})") from None
+        if len(_LAYOUTS) >= 256:
+            _LAYOUTS.clear()
+        _LAYOUTS[head] = layout
+    base = 5 + n
+    end = base + (layout[-1][2] + layout[-1][3] if layout else 0)
+    if len(head) != n or end != len(data):
+        raise InvalidInput(f"state bytes of length {len(data)}: the head describes {end}")
+    out: dict[str, Any] = {}
+    for name, kind, offset, size, code, shape in layout:
+        at = base + offset
+        if kind == _ARRAY:
+            dt = _NATIVE[code]
+            out[name] = np.frombuffer(data, dt, size // dt.itemsize, at).reshape(shape).copy()
+        elif kind == _INT:
+            out[name] = _Q.unpack_from(data, at)[0]
+        elif kind == _FLOAT:
+            out[name] = _D.unpack_from(data, at)[0]
+        elif kind == _NONE:
+            out[name] = None
+        elif kind == _STR:
+            try:
+                out[name] = data[at : at + size].decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise InvalidInput(f"state bytes: field {name!r} is not UTF-8 ({exc})") from None
+        else:
+            a = np.frombuffer(data, "<i8", size // 8, at).reshape(shape).tolist()
+            out[name] = tuple(tuple(r) for r in a) if len(shape) == 2 else tuple(a)
+    return out
 
 
 def f32_to_bytes(vec: Float[np.ndarray, "D"]) -> bytes:

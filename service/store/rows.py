@@ -8,6 +8,7 @@ views, predicates). Nothing else in the service reads a property name of a store
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -15,6 +16,7 @@ import numpy as np
 from jaxtyping import Int
 from neo4j.spatial import CartesianPoint
 
+from service.errors import InvalidInput
 from service.ids import ObjectId
 from service.records import (
     FrameDelta,
@@ -84,7 +86,8 @@ def _object_row(map_id: str, frame_idx: int, o: ObjectState, c: np.ndarray) -> R
             "bbox_max": codec.floats(o.bbox_max),
             "descriptor": codec.floats(o.descriptor),
             "embedding": codec.floats(o.semantic),
-            "dense": codec.f32_to_bytes(o.dense),
+            "state": state_bytes(o),
+            "dense": None,  # now in `state`; removed from nodes written before it (schema 3's first layout)
             "voxels": codec.voxels_to_bytes(o.voxels),
             "n_voxels": _n_cells(o.voxels),
             "observed_runs": _flat_runs(o.observed),
@@ -200,10 +203,55 @@ def map_up(r: Rec) -> MapUp | None:
     return MapUp((ax[0], ax[1], ax[2]), source, int(r["up_frame"]))
 
 
+STATE_OWN_PROPERTIES = ("id", "voxels")
+"""The ``ObjectState`` fields stored as properties of their own (the key; the cells, which the API's readers
+decode too); every other field travels in ``Object.state`` (``state_bytes``)."""
+STATE_FIELDS = tuple(f.name for f in dataclasses.fields(ObjectState) if f.name not in STATE_OWN_PROPERTIES)
+"""The fields ``Object.state`` holds: all the others, whatever ``ObjectState`` gains."""
+_DEFAULTS = {
+    f.name: f.default for f in dataclasses.fields(ObjectState) if f.default is not dataclasses.MISSING
+}
+
+
+def state_bytes(o: ObjectState) -> bytes:
+    """An object's working state but its id and cells, packed (``codec.state_to_bytes``): what the mapper reads
+    back in one property instead of a list of floats per vector. Float arrays as float32 (the mapper's
+    precision, as ``load_state`` always returned them: bit-exact for its states)."""
+    return codec.state_to_bytes([(name, _packable(getattr(o, name))) for name in STATE_FIELDS])
+
+
+def _packable(v: Any) -> Any:
+    if isinstance(v, np.ndarray) and v.dtype.kind == "f":
+        return v.astype(np.float32, copy=False)
+    return v
+
+
 def object_state(r: Rec) -> ObjectState:
-    """An alive object's working state, bit-exact as committed (``store/load_state_objects``)."""
+    """An alive object's working state, bit-exact as committed (``store/load_state_objects``): from ``state``
+    and ``voxels``, or for a node written before ``state`` existed from its ``legacy`` columns.
+
+    Raises:
+        InvalidInput: the state bytes are malformed, lack a field that has no default, or hold a field this
+            version does not know (written by a newer one).
+    """
+    if r["state"] is None:
+        return _legacy_state(r["id"], r["voxels"], r["legacy"])
+    fields = codec.state_from_bytes(r["state"])
+    unknown = sorted(fields.keys() - set(STATE_FIELDS))
+    missing = sorted(set(STATE_FIELDS) - fields.keys() - _DEFAULTS.keys())
+    if unknown or missing:
+        raise InvalidInput(
+            f"object {r['id']}: its stored state has fields {unknown} this version does not know and lacks "
+            f"{missing} (written by another version of the service)"
+        )
+    return ObjectState(id=r["id"], voxels=codec.voxels_from_bytes(r["voxels"]), **fields)
+
+
+def _legacy_state(oid: str, voxels: bytes | None, r: Rec) -> ObjectState:
+    """An alive object's state from the columns a node written before ``Object.state`` has (a list of floats per
+    vector, ``dense`` bytes); what ``object_state`` read for every node until then."""
     return ObjectState(
-        id=r["id"],
+        id=oid,
         first_frame=int(r["first_frame"]),
         last_frame=int(r["last_frame"]),
         n_obs=int(r["n_obs"]),
@@ -214,7 +262,7 @@ def object_state(r: Rec) -> ObjectState:
         descriptor=np.asarray(r["descriptor"], dtype=np.float32),
         dense=codec.f32_from_bytes(r["dense"]),
         semantic=np.asarray(r["embedding"], dtype=np.float32),
-        voxels=codec.voxels_from_bytes(r["voxels"]),
+        voxels=codec.voxels_from_bytes(voxels),
         retired_frame=None,
         observed=_runs(r.get("observed_runs")),
     )
@@ -231,6 +279,11 @@ def _runs(values: Sequence[int] | None) -> tuple[tuple[int, int], ...] | None:
     if values is None:
         return None
     return tuple((int(values[i]), int(values[i + 1])) for i in range(0, len(values) - 1, 2))
+
+
+def predicate_list(v: Sequence[Any]) -> Predicate:
+    """A predicate from ``[subject, predicate, object, score, source]`` (``store/load_objects``)."""
+    return Predicate(v[0], v[1], v[2], float(v[3]), v[4])
 
 
 def predicate(r: Rec) -> Predicate:

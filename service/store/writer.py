@@ -337,11 +337,12 @@ class MapStore:
         """
         if not ids:
             return [], []
-        objs, preds = self._read(lambda tx: _load_objects(tx, map_id, list(ids)))
+        objs = self._read(lambda tx: _load_objects(tx, map_id, list(ids)))
         seen: dict[tuple[str, str, str], Predicate] = {}
-        for r in preds:
-            p = rows.predicate(r)
-            seen[(p.subject, p.predicate, p.object)] = p
+        for r in objs:
+            for v in r["predicates"]:
+                p = rows.predicate_list(v)
+                seen[(p.subject, p.predicate, p.object)] = p
         return [rows.object_state(r) for r in objs], [seen[k] for k in sorted(seen)]
 
     # ------------------------------------------------------------------ thumbnails
@@ -499,12 +500,10 @@ def _load_recent_state(
     return m, objs, preds, idle
 
 
-def _load_objects(tx: ManagedTransaction, map_id: str, ids: list[str]) -> tuple[list[Record], list[Record]]:
-    objs = list(tx.run(cypher.load("store/load_objects"), map_id=map_id, ids=ids))
-    preds = list(
-        tx.run(cypher.load("store/load_objects_predicates"), ids=ids, predicate_types=list(PREDICATES))
+def _load_objects(tx: ManagedTransaction, map_id: str, ids: list[str]) -> list[Record]:
+    return list(
+        tx.run(cypher.load("store/load_objects"), map_id=map_id, ids=ids, predicate_types=list(PREDICATES))
     )
-    return objs, preds
 
 
 def _ttl_ms(owner: str, ttl_s: float) -> int:

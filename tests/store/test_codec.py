@@ -304,3 +304,60 @@ def test_floats_are_the_float32_values_as_python_floats() -> None:
 
 
 _PINNED_SHA256 = "6b80fa209180212951cf110f886eb2ab2a852308bf54eb0819c52a7234410ae5"
+
+
+def test_packed_state_round_trips_every_kind_bit_exact() -> None:
+    rng = np.random.default_rng(3)
+    f32 = rng.standard_normal(384).astype(np.float32)
+    fields = [
+        ("n", 7),
+        ("big", -(2**62)),
+        ("w", 0.1 + 1e-17),
+        ("none", None),
+        ("why", "merged ü"),
+        ("vec", f32),
+        ("box", rng.standard_normal((2, 3)).astype(np.float64)),
+        ("cells", np.array([[1, -2, 3]], dtype=np.int32)),
+        ("runs", ((1, 4), (9, 9))),
+        ("frames", (3, 5)),
+        ("empty", ()),
+    ]
+    b = codec.state_to_bytes(fields)
+    assert b.startswith(codec.STATE_MAGIC)
+    out = codec.state_from_bytes(b)
+    assert list(out) == [k for k, _ in fields]
+    assert (out["n"], out["big"], out["w"], out["none"], out["why"]) == (
+        7,
+        -(2**62),
+        0.1 + 1e-17,
+        None,
+        "merged ü",
+    )
+    assert out["runs"] == ((1, 4), (9, 9)) and out["frames"] == (3, 5) and out["empty"] == ()
+    for k in ("vec", "box", "cells"):
+        want = dict(fields)[k]
+        assert out[k].dtype == want.dtype and out[k].shape == want.shape and out[k].flags.writeable
+        assert out[k].tobytes() == want.tobytes()
+    assert len(b) == 5 + 112 + 1677  # magic and head length, the head, the values (1,536 bytes the vector)
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        (True, "bool"),
+        ({"a": 1}, "dict"),
+        (np.array(["x"]), "arrays of"),
+        ((1.5, 2.0), "tuple must hold ints"),
+    ],
+)
+def test_packed_state_refuses_values_it_would_not_read_back(value: object, message: str) -> None:
+    with pytest.raises(InvalidInput, match=message):
+        codec.state_to_bytes([("f", value)])
+
+
+def test_packed_state_refuses_malformed_bytes() -> None:
+    good = codec.state_to_bytes([("v", np.ones(4, np.float32))])
+    cut_head, odd_kind = good[:3] + b"\x09\x00\x01v\x04", b"OS1\x03\x00\x01v\x09"
+    for bad in (b"XX1", good[:-3], good + b"\0", cut_head, odd_kind):
+        with pytest.raises(InvalidInput, match="state bytes"):
+            codec.state_from_bytes(bad)
