@@ -171,6 +171,10 @@ class EvictionConfig(_Strict):
     perception has the next frame ready (``Mapper.prefetch``); the map is the same. Off by default: on 2 cores
     shared with Neo4j the read slowed the commit beside it more than it took off the frame (README,
     Benchmarks); with cores to spare it takes the read off the frame's path."""
+    cache_mib: float = Field(default=64.0, ge=0.0)
+    """The most recently evicted objects stay decoded in memory up to this many MiB (``evicted_cache``): read
+    back from there instead of the store (the same state: an evicted object does not change until read back).
+    0: none kept. Counted in the worker's memory, the same at any map size."""
 
 
 class RulesPredicateConfig(_Strict):

@@ -22,7 +22,9 @@ The loader (``RegionLoader``) must give what the map's committed deltas hold: th
 before it associates the next one, and an object is evicted at least one frame after its last change.
 
 A read-back object is the ``objects.from_state`` of its stored state: the state a resumed map starts from,
-which continues the map exactly (bit-exact features and boxes, the voxel set, and what derives from it).
+which continues the map exactly (bit-exact features and boxes, the voxel set, and what derives from it); or,
+while it is in the cache of evicted objects (``EvictionConfig.cache_mib``, ``service.mapping.evicted_cache``),
+the very state that left memory, with the predicates that left with it.
 
 **Reading ahead** (``EvictionConfig.read_ahead``, ``service.mapping.readahead``): the read of steps 1 and 2
 depends only on the mapper's state after the frame before and on the new frame's segments, so it can run on a
@@ -47,6 +49,7 @@ import numpy as np
 from service.errors import InvalidInput
 from service.ids import object_id, object_seq
 from service.mapping.config import MappingConfig
+from service.mapping.evicted_cache import EvictedCache
 from service.mapping.index import BoxGrid
 from service.mapping.objects import Obj, Prepared, from_state
 from service.records import FrameDelta, MapState, ObjectState, Predicate
@@ -280,6 +283,8 @@ class ReadBack:
     """Their working state (``objects.from_state``), by sequence number."""
     preds: list[Predicate]
     """The stored live predicates with both ends among them or still evicted."""
+    hits: int = 0
+    """How many of them came from the cache of evicted objects (``EvictedCache``), not the loader."""
 
 
 class Eviction:
@@ -291,6 +296,7 @@ class Eviction:
         grid_cell: the stage-1 box grid's cell side (metres).
         block: the stage-2 hash block side (voxels).
         voxel_size: the map's voxel side (metres).
+        cache_bytes: ``EvictionConfig.cache_mib`` in bytes (0: no cache of evicted objects).
     """
 
     def __init__(
@@ -300,8 +306,11 @@ class Eviction:
         grid_cell: float,
         block: int,
         voxel_size: float,
+        cache_bytes: int = 0,
     ) -> None:
         self.after_frames, self.loader = after_frames, loader
+        self.cache = EvictedCache(cache_bytes) if cache_bytes > 0 else None
+        """The most recently evicted objects, decoded (``service.mapping.evicted_cache``); None: none kept."""
         self.grid_cell, self.block, self.vs = grid_cell, block, voxel_size
         self.evicted = Summaries()
         self._used: dict[int, int] = {}
@@ -366,14 +375,22 @@ class Eviction:
         changes nothing (so it may run on a read-ahead thread while the mapper does not integrate)."""
         if not seqs.size:
             return ReadBack(seqs, [], [])
-        ids = [object_id(map_id, s) for s in seqs.tolist()]
-        states, preds = self.loader.load_objects(ids)
-        if len(states) != len(ids):
-            missing = sorted(set(ids) - {s.id for s in states})
-            raise RuntimeError(
-                f"evicted objects {missing[:5]} are not in the store as alive objects: the map's frames must be "
-                "committed before the next is integrated"
-            )
+        held: list[Obj] = []
+        preds: list[Predicate] = []
+        rest = seqs
+        if self.cache is not None:
+            held, preds, rest = self.cache.get(seqs)
+        states: list[ObjectState] = []
+        if rest.size:
+            ids = [object_id(map_id, s) for s in rest.tolist()]
+            states, stored = self.loader.load_objects(ids)
+            if len(states) != len(ids):
+                missing = sorted(set(ids) - {s.id for s in states})
+                raise RuntimeError(
+                    f"evicted objects {missing[:5]} are not in the store as alive objects: the map's frames must "
+                    "be committed before the next is integrated"
+                )
+            preds = preds + stored
         want = set(seqs.tolist())
 
         def evicted(oid: str) -> bool:
@@ -381,14 +398,20 @@ class Eviction:
             return seq in want or seq in self.evicted
 
         objs = sorted(
-            (from_state(st, object_seq(st.id), cap, self.block) for st in states), key=lambda o: o.seq
+            [*held, *(from_state(st, object_seq(st.id), cap, self.block) for st in states)],
+            key=lambda o: o.seq,
         )
-        return ReadBack(seqs, objs, [p for p in preds if evicted(p.subject) and evicted(p.object)])
+        kept = {
+            (p.subject, p.predicate, p.object): p for p in preds if evicted(p.subject) and evicted(p.object)
+        }
+        return ReadBack(seqs, objs, [kept[k] for k in sorted(kept)], len(held))
 
     def took(self, read: ReadBack, frame_idx: int) -> None:
         """The objects of ``read`` are back in memory: forget their summaries; they count as used at
         ``frame_idx``."""
         self.evicted.remove(read.seqs)
+        if self.cache is not None:
+            self.cache.take(read.seqs.tolist(), read.hits)
         for s in read.seqs.tolist():
             self._used[s] = frame_idx
         self.reads += 1
@@ -402,10 +425,13 @@ class Eviction:
         """Neither observed nor read back within ``after_frames`` frames."""
         return frame_idx - max(o.last, self._used.get(o.seq, o.last)) >= self.after_frames
 
-    def put(self, objs: Sequence[Obj]) -> None:
-        """Keep the summaries of objects the mapper drops from memory."""
+    def put(self, objs: Sequence[Obj], left: Sequence[Predicate] = ()) -> None:
+        """Keep the summaries of objects the mapper drops from memory (and, with a cache, the objects themselves
+        with ``left``, the live predicates that leave memory with them)."""
         if not objs:
             return
+        if self.cache is not None:
+            self.cache.put(objs, left)
         for o in objs:
             self._used.pop(o.seq, None)
         self.put_boxes(
@@ -458,4 +484,5 @@ def build(
         raise InvalidInput(
             'mapping.eviction cannot be used with refinement = "full" or up = "auto": both read every object'
         )
-    return Eviction(after, loader, config.stage1.index_cell_m, block, voxel_size)
+    cache = round(config.eviction.cache_mib * 2**20)
+    return Eviction(after, loader, config.stage1.index_cell_m, block, voxel_size, cache)

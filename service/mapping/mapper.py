@@ -198,11 +198,13 @@ class Mapper:
         for o in gone:
             self._unindex(o)
             del self._objs[o.seq]
+        left = []
         for o in gone:
             for k in list(self._live.of(o.id)):
                 if object_seq(k[2] if k[0] == o.id else k[0]) not in self._objs:
+                    left.append(self._live.by_key[k])
                     self._live.remove(k)
-        ev.put(gone)
+        ev.put(gone, left)
 
     @property
     def last_frame(self) -> int | None:

@@ -27,8 +27,10 @@ def _spec() -> MapSpec:
     return MapSpec(map_id="m", encoder="test", semantic_dim=E, dense_dim=D, voxel_size=VS)
 
 
-def _evicting(after: int, **kw: object) -> MappingConfig:
-    return MappingConfig(eviction=EvictionConfig(after_frames=after), **kw)  # type: ignore[arg-type]
+def _evicting(after: int, cache_mib: float = 0.0, **kw: object) -> MappingConfig:
+    """Eviction after ``after`` frames; without a cache of evicted objects unless ``cache_mib`` (every read-back
+    then goes through the loader)."""
+    return MappingConfig(eviction=EvictionConfig(after_frames=after, cache_mib=cache_mib), **kw)  # type: ignore[arg-type]
 
 
 class _Recording:
@@ -97,12 +99,17 @@ def _run_both(graphs: list[LocalGraph], cfg: MappingConfig) -> tuple[Mapper, Map
     return plain, evicting, in_memory, counts
 
 
-@pytest.mark.parametrize(("seed", "after"), [(3, 2), (5, 4), (11, 1)])
+@pytest.mark.parametrize(
+    ("seed", "after", "cache_mib"),
+    [(3, 2, 0.0), (5, 4, 0.0), (11, 1, 0.0), (3, 2, 0.05), (11, 1, 0.05), (5, 4, 64.0)],
+)
 def test_a_tour_that_leaves_and_revisits_rooms_gives_the_same_map_with_eviction(
-    seed: int, after: int
+    seed: int, after: int, cache_mib: float
 ) -> None:
+    """Without a cache of evicted objects, with one too small for them all (some come back from the cache, the
+    others from the loader) and with one that holds them all."""
     graphs = _tour(seed, 60)
-    plain, evicting, in_memory, counts = _run_both(graphs, _evicting(after))
+    plain, evicting, in_memory, counts = _run_both(graphs, _evicting(after, cache_mib))
     ev = evicting.eviction
     assert ev is not None
     # The sequence exercises what could differ: merges, predicates, the spurious rule, and objects that left
@@ -110,6 +117,15 @@ def test_a_tour_that_leaves_and_revisits_rooms_gives_the_same_map_with_eviction(
     assert counts["merges"] > 0 and counts["predicates"] > 0 and counts["retired"] > 0
     assert ev.evictions > 20 and ev.read_back > 20
     assert min(in_memory[20:]) < plain.n_objects / 2
+    if cache_mib == 0:
+        assert ev.cache is None
+        return
+    assert ev.cache is not None and ev.cache.hits + ev.cache.misses == ev.read_back
+    assert ev.cache.bytes <= ev.cache.budget
+    if cache_mib < 1:
+        assert ev.cache.hits > 10 and ev.cache.misses > 10
+    else:
+        assert ev.cache.misses == 0
 
 
 def test_stage2_reads_back_an_evicted_neighbour_that_no_segment_box_reaches() -> None:
@@ -168,7 +184,8 @@ def test_stage2_reaches_an_evicted_neighbour_through_a_candidate_in_memory() -> 
     assert want.merges and delta_diffs(m.integrate(near_end), want) == []
 
 
-def test_predicate_context_reads_back_the_evicted_end_of_a_live_predicate() -> None:
+@pytest.mark.parametrize("cache_mib", [0.0, 64.0])
+def test_predicate_context_reads_back_the_evicted_end_of_a_live_predicate(cache_mib: float) -> None:
     """A long table and a cabinet close by its far end, both evicted; the table's near end is seen again beside
     a chair: the live predicate table-cabinet brings the cabinet into the predicate context, though neither a
     segment's grid cells nor the table's blocks reach it."""
@@ -182,7 +199,7 @@ def test_predicate_context_reads_back_the_evicted_end_of_a_live_predicate() -> N
     graphs = [syn.local_graph(0, [table, cabinet]), syn.local_graph(1, [table, cabinet])]
     graphs += [syn.local_graph(k, elsewhere) for k in range(2, 6)]
     graphs.append(syn.local_graph(6, [near_end, chair]))
-    _, evicting, _, counts = _run_both(graphs, _evicting(2))
+    _, evicting, _, counts = _run_both(graphs, _evicting(2, cache_mib))
     assert counts["predicates"] > 0
     ctx = evicting._model.contexts[-1]  # type: ignore[attr-defined]
     assert ctx[0] == 6 and ctx[1] == ("m:O0", "m:O1", "m:O3")  # the cabinet O1, read back for its predicate

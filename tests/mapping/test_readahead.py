@@ -18,17 +18,19 @@ from service.records import LocalGraph, ObjectState, Predicate
 from tests.mapping.test_eviction import _Recording, _spec, _tour
 
 
-def _evicting(after: int) -> MappingConfig:
-    return MappingConfig(eviction=EvictionConfig(after_frames=after))
+def _evicting(after: int, cache_mib: float = 0.0) -> MappingConfig:
+    return MappingConfig(eviction=EvictionConfig(after_frames=after, cache_mib=cache_mib))
 
 
-def _run_ahead(graphs: list[LocalGraph], after: int, *, read_first: bool) -> tuple[Mapper, Mapper]:
+def _run_ahead(
+    graphs: list[LocalGraph], after: int, *, read_first: bool, cache_mib: float = 0.0
+) -> tuple[Mapper, Mapper]:
     """A plain mapper, and one with eviction that starts each frame while the one before is committed: its read
     finishes before that commit (``read_first``: it sees the store without the frame before) or runs beside it."""
     plain_model, ev_model = _Recording(), _Recording()
     plain = Mapper(_spec(), predicate_model=plain_model)
     store = MemoryLoader()
-    m = Mapper(_spec(), _evicting(after), predicate_model=ev_model, loader=store)
+    m = Mapper(_spec(), _evicting(after, cache_mib), predicate_model=ev_model, loader=store)
     for k, g in enumerate(graphs):
         want, got = plain.integrate(g), m.integrate(g)
         assert delta_diffs(got, want) == [], f"frame {g.frame_idx}"
@@ -44,11 +46,18 @@ def _run_ahead(graphs: list[LocalGraph], after: int, *, read_first: bool) -> tup
 
 
 @pytest.mark.parametrize("read_first", [True, False])
-@pytest.mark.parametrize(("seed", "after"), [(3, 2), (11, 1), (5, 4)])
-def test_a_tour_read_ahead_gives_the_same_map(seed: int, after: int, read_first: bool) -> None:
-    _, m = _run_ahead(_tour(seed, 60), after, read_first=read_first)
+@pytest.mark.parametrize(
+    ("seed", "after", "cache_mib"), [(3, 2, 0.0), (11, 1, 0.0), (5, 4, 0.0), (3, 2, 0.05)]
+)
+def test_a_tour_read_ahead_gives_the_same_map(
+    seed: int, after: int, cache_mib: float, read_first: bool
+) -> None:
+    """Also with a cache of evicted objects too small for them all (read ahead from both it and the loader)."""
+    _, m = _run_ahead(_tour(seed, 60), after, read_first=read_first, cache_mib=cache_mib)
     ev = m.eviction
     assert ev is not None and ev.evictions > 20 and ev.read_back > 20
+    if cache_mib:
+        assert ev.cache is not None and ev.cache.hits > 10 and ev.cache.misses > 10
 
 
 def test_a_predicate_the_frame_before_retires_is_not_read_back_ahead_of_its_commit() -> None:

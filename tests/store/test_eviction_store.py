@@ -18,13 +18,16 @@ from tests.mapping.test_eviction import _tour
 pytestmark = pytest.mark.neo4j
 
 
+@pytest.mark.parametrize("cache_mib", [0.0, 0.05])
 def test_a_tour_mapped_with_eviction_through_the_store_is_the_in_memory_map(
-    store: MapStore, spec: MapSpec
+    store: MapStore, spec: MapSpec, cache_mib: float
 ) -> None:
+    """Every read-back from the store, and with a cache of evicted objects too small for them all."""
     graphs = _tour(5, 50, spec.dense_dim, spec.semantic_dim)
     plain = Mapper(spec)
     loader = StoreLoader(store, spec.map_id)
-    evicting = Mapper(spec, MappingConfig(eviction=EvictionConfig(after_frames=3)), loader=loader)
+    cfg = MappingConfig(eviction=EvictionConfig(after_frames=3, cache_mib=cache_mib))
+    evicting = Mapper(spec, cfg, loader=loader)
     merges = 0
     for g in graphs:
         want, got = plain.integrate(g), evicting.integrate(g)
