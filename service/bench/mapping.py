@@ -4,8 +4,8 @@ Latency: synthetic local graphs of about 30 segments (two thirds re-observations
 third new objects) are integrated while the map grows to the requested sizes; each frame is timed for
 association + refinement + predicates and, with a store, the commit. Memory: the process RSS growth per
 1,000 objects, and its peak (with ``mapping.eviction``, objects out of view leave memory: the timed frames look
-at random spots of the map, so each reads back the objects there from the store, the worst case of a view
-returning to a region). Quality: a generated sequence through a perception preset once, then the mapper in each
+at random spots of the map, so each reads back the objects there, the worst case of a view returning to a
+region, or follow a camera walking through the map, ``VIEWS``). Quality: a generated sequence through a perception preset once, then the mapper in each
 refinement mode (greedy only, active refinement, periodic full-map merge), scored with ``service.eval``.
 """
 
@@ -81,9 +81,21 @@ class LeanScene(SyntheticScene):
 
     def neighbourhood(self, n: int, rng: np.random.Generator | None = None) -> list[int]:
         rng = self._rng if rng is None else rng
-        centre = self._box[int(rng.integers(self._n)), :2]
-        d = np.linalg.norm(self._box[: self._n, :2] - centre, axis=1)
+        return self.nearest(self._box[int(rng.integers(self._n)), :2], n)
+
+    def nearest(self, xy: np.ndarray, n: int) -> list[int]:
+        """The ``n`` objects whose lowest corner is nearest to the point ``xy`` (what a camera there sees)."""
+        d = np.linalg.norm(self._box[: self._n, :2] - np.asarray(xy, np.float64), axis=1)
         return sorted(np.argsort(d, kind="stable")[:n].tolist())
+
+
+VIEWS = ("random", "walk")
+"""Where the timed frames of ``latency`` look: ``random``, each at a random spot of the map (with eviction every
+frame reads back the objects there: the worst case of a view returning); ``walk``, along a camera path through
+the map (``WALK_STEP_M`` a frame around a loop that closes with the last timed frame, so the view keeps moving
+into objects out of memory and at the end comes back to where it began, after those were evicted)."""
+WALK_STEP_M = 0.2
+"""How far the walking camera moves between two timed frames (metres): a keyframe every 0.2 m."""
 
 
 @dataclass
@@ -110,7 +122,11 @@ class LatencyPoint:
     eviction_after: int | None = None
     """``mapping.eviction.after_frames`` of the run (None: everything in memory)."""
     read_back_per_frame: float = 0.0
-    """Evicted objects read back from the store per timed frame."""
+    """Evicted objects read back per timed frame (from the store or the cache of evicted objects)."""
+    cache_hits_per_frame: float = 0.0
+    """Of those, the ones the cache of evicted objects gave (``EvictionConfig.cache_mib``)."""
+    cache_mib: float = 0.0
+    """What the cache held at the end of the timed frames (MiB)."""
     backend_cpu_p50_ms: float = 0.0
     """Process CPU time of the mapping and the commit (the client's side of it) together, with a read-ahead
     thread's wherever it ran: what the backend costs this process a frame, read-back included."""
@@ -145,6 +161,7 @@ def latency(
     seed: int = 0,
     config: MappingConfig | None = None,
     full_merge: bool = True,
+    views: str = "random",
 ) -> tuple[list[LatencyPoint], float]:
     """Grow a map to each size in ``sizes`` and time ``timed_frames`` frames there.
 
@@ -154,8 +171,11 @@ def latency(
     memory without a store). ``full_merge``: also time one whole-map merge pass on a copy at each size (never
     with eviction: it reads the whole map). With ``config.eviction.read_ahead`` each timed frame's start runs
     beside the commit of the frame before (``Mapper.prefetch``), as in the worker when perception is ahead of the
-    backend. Returns the points and the RSS growth in MiB per 1,000 objects.
+    backend. ``views``: where the timed frames look (``VIEWS``). Returns the points and the RSS growth in MiB per
+    1,000 objects.
     """
+    if views not in VIEWS:
+        raise ValueError(f"views must be one of {VIEWS}, got {views!r}")
     cfg = config or MappingConfig()
     spec = MapSpec(map_id, "synthetic", semantic_dim, dense_dim, voxel_size, "bench")
     if store is not None:
@@ -165,6 +185,7 @@ def latency(
     indexer = EmbeddingIndexer(store, map_id) if store is not None else None
     with indexer if indexer is not None else contextlib.nullcontext():
         run = _LatencyRun(spec, cfg, store, indexer, seed)
+        run.views = views
         run.full_merge = full_merge and cfg.eviction.after_frames is None
         gc.collect()
         rss0, n0 = _rss_mb(), 0
@@ -202,6 +223,9 @@ class _LatencyRun:
         self.rng = np.random.default_rng(seed)
         self.frame = 0
         self.commit_parts: dict[str, list[float]] = {}
+        self.views = "random"
+        self._walk: tuple[np.ndarray, float, int] | None = None
+        """The walk's loop (``VIEWS``): its centre, radius, and the timed frames it takes."""
 
     def commit(self, delta: FrameDelta) -> float:
         """Commit ``delta`` (when there is a store); its milliseconds."""
@@ -218,9 +242,15 @@ class _LatencyRun:
             self.indexer.queued(result.embeddings_queued)
         return ms
 
-    def _timed_graph(self, frame_idx: int, segments: int) -> LocalGraph:
-        """A timed frame: two thirds of ``segments`` seen again around a random spot, the rest new objects."""
-        seen = self.scene.neighbourhood(segments * 2 // 3, self.rng)
+    def _timed_graph(self, frame_idx: int, segments: int, k: int = 0) -> LocalGraph:
+        """Timed frame ``k``: two thirds of ``segments`` seen again (around a random spot, or where the walk is),
+        the rest new objects."""
+        if self._walk is None:
+            seen = self.scene.neighbourhood(segments * 2 // 3, self.rng)
+        else:
+            centre, radius, n = self._walk
+            a = 2.0 * np.pi * k / n
+            seen = self.scene.nearest(centre + radius * np.array([np.cos(a), np.sin(a)]), segments * 2 // 3)
         new = self.scene.add_objects(segments - len(seen) - 3)
         return self.scene.observe(frame_idx, seen + new, split_prob=0.15, rng=self.rng)
 
@@ -237,6 +267,12 @@ class _LatencyRun:
         passes0 = len(self.indexer.passes) if self.indexer is not None else 0
         ev = mapper.eviction
         read0, taken0 = (ev.read_back if ev is not None else 0), mapper.read_ahead.taken
+        cache = getattr(ev, "cache", None)
+        hits0 = cache.hits if cache is not None else 0
+        if self.views == "walk":  # a loop of timed_frames steps through a random spot of the map
+            radius = WALK_STEP_M * timed_frames / (2.0 * np.pi)
+            start = np.asarray(scene.boxes[int(rng.integers(len(scene.boxes)))][0][:2], np.float64)
+            self._walk = (start - np.array([radius, 0.0]), radius, timed_frames)
         graph = self._timed_graph(self.frame, segments)
         for k in range(timed_frames):
             t0, c0 = time.perf_counter(), time.process_time()
@@ -248,7 +284,7 @@ class _LatencyRun:
             # The next frame's perception is done by now (a backend slower than perception): its start runs
             # while this frame commits, as in the worker; the call counts as this frame's mapping.
             g0 = time.process_time()
-            after = self._timed_graph(self.frame + 1, segments) if k + 1 < timed_frames else None
+            after = self._timed_graph(self.frame + 1, segments, k + 1) if k + 1 < timed_frames else None
             made = time.process_time() - g0
             if after is not None and self.read_ahead:
                 t1, c1 = time.perf_counter(), time.process_time()
@@ -274,6 +310,9 @@ class _LatencyRun:
         point.in_memory = mapper.n_in_memory
         point.eviction_after = self.cfg.eviction.after_frames
         point.read_back_per_frame = ((ev.read_back - read0) / timed_frames) if ev is not None else 0.0
+        if cache is not None:
+            point.cache_hits_per_frame = (cache.hits - hits0) / timed_frames
+            point.cache_mib = cache.bytes / 2**20
         point.read_ahead_frames = mapper.read_ahead.taken - taken0
         if self.indexer is not None:
             passes = self.indexer.passes[passes0:]

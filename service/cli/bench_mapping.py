@@ -7,6 +7,16 @@ from typing import Annotated, Any
 
 import typer
 
+_Views = Annotated[
+    str,
+    typer.Option(
+        "--views",
+        help="Where the timed frames look, comma-separated: 'random' (each at a random spot of the map, the worst "
+        "case for eviction), 'walk' (a camera path through the map); each with every --eviction setting, in a "
+        "process of its own when there are several runs.",
+    ),
+]
+
 
 def bench_mapping(
     sizes: Annotated[
@@ -51,7 +61,8 @@ def bench_mapping(
         typer.Option(
             "--eviction",
             help="mapping.eviction.after_frames of each latency run, comma-separated ('off': everything in "
-            "memory); with more than one, each runs in a process of its own (its own peak RSS).",
+            "memory; 'N:C': after N frames with mapping.eviction.cache_mib C, else the default); with more than "
+            "one, each runs in a process of its own (its own peak RSS).",
         ),
     ] = "off",
     set_: Annotated[
@@ -71,6 +82,7 @@ def bench_mapping(
             "frame before commits, as the worker then does when perception is ahead (Mapper.prefetch).",
         ),
     ] = False,
+    views: _Views = "random",
 ) -> None:
     """Latency of association + refinement + predicates (+ commit) at ~30 segments/frame, RSS, quality."""
     from service.bench.report import write_json
@@ -78,14 +90,37 @@ def bench_mapping(
     figures: dict[str, object] = {}
     wanted = [int(s) for s in sizes.split(",") if s.strip()]
     if wanted:  # an empty --sizes skips the latency part (quality only)
-        runs = [None if e.strip() == "off" else int(e) for e in eviction.split(",") if e.strip()]
-        figures.update(
-            _latency_figures(wanted, segments, frames, commit, voxel_size, runs or [None], read_ahead)
-        )
+        runs = _runs(eviction, views)
+        figures.update(_latency_figures(wanted, segments, frames, commit, voxel_size, runs, read_ahead))
 
     if quality:
         figures.update(_quality_figures(quality, presets, set_ or []))
     write_json(json_path, "mapping", figures)
+
+
+Run = tuple[int | None, float | None, str]
+"""A latency run: ``mapping.eviction.after_frames``, its ``cache_mib`` (None: the default), the views."""
+
+
+def _runs(eviction: str, views: str) -> list[Run]:
+    """The latency runs of ``--eviction`` and ``--views``: every setting with every views."""
+    from service.bench.mapping import VIEWS
+
+    settings: list[tuple[int | None, float | None]] = []
+    for e in (e.strip() for e in eviction.split(",") if e.strip()):
+        after, _, cache = e.partition(":")
+        settings.append((None if after == "off" else int(after), float(cache) if cache else None))
+    looks = [v.strip() for v in views.split(",") if v.strip()] or ["random"]
+    bad = sorted(set(looks) - set(VIEWS))
+    if bad:
+        raise typer.BadParameter(f"--views: {bad} not among {list(VIEWS)}")
+    return [(after, cache, look) for look in looks for after, cache in settings or [(None, None)]]
+
+
+def _label(after: int | None, cache: float | None) -> str:
+    if after is None:
+        return "in memory"
+    return f"eviction after {after}" + ("" if cache is None else f" (cache {cache:g} MiB)")
 
 
 def _latency_figures(
@@ -94,17 +129,17 @@ def _latency_figures(
     frames: int,
     commit: bool,
     voxel_size: float,
-    runs: list[int | None],
+    runs: list[Run],
     read_ahead: bool = False,
 ) -> dict[str, object]:
-    """Run the latency part of ``ssg bench mapping`` once per eviction setting, print its tables, return its
-    figures (a run per process when there are several, so each peak RSS is its own)."""
+    """Run the latency part of ``ssg bench mapping`` once per (eviction setting, views), print its tables,
+    return its figures (a run per process when there are several, so each peak RSS is its own)."""
     from service.bench.report import speed_probe_s
 
     probe_before = speed_probe_s()
     results = []
-    for after in runs:
-        args = (wanted, segments, frames, commit, voxel_size, after, read_ahead)
+    for after, cache, look in runs:
+        args = (wanted, segments, frames, commit, voxel_size, after, read_ahead, look, cache)
         if len(runs) == 1:
             results.append(_latency_run(*args))
             continue
@@ -114,9 +149,10 @@ def _latency_figures(
         with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
             results.append(pool.submit(_latency_run, *args).result())
     probe_after = speed_probe_s()
-    for after, (points, rss_per_k, map_id) in zip(runs, results, strict=True):
-        label = "everything in memory" if after is None else f"eviction after {after} frames"
-        label += ", read ahead" if read_ahead else ", no read ahead"
+    for (after, cache, look), (points, rss_per_k, map_id) in zip(runs, results, strict=True):
+        label = (
+            _label(after, cache) + (", read ahead" if read_ahead else ", no read ahead") + f", {look} views"
+        )
         _print_latency(points, rss_per_k, f"{map_id or '(no store)'}, {label}", voxel_size)
     _print_ratios(runs, [r[0] for r in results])
     _print_probes((("before", probe_before), ("after", probe_after)))
@@ -124,11 +160,13 @@ def _latency_figures(
         "runs": [
             {
                 "eviction_after_frames": after,
+                "eviction_cache_mib": cache,
+                "views": look,
                 "latency": [p.__dict__ for p in points],
                 "rss_mib_per_1000_objects": rss_per_k,
                 "map_id": map_id,
             }
-            for after, (points, rss_per_k, map_id) in zip(runs, results, strict=True)
+            for (after, cache, look), (points, rss_per_k, map_id) in zip(runs, results, strict=True)
         ],
         "speed_probe_s": {"before": probe_before, "after": probe_after},
         "read_ahead": read_ahead,
@@ -150,6 +188,8 @@ def _latency_run(
     voxel_size: float,
     after: int | None,
     read_ahead: bool = False,
+    views: str = "random",
+    cache_mib: float | None = None,
 ) -> tuple[list[Any], float, str | None]:
     """One latency run (its own map, deleted after): the points, RSS MiB per 1,000 objects, the map id."""
     import uuid
@@ -175,10 +215,15 @@ def _latency_run(
             voxel_size=voxel_size,
             # Growth frames see each object once: pruning of tentative objects would retire them all.
             config=MappingConfig(
-                eviction=EvictionConfig(after_frames=after, read_ahead=read_ahead),
+                eviction=EvictionConfig(
+                    after_frames=after,
+                    read_ahead=read_ahead,
+                    **({} if cache_mib is None else {"cache_mib": cache_mib}),
+                ),
                 prune=PruneConfig(enabled=False),
             ),
             full_merge=after is None,
+            views=views,
         )
     finally:
         if store is not None:
@@ -188,28 +233,26 @@ def _latency_run(
     return points, rss_per_k, map_id if commit else None
 
 
-def _print_ratios(runs: list[int | None], points: list[list[Any]]) -> None:
+def _print_ratios(runs: list[Run], points: list[list[Any]]) -> None:
     """Peak RSS at the largest size over the smallest, per run; each eviction run's backend p95 over the
-    in-memory run's at each size."""
-    for after, pts in zip(runs, points, strict=True):
+    in-memory run's with the same views at each size."""
+    for (after, cache, look), pts in zip(runs, points, strict=True):
         if len(pts) >= 2:
             lo, hi = pts[0], pts[-1]
-            label = "in memory" if after is None else f"eviction after {after}"
             print(
-                f"{label}: peak RSS {hi.peak_rss_mb:.0f} MiB at {hi.objects} objects / {lo.peak_rss_mb:.0f} MiB "
-                f"at {lo.objects} = {hi.peak_rss_mb / lo.peak_rss_mb:.2f}x"
+                f"{_label(after, cache)}, {look} views: peak RSS {hi.peak_rss_mb:.0f} MiB at {hi.objects} objects / "
+                f"{lo.peak_rss_mb:.0f} MiB at {lo.objects} = {hi.peak_rss_mb / lo.peak_rss_mb:.2f}x"
             )
-    if None in runs:
-        base = points[runs.index(None)]
-        for after, pts in zip(runs, points, strict=True):
-            if after is None:
-                continue
-            for b, p in zip(base, pts, strict=False):
-                print(
-                    f"eviction after {after} / in memory at ~{b.objects} objects: backend (map + commit) p95 "
-                    f"{p.total_p95_ms:.1f} / {b.total_p95_ms:.1f} ms = {p.total_p95_ms / b.total_p95_ms:.2f}x; "
-                    f"backend CPU p50 {p.backend_cpu_p50_ms:.1f} / {b.backend_cpu_p50_ms:.1f} ms"
-                )
+    memory = {look: pts for (after, _, look), pts in zip(runs, points, strict=True) if after is None}
+    for (after, cache, look), pts in zip(runs, points, strict=True):
+        if after is None or look not in memory:
+            continue
+        for b, p in zip(memory[look], pts, strict=False):
+            print(
+                f"{_label(after, cache)} / in memory, {look} views, at ~{b.objects} objects: backend (map + "
+                f"commit) p95 {p.total_p95_ms:.1f} / {b.total_p95_ms:.1f} ms = {p.total_p95_ms / b.total_p95_ms:.2f}x; "
+                f"backend CPU p50 {p.backend_cpu_p50_ms:.1f} / {b.backend_cpu_p50_ms:.1f} ms"
+            )
 
 
 def _quality_figures(quality: list[Path], presets: str, sets: list[str]) -> dict[str, object]:
@@ -326,7 +369,9 @@ def _print_latency(points: list[Any], rss_per_k: float, map_label: str, voxel_si
         stages = ", ".join(f"{k} {v:.1f}" for k, v in p.stage_p50_ms.items())
         print(
             f"at {p.objects} objects: stage p50 ms {stages}; backend CPU p50 / p95 {p.backend_cpu_p50_ms:.1f} / "
-            f"{p.backend_cpu_p95_ms:.1f} ms; {p.read_ahead_frames} of {p.frames} frames started ahead"
+            f"{p.backend_cpu_p95_ms:.1f} ms; {p.read_ahead_frames} of {p.frames} frames started ahead; "
+            f"{p.cache_hits_per_frame:.1f} of {p.read_back_per_frame:.1f} objects a frame read back from the cache "
+            f"of evicted objects ({p.cache_mib:.1f} MiB held)"
         )
         if p.commit_stage_p50_ms:
             parts = ", ".join(

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
-from service.bench.mapping import latency
+import pytest
+
+from service.bench.mapping import VIEWS, latency
 from service.bench.report import speed_probe_s
-from service.mapping.config import EvictionConfig, MappingConfig
+from service.mapping.config import EvictionConfig, MappingConfig, PruneConfig
 
 
 def test_latency_run_commits_every_frame_and_writes_the_queued_index_copies(
@@ -46,3 +48,17 @@ def test_speed_probe_times_a_loop_and_a_sort() -> None:
     assert set(small) == {"python_loop_s", "numpy_sort_s"}
     assert 0.0 < small["python_loop_s"] < large["python_loop_s"] < 60.0
     assert 0.0 < small["numpy_sort_s"] < large["numpy_sort_s"] < 60.0
+
+
+def test_walking_views_read_back_fewer_objects_than_random_ones() -> None:
+    """``--views walk``: the timed frames follow a camera path, so each reads back only what comes into view;
+    random views read back a neighbourhood each (no store: the evicted objects come from the deltas)."""
+    cfg = MappingConfig(eviction=EvictionConfig(after_frames=4), prune=PruneConfig(enabled=False))
+    read = {}
+    for views in VIEWS:
+        (p,), _ = latency([700], segments=12, timed_frames=12, config=cfg, views=views, full_merge=False)
+        assert p.frames == 12 and p.in_memory < p.objects
+        read[views] = p.read_back_per_frame
+    assert 0 < read["walk"] < read["random"] / 2
+    with pytest.raises(ValueError, match="views must be one of"):
+        latency([10], views="orbit")
