@@ -116,7 +116,9 @@ _H = struct.Struct("<H")
 _I = struct.Struct("<I")
 _Q = struct.Struct("<q")
 _D = struct.Struct("<d")
-_LAYOUTS: dict[bytes, list[tuple[str, int, int, int, int, tuple[int, ...]]]] = {}
+_Field = tuple[str, int, int, int, int, tuple[int, ...]]
+"""A field of a parsed head: its name, kind, offset in the values, size in bytes, dtype code and shape."""
+_LAYOUTS: dict[bytes, list[_Field]] = {}
 """Parsed heads of packed states, by their bytes (every object of a map has the same head): per field its name,
 kind, offset in the values, size in bytes, dtype code and shape."""
 
@@ -184,9 +186,9 @@ def _array_code(name: str, v: np.ndarray) -> int:
     )
 
 
-def _layout(head: bytes) -> list[tuple[str, int, int, int, int, tuple[int, ...]]]:
+def _layout(head: bytes) -> list[_Field]:
     """Parse a head of ``state_to_bytes`` (raises ``struct.error``, ``IndexError``, ... when it is malformed)."""
-    out = []
+    out: list[_Field] = []
     at = offset = 0
     while at < len(head):
         n = head[at]
@@ -194,7 +196,8 @@ def _layout(head: bytes) -> list[tuple[str, int, int, int, int, tuple[int, ...]]
         at += 1 + n
         kind = head[at]
         at += 1
-        code, shape, size = 0, (), 0
+        code, size = 0, 0
+        shape: tuple[int, ...] = ()
         if kind in (_INT, _FLOAT):
             size = 8
         elif kind == _STR:
