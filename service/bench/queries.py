@@ -5,7 +5,8 @@ Each preset's pipeline maps the source once in process (the mapper with active r
 their open-vocabulary embeddings (what the API's text query ranks by), and a label is found when an object
 within its radius is among the top k (``service.eval.queries``). Prints per label the rank of the first hit
 and the top scores, the objects in the map and frames/s; with ``--picture`` writes the top-k hits' crops
-(each object's largest observation, framed green for a hit and red otherwise), one row per label.
+(each object's largest observation, framed green for a hit and red otherwise), one row per label; with
+``--sheet`` every object's crop, most cells first, labelled with its observations and cells.
 """
 
 from __future__ import annotations
@@ -169,6 +170,52 @@ def _picture(
     cv2.imwrite(str(path), cv2.cvtColor(np.concatenate(rows, axis=0), cv2.COLOR_RGB2BGR))
 
 
+def observation_counts(objects: list[Any]) -> dict[str, int]:
+    """How many of the map's objects were observed once, twice, 3-5 and 6 or more times (``n_obs``)."""
+    n = np.array([o.n_obs for o in objects], np.int64)
+    return {
+        "1": int((n == 1).sum()),
+        "2": int((n == 2).sum()),
+        "3-5": int(((n >= 3) & (n <= 5)).sum()),
+        "6+": int((n >= 6).sum()),
+    }
+
+
+def object_sheet(
+    path: Path, objects: list[Any], views: dict[str, Any], frames: list[Any], per_row: int = 12
+) -> None:
+    """Every object's crop (its largest observation), most cells first, each tile labelled with the object's
+    number, observations and cells (``O12 n5 340``): what the map holds, to look at."""
+    import cv2
+
+    by_idx = {fr.frame_idx: fr for fr in frames}
+    tiles = []
+    for o in sorted(objects, key=lambda o: (-len(o.voxels), o.id)):
+        tile = _crop(by_idx, views.get(o.id), False).copy()
+        name = o.id.rsplit(":", 1)[-1]
+        cv2.putText(
+            tile,
+            f"{name} n{o.n_obs} {len(o.voxels)}",
+            (3, 12),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.33,
+            (255, 255, 0),
+            1,
+        )
+        tiles.append(tile)
+    if not tiles:
+        tiles.append(np.zeros((_CROP, _CROP, 3), np.uint8))
+    tiles += [np.zeros((_CROP, _CROP, 3), np.uint8)] * (-len(tiles) % per_row)
+    rows = [np.concatenate(tiles[i : i + per_row], axis=1) for i in range(0, len(tiles), per_row)]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), cv2.cvtColor(np.concatenate(rows, axis=0), cv2.COLOR_RGB2BGR))
+
+
+def sheet_path(path: Path, preset: str) -> Path:
+    """The sheet of one preset: ``kitchen.png`` -> ``kitchen_mobilesam.png``."""
+    return path.with_name(f"{path.stem}_{preset}{path.suffix or '.png'}")
+
+
 def main(
     source: str,
     labels_path: Path,
@@ -181,6 +228,7 @@ def main(
     picture: Path | None = None,
     assignments: list[str] | None = None,
     source_options: dict[str, object] | None = None,
+    sheet: Path | None = None,
 ) -> dict[str, Any]:
     import torch
 
@@ -222,22 +270,10 @@ def main(
         runs[name] = run
         found = sum(1 for r in results if r.rank is not None and r.rank <= k)
         figures[name] = _preset_figures(run, len(objs), found, len(labels))
-        for r in results:
-            rows.append([name, r.name, r.query, r.rank if r.rank is not None else "-", f"{r.nearest_m:.2f}",
-                         " ".join(f"{s:.2f}" for s in r.top_scores)])  # fmt: skip
-        rows.append([name, "(all)", f"top-{k} found", f"{found}/{len(labels)}", "", ""])
-        rows.append([name, "(all)", "objects in the map", len(objs), "", ""])
-        rows.append(
-            [
-                name,
-                "(all)",
-                "objects pruned / spurious",
-                "{pruned} / {spurious}".format(**_retired(run)),
-                "",
-                "",
-            ]
-        )
-        rows.append([name, "(all)", "frames/s", f"{run['fps']:.2f}", "", ""])
+        rows += table_rows(name, run, figures[name], k)
+        if sheet is not None:
+            object_sheet(sheet_path(sheet, name), list(objs), run["views"], frames)
+            print(f"every object's crop ({name}) written to {sheet_path(sheet, name)}")
     print_table(
         f"text queries for {len(labels)} labelled objects (hit: an object centroid within the label's radius)",
         ["preset", "label", "query", "rank of first hit", "nearest object m", f"top-{k} scores"],
@@ -248,6 +284,25 @@ def main(
         print(f"top-{k} crops written to {picture}")
     write_json(json_path, "queries", figures)
     return figures
+
+
+def table_rows(name: str, run: dict[str, Any], fig: dict[str, Any], k: int) -> list[list[Any]]:
+    """One preset's rows of the printed table: each label's rank and scores, then the map's totals."""
+    rows: list[list[Any]] = []
+    for r in run["results"]:
+        rows.append([name, r.name, r.query, r.rank if r.rank is not None else "-", f"{r.nearest_m:.2f}",
+                     " ".join(f"{s:.2f}" for s in r.top_scores)])  # fmt: skip
+    seen = " / ".join(str(v) for v in fig["observations"].values())
+    retired = "{pruned} / {spurious}".format(**fig["retired"])
+    for what, value in [
+        (f"top-{k} found", f"{fig['found_top_k']}/{fig['labels']}"),
+        ("objects in the map", fig["objects"]),
+        ("objects pruned / spurious", retired),
+        ("objects seen 1 / 2 / 3-5 / 6+ times", seen),
+        ("frames/s", f"{run['fps']:.2f}"),
+    ]:
+        rows.append([name, "(all)", what, value, "", ""])
+    return rows
 
 
 def _retired(run: dict[str, Any]) -> dict[str, int]:
@@ -266,6 +321,7 @@ def _preset_figures(run: dict[str, Any], n_objects: int, found: int, n_labels: i
     """The JSON figures of one preset's run: counts, speed and every query's rank."""
     return {
         "objects": n_objects,
+        "observations": observation_counts(list(run["state"].objects)),
         "retired": _retired(run),
         "found_top_k": found,
         "labels": n_labels,

@@ -22,6 +22,14 @@ def bench_queries(
     picture: Annotated[
         Path | None, typer.Option("--picture", help="Write the top-k crops (PNG) here")
     ] = None,
+    sheet: Annotated[
+        Path | None,
+        typer.Option(
+            "--sheet",
+            help="Write every map object's crop here, most cells first, labelled with observations and cells "
+            "(one PNG per preset: NAME_PRESET.png)",
+        ),
+    ] = None,
     set_: Annotated[
         list[str] | None,
         typer.Option(
@@ -59,4 +67,5 @@ def bench_queries(
         picture=picture,
         assignments=set_,
         source_options=parse_options(option or []),
+        sheet=sheet,
     )
