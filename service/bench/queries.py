@@ -68,6 +68,26 @@ def mapping_override(assignments: list[str], preset: str | None = None) -> Any:
         raise InvalidInput(f"--set {assignments}: the mapping config refuses it: {exc}") from exc
 
 
+def configs(
+    name: str, threads: int, up: tuple[float, float, float] | None, sets: list[str]
+) -> tuple[Any, Any]:
+    """The pipeline and mapping configs of preset ``name`` with ``--set`` assignments; ``up`` (the bench's
+    ``--up``) is the support split's and the mapper's (its predicates), as ``ssg map`` gives both the source's,
+    unless a ``--set`` names them."""
+    from service.bench.pipeline import override
+    from service.pipeline.config import preset
+
+    cfg = override(preset(name), [a for a in sets if not a.startswith("mapping.")])
+    cfg = cfg.model_copy(update={"torch_threads": threads})
+    mapping = mapping_override([a for a in sets if a.startswith("mapping.")], name)
+    if up is not None:
+        if cfg.support_split.up is None:
+            cfg = cfg.model_copy(update={"support_split": cfg.support_split.model_copy(update={"up": up})})
+        if mapping.up is None:
+            mapping = mapping.model_copy(update={"up": up})
+    return cfg, mapping
+
+
 def _map(
     frames: list[Any],
     name: str,
@@ -75,18 +95,11 @@ def _map(
     up: tuple[float, float, float] | None,
     assignments: list[str] | None = None,
 ) -> dict[str, Any]:
-    from service.bench.pipeline import override
     from service.mapping.mapper import Mapper
-    from service.pipeline.config import preset
     from service.pipeline.pipeline import Pipeline
     from service.records import MapSpec
 
-    sets = assignments or []
-    cfg = override(preset(name), [a for a in sets if not a.startswith("mapping.")])
-    cfg = cfg.model_copy(update={"torch_threads": threads})
-    mapping = mapping_override([a for a in sets if a.startswith("mapping.")], name)
-    if up is not None:
-        cfg = cfg.model_copy(update={"support_split": cfg.support_split.model_copy(update={"up": up})})
+    cfg, mapping = configs(name, threads, up, assignments or [])
     pipe = Pipeline.from_config(cfg)
     spec = MapSpec(
         f"bench-queries-{name}", pipe.encoder_name, pipe.semantic_dim, pipe.dense_dim, pipe.voxel_size

@@ -65,3 +65,16 @@ def test_table_rows_give_each_labels_rank_then_the_maps_totals() -> None:
         ["objects seen 1 / 2 / 3-5 / 6+ times", "1 / 2 / 0 / 4"],
         ["frames/s", "0.50"],
     ]
+
+
+def test_the_benchs_up_reaches_the_support_split_and_the_mappers_predicates() -> None:
+    from service.bench.queries import configs
+
+    cfg, mapping = configs("offline", 1, (0.0, -1.0, 0.0), [])
+    assert cfg.support_split.up == (0.0, -1.0, 0.0) and mapping.up == (0.0, -1.0, 0.0)
+    assert cfg.torch_threads == 1 and mapping.predicates.type == "gnn"  # the preset's own mapping defaults
+    # A --set that names the mapper's up wins over --up; no --up leaves both as the preset has them.
+    _, mapping = configs("offline", 1, (0.0, -1.0, 0.0), ["mapping.up=auto"])
+    assert mapping.up == "auto"
+    cfg, mapping = configs("offline", 1, None, [])
+    assert mapping.up is None
