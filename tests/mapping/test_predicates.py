@@ -323,16 +323,16 @@ def test_gnn_node_statistics_and_sample_are_numpys_bit_for_bit() -> None:
 
 
 def test_gnn_predicts_on_its_own_thread_count_and_gives_the_callers_back() -> None:
-    from service.mapping.predicates.gnn import _intra_op_threads
+    from service.mapping.predicates.gnn import intra_op_threads
 
     seen: list[int] = []
     before = torch.get_num_threads()
     try:
         torch.set_num_threads(2)
-        with _intra_op_threads(1):
+        with intra_op_threads(1):
             seen.append(torch.get_num_threads())
         seen.append(torch.get_num_threads())
-        with _intra_op_threads(None):
+        with intra_op_threads(None):
             seen.append(torch.get_num_threads())
     finally:
         torch.set_num_threads(before)

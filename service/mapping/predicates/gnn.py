@@ -525,7 +525,7 @@ class GnnPredicateModel:
         if enc is None:
             return ()
         g, directed = enc
-        with _intra_op_threads(self.config.threads if self.config.device == "cpu" else None):
+        with intra_op_threads(self.config.threads if self.config.device == "cpu" else None):
             probs = torch.sigmoid(forward_frame(self.model, g)).numpy()
         best: dict[frozenset[str], tuple[float, str, str, str]] = {}
         for k, (i, j) in enumerate(directed):
@@ -554,7 +554,7 @@ SYMMETRIC_PREDICATES = frozenset({"TOUCHING", "CLOSE_BY"})
 
 
 @contextmanager
-def _intra_op_threads(n: int | None) -> Iterator[None]:
+def intra_op_threads(n: int | None) -> Iterator[None]:
     """torch's intra-op threads set to ``n`` for the calling thread (torch keeps the setting per thread),
     restored on exit; ``None``: unchanged."""
     before = torch.get_num_threads()

@@ -37,6 +37,7 @@ from service.mapping.predicates.gnn import (
     collate,
     encode_frame,
     forward_frame,
+    intra_op_threads,
 )
 from service.records import PREDICATES, LocalGraph, MapSpec
 
@@ -189,11 +190,8 @@ def train(
     """Train a ``PredicateGNN`` (module docstring); returns the best model by validation mean recall, the
     per-epoch rows and the best epoch's per-label validation recall (training recall when ``val_frames``
     is empty)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(
-        1
-    )  # 10x faster than two contending threads on the 2-core machines, and reproducible
-    try:
+    # One thread: 10x faster than two contending threads on the 2-core machines, and reproducible.
+    with intra_op_threads(1):
         return _train(
             train_frames,
             val_frames,
@@ -207,8 +205,6 @@ def train(
             on_epoch,
             on_batch,
         )
-    finally:
-        torch.set_num_threads(threads)
 
 
 def _train(
