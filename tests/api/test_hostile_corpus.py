@@ -1,5 +1,5 @@
 """The hostile corpus (``tests/api/hostile_corpus.py``) against the real Neo4j and API: each entry answered
-within the Cypher timeout plus ``SLACK_S``, none with a 5xx, and the graph unchanged."""
+within the Cypher timeout plus one second, none with a 5xx, and the graph unchanged."""
 
 from __future__ import annotations
 
@@ -16,10 +16,6 @@ from tests.api.test_ingest import _parts, _png
 from tests.api.test_ingest_bounds import _npy_claiming, _png_header_only
 
 TIMEOUT_S = 1.0
-SLACK_S = 2.0
-"""What an answer may take beyond the Cypher timeout (stopping the query, the 4xx, the test client): the
-bounded entries are built to run past the timeout, so this checks that the timeout cuts them, not the machine's
-speed (a slack of one second was exceeded at 2.01 s on a loaded 2-core machine)."""
 
 
 def _post_until_admitted(c: TestClient, path: str, **kw: object) -> tuple[int, float]:
@@ -30,7 +26,7 @@ def _post_until_admitted(c: TestClient, path: str, **kw: object) -> tuple[int, f
         elapsed = time.monotonic() - t0
         if r.status_code != 429:
             return r.status_code, elapsed
-        assert elapsed < TIMEOUT_S + SLACK_S
+        assert elapsed < TIMEOUT_S + 1.0
         time.sleep(0.25)
     raise AssertionError(f"{path} stayed at 429")
 
@@ -65,7 +61,7 @@ def _run_corpus(driver: object, seeded: object, tmp_path: object, cases: object)
             status, elapsed = _post_until_admitted(c, "/cypher", json=body)
             if status not in allowed:
                 wrong.append((name, status))
-            if elapsed > TIMEOUT_S + SLACK_S:
+            if elapsed > TIMEOUT_S + 1.0:
                 slow.append((name, round(elapsed, 2)))
             if allowed == BOUNDED:
                 # An abandoned query keeps decoding in this process until it ends: let it end, so that the
@@ -106,7 +102,7 @@ def test_poison_uploads_are_422_and_spool_nothing(client, auth, map_id, tmp_path
             req["data"].pop("depth_scale")
         req["data"].update(form)
         status, elapsed = _post_until_admitted(client, f"/maps/{map_id}/frames", **req)
-        if status not in allowed or elapsed > TIMEOUT_S + SLACK_S:
+        if status not in allowed or elapsed > TIMEOUT_S + 1.0:
             wrong.append((name, status, round(elapsed, 2)))
     assert wrong == []
     assert not list((tmp_path / "spool").rglob("*.npz"))
